@@ -27,11 +27,12 @@ from typing import Any, TypeVar
 import yaml
 
 from brdct_hil.errors import ConfigError
+from brdct_hil.resources import config_dir
 
 T = TypeVar("T")
 
-#: Default config folder shipped with the repository.
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+#: Default config folder: the checkout's ``config/`` or the wheel's copy (``brdct_hil.resources``).
+CONFIG_DIR = config_dir()
 
 
 def _positive(value: float) -> bool:

@@ -136,7 +136,7 @@ class ControllerService(BusNode):
         self.design = feedback or design_feedback(cfg)
         self.ctrl = ShiftController(cfg, self.design)
         rx = node.rx
-        params = safety or load_safety()
+        params = safety or load_safety(node.path("safety"))
         # the node config's rx section (E2E / freshness) stays authoritative, as before the safety layer
         params = replace(params, rx=replace(params.rx, timeout_factor=rx.timeout_factor,
                                             max_delta_counter=rx.max_delta_counter, bad_counter_limit=rx.bad_counter_limit))  # fmt: skip

@@ -19,6 +19,7 @@ timing:
 dbc: null                     # the shipped dbc/brdct_bench.dbc (the bench's contract)
 controller: controller.yaml
 plant: plant.yaml             # not used by `run` (sim-ecu only)
+safety: safety.yaml           # safety-layer parameters (RX checks, TX gate, fault reactions)
 law: null
 out_dir: out/bench            # run log, rx_stats.json, ctrl_trace.csv
 

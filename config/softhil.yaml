@@ -18,6 +18,7 @@ timing:
 dbc: null                     # null = the shipped dbc/brdct_bench.dbc
 controller: controller.yaml   # controller nominal config
 plant: plant.yaml             # plant truth of the virtual bench ECU
+safety: safety.yaml           # safety-layer parameters (RX checks, TX gate, fault reactions)
 law: null                     # null = the controller config's law; proposed | conventional | none
 out_dir: out/run              # output folder of `run` / `sim-ecu` (--out overrides)
 

@@ -25,6 +25,7 @@ timing:
 dbc: null
 controller: controller.yaml
 plant: plant.yaml
+safety: safety.yaml           # safety-layer parameters (RX checks, TX gate, fault reactions)
 law: null
 out_dir: out/vcan
 

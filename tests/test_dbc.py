@@ -17,7 +17,6 @@ from brdct_hil.bus.codec import BusCodec, default_dbc_path
 
 REPO = Path(__file__).resolve().parents[1]
 DBC = REPO / "dbc" / "brdct_bench.dbc"
-PACKAGED = REPO / "brdct_hil" / "bus" / "data" / "brdct_bench.dbc"
 
 #: name -> (frame ID, DLC, cycle ms, sender); pins the contract the other layers rely on.
 FRAMES = {
@@ -118,12 +117,10 @@ def test_value_tables_match_enums(db: cantools.database.can.Database) -> None:
     assert {str(v) for v in mode.choices.values()} == {"safe", "armed", "lockstep"}
 
 
-def test_packaged_copy_does_not_diverge() -> None:
-    assert PACKAGED.read_bytes() == DBC.read_bytes(), (
-        "brdct_hil/bus/data/brdct_bench.dbc must be a byte copy of dbc/brdct_bench.dbc: "
-        "cp dbc/brdct_bench.dbc brdct_hil/bus/data/"
-    )
+def test_checkout_reads_the_top_level_dbc() -> None:
+    # one source: the checkout's dbc/ (a wheel carries the same file, tests/test_install.py)
     assert default_dbc_path() == DBC
+    assert not (REPO / "brdct_hil" / "bus" / "data").exists()
 
 
 def _random_physical(rng: random.Random, codec: BusCodec, name: str) -> dict[str, float]:
@@ -154,9 +151,10 @@ def test_si_round_trip_every_frame(codec: BusCodec, name: str) -> None:
             assert abs(frame.signals[sig] - value) <= step / 2 * (1 + 1e-9), (sig, value, frame.signals[sig])
 
 
-def test_installed_package_falls_back_to_packaged_copy(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    from brdct_hil.bus import codec as codec_module
+def test_missing_defaults_are_one_clear_error(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from brdct_hil import resources
+    from brdct_hil.errors import UserError
 
-    monkeypatch.setattr(codec_module, "_repo_dbc", lambda: tmp_path / "absent.dbc")
-    assert default_dbc_path() == PACKAGED
-    assert BusCodec.default().path == PACKAGED
+    monkeypatch.setattr(resources, "_SOURCE_ROOT", tmp_path)  # neither a checkout nor a wheel
+    with pytest.raises(UserError, match="reinstall"):
+        default_dbc_path()

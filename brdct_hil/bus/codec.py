@@ -14,9 +14,8 @@ every frame in ``tests/test_codec.py``.
   ``UNKNOWN_ID``, ``BAD_DLC``, ``BAD_CRC`` or ``OK``. Counter plausibility and freshness
   are the receiver's job (:mod:`brdct_hil.bus.freshness`).
 
-The DBC shipped with the repository is ``dbc/brdct_bench.dbc`` (the one source of
-truth); ``brdct_hil/bus/data/brdct_bench.dbc`` is a byte-identical copy so an installed
-package finds it, and a test fails if the two diverge.
+The shipped DBC is ``dbc/brdct_bench.dbc``, the one source of truth; an installed wheel
+carries it as package data (:mod:`brdct_hil.resources`).
 """
 
 from __future__ import annotations
@@ -33,6 +32,7 @@ from cantools.database.conversion import BaseConversion, LinearConversion
 
 from brdct_hil.bus import contract
 from brdct_hil.bus.e2e import COUNTER_MODULO, CRC8_INIT, CRC8_TABLE, CRC8_XOROUT
+from brdct_hil import resources
 from brdct_hil.errors import DbcError
 
 __all__ = [
@@ -44,7 +44,7 @@ __all__ = [
     "load_database",
 ]
 
-DEFAULT_DBC_NAME = "brdct_bench.dbc"
+DEFAULT_DBC_NAME = resources.DEFAULT_DBC_NAME
 #: Attribute holding the 16-bit E2E data ID; absent -> the frame ID's low 16 bits.
 DATA_ID_ATTRIBUTE = "E2EDataID"
 
@@ -69,19 +69,9 @@ class DecodedFrame(NamedTuple):
 # -- DBC loading ---------------------------------------------------------------------------
 
 
-def _repo_dbc() -> Path:
-    return Path(__file__).resolve().parents[2] / "dbc" / DEFAULT_DBC_NAME
-
-
 def default_dbc_path() -> Path:
-    """The shipped DBC: ``dbc/`` of a source checkout, else the copy inside the package."""
-    repo = _repo_dbc()
-    if repo.is_file():
-        return repo
-    packaged = Path(__file__).resolve().with_name("data") / DEFAULT_DBC_NAME
-    if packaged.is_file():
-        return packaged
-    raise DbcError(f"shipped DBC {DEFAULT_DBC_NAME} not found (looked in {repo} and {packaged})")
+    """The shipped DBC ``dbc/brdct_bench.dbc`` (the checkout's, or the wheel's package data)."""
+    return resources.default_dbc_path()
 
 
 def load_database(path: str | Path) -> Database:

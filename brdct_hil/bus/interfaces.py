@@ -175,6 +175,7 @@ class NodeConfig:
     dbc: str | None = None  # null = the shipped dbc/brdct_bench.dbc
     controller: str = "controller.yaml"  # controller nominal config (relative to this file)
     plant: str = "plant.yaml"  # plant truth for the virtual bench ECU
+    safety: str | None = None  # safety-layer parameters of the controller; null = the shipped safety.yaml
     law: str | None = None  # override the controller config's law
     out_dir: str = "out/run"  # output folder (relative to the working directory); --out overrides
     runlog: RunLogConfig = field(default_factory=RunLogConfig)
@@ -190,7 +191,7 @@ class NodeConfig:
         return []
 
     def path(self, key: str) -> Path | None:
-        """``dbc``/``controller``/``plant`` as a path (already resolved by the loader)."""
+        """``dbc``/``controller``/``plant``/``safety`` as a path (already resolved by the loader)."""
         value = getattr(self, key)
         return None if value is None else Path(value)
 
@@ -240,6 +241,7 @@ def node_config_from_mapping(data: Any, source: str, base_dir: Path) -> NodeConf
         dbc=resolve(cfg.dbc),
         controller=resolve(cfg.controller),  # type: ignore[arg-type]
         plant=resolve(cfg.plant),  # type: ignore[arg-type]
+        safety=resolve(cfg.safety),
         source=source,
     )
 
