@@ -21,6 +21,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "brdct_hil.softhil",
     "sim_ecu.cli",
     "brdct_hil.replay",
+    "brdct_hil.campaign",
 )
 
 

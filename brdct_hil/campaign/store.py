@@ -1,0 +1,122 @@
+"""Campaign results that survive anything: a journal written per row, ``runs.parquet`` from it.
+
+Every finished row is appended to ``DIR/runs.journal.jsonl`` and flushed to the disk
+(``fsync``) before the next one is taken, so Ctrl-C, a killed worker or a killed campaign loses
+no finished row. ``DIR/runs.parquet`` (pyarrow) is rewritten atomically (temporary file +
+rename) from all rows, sorted by run index and law, every ``parquet_every_s`` and at the end.
+``--resume`` reads both: a run id present in either is done.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from brdct_hil.errors import UserError
+
+LOG = logging.getLogger(__name__)
+
+JOURNAL = "runs.journal.jsonl"
+PARQUET = "runs.parquet"
+
+
+class ResultStore:
+    """Rows of one campaign folder, keyed by run id."""
+
+    def __init__(self, out_dir: Path, *, resume: bool, parquet_every_s: float = 30.0) -> None:
+        self.out_dir = out_dir
+        self.parquet_every_s = parquet_every_s
+        self.rows: dict[str, dict[str, Any]] = {}
+        self.journal_problems = 0
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"{out_dir}: cannot create the output folder: {exc.strerror or exc}") from None
+        if not out_dir.is_dir():
+            raise UserError(f"{out_dir}: not a folder")
+        if resume:
+            self._load()
+        else:
+            for name in (JOURNAL, PARQUET):
+                if (out_dir / name).exists():
+                    raise UserError(f"{out_dir / name} exists: pass --resume to continue that campaign, or choose another --out")
+        try:
+            self._journal = (out_dir / JOURNAL).open("a", encoding="utf-8")
+        except OSError as exc:
+            raise UserError(f"{out_dir / JOURNAL}: cannot write: {exc.strerror or exc}") from None
+        self._last_parquet = time.monotonic()
+
+    # ------------------------------------------------------------------ reading
+    def _load(self) -> None:
+        pq_path = self.out_dir / PARQUET
+        if pq_path.exists():
+            try:
+                for row in read_parquet(pq_path):
+                    self.rows[row["run_id"]] = row
+            except Exception as exc:  # noqa: BLE001 - a damaged parquet is rebuilt from the journal
+                LOG.warning("%s: unreadable (%s); rebuilding it from the journal", pq_path, exc)
+        jpath = self.out_dir / JOURNAL
+        if jpath.exists():
+            with jpath.open(encoding="utf-8", errors="replace") as fh:
+                for lineno, line in enumerate(fh, 1):
+                    try:
+                        row = json.loads(line)
+                        self.rows[row["run_id"]] = row
+                    except (ValueError, KeyError, TypeError):
+                        # the last line of a killed campaign may be cut off: that run re-runs
+                        self.journal_problems += 1
+                        LOG.warning("%s:%d: incomplete row skipped (that run runs again)", jpath, lineno)
+
+    def done_ids(self) -> set[str]:
+        return set(self.rows)
+
+    # ------------------------------------------------------------------ writing
+    def add(self, row: dict[str, Any]) -> None:
+        """Record one finished row (journal first, flushed to the disk)."""
+        self.rows[row["run_id"]] = row
+        self._journal.write(json.dumps(row, default=str) + "\n")
+        self._journal.flush()
+        os.fsync(self._journal.fileno())
+        if time.monotonic() - self._last_parquet >= self.parquet_every_s:
+            self.write_parquet()
+
+    def write_parquet(self) -> Path:
+        """Rewrite ``runs.parquet`` atomically from every row."""
+        path = self.out_dir / PARQUET
+        tmp = path.with_suffix(".parquet.tmp")
+        write_parquet(sorted_rows(self.rows.values()), tmp)
+        os.replace(tmp, path)
+        self._last_parquet = time.monotonic()
+        return path
+
+    def close(self) -> None:
+        self.write_parquet()
+        self._journal.close()
+
+
+def sorted_rows(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    return sorted(rows, key=lambda r: (r.get("index", 0), str(r.get("law", "")), r["run_id"]))
+
+
+def write_parquet(rows: list[dict[str, Any]], path: Path) -> None:
+    """Rows -> Parquet; columns are the union of all rows' keys (missing = null)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    columns: dict[str, None] = {}
+    for r in rows:
+        for k in r:
+            columns.setdefault(k, None)
+    table = pa.Table.from_pylist([{k: r.get(k) for k in columns} for r in rows]) if rows else pa.table({})
+    pq.write_table(table, path)
+
+
+def read_parquet(path: Path) -> list[dict[str, Any]]:
+    import pyarrow.parquet as pq
+
+    return pq.read_table(path).to_pylist()
