@@ -94,7 +94,7 @@ def _drive(pending: list[Any], store: Any, args: argparse.Namespace, client: Any
             n += 1
             bar.update(1)
             if row.get("status") != "ok":
-                bar.write(f"  {row.get('status'):8s} {row['run_id']} law={row.get('law')} #{row.get('index')}: {row.get('message')}")
+                bar.write(f"  {row.get('status'):8s} {row['run_id']} law={row.get('law')} #{row.get('index')}: {row.get('message')}", file=sys.stderr)
     except KeyboardInterrupt:
         rows.close()
         return n, True
@@ -122,8 +122,8 @@ class _PlainProgress:
         if self.total and self.n * 10 // self.total != (self.n - k) * 10 // self.total:
             print(f"  {self.n}/{self.total} runs", file=sys.stderr)
 
-    def write(self, text: str) -> None:
-        print(text, file=sys.stderr)
+    def write(self, text: str, file: Any = None) -> None:
+        print(text, file=file or sys.stderr)
 
     def close(self) -> None:
         pass

@@ -132,7 +132,9 @@ def plot_histograms(rows: Sequence[Mapping[str, Any]], laws: Sequence[str], keys
     fig, axes = plt.subplots(len(keys), 1, figsize=(7, 2.4 * len(keys)), squeeze=False)
     for ax, key in zip(axes[:, 0], keys):
         allv = _numeric(rows, key)
-        bins = np.histogram_bin_edges(allv, bins=30)
+        lo, hi = float(allv.min()), float(allv.max())
+        pad = max(0.02 * (hi - lo), 1e-6 * max(1.0, abs(hi)))
+        bins = np.linspace(lo - pad, hi + pad, 31)
         for law in laws:
             v = _numeric([r for r in rows if r.get("law") == law], key)
             if v.size:
@@ -177,7 +179,7 @@ def plot_heatmap(rows: Sequence[Mapping[str, Any]], laws: Sequence[str], grid: M
     keys = list(grid)[:2]
     xs = list(grid[keys[0]])
     ys = list(grid[keys[1]]) if len(keys) > 1 else [None]
-    fig, axes = plt.subplots(1, len(laws), figsize=(max(4.0, 1.1 * len(xs) + 2) * len(laws), 0.6 * len(ys) + 2.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(laws), figsize=(max(4.0, 1.1 * len(xs) + 2) * len(laws), 0.6 * len(ys) + 2.6), squeeze=False, constrained_layout=True)
     for ax, law in zip(axes[0], laws):
         rate = np.full((len(ys), len(xs)), np.nan)
         for i, yv in enumerate(ys):

@@ -13,7 +13,8 @@ from __future__ import annotations
 import logging
 import os
 import signal
-from collections.abc import Iterator
+from collections import deque
+from collections.abc import Generator, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -51,51 +52,61 @@ def default_workers() -> int:
 
 
 def run_local(runs: list[RunInput], workers: int) -> Iterator[dict[str, Any]]:
-    """Rows of ``runs`` from a local process pool of ``workers`` processes, as they finish."""
-    pending = list(reversed(runs))
-    deaths: dict[str, int] = {}
+    """Rows of ``runs`` from a local process pool of ``workers`` processes, as they finish.
+
+    When a worker dies the pool breaks and every run in flight is a suspect: each suspect is
+    then run alone on a fresh one-process pool, so only the run that kills its worker is
+    recorded as an error and the innocent ones give their normal rows.
+    """
+    pending: deque[RunInput] = deque(runs)
     while pending:
-        pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
-        in_flight: dict[Future[dict[str, Any]], RunInput] = {}
-        broken = False
+        suspects = yield from _run_pool(pending, workers)
+        if suspects:
+            LOG.warning("a worker process died; re-running the %d runs in flight one by one", len(suspects))
+        for run in suspects:
+            yield from _run_alone(run)
+
+
+def _run_pool(pending: deque[RunInput], workers: int) -> Generator[dict[str, Any], None, list[RunInput]]:
+    """Run ``pending`` on one pool; returns the runs in flight if the pool broke, else []."""
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+    in_flight: dict[Future[dict[str, Any]], RunInput] = {}
+    try:
+        while pending or in_flight:
+            while pending and len(in_flight) < 2 * workers:
+                run = pending.popleft()
+                in_flight[pool.submit(execute, run)] = run
+            done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+            for fut in done:
+                if isinstance(fut.exception(), BrokenProcessPool):
+                    suspects = list(in_flight.values())
+                    in_flight.clear()
+                    return suspects
+                del in_flight[fut]
+                yield fut.result()
+        return []
+    finally:
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=not in_flight, cancel_futures=True)
+        if in_flight:
+            _kill_workers(procs)
+
+
+def _run_alone(run: RunInput) -> Iterator[dict[str, Any]]:
+    """One run on its own fresh worker process; a second death makes it an error row."""
+    with ProcessPoolExecutor(max_workers=1, initializer=_ignore_sigint) as pool:
         try:
-            while (pending or in_flight) and not broken:
-                while pending and len(in_flight) < 2 * workers:
-                    run = pending.pop()
-                    in_flight[pool.submit(execute, run)] = run
-                done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    run = in_flight.pop(fut)
-                    try:
-                        yield fut.result()
-                    except BrokenProcessPool:
-                        broken = True
-                        deaths[run.run_id] = deaths.get(run.run_id, 0) + 1
-                        if deaths[run.run_id] >= MAX_WORKER_DEATHS:
-                            yield worker_died_row(run, f"lost {MAX_WORKER_DEATHS} workers")
-                        else:
-                            pending.append(run)
-            if broken:
-                LOG.warning("a worker process died; restarting the pool (%d runs left)", len(pending) + len(in_flight))
-                for fut, run in in_flight.items():
-                    # these were in flight on the broken pool: charge them one death each
-                    deaths[run.run_id] = deaths.get(run.run_id, 0) + 1
-                    if deaths[run.run_id] >= MAX_WORKER_DEATHS:
-                        yield worker_died_row(run, f"lost {MAX_WORKER_DEATHS} workers")
-                    else:
-                        pending.append(run)
-        finally:
-            pool.shutdown(wait=not broken and not in_flight, cancel_futures=True)
-            if in_flight and not broken:
-                _kill_workers(pool)
+            yield pool.submit(execute, run).result()
+        except BrokenProcessPool:
+            yield worker_died_row(run, f"lost {MAX_WORKER_DEATHS} workers (killed by a signal or out of memory)")
 
 
-def _kill_workers(pool: ProcessPoolExecutor) -> None:
-    """Stop the pool's processes now (Ctrl-C: the in-flight runs are dropped, resume redoes them)."""
-    for proc in list(getattr(pool, "_processes", {}).values()):
+def _kill_workers(procs: list[Any]) -> None:
+    """Stop a pool's processes now (Ctrl-C: the in-flight runs are dropped, resume redoes them)."""
+    for proc in procs:
         if proc.is_alive():
             proc.terminate()
-    for proc in list(getattr(pool, "_processes", {}).values()):
+    for proc in procs:
         proc.join(timeout=5)
 
 

@@ -1,0 +1,248 @@
+"""brdct-hil campaign: spec validation, expansion, the pure run, the store, pool/Dask/resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from brdct_hil.campaign import execute as execute_mod
+from brdct_hil.campaign.execute import classify, execute
+from brdct_hil.campaign.spec import expand, load_spec, parse_bound
+from brdct_hil.campaign.store import JOURNAL, PARQUET, ResultStore, read_parquet
+from brdct_hil.cli import main
+from brdct_hil.errors import ConfigError
+
+pyarrow = pytest.importorskip("pyarrow")
+
+SMALL = """
+name: small
+grid: {controller.shift.t_ps_nm: [16, 18]}
+montecarlo:
+  n: 2
+  seed: 7
+  params:
+    plant.powertrain.j_ps_kg_m2: {relative_pct: 10}
+    mu: {keys: [plant.friction.mu_base, plant.friction.mu_slip_gain], relative_pct: 20}
+    plant.sensors.seed: {integers: [1, 1000]}
+laws: [proposed]
+bounds: ["rms_slip_error_rad_s <= 0.33", "diverged == false"]
+"""
+
+
+def _spec(tmp_path: Path, text: str = SMALL, name: str = "spec.yaml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def _metrics_by_id(rows: list[dict]) -> dict[str, dict]:
+    skip = {"wall_s", "worker"}
+    return {r["run_id"]: {k: v for k, v in r.items() if k not in skip} for r in rows}
+
+
+# --------------------------------------------------------------------------- spec
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("bogus: 1\n", "bogus"),
+        ("montecarlo: {n: 2, params: {plant.powertrain.j_ps_kg_m2: {normal: [0.2, -0.1]}}}\n", "std must be >= 0"),
+        ("montecarlo: {n: 2, params: {plant.powertrain.j_ps_kg_m2: {relative_pct: -5}}}\n", "[0, 100)"),
+        ("montecarlo: {n: 2, params: {plant.powertrain.j_ps_kg_m2: {uniform: [0.3, 0.2]}}}\n", "below low"),
+        ("bounds: ['no_such_metric <= 1']\n", "unknown metric 'no_such_metric'"),
+        ("bounds: ['rms_slip_error_rad_s ~ 1']\n", "not 'metric OP value'"),
+        ("laws: [proposed, telepathy]\n", "unknown law"),
+        ("grid: {plant.nosection.x: [1, 2]}\n", "no such section"),
+        ("grid: {plant.powertrain.j_ps_kg_m2: [-1.0]}\n", "run 0"),
+        ("grid: {speed: [1]}\n", "not a config key"),
+        ("montecarlo: {n: 2, params: {plant.powertrain.nokey: {relative_pct: 5}}}\n", "no such key"),
+    ],
+)
+def test_bad_spec_is_one_line_exit_2_before_any_run(tmp_path, capsys, text, needle):
+    spec = _spec(tmp_path, text)
+    out = tmp_path / "out"
+    assert main(["campaign", str(spec), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err, err
+    assert len(err.splitlines()) == 1
+    assert not (out / JOURNAL).exists()
+
+
+def test_unreachable_scheduler_is_one_line_exit_2(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    spec = _spec(tmp_path)
+    out = tmp_path / "out"
+    t0 = time.monotonic()
+    assert main(["campaign", str(spec), "--out", str(out), "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    assert time.monotonic() - t0 < 30
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot connect" in err[0]
+    assert not (out / JOURNAL).exists()
+
+
+def test_samples_do_not_depend_on_n_or_order(tmp_path):
+    few = expand(load_spec(_spec(tmp_path, SMALL)), code="x")
+    many = expand(load_spec(_spec(tmp_path, SMALL.replace("n: 2", "n: 5"), "many.yaml")), code="x")
+    distinct = {(r.point["controller.shift.t_ps_nm"], r.sample["plant.sensors.seed"]) for r in few}
+    assert len(few) == 4 and len(many) == 10
+    # sample i of a grid point is the same draw whatever n is
+    few_pt = [r.sample for r in few if r.point["controller.shift.t_ps_nm"] == 16]
+    many_pt = [r.sample for r in many if r.point["controller.shift.t_ps_nm"] == 16]
+    assert few_pt == many_pt[:2]
+    assert len(distinct) == 4
+
+
+def test_relative_group_scales_every_key_by_one_factor(tmp_path):
+    runs = expand(load_spec(_spec(tmp_path)), code="x")
+    base = load_spec(_spec(tmp_path)).plant["friction"]
+    for r in runs:
+        f1 = r.plant["friction"]["mu_base"] / base["mu_base"]
+        f2 = r.plant["friction"]["mu_slip_gain"] / base["mu_slip_gain"]
+        assert f1 == pytest.approx(f2, rel=1e-12)
+        assert 0.8 <= f1 <= 1.2
+    assert len({r.plant["friction"]["mu_base"] for r in runs}) == 2  # two samples
+
+
+def test_run_id_depends_on_inputs_and_code(tmp_path):
+    a = expand(load_spec(_spec(tmp_path)), code="v1")
+    b = expand(load_spec(_spec(tmp_path)), code="v1")
+    c = expand(load_spec(_spec(tmp_path)), code="v2")
+    assert [r.run_id for r in a] == [r.run_id for r in b]
+    assert len({r.run_id for r in a}) == len(a)
+    assert not {r.run_id for r in a} & {r.run_id for r in c}
+
+
+def test_bounds_and_status():
+    p = Path("x.yaml")
+    from brdct_hil.metrics import METRIC_KEYS
+
+    b = parse_bound(p, "rms_slip_error_rad_s <= 0.15", METRIC_KEYS)
+    d = parse_bound(p, "diverged == false", METRIC_KEYS)
+    assert classify({"rms_slip_error_rad_s": 0.1, "diverged": False}, (b, d))[0] == "ok"
+    assert classify({"rms_slip_error_rad_s": 0.2, "diverged": False}, (b, d))[0] == "missed"
+    assert classify({"rms_slip_error_rad_s": None, "diverged": False}, (b, d))[0] == "missed"  # cannot verify = fail
+    assert classify({"rms_slip_error_rad_s": 0.1, "diverged": True}, (b, d))[0] == "diverged"
+    with pytest.raises(ConfigError):
+        parse_bound(p, "diverged <= true", METRIC_KEYS)
+
+
+def test_run_that_raises_is_an_error_row(tmp_path):
+    run = expand(load_spec(_spec(tmp_path)), code="x")[0]
+    broken = type(run)(**{**run.__dict__, "controller": {**run.controller, "sample_time_s": "fast"}})
+    row = execute(broken)
+    assert row["status"] == "error" and "sample_time_s" in row["message"]
+    assert row["run_id"] == run.run_id
+
+
+def test_store_survives_a_cut_journal_line(tmp_path):
+    store = ResultStore(tmp_path, resume=False)
+    store.add({"run_id": "a", "index": 0, "law": "proposed", "status": "ok"})
+    store._journal.write('{"run_id": "b", "ind')  # a campaign killed mid-write
+    store._journal.close()
+    again = ResultStore(tmp_path, resume=True)
+    assert again.done_ids() == {"a"} and again.journal_problems == 1
+    with pytest.raises(Exception, match="--resume"):
+        ResultStore(tmp_path, resume=False)
+
+
+# --------------------------------------------------------------------------- whole campaigns
+
+
+@pytest.mark.slow
+def test_failing_and_dying_runs_are_recorded_and_the_campaign_completes(tmp_path, monkeypatch, capsys):
+    real = execute_mod._simulate
+    runs = expand(load_spec(_spec(tmp_path)))
+    victim, raiser = runs[1].run_id, runs[2].run_id
+
+    def flaky(run):
+        if run.run_id == raiser:
+            raise RuntimeError("constructed failure")
+        if run.run_id == victim:
+            os.kill(os.getpid(), signal.SIGKILL)  # the worker process dies under the run
+        return real(run)
+
+    monkeypatch.setattr(execute_mod, "_simulate", flaky)  # fork start method: workers inherit it
+    out = tmp_path / "out"
+    assert main(["campaign", str(_spec(tmp_path)), "--out", str(out), "--workers", "2", "--no-plots"]) == 0
+    rows = {r["run_id"]: r for r in read_parquet(out / PARQUET)}
+    assert len(rows) == len(runs)
+    assert rows[raiser]["status"] == "error" and "constructed failure" in rows[raiser]["message"]
+    assert rows[victim]["status"] == "error" and "worker process died" in rows[victim]["message"]
+    others = [r for i, r in rows.items() if i not in (victim, raiser)]
+    assert others and all(r["status"] == "ok" for r in others)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["errors"] == 2 and summary["runs"] == len(runs)
+    assert "constructed failure" in capsys.readouterr().err
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "brdct_hil", "campaign", *args]
+
+
+@pytest.mark.slow
+def test_sigint_then_resume_equals_an_uninterrupted_campaign(tmp_path):
+    text = SMALL.replace("n: 2", "n: 4")
+    spec = _spec(tmp_path, text)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    ref = tmp_path / "ref"
+    subprocess.run(_cli(str(spec), "--out", str(ref), "--workers", "2", "--no-plots"), check=True, env=env, capture_output=True, timeout=600)
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen(_cli(str(spec), "--out", str(cut), "--workers", "2", "--no-plots"), env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        j = cut / JOURNAL
+        if j.exists() and len(j.read_text().splitlines()) >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err.decode()
+    partial = read_parquet(cut / PARQUET)
+    assert 3 <= len(partial) < 8
+    r2 = subprocess.run(_cli(str(spec), "--out", str(cut), "--resume", "--no-plots"), env=env, capture_output=True, timeout=600)
+    assert r2.returncode == 0, r2.stderr.decode()
+    assert _metrics_by_id(read_parquet(cut / PARQUET)) == _metrics_by_id(read_parquet(ref / PARQUET))
+    r3 = subprocess.run(_cli(str(spec), "--out", str(cut), "--resume", "--no-plots"), env=env, capture_output=True, timeout=600)
+    assert r3.returncode == 0 and b"0 to run" in r3.stderr
+    assert json.loads((cut / "summary.json").read_text())["new_runs"] == 0
+
+
+@pytest.mark.slow
+def test_dask_cluster_gives_the_same_rows_as_the_pool(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    spec = _spec(tmp_path, SMALL.replace("[16, 18]", "[17]"))
+    pool = tmp_path / "pool"
+    assert main(["campaign", str(spec), "--out", str(pool), "--workers", "2", "--no-plots"]) == 0
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        dask_out = tmp_path / "dask"
+        assert main(["campaign", str(spec), "--out", str(dask_out), "--scheduler", cluster.scheduler_address, "--no-plots"]) == 0
+    a, b = read_parquet(pool / PARQUET), read_parquet(dask_out / PARQUET)
+    assert len(a) == 2 and _metrics_by_id(a) == _metrics_by_id(b)
+
+
+@pytest.mark.slow
+def test_report_files(tmp_path):
+    spec = _spec(tmp_path, SMALL.replace("laws: [proposed]", "laws: [proposed, none]").replace("n: 2", "n: 1"))
+    out = tmp_path / "out"
+    main(["campaign", str(spec), "--out", str(out)])
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("runs", "new_runs", "errors", "wall_s"):
+        assert key in summary
+    for law in ("proposed", "none"):
+        s = summary["by_law"][law]
+        assert set(s["bounds"]) == {"rms_slip_error_rad_s <= 0.33", "diverged == false"}
+        assert {"p5", "p50", "p95", "max"} <= set(s["metrics"]["rms_slip_error_rad_s"])
+        assert 0.0 <= s["pass_rate"] <= 1.0
+    report = (out / "report.md").read_text()
+    for png in ("histograms.png", "heatmap.png"):
+        assert (out / png).stat().st_size > 1000 and png in report
