@@ -1,0 +1,238 @@
+"""Realtime set-up of a node process: scheduling, CPU affinity, memory locking, garbage collector.
+
+Configured by the ``realtime:`` section of a node config (:class:`RealtimeConfig`) and applied
+once at start by :func:`apply_realtime`, which returns a :class:`RealtimeSession`. What cannot be
+applied (no ``CAP_SYS_NICE``, no such CPU, ``mlockall`` refused) is one clear line on the log;
+with ``required: true`` it is a :class:`~brdct_hil.errors.UserError` instead (exit 2), before any
+frame is sent.
+
+A SCHED_FIFO loop must never starve the machine. Three guards, from the outside in:
+
+1. the kernel's RT throttling (``/proc/sys/kernel/sched_rt_runtime_us``, 95 % by default) leaves
+   the other tasks their share whatever the loop does;
+2. ``RLIMIT_RTTIME``: a realtime thread that runs longer than ``runaway_ms`` without blocking gets
+   ``SIGXCPU`` from the kernel; the handler drops the process to SCHED_OTHER and records a
+   runaway fault (and the hard limit, 4x, kills it should even that fail);
+3. :meth:`RealtimeSession.end_cycle`: a cycle whose work exceeded ``runaway_ms`` drops the process
+   to SCHED_OTHER and records the fault; the node reports it and goes to its safe state.
+
+The loop never busy-waits: it sleeps until its deadline (DESIGN section 12: a spin for the last
+200 us measured worse here). The garbage collector: ``freeze`` moves everything allocated at
+start-up out of the collector's reach (``gc.freeze``) and disables automatic collection inside the
+loop; :meth:`RealtimeSession.safe_point` collects the youngest generation when a cycle has slack.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import os
+import resource
+import signal
+import threading
+from dataclasses import dataclass, field
+from typing import Any
+
+from brdct_hil.errors import UserError
+
+LOG = logging.getLogger(__name__)
+
+#: Scheduling policies by config name.
+POLICIES = {"other": os.SCHED_OTHER, "fifo": os.SCHED_FIFO, "rr": os.SCHED_RR}
+#: Garbage-collector modes.
+GC_MODES = ("normal", "freeze", "disable")
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    """The ``realtime:`` section of a node config."""
+
+    enabled: bool = False  # apply the set-up at start (false: leave the process as it is)
+    policy: str = "fifo"  # fifo | rr | other
+    priority: int = 80  # 1..99 for fifo/rr (ignored for other)
+    cpus: list[int] = field(default_factory=list)  # CPU affinity; [] = leave as is
+    mlockall: bool = True  # lock current and future pages (no page faults in the loop)
+    gc: str = "freeze"  # normal | freeze (gc.freeze + no automatic collection) | disable
+    required: bool = False  # true: a part that cannot be applied is an error (exit 2)
+    runaway_ms: float = 50.0  # a cycle (or RT run without blocking) longer than this -> SCHED_OTHER + fault
+
+    def check(self) -> list[tuple[str, str]]:
+        errors = []
+        if self.policy not in POLICIES:
+            errors.append(("policy", f"must be one of {', '.join(POLICIES)}, got {self.policy!r}"))
+        elif self.policy != "other" and not 1 <= self.priority <= 99:
+            errors.append(("priority", f"must be within 1..99 for {self.policy}, got {self.priority}"))
+        if self.gc not in GC_MODES:
+            errors.append(("gc", f"must be one of {', '.join(GC_MODES)}, got {self.gc!r}"))
+        if any(not isinstance(c, int) or isinstance(c, bool) or c < 0 for c in self.cpus):
+            errors.append(("cpus", "must be a list of CPU numbers >= 0"))
+        if not 1.0 <= self.runaway_ms <= 10_000.0:
+            errors.append(("runaway_ms", "must be within 1..10000 ms"))
+        return errors
+
+
+@dataclass
+class RealtimeReport:
+    """What :func:`apply_realtime` did: ``applied`` items, ``problems`` (one line each)."""
+
+    applied: list[str] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"applied": list(self.applied), "problems": list(self.problems)}
+
+
+class RealtimeSession:
+    """The applied set-up: the per-cycle runaway check, GC safe points, and the way back."""
+
+    def __init__(self, cfg: RealtimeConfig, report: RealtimeReport, *, rt_active: bool) -> None:
+        self.cfg = cfg
+        self.report = report
+        self.rt_active = rt_active
+        self.runaway: str | None = None  # reason, once a runaway dropped the process to SCHED_OTHER
+        self.gc_collections = 0
+        self._runaway_s = cfg.runaway_ms / 1e3
+        self._gc_was_enabled = gc.isenabled()
+        self._locked = "mlockall" in report.applied
+
+    # ---------------------------------------------------------------- in the loop
+    def end_cycle(self, work_s: float) -> bool:
+        """Per-cycle self-check; False (and SCHED_OTHER + a recorded fault) when the cycle ran away."""
+        if work_s > self._runaway_s and self.runaway is None:
+            self.drop(f"cycle work {work_s * 1e3:.1f} ms > runaway_ms {self.cfg.runaway_ms:g} ms")
+        return self.runaway is None
+
+    def safe_point(self, slack_s: float, *, need_s: float = 0.3e-3) -> bool:
+        """Collect the youngest GC generation when the cycle has ``need_s`` of slack left."""
+        if self.cfg.gc == "normal" or slack_s < need_s:
+            return False
+        gc.collect(0)
+        self.gc_collections += 1
+        return True
+
+    def drop(self, reason: str) -> None:
+        """Leave realtime scheduling now (runaway): SCHED_OTHER for every thread, fault recorded."""
+        self.runaway = self.runaway or reason
+        if self.rt_active:
+            for tid in _thread_ids():
+                try:
+                    os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                except OSError:
+                    pass
+            self.rt_active = False
+        LOG.error("realtime: %s; dropped to SCHED_OTHER", reason)
+
+    # ---------------------------------------------------------------- at the end
+    def close(self) -> None:
+        """Back to normal scheduling and garbage collection (the process may go on, e.g. tests)."""
+        if self.rt_active:
+            try:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            except OSError:
+                pass
+            self.rt_active = False
+        if self._locked:
+            _libc().munlockall()
+            self._locked = False
+        if self.cfg.gc != "normal":
+            gc.unfreeze()
+            if self._gc_was_enabled:
+                gc.enable()
+        _SESSIONS.discard(self)
+
+    def __enter__(self) -> RealtimeSession:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+_SESSIONS: set[RealtimeSession] = set()
+
+
+def _thread_ids() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
+
+
+def _on_sigxcpu(_signum: int, _frame: object) -> None:
+    for session in list(_SESSIONS):
+        session.drop("RLIMIT_RTTIME exceeded: the realtime loop ran without blocking")
+
+
+def _problem(report: RealtimeReport, cfg: RealtimeConfig, text: str) -> None:
+    if cfg.required:
+        raise UserError(f"realtime (required): {text}")
+    report.problems.append(text)
+    LOG.warning("realtime: %s; continuing without it", text)
+
+
+def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
+    """Apply ``cfg`` to this process; UserError when ``required`` and a part is refused."""
+    report = RealtimeReport()
+    if not cfg.enabled:
+        return RealtimeSession(cfg, report, rt_active=False)
+    if cfg.cpus:
+        available = os.sched_getaffinity(0)
+        missing = sorted(set(cfg.cpus) - set(range(os.cpu_count() or 0)))
+        if missing or not set(cfg.cpus) & available:
+            _problem(report, cfg, f"CPU {missing or cfg.cpus} not available (this process may use {sorted(available)})")
+        else:
+            try:
+                os.sched_setaffinity(0, cfg.cpus)
+                report.applied.append(f"affinity {cfg.cpus}")
+            except OSError as exc:
+                _problem(report, cfg, f"CPU affinity {cfg.cpus} refused: {exc.strerror}")
+    rt_active = False
+    if cfg.policy != "other":
+        limit_us = int(cfg.runaway_ms * 1e3)
+        try:
+            # kernel guard first: an RT thread that never blocks gets SIGXCPU, then SIGKILL at 4x
+            resource.setrlimit(resource.RLIMIT_RTTIME, (limit_us, 4 * limit_us))
+            if threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGXCPU, _on_sigxcpu)
+        except (OSError, ValueError) as exc:
+            _problem(report, cfg, f"RLIMIT_RTTIME refused ({exc}); not raising the priority without it")
+        else:
+            try:
+                os.sched_setscheduler(0, POLICIES[cfg.policy], os.sched_param(cfg.priority))
+                rt_active = True
+                report.applied.append(f"SCHED_{cfg.policy.upper()} {cfg.priority}")
+            except PermissionError:
+                _problem(report, cfg, f"SCHED_{cfg.policy.upper()} {cfg.priority} not permitted (needs root or CAP_SYS_NICE)")
+            except OSError as exc:
+                _problem(report, cfg, f"SCHED_{cfg.policy.upper()} {cfg.priority} refused: {exc.strerror}")
+    if cfg.mlockall:
+        try:
+            _mlockall()
+            report.applied.append("mlockall")
+        except OSError as exc:
+            _problem(report, cfg, f"mlockall refused: {exc.strerror or exc} (needs CAP_IPC_LOCK or a higher RLIMIT_MEMLOCK)")
+    gc_was_enabled = gc.isenabled()
+    if cfg.gc != "normal":
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        report.applied.append(f"gc {cfg.gc}")
+    session = RealtimeSession(cfg, report, rt_active=rt_active)
+    session._gc_was_enabled = gc_was_enabled
+    _SESSIONS.add(session)
+    return session
+
+
+def _libc() -> Any:
+    import ctypes
+    import ctypes.util
+
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
+def _mlockall() -> None:
+    import ctypes
+
+    mcl_current, mcl_future = 1, 2
+    if _libc().mlockall(mcl_current | mcl_future) != 0:
+        err = ctypes.get_errno()
+        raise OSError(err, os.strerror(err))

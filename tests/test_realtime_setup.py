@@ -1,0 +1,134 @@
+"""Realtime set-up of a node process: errors, refusal without CAP_SYS_NICE, runaway guards.
+
+Everything that raises the priority is bounded in time (the loops below end after at most 2 s)
+and runs at the lowest FIFO priority, so it cannot starve the machine.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from brdct_hil.errors import ConfigError, UserError
+from brdct_hil.nodes.realtime import RealtimeConfig, apply_realtime
+from brdct_hil.params import from_mapping
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _can_fifo() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except OSError:
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
+needs_rt = pytest.mark.skipif(not _can_fifo(), reason="this process may not use SCHED_FIFO")
+
+
+@pytest.mark.parametrize(
+    "data, needle",
+    [
+        ({"policy": "deadline"}, "policy"),
+        ({"priority": 0}, "priority"),
+        ({"priority": 100}, "priority"),
+        ({"gc": "sometimes"}, "gc"),
+        ({"cpus": [-1]}, "cpus"),
+        ({"runaway_ms": 0.0}, "runaway_ms"),
+        ({"bogus": 1}, "bogus"),
+    ],
+)
+def test_bad_realtime_section_is_a_config_error(data, needle):
+    with pytest.raises(ConfigError, match=needle):
+        from_mapping(RealtimeConfig, data, "node.yaml: realtime")
+
+
+def test_disabled_changes_nothing():
+    before = (os.sched_getscheduler(0), os.sched_getaffinity(0), gc.isenabled())
+    with apply_realtime(RealtimeConfig(enabled=False)) as rt:
+        assert rt.report.applied == [] and not rt.rt_active
+    assert (os.sched_getscheduler(0), os.sched_getaffinity(0), gc.isenabled()) == before
+
+
+def test_no_such_cpu_is_one_line_or_an_error_when_required(caplog):
+    cfg = RealtimeConfig(enabled=True, policy="other", cpus=[4096], mlockall=False, gc="normal")
+    with apply_realtime(cfg) as rt:
+        assert len(rt.report.problems) == 1 and "CPU [4096] not available" in rt.report.problems[0]
+    assert "CPU [4096] not available" in caplog.text
+    with pytest.raises(UserError, match=r"realtime \(required\): CPU \[4096\]"):
+        apply_realtime(RealtimeConfig(enabled=True, policy="other", cpus=[4096], mlockall=False, gc="normal", required=True))
+
+
+def _child(code: str, *prefix: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.run([*prefix, sys.executable, "-c", textwrap.dedent(code)], env=env, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.skipif(shutil.which("setpriv") is None, reason="needs setpriv (util-linux)")
+def test_fifo_without_cap_sys_nice_is_refused_clearly():
+    code = """
+        import os, sys
+        from brdct_hil.errors import UserError
+        from brdct_hil.nodes.realtime import RealtimeConfig, apply_realtime
+        rt = apply_realtime(RealtimeConfig(enabled=True, priority=10, mlockall=False, gc="normal"))
+        print("problems", rt.report.problems, "sched", os.sched_getscheduler(0))
+        try:
+            apply_realtime(RealtimeConfig(enabled=True, priority=10, mlockall=False, gc="normal", required=True))
+        except UserError as exc:
+            print("required:", exc)
+    """
+    res = _child(code, "setpriv", "--bounding-set=-sys_nice")
+    assert res.returncode == 0, res.stderr
+    assert "SCHED_FIFO 10 not permitted (needs root or CAP_SYS_NICE)" in res.stdout
+    assert f"sched {os.SCHED_OTHER}" in res.stdout
+    assert "required: realtime (required): SCHED_FIFO 10 not permitted" in res.stdout
+
+
+@needs_rt
+def test_fifo_applied_and_released():
+    cfg = RealtimeConfig(enabled=True, policy="fifo", priority=1, cpus=sorted(os.sched_getaffinity(0))[-1:], mlockall=True, gc="freeze")
+    affinity = os.sched_getaffinity(0)
+    with apply_realtime(cfg) as rt:
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO and rt.rt_active
+        assert not gc.isenabled() and gc.get_freeze_count() > 0
+        assert {"SCHED_FIFO 1", "mlockall", "gc freeze"} <= set(rt.report.applied)
+        assert rt.safe_point(slack_s=1e-3) and not rt.safe_point(slack_s=1e-5)
+    os.sched_setaffinity(0, affinity)
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER and gc.isenabled() and gc.get_freeze_count() == 0
+
+
+@needs_rt
+def test_a_cycle_that_runs_away_drops_to_sched_other_with_a_fault():
+    with apply_realtime(RealtimeConfig(enabled=True, priority=1, mlockall=False, gc="normal", runaway_ms=20)) as rt:
+        assert rt.end_cycle(0.005)
+        assert not rt.end_cycle(0.030)
+        assert "cycle work 30.0 ms > runaway_ms 20 ms" in rt.runaway
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+@needs_rt
+def test_kernel_rttime_guard_stops_a_spinning_fifo_loop():
+    code = """
+        import os, time
+        from brdct_hil.nodes.realtime import RealtimeConfig, apply_realtime
+        rt = apply_realtime(RealtimeConfig(enabled=True, priority=1, mlockall=False, gc="normal", runaway_ms=20))
+        t0 = time.monotonic()
+        while rt.runaway is None and time.monotonic() - t0 < 2.0:  # spin: never blocks
+            pass
+        print("runaway", rt.runaway, "after_ms", round((time.monotonic() - t0) * 1e3), "sched", os.sched_getscheduler(0))
+    """
+    res = _child(code)
+    assert res.returncode == 0, res.stderr
+    assert "runaway RLIMIT_RTTIME exceeded" in res.stdout, res.stdout
+    after_ms = int(res.stdout.split("after_ms ")[1].split()[0])
+    assert after_ms < 1000
+    assert f"sched {os.SCHED_OTHER}" in res.stdout
