@@ -194,7 +194,7 @@ def test_cli_sim_ecu_start_timeout_is_one_line(tmp_path: Path) -> None:
     from brdct_hil.params import CONFIG_DIR
 
     data = yaml.safe_load((CONFIG_DIR / "softhil.yaml").read_text())
-    data.update(controller=str(CONFIG_DIR / "controller.yaml"), plant=str(CONFIG_DIR / "plant.yaml"))
+    data.update(controller=str(CONFIG_DIR / "controller.yaml"), plant=str(CONFIG_DIR / "plant.yaml"), safety=str(CONFIG_DIR / "safety.yaml"))
     data["timeouts"]["start_s"] = 0.3
     cfg = tmp_path / "n.yaml"
     cfg.write_text(yaml.safe_dump(data), encoding="utf-8")

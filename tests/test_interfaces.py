@@ -154,6 +154,7 @@ def _node_file(tmp_path: Path, **changes) -> Path:
         d[last] = value
     data["controller"] = str(CONFIG_DIR / "controller.yaml")
     data["plant"] = str(CONFIG_DIR / "plant.yaml")
+    data["safety"] = str(CONFIG_DIR / "safety.yaml")
     return _write(tmp_path, data)
 
 

@@ -104,6 +104,7 @@ def test_service_log_closed_on_sigterm(tmp_path: Path, fmt: str) -> None:
     data = yaml.safe_load((CONFIG_DIR / "softhil.yaml").read_text())
     data["controller"] = str(CONFIG_DIR / "controller.yaml")
     data["plant"] = str(CONFIG_DIR / "plant.yaml")
+    data["safety"] = str(CONFIG_DIR / "safety.yaml")
     data["bus"]["channel"] = f"sigterm-{time.time_ns()}"
     data["runlog"]["format"] = fmt
     cfg = tmp_path / "node.yaml"
