@@ -1,39 +1,89 @@
-"""Shift metrics (``metrics.json``), shared by ``simulate`` and ``softhil``; pure, no I/O.
+"""Shift metrics (``metrics.json``), shared by ``simulate`` and ``softhil``; pure, no I/O
+except :func:`load_metrics_config` and the trace CSV helpers.
 
 Input: any trace-like column store whose columns are named as
 :data:`brdct_hil.simulate.TRACE_COLUMNS` (a :class:`~brdct_hil.simulate.Trace`, a dict of
 lists or arrays), phase as the integer code of :class:`brdct_hil.control.shift.Phase`.
+Settings and the ``--check`` bounds come from ``config/metrics.yaml`` (:class:`MetricsParams`).
 
-* ``rms_slip_error_rad_s``, ``rms_drive_torque_error_nm``: RMS of truth minus reference of the
-  slip and the drive torque over the inertia phase (rows with phase ``INERTIA_PHASE``).
-* ``rms_d_error_n``, ``rms_tv_error_nm``: RMS of estimate minus truth (``d_hat_n - d_n``,
-  ``t_v_hat_nm - t_v_nm``) over the inertia phase after observer convergence: the first
-  ``converge_s`` (0.1 s) of the IP are skipped; ``d_n`` is NaN where undefined, those rows are
-  ignored. ``peak_abs_d_n``, ``peak_abs_tv_nm``: peaks of ``|d_n|``, ``|t_v_nm|`` over the same window.
-* ``tp_duration_s`` = IP start - TP start, ``ip_duration_s`` = LOCKUP start - IP start
-  (first row of each phase); None when a phase never started.
-* ``diverged``: a non-finite state/command/estimate value, or the shift not reaching
-  ``SECOND_GEAR``, or ``max |slip error|`` over the IP above ``slip_fraction`` (50 %) of the slip
-  at IP start.
+Phases are measured on the plant truth, not read from the controller's timers:
+
+* shift request ``t_req``: the first row in the controller's ``TORQUE_PHASE`` (the controller
+  commands the shift when clutch-1 speed reaches the shift point);
+* clutch-1 release ``t_rel``: the first row after ``t_req`` with
+  ``|t_c1_nm| <= tp_release_fraction * |t_c1_nm(t_req)|`` (5 % of the torque clutch 1 carried
+  at the request);
+* lock-up ``t_lock``: the start of the stretch of ``locked2 = 1`` rows that begins after
+  ``t_req`` and lasts to the end of the trace (a clutch that locks and breaks away again has
+  not locked up).
+
+Keys (:data:`METRIC_KEYS`; None, JSON ``null``, where a value cannot be computed, never NaN):
+
+* ``rms_slip_error_rad_s``, ``rms_drive_torque_error_nm``: RMS of truth minus reference over the
+  controller's inertia phase (the rows where the references exist); ``max_abs_*`` their peaks.
+* ``rms_d_error_n``, ``rms_tv_error_nm``: RMS of estimate minus truth over that inertia phase
+  after the first ``converge_s``; ``peak_abs_d_n``, ``peak_abs_tv_nm`` the truth's peaks there,
+  ``*_error_pct_of_peak`` the ratio in %, and ``skill_d``, ``skill_tv`` the skill against a
+  constant, ``1 - RMS(err) / std(signal)`` over the same window (0: no better than the window
+  mean, 1: exact; None when the signal is constant there). A large offset cannot flatter it.
+* ``shift_started``: ``t_req`` exists; else ``no_shift_reason`` says why, e.g. "clutch-1 speed
+  peaked at 257 rpm < 300 rpm shift point".
+* ``tp_duration_s`` = ``t_rel - t_req``, ``ip_duration_s`` = ``t_lock - t_rel``,
+  ``lockup_time_s`` = ``t_lock`` (trace time), ``shift_time_s`` = ``t_lock - t_req``;
+  ``locked_up``: ``t_lock`` exists.
+* ``diverged`` (``diverged_reason`` says which): a non-finite state/command/estimate value; or
+  no lock-up within ``ip_timeout_factor`` (2) times the planned IP after the release (after the
+  planned TP when clutch 1 never released) while the trace lasts that long; or
+  ``max |slip error|`` over the IP above ``max_abs_slip_error_rad_s``, or ``max |T_d error|``
+  above ``max_abs_drive_torque_error_nm``. A shift that never started has not diverged.
+* shift quality, from ``t_req`` on: ``peak_jerk_m_s3``, ``rms_jerk_m_s3`` (vehicle jerk at the
+  wheel radius from the true wheel speed; acceleration smoothed by a ``jerk_filter_s`` moving
+  mean; up to the end of the post-lock-up window), ``friction_energy_c1_j``,
+  ``friction_energy_c2_j`` (``integral |T_ck (w_ps - w_ck)| dt``), ``post_lockup_td_p2p_nm``
+  (``max - min`` of the true T_d over ``post_lockup_window_s`` after ``t_lock``; None when the
+  trace ends earlier), ``slip_accel_at_lockup_rad_s2`` (mean slope of the true slip over the
+  ``lockup_slope_window_s`` before ``t_lock``; 0 is a smooth synchronisation).
 * ``max_sensitivity_db``: ``brdct_hil.control.design.max_disturbance_sensitivity_db(cfg, law)``
   when that function exists, else None (pass ``max_sensitivity_db=`` to skip the call).
+* ``law``, ``scenario``, ``sensor_set``: labels of the run.
 
-Values that cannot be computed are None (JSON ``null``), never NaN.
+:func:`check_metrics` compares a metrics dict with the bounds of ``metrics.yaml``'s ``bounds``
+section (``brdct-hil simulate|softhil --check``).
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
+import functools
 import math
+import sys
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from brdct_hil.control.shift import Phase
+from brdct_hil.control.shift import RPM, Phase
+from brdct_hil.errors import ConfigError
+from brdct_hil.params import CONFIG_DIR, load_yaml, spec
 
-__all__ = ["METRIC_KEYS", "compute_metrics", "format_metrics_table", "print_metrics_table", "read_trace_csv", "write_trace_csv"]
+__all__ = [
+    "METRIC_KEYS",
+    "CheckBounds",
+    "CheckOverride",
+    "MetricsParams",
+    "check_metrics",
+    "compute_metrics",
+    "format_check",
+    "format_metrics_table",
+    "load_metrics_config",
+    "print_metrics_table",
+    "read_trace_csv",
+    "run_verdict",
+    "write_trace_csv",
+]
 
 METRIC_KEYS = (
     "law",
@@ -47,7 +97,31 @@ METRIC_KEYS = (
     "ip_duration_s",
     "diverged",
     "max_sensitivity_db",
+    "scenario",
+    "sensor_set",
+    "shift_started",
+    "no_shift_reason",
+    "locked_up",
+    "lockup_time_s",
+    "shift_time_s",
+    "diverged_reason",
+    "max_abs_slip_error_rad_s",
+    "max_abs_drive_torque_error_nm",
+    "d_error_pct_of_peak",
+    "tv_error_pct_of_peak",
+    "skill_d",
+    "skill_tv",
+    "peak_jerk_m_s3",
+    "rms_jerk_m_s3",
+    "friction_energy_c1_j",
+    "friction_energy_c2_j",
+    "post_lockup_td_p2p_nm",
+    "slip_accel_at_lockup_rad_s2",
 )
+
+#: Keys that are labels or reasons (text), never bounded by ``check``.
+_TEXT_KEYS = ("law", "scenario", "sensor_set", "no_shift_reason", "diverged_reason")
+_BOOL_KEYS = ("diverged", "shift_started", "locked_up")
 
 #: Columns that must stay finite in every row (references and d_n are NaN by design).
 _FINITE_COLUMNS = (
@@ -65,6 +139,107 @@ _FINITE_COLUMNS = (
 )
 
 _AUTO = object()
+
+
+# -- settings and bounds ---------------------------------------------------------------------
+
+
+def _check_keys(where: str, keys: Any, allowed: Sequence[str]) -> list[tuple[str, str]]:
+    return [(f"{where}.{k}", f"not a bounded metric (one of {', '.join(allowed)})") for k in keys if k not in allowed]
+
+
+_NUMERIC_KEYS = tuple(k for k in METRIC_KEYS if k not in _TEXT_KEYS + _BOOL_KEYS)
+
+
+@dataclass(frozen=True)
+class CheckBounds:
+    """``--check`` bounds: ``metric <= max``, ``metric >= min``, ``metric == equal`` (booleans).
+
+    A bounded metric that is None (not measured) misses its bound.
+    """
+
+    max: dict[str, float] = spec()
+    min: dict[str, float] = spec()
+    equal: dict[str, bool] = spec()
+
+    def check(self) -> list[tuple[str, str]]:
+        return (_check_keys("max", self.max, _NUMERIC_KEYS) + _check_keys("min", self.min, _NUMERIC_KEYS)
+                + _check_keys("equal", self.equal, _BOOL_KEYS))  # fmt: skip
+
+    def merged(self, over: CheckOverride | None) -> CheckBounds:
+        """These bounds with a scenario's changes: its entries replace, ``drop`` removes."""
+        if over is None:
+            return self
+        def part(base: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
+            return {k: v for k, v in {**base, **new}.items() if k not in over.drop}
+        return CheckBounds(part(self.max, over.max), part(self.min, over.min), part(self.equal, over.equal))
+
+
+@dataclass(frozen=True)
+class CheckOverride:
+    """A scenario's change to the ``check`` bounds (same sections, plus ``drop``: keys to unbound)."""
+
+    max: dict[str, float] = spec(default={})
+    min: dict[str, float] = spec(default={})
+    equal: dict[str, bool] = spec(default={})
+    drop: list[str] = spec(default=[])
+
+    def check(self) -> list[tuple[str, str]]:
+        return CheckBounds(self.max, self.min, self.equal).check() + _check_keys("drop", self.drop, _NUMERIC_KEYS + _BOOL_KEYS)
+
+
+@dataclass(frozen=True)
+class MetricsParams:
+    """``config/metrics.yaml``: how a shift is measured and the ``--check`` bounds."""
+
+    converge_s: float = spec("nonneg")  # estimation window starts this long after the IP start
+    tp_release_fraction: float = spec("unit")  # clutch 1 released below this share of its torque at the request
+    ip_timeout_factor: float = spec("positive")  # diverged: no lock-up within factor x planned IP
+    max_abs_slip_error_rad_s: float = spec("positive")  # diverged: |slip error| in the IP above this
+    max_abs_drive_torque_error_nm: float = spec("positive")  # diverged: |T_d error| in the IP above this
+    wheel_radius_m: float = spec("positive")  # vehicle speed = wheel radius x wheel speed
+    jerk_filter_s: float = spec("nonneg")  # moving mean of the vehicle acceleration before the jerk
+    post_lockup_window_s: float = spec("positive")  # T_d peak-to-peak window after lock-up
+    lockup_slope_window_s: float = spec("positive")  # slip slope window before lock-up
+    bounds: CheckBounds = spec()  # what --check applies
+
+
+def load_metrics_config(path: str | Path | None = None) -> MetricsParams:
+    """Metrics settings (default ``config/metrics.yaml``); one ConfigError per bad file."""
+    if path is None:
+        return _default_params()
+    return load_yaml(MetricsParams, path)
+
+
+@functools.lru_cache(maxsize=1)
+def _default_params() -> MetricsParams:
+    return load_yaml(MetricsParams, CONFIG_DIR / "metrics.yaml")
+
+
+def check_metrics(metrics: Mapping[str, Any], bounds: CheckBounds) -> list[tuple[str, str, Any, bool]]:
+    """``(key, rule, value, ok)`` per bound, in the order max, min, equal."""
+    out: list[tuple[str, str, Any, bool]] = []
+    for key, lim in bounds.max.items():
+        v = metrics.get(key)
+        out.append((key, f"<= {lim:g}", v, isinstance(v, (int, float)) and v <= lim))
+    for key, lim in bounds.min.items():
+        v = metrics.get(key)
+        out.append((key, f">= {lim:g}", v, isinstance(v, (int, float)) and v >= lim))
+    for key, want in bounds.equal.items():
+        v = metrics.get(key)
+        out.append((key, f"== {'true' if want else 'false'}", v, v is want))
+    return out
+
+
+def format_check(results: Sequence[tuple[str, str, Any, bool]]) -> str:
+    """One line per bound (``ok`` / ``MISS``) and a summary line."""
+    lines = [f"check {'ok' if ok else 'MISS':<4} {key:<30} {_fmt(v):>10}  {rule}" for key, rule, v, ok in results]
+    missed = sum(1 for *_, ok in results if not ok)
+    lines.append(f"check: {len(results) - missed}/{len(results)} bounds met" + (f", {missed} missed" if missed else ""))
+    return "\n".join(lines)
+
+
+# -- helpers -------------------------------------------------------------------------------
 
 
 def _col(trace: Any, name: str) -> np.ndarray:
@@ -104,68 +279,210 @@ def _sensitivity(cfg: Any, law: str) -> float | None:
     return None if value is None else _finite_or_none(float(value))
 
 
+def _skill(err_rms: float | None, signal: np.ndarray) -> float | None:
+    """``1 - RMS(err) / std(signal)``: skill against the best constant (the window mean)."""
+    s = signal[~np.isnan(signal)]
+    if err_rms is None or s.size < 2:
+        return None
+    std = float(np.std(s))
+    return 1.0 - err_rms / std if std > 1e-12 else None
+
+
+def _pct(err: float | None, peak: float | None) -> float | None:
+    return 100.0 * err / peak if err is not None and peak else None
+
+
+# -- phases from the plant truth -------------------------------------------------------------
+
+
+@dataclass
+class _Phases:
+    t_req: float | None = None
+    t_rel: float | None = None
+    t_lock: float | None = None
+    i_req: int | None = None
+    i_lock: int | None = None
+
+
+def _measure_phases(trace: Any, t: np.ndarray, phase: np.ndarray, p: MetricsParams) -> _Phases:
+    out = _Phases()
+    req = np.flatnonzero(phase == int(Phase.TORQUE_PHASE))
+    if not req.size:
+        return out
+    i = int(req[0])
+    out.i_req, out.t_req = i, float(t[i])
+    tc1 = np.abs(_col(trace, "t_c1_nm"))
+    rel = np.flatnonzero((np.arange(t.size) > i) & (tc1 <= p.tp_release_fraction * tc1[i]))
+    if rel.size:
+        out.t_rel = float(t[rel[0]])
+    locked = _col(trace, "locked2") > 0.5
+    if locked[-1]:
+        unlocked = np.flatnonzero(~locked)
+        j = int(unlocked[-1]) + 1 if unlocked.size else 0
+        if j > i:
+            out.i_lock, out.t_lock = j, float(t[j])
+    return out
+
+
+def _no_shift_reason(trace: Any, t: np.ndarray, cfg: Any) -> str:
+    w_c1 = _col(trace, "w_c1_rad_s")
+    if not t.size:
+        return "the trace is empty"
+    peak_rpm = float(np.nanmax(w_c1)) / RPM
+    shift = getattr(cfg, "shift", None)
+    if shift is not None and peak_rpm < shift.trigger_clutch1_rpm:
+        return f"clutch-1 speed peaked at {peak_rpm:.0f} rpm < {shift.trigger_clutch1_rpm:g} rpm shift point"
+    return f"the controller never entered the torque phase (clutch-1 speed peaked at {peak_rpm:.0f} rpm)"
+
+
+# -- the metrics -----------------------------------------------------------------------------
+
+
+def _tracking(trace: Any, ip: np.ndarray) -> dict[str, Any]:
+    slip_err = _col(trace, "slip_rad_s") - _col(trace, "slip_ref_rad_s")
+    td_err = _col(trace, "t_d_nm") - _col(trace, "t_d_ref_nm")
+    if not ip.any():
+        return {"slip_err": slip_err, "td_err": td_err}
+    return {
+        "slip_err": slip_err,
+        "td_err": td_err,
+        "rms_slip_error_rad_s": _rms(slip_err[ip]),
+        "rms_drive_torque_error_nm": _rms(td_err[ip]),
+        "max_abs_slip_error_rad_s": _peak(slip_err[ip]),
+        "max_abs_drive_torque_error_nm": _peak(td_err[ip]),
+    }
+
+
+def _estimation(trace: Any, win: np.ndarray) -> dict[str, Any]:
+    if not win.any():
+        return {}
+    d, d_hat = _col(trace, "d_n")[win], _col(trace, "d_hat_n")[win]
+    tv, tv_hat = _col(trace, "t_v_nm")[win], _col(trace, "t_v_hat_nm")[win]
+    rms_d, rms_tv = _rms(d_hat - d), _rms(tv_hat - tv)
+    peak_d, peak_tv = _peak(d), _peak(tv)
+    return {
+        "rms_d_error_n": rms_d,
+        "rms_tv_error_nm": rms_tv,
+        "peak_abs_d_n": peak_d,
+        "peak_abs_tv_nm": peak_tv,
+        "d_error_pct_of_peak": _pct(rms_d, peak_d),
+        "tv_error_pct_of_peak": _pct(rms_tv, peak_tv),
+        "skill_d": _skill(rms_d, d),
+        "skill_tv": _skill(rms_tv, tv),
+    }
+
+
+def _shift_quality(trace: Any, t: np.ndarray, ph: _Phases, p: MetricsParams) -> dict[str, Any]:
+    if ph.i_req is None or t.size < 3:
+        return {}
+    out: dict[str, Any] = {}
+    dt = float(np.median(np.diff(t)))
+    w_ps = _col(trace, "w_ps_rad_s")
+    seg = slice(ph.i_req, None)
+    steps = np.diff(t[seg], append=t[-1])
+    for k in (1, 2):
+        power = np.abs(_col(trace, f"t_c{k}_nm") * (w_ps - _col(trace, f"w_c{k}_rad_s")))[seg]
+        out[f"friction_energy_c{k}_j"] = float(np.sum(power * steps))
+    t_end = t[-1] if ph.t_lock is None else min(t[-1], ph.t_lock + p.post_lockup_window_s)
+    accel = np.gradient(_col(trace, "w_v_rad_s"), t) * p.wheel_radius_m
+    n = max(1, round(p.jerk_filter_s / dt))
+    if n > 1:
+        accel = np.convolve(accel, np.ones(n) / n, mode="same")
+    jerk = np.gradient(accel, t)
+    win = (t >= ph.t_req) & (t <= t_end + 1e-9)
+    # keep clear of the moving mean's edges
+    win[: n] = False
+    win[t.size - n:] = False
+    if win.any():
+        out["peak_jerk_m_s3"] = _peak(jerk[win])
+        out["rms_jerk_m_s3"] = _rms(jerk[win])
+    if ph.t_lock is not None:
+        if t[-1] >= ph.t_lock + p.post_lockup_window_s - 0.5 * dt:
+            td = _col(trace, "t_d_nm")[(t >= ph.t_lock) & (t <= ph.t_lock + p.post_lockup_window_s + 1e-9)]
+            out["post_lockup_td_p2p_nm"] = float(np.max(td) - np.min(td))
+        before = np.flatnonzero((t >= ph.t_lock - p.lockup_slope_window_s - 1e-9) & (t < ph.t_lock))
+        if before.size >= 2:
+            slip = _col(trace, "slip_rad_s")
+            a, b = int(before[0]), int(before[-1])
+            out["slip_accel_at_lockup_rad_s2"] = float((slip[b] - slip[a]) / (t[b] - t[a]))
+    return out
+
+
+def _divergence(trace: Any, t: np.ndarray, ph: _Phases, track: dict[str, Any], ip: np.ndarray, cfg: Any,
+                p: MetricsParams) -> str | None:
+    """Why the shift diverged, or None (see the module doc)."""
+    keys = _keys(trace)
+    for c in _FINITE_COLUMNS:
+        if c in keys:
+            bad = np.flatnonzero(~np.isfinite(_col(trace, c)))
+            if bad.size:
+                return f"non-finite {c} at t = {t[bad[0]]:.4f} s"
+    for name, key in (("slip", "slip_err"), ("T_d", "td_err")):
+        bad = np.flatnonzero(ip & ~np.isfinite(track[key]))
+        if bad.size:
+            return f"non-finite {name} error at t = {t[bad[0]]:.4f} s"
+    if ph.t_req is None:
+        return None
+    shift = getattr(cfg, "shift", None)
+    if shift is not None:
+        start = ph.t_rel if ph.t_rel is not None else ph.t_req + shift.tp_duration_s
+        deadline = start + p.ip_timeout_factor * shift.ip_duration_s
+        if ph.t_lock is None and t[-1] >= deadline:
+            return f"no clutch-2 lock-up within {p.ip_timeout_factor:g} x the planned {shift.ip_duration_s:g} s IP (by t = {deadline:.3f} s)"
+        if ph.t_lock is not None and ph.t_lock > deadline:
+            return f"clutch 2 locked at t = {ph.t_lock:.3f} s, after {p.ip_timeout_factor:g} x the planned {shift.ip_duration_s:g} s IP"
+    for key, bound, unit in (("max_abs_slip_error_rad_s", p.max_abs_slip_error_rad_s, "rad/s"),
+                             ("max_abs_drive_torque_error_nm", p.max_abs_drive_torque_error_nm, "N m")):
+        v = track.get(key)
+        if v is not None and v > bound:
+            return f"{key} {v:.3g} {unit} > bound {bound:g} {unit}"
+    return None
+
+
 def compute_metrics(
     trace: Any,
     cfg: Any,
     law: str,
     *,
-    converge_s: float = 0.1,
-    slip_fraction: float = 0.5,
+    params: MetricsParams | None = None,
+    scenario: str = "default",
+    sensor_set: str = "default",
     max_sensitivity_db: Any = _AUTO,
 ) -> dict[str, Any]:
-    """``metrics.json`` of one shift (keys :data:`METRIC_KEYS`, in that order); see the module doc."""
+    """``metrics.json`` of one shift (keys :data:`METRIC_KEYS`, in that order); see the module doc.
+
+    ``cfg``: the controller config (the planned TP/IP and the shift point come from ``cfg.shift``);
+    ``params``: :class:`MetricsParams` (default ``config/metrics.yaml``).
+    """
+    p = params if params is not None else _default_params()
     t = _col(trace, "t_s")
     phase = np.rint(np.nan_to_num(_col(trace, "phase"), nan=-1.0)).astype(int)
     ip = phase == int(Phase.INERTIA_PHASE)
-    t_tp = _first_time(t, phase, Phase.TORQUE_PHASE)
     t_ip = _first_time(t, phase, Phase.INERTIA_PHASE)
-    t_lock = _first_time(t, phase, Phase.LOCKUP)
-
-    slip = _col(trace, "slip_rad_s")
-    slip_err = slip - _col(trace, "slip_ref_rad_s")
-    td_err = _col(trace, "t_d_nm") - _col(trace, "t_d_ref_nm")
-    rms_slip = _rms(slip_err[ip]) if ip.any() else None
-    rms_td = _rms(td_err[ip]) if ip.any() else None
-
-    rms_d = rms_tv = peak_d = peak_tv = None
-    if t_ip is not None:
-        win = ip & (t >= t_ip + converge_s - 1e-9)
-        if win.any():
-            d = _col(trace, "d_n")[win]
-            d_hat = _col(trace, "d_hat_n")[win]
-            tv = _col(trace, "t_v_nm")[win]
-            tv_hat = _col(trace, "t_v_hat_nm")[win]
-            rms_d = _rms(d_hat - d)
-            rms_tv = _rms(tv_hat - tv)
-            peak_d = _peak(d)
-            peak_tv = _peak(tv)
-
-    finite = all(bool(np.all(np.isfinite(_col(trace, c)))) for c in _FINITE_COLUMNS if c in _keys(trace))
-    if ip.any():
-        finite = finite and bool(np.all(np.isfinite(slip_err[ip]))) and bool(np.all(np.isfinite(td_err[ip])))
-    reached = bool(np.any(phase == int(Phase.SECOND_GEAR)))
-    slip_blowup = False
-    if ip.any():
-        slip0 = abs(float(slip[np.flatnonzero(ip)[0]]))
-        err = slip_err[ip]
-        err = err[np.isfinite(err)]
-        slip_blowup = bool(err.size and float(np.max(np.abs(err))) > slip_fraction * slip0)
-    diverged = (not finite) or (not reached) or slip_blowup or len(t) == 0
-
+    ph = _measure_phases(trace, t, phase, p) if t.size else _Phases()
+    track = _tracking(trace, ip)
+    est = _estimation(trace, ip & (t >= t_ip + p.converge_s - 1e-9)) if t_ip is not None else {}
+    quality = _shift_quality(trace, t, ph, p)
+    why = _divergence(trace, t, ph, track, ip, cfg, p) if t.size else None
     sens = _sensitivity(cfg, law) if max_sensitivity_db is _AUTO else max_sensitivity_db
-    return {
-        "law": law,
-        "rms_slip_error_rad_s": _finite_or_none(rms_slip),
-        "rms_drive_torque_error_nm": _finite_or_none(rms_td),
-        "rms_d_error_n": _finite_or_none(rms_d),
-        "rms_tv_error_nm": _finite_or_none(rms_tv),
-        "peak_abs_d_n": _finite_or_none(peak_d),
-        "peak_abs_tv_nm": _finite_or_none(peak_tv),
-        "tp_duration_s": None if t_tp is None or t_ip is None else t_ip - t_tp,
-        "ip_duration_s": None if t_ip is None or t_lock is None else t_lock - t_ip,
-        "diverged": bool(diverged),
-        "max_sensitivity_db": sens,
-    }
+    values: dict[str, Any] = {**{k: v for k, v in track.items() if k in METRIC_KEYS}, **est, **quality}
+    out: dict[str, Any] = {k: _finite_or_none(values.get(k)) for k in _NUMERIC_KEYS}
+    out.update(
+        law=law,
+        scenario=scenario,
+        sensor_set=sensor_set,
+        max_sensitivity_db=sens,
+        shift_started=ph.t_req is not None,
+        no_shift_reason=None if ph.t_req is not None else _no_shift_reason(trace, t, cfg),
+        locked_up=ph.t_lock is not None,
+        tp_duration_s=None if ph.t_req is None or ph.t_rel is None else ph.t_rel - ph.t_req,
+        ip_duration_s=None if ph.t_rel is None or ph.t_lock is None else ph.t_lock - ph.t_rel,
+        lockup_time_s=ph.t_lock,
+        shift_time_s=None if ph.t_req is None or ph.t_lock is None else ph.t_lock - ph.t_req,
+        diverged=why is not None,
+        diverged_reason=why,
+    )
+    return {k: out[k] for k in METRIC_KEYS}
 
 
 def _keys(trace: Any) -> Sequence[str]:
@@ -224,6 +541,18 @@ _UNITS = {
     "tp_duration_s": "s",
     "ip_duration_s": "s",
     "max_sensitivity_db": "dB",
+    "lockup_time_s": "s",
+    "shift_time_s": "s",
+    "max_abs_slip_error_rad_s": "rad/s",
+    "max_abs_drive_torque_error_nm": "N m",
+    "d_error_pct_of_peak": "%",
+    "tv_error_pct_of_peak": "%",
+    "peak_jerk_m_s3": "m/s^3",
+    "rms_jerk_m_s3": "m/s^3",
+    "friction_energy_c1_j": "J",
+    "friction_energy_c2_j": "J",
+    "post_lockup_td_p2p_nm": "N m",
+    "slip_accel_at_lockup_rad_s2": "rad/s^2",
 }
 
 
@@ -239,13 +568,13 @@ def _fmt(v: Any) -> str:
 
 def format_metrics_table(metrics: Mapping[str, Any], reference: Mapping[str, Any] | None = None, ref_label: str = "offline") -> str:
     """Aligned text table of ``metrics`` (optionally beside a reference run and the % difference)."""
-    head = f"{'metric':<28} {'value':>12}"
+    head = f"{'metric':<30} {'value':>12}"
     if reference is not None:
         head += f" {ref_label:>12} {'diff %':>8}"
     lines = [head, "-" * len(head)]
     for key in (k for k in METRIC_KEYS if k in metrics):
         v = metrics[key]
-        line = f"{key:<28} {_fmt(v):>12}"
+        line = f"{key:<30} {_fmt(v):>12}"
         if reference is not None:
             r = reference.get(key)
             diff = ""
@@ -259,3 +588,21 @@ def format_metrics_table(metrics: Mapping[str, Any], reference: Mapping[str, Any
 
 def print_metrics_table(metrics: Mapping[str, Any], reference: Mapping[str, Any] | None = None, ref_label: str = "offline") -> None:
     print(format_metrics_table(metrics, reference, ref_label))
+
+
+def run_verdict(metrics: Mapping[str, Any], bounds: CheckBounds | None, command: str) -> int:
+    """Exit code of a scored run, printing why it is not 0.
+
+    1 with one line on stderr when the shift never started (``no_shift_reason``); with
+    ``bounds`` (``--check``) the bounds are printed and a missed one gives 1; else 0.
+    """
+    code = 0
+    if not metrics.get("shift_started"):
+        print(f"brdct-hil {command}: error: scenario {metrics.get('scenario')!r} cannot shift: {metrics.get('no_shift_reason')}", file=sys.stderr)
+        code = 1
+    if bounds is not None:
+        results = check_metrics(metrics, bounds)
+        print(format_check(results))
+        if not all(ok for *_, ok in results):
+            code = 1
+    return code

@@ -6,17 +6,23 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from brdct_hil.params import LAWS, load_controller
+from brdct_hil.params import LAWS, ControllerConfig, load_controller
+
+if TYPE_CHECKING:
+    from brdct_hil.metrics import CheckBounds, MetricsParams
+    from sim_ecu.plant_params import PlantConfig
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "simulate",
         help="offline closed-loop up-shift (no bus): controller against the plant truth",
-        description="Run the default 1->2 up-shift offline and write metrics.json, trace.csv and a plot.",
+        description="Run the default 1->2 up-shift (or a --scenario) offline and write metrics.json, trace.csv and a plot. "
+        "Exit 1 when the scenario cannot shift or, with --check, when a bound is missed.",
     )
     p.add_argument("--law", choices=LAWS, default=None, help="composite law (default: from the controller config)")
     p.add_argument("--out", type=Path, default=Path("out/simulate"), help="output folder (default out/simulate)")
@@ -24,6 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--plant-config", type=Path, default=None, help="plant truth YAML (default config/plant.yaml)")
     p.add_argument("--step", type=float, default=None, help="plant integration step [s] (default from the plant config)")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG")
+    add_scenario_arguments(p)
     p.set_defaults(func=_simulate)
 
     d = sub.add_parser(
@@ -37,13 +44,38 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     d.set_defaults(func=_design)
 
 
+def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
+    """``--scenario``, ``--check``, ``--metrics-config`` (shared by ``simulate`` and ``softhil``)."""
+    p.add_argument("--scenario", type=Path, default=None, metavar="FILE",
+                   help="scenario YAML applied over the configs (operating point, load, plant mismatch, sensor set), "
+                   "e.g. config/scenarios/tps_25.yaml")
+    p.add_argument("--check", action="store_true",
+                   help="print the bounds of the metrics config (and the scenario's changes) and exit 1 when one is missed")
+    p.add_argument("--metrics-config", type=Path, default=None, metavar="FILE",
+                   help="how a shift is measured and the --check bounds (default config/metrics.yaml)")
+
+
+def scenario_setup(args: argparse.Namespace, cfg: ControllerConfig, plant: PlantConfig) -> tuple[ControllerConfig, PlantConfig, dict[str, str], MetricsParams, CheckBounds | None]:
+    """Apply ``--scenario``; return the configs, the metrics labels, the metrics params and the bounds."""
+    from brdct_hil.metrics import load_metrics_config
+    from brdct_hil.scenario import apply_scenario, load_scenario, sensor_set_name
+
+    params = load_metrics_config(args.metrics_config)
+    sc = None
+    if args.scenario is not None:
+        sc = load_scenario(args.scenario)
+        cfg, plant = apply_scenario(sc, cfg, plant, str(args.scenario))
+    labels = {"scenario": sc.name if sc else "default", "sensor_set": sensor_set_name(plant, sc)}
+    bounds = params.bounds.merged(sc.bounds if sc else None) if args.check else None
+    return cfg, plant, labels, params, bounds
+
+
 def _simulate(args: argparse.Namespace) -> int:
-    from brdct_hil.metrics import compute_metrics, print_metrics_table, write_trace_csv
+    from brdct_hil.metrics import compute_metrics, print_metrics_table, run_verdict, write_trace_csv
     from brdct_hil.simulate import run_offline
     from sim_ecu.plant_params import load_plant
 
-    cfg = load_controller(args.controller_config)
-    plant = load_plant(args.plant_config)
+    cfg, plant, labels, params, bounds = scenario_setup(args, load_controller(args.controller_config), load_plant(args.plant_config))
     law = args.law or cfg.law
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -56,16 +88,16 @@ def _simulate(args: argparse.Namespace) -> int:
     trace = run_offline(cfg, plant, law=law, integration_step_s=args.step, progress=progress)
     if tty:
         print("\r", end="", file=sys.stderr)
-    metrics = compute_metrics(trace.data, cfg, law)
+    metrics = compute_metrics(trace.data, cfg, law, params=params, **labels)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     write_trace_csv(trace.data, out / "trace.csv")
     if not args.no_plot:
         from brdct_hil.plots import plot_shift
 
-        plot_shift(trace.data, out / "shift.png", f"offline up-shift, law = {law}")
+        plot_shift(trace.data, out / "shift.png", f"offline up-shift ({labels['scenario']}), law = {law}")
     print_metrics_table(metrics)
     print(f"wrote {out / 'metrics.json'}, {out / 'trace.csv'}" + ("" if args.no_plot else f", {out / 'shift.png'}"))
-    return 0
+    return run_verdict(metrics, bounds, "simulate")
 
 
 def design_report(cfg_path: Path | None = None) -> dict[str, object]:

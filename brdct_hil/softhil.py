@@ -69,6 +69,7 @@ from brdct_hil.bus.runlog import RUNLOG_SUFFIX
 from brdct_hil.bus.timing import StopFlag, stop_on_signals
 from brdct_hil.errors import UserError
 from brdct_hil.metrics import compute_metrics, format_metrics_table, write_trace_csv
+from brdct_hil.offline_cli import add_scenario_arguments
 from brdct_hil.params import LAWS, ControllerConfig, load_controller
 
 __all__ = ["SoftHilResult", "join_traces", "register", "run_service", "run_softhil"]
@@ -315,6 +316,27 @@ def _plot(trace: Any, path: Path, title: str) -> Path | None:
     return plot_shift(trace.data, path, title)
 
 
+def _with_scenario(node: NodeConfig, scenario: str | Path | None, out: Path) -> tuple[NodeConfig, dict[str, str]]:
+    """The node config whose controller and plant files are the scenario's resolved configs
+    (``DIR/scenario_controller.yaml``, ``DIR/scenario_plant.yaml``: both nodes, in one process
+    or two, read them as they read the defaults), and the metrics labels of the run."""
+    from brdct_hil.scenario import apply_scenario, load_scenario, sensor_set_name
+    from sim_ecu.plant_params import load_plant
+
+    plant_cfg = load_plant(node.plant)
+    if scenario is None:
+        return node, {"scenario": "default", "sensor_set": sensor_set_name(plant_cfg)}
+    sc = load_scenario(scenario)
+    ctrl_cfg, plant_cfg = apply_scenario(sc, load_controller(node.controller), plant_cfg, str(scenario))
+    paths = {}
+    for name, cfg in (("controller", ctrl_cfg), ("plant", plant_cfg)):
+        paths[name] = out / f"scenario_{name}.yaml"
+        paths[name].write_text(f"# {name} config of scenario {sc.name!r} ({scenario}), resolved by brdct-hil softhil\n"
+                               + yaml.safe_dump(dataclasses.asdict(cfg), sort_keys=False), encoding="utf-8")
+    node = replace(node, controller=str(paths["controller"].resolve()), plant=str(paths["plant"].resolve()))
+    return node, {"scenario": sc.name, "sensor_set": sensor_set_name(plant_cfg, sc)}
+
+
 def run_softhil(
     node: NodeConfig | None = None,
     out_dir: str | Path = DEFAULT_OUT,
@@ -327,8 +349,14 @@ def run_softhil(
     stop: StopFlag | None = None,
     timeout_s: float = 300.0,
     inject: Sequence[str] = (),
+    scenario: str | Path | None = None,
+    metrics_params: Any = None,
 ) -> SoftHilResult:
-    """Run the default up-shift as soft-HIL and score it (see the module doc).
+    """Run the default up-shift (or a scenario file) as soft-HIL and score it (see the module doc).
+
+    ``scenario``: a scenario YAML (:mod:`brdct_hil.scenario`) applied over the node's controller
+    and plant configs; ``metrics_params``: :class:`brdct_hil.metrics.MetricsParams` (default
+    ``config/metrics.yaml``).
 
     ``injector(bus, k)``, virtual lockstep only, is called once per bench cycle ``k`` with a
     third node on the bus, before the bench publishes that cycle (tests inject bad frames).
@@ -338,7 +366,10 @@ def run_softhil(
     realtime (with ``mode="lockstep"`` it is an error).
     """
     t_wall = time.perf_counter()
-    node, ctrl_cfg = _prepare(node or load_node_config(), interface, mode, law)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    node, labels = _with_scenario(node or load_node_config(), scenario, out)
+    node, ctrl_cfg = _prepare(node, interface, mode, law)
     faults = None
     if inject:
         from sim_ecu.inject import Injector
@@ -352,8 +383,6 @@ def run_softhil(
             node = replace(node, timing=replace(node.timing, mode="realtime"))
     if injector is not None and (interface != "virtual" or node.timing.mode != "lockstep"):
         raise UserError("softhil: frame injection needs --interface virtual in lockstep mode")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     for stale in ("ctrl_trace.csv", "ecu_truth.csv", "metrics.json", "trace.csv"):
         (out / stale).unlink(missing_ok=True)
     stop = stop if stop is not None else StopFlag()
@@ -362,7 +391,7 @@ def run_softhil(
     else:
         ctrl, ecu, timing = _run_processes(node, out, stop, timeout_s, [s.text for s in faults.specs] if faults else ())
     trace = join_traces(out / "ctrl_trace.csv", out / "ecu_truth.csv", ctrl_cfg, node.timing.mode)
-    metrics = compute_metrics(trace.data, ctrl_cfg, ctrl_cfg.law)
+    metrics = compute_metrics(trace.data, ctrl_cfg, ctrl_cfg.law, params=metrics_params, **labels)
     files = {
         "metrics": out / "metrics.json",
         "trace": write_trace_csv(trace.data, out / "trace.csv"),
@@ -432,21 +461,28 @@ def format_safety(ctrl: dict[str, Any], ecu: dict[str, Any]) -> str:
 
 
 def _softhil_cmd(args: argparse.Namespace) -> int:
+    from brdct_hil.metrics import load_metrics_config, run_verdict
+
     node = load_node_config(args.config)
     inject = _inject_specs(args)
+    params = load_metrics_config(args.metrics_config)
     stop = StopFlag()
     with stop_on_signals(stop):
         res = run_softhil(node, args.out, interface=args.interface, mode=args.mode, law=args.law, plot=not args.no_plot, stop=stop,
-                          inject=inject)  # fmt: skip
+                          inject=inject, scenario=args.scenario, metrics_params=params)  # fmt: skip
     reference = None
     if args.compare_offline:
+        from brdct_hil.scenario import apply_scenario, load_scenario
         from brdct_hil.simulate import run_offline
         from sim_ecu.plant_params import load_plant
 
-        ctrl_cfg = load_controller(node.controller)
+        ctrl_cfg, plant_cfg = load_controller(node.controller), load_plant(node.plant)
+        if args.scenario is not None:
+            ctrl_cfg, plant_cfg = apply_scenario(load_scenario(args.scenario), ctrl_cfg, plant_cfg, str(args.scenario))
         law = res.metrics["law"]
-        off = run_offline(replace(ctrl_cfg, law=law), load_plant(node.plant))
-        reference = compute_metrics(off.data, ctrl_cfg, law, max_sensitivity_db=res.metrics["max_sensitivity_db"])
+        off = run_offline(replace(ctrl_cfg, law=law), plant_cfg)
+        reference = compute_metrics(off.data, ctrl_cfg, law, params=params, scenario=res.metrics["scenario"],
+                                    sensor_set=res.metrics["sensor_set"], max_sensitivity_db=res.metrics["max_sensitivity_db"])  # fmt: skip
         (res.out_dir / "offline_metrics.json").write_text(json.dumps(reference, indent=2) + "\n", encoding="utf-8")
     mode = args.mode or node.timing.mode
     print(f"soft-HIL up-shift on {args.interface} ({mode}): {res.controller['cycles']} controller cycles, "
@@ -463,7 +499,12 @@ def _softhil_cmd(args: argparse.Namespace) -> int:
         print(f"softhil: stopped by {stop.reason}; the results are partial", file=sys.stderr)
         return 130
     print("wrote " + ", ".join(str(p) for p in res.files.values()))
-    return 0
+    bounds = None
+    if args.check:
+        from brdct_hil.scenario import load_scenario
+
+        bounds = params.bounds.merged(load_scenario(args.scenario).bounds if args.scenario is not None else None)
+    return run_verdict(res.metrics, bounds, "softhil")
 
 
 def run_service(config: str | Path | None, out: str | Path | None, *, json_result: str | Path | None = None) -> int:
@@ -518,6 +559,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    "e.g. drop:BENCH_SPEED:rate=1.0@1.2s+0.3s (kinds: see sim_ecu/inject.py)")
     p.add_argument("--inject-file", action="append", default=[], type=Path, metavar="FILE",
                    help="YAML file with a top-level 'inject:' list of fault SPECs, repeatable")
+    add_scenario_arguments(p)
     p.set_defaults(func=_softhil_cmd)
 
     r = sub.add_parser(
