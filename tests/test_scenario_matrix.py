@@ -1,0 +1,131 @@
+"""The scenario matrix of config/scenarios/ against the acceptance of issue 11, offline.
+
+Every file runs with the proposed law and with ``none`` (the four-law table is
+``benchmarks/scenario_matrix.py``). The bounds are those ``--check`` applies: config/metrics.yaml
+changed by the scenario's own ``bounds``. They are grouped so that a miss names what missed:
+
+* lock-up: the proposed law shifts, locks up and does not diverge (and a no-shift scenario
+  would have to say so in its bounds);
+* tracking: slip and T_d RMS over the IP (realistic: 0.15 rad/s / 4.0 N m, twice better than the
+  paper; realistic x3: the paper's 0.33 / 8.00);
+* estimation: T_v RMS error <= 8 N m, T_v skill >= 0.5 (ramp and step loads), d error <= 5 % of
+  its peak;
+* the post-lock-up T_d peak-to-peak halved against 16.7 N m (default case);
+* against ``none``: no worse in slip RMS on every scenario, in T_d RMS on at least 90 % of them.
+
+Where a case misses today it is marked ``xfail(strict=True)`` with the measured reason, not
+tuned to pass: when the estimator or the law improves, the strict mark turns the pass into a
+failure to be removed here. Scenarios that name a sensor set not registered in
+:data:`brdct_hil.scenario.SENSOR_SETS` are skipped with that reason.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from brdct_hil.errors import ConfigError
+from brdct_hil.metrics import check_metrics, load_metrics_config
+from brdct_hil.scenario import load_scenario, run_scenario_offline
+
+pytestmark = pytest.mark.slow
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "config" / "scenarios"
+CASES = tuple(sorted(p.stem for p in SCENARIOS.glob("*.yaml")))
+
+GROUPS = {
+    "lockup": ("shift_started", "locked_up", "diverged"),
+    "tracking": ("rms_slip_error_rad_s", "rms_drive_torque_error_nm"),
+    "estimation": ("rms_tv_error_nm", "skill_tv", "d_error_pct_of_peak"),
+    "shuffle": ("post_lockup_td_p2p_nm",),
+}
+
+_TV = "T_v_hat no better than a constant (eq. 16's b_d columns for T_v and d nearly parallel)"
+#: Measured misses of today's core (offline, default seed), per (group, case).
+KNOWN_MISSES: dict[tuple[str, str], str] = {
+    **{("estimation", c): f"{_TV}: T_v error {e} N m > 8, skill {s} < 0.5" for c, e, s in (
+        ("default", "19.6", "-0.05"), ("inertia_minus_10", "16.9", "0.17"), ("load_step", "20.5", "-0.14"),
+        ("mu_steeper_20", "19.4", "-0.04"), ("shift_250rpm", "18.2", "0.03"), ("shift_400rpm", "22.9", "-0.22"),
+        ("tps_25", "25.8", "-0.12"), ("tps_8_at_295rpm", "13.5", "-0.57"))},
+    ("estimation", "inertia_plus_15"): f"{_TV}: T_v error 46.9 N m > 8, skill -1.96; d error 11.4 % of its peak > 5 % "
+                                       "(truth J_ps 24 % above the nominal)",
+    ("estimation", "load_constant"): "T_v error 22.1 N m > 8 on a constant road load (skill not bounded there)",
+    ("estimation", "tps_12"): "T_v error 15.7 N m > 8 (T_v constant in this IP; skill not bounded there)",
+    ("shuffle", "default"): "post-lock-up T_d peak-to-peak 16.7 N m > 8.35 (the IP's T_d end target is fixed at IP entry, "
+                            "not tracking the load)",
+}
+
+
+@functools.cache
+def run(case: str, law: str) -> dict[str, Any]:
+    try:
+        return run_scenario_offline(SCENARIOS / f"{case}.yaml", law)[1]
+    except ConfigError as exc:
+        if "sensor_set: unknown sensor set" in str(exc):
+            pytest.skip(f"{case}: sensor set not registered yet ({exc})")
+        raise
+
+
+@functools.cache
+def bounds(case: str):  # type: ignore[no-untyped-def]
+    return load_metrics_config().bounds.merged(load_scenario(SCENARIOS / f"{case}.yaml").bounds)
+
+
+def cases_for(group: str) -> list[Any]:
+    out = []
+    for case in CASES:
+        why = KNOWN_MISSES.get((group, case))
+        out.append(pytest.param(case, marks=pytest.mark.xfail(strict=True, reason=why)) if why else case)
+    return out
+
+
+def assert_group(group: str, case: str) -> None:
+    m = run(case, "proposed")
+    res = [(k, rule, v) for k, rule, v, ok in check_metrics(m, bounds(case)) if k in GROUPS[group] and not ok]
+    assert not res, f"{case}: missed {res}"
+
+
+@pytest.mark.parametrize("case", cases_for("lockup"))
+def test_proposed_locks_up_and_does_not_diverge(case: str) -> None:
+    assert_group("lockup", case)
+    m = run(case, "proposed")
+    assert m["shift_started"] and m["locked_up"] and not m["diverged"], m["diverged_reason"] or m["no_shift_reason"]
+
+
+@pytest.mark.parametrize("case", cases_for("tracking"))
+def test_proposed_tracks_within_the_bounds(case: str) -> None:
+    assert_group("tracking", case)
+
+
+@pytest.mark.parametrize("case", cases_for("estimation"))
+def test_proposed_estimates_within_the_bounds(case: str) -> None:
+    assert_group("estimation", case)
+
+
+@pytest.mark.parametrize("case", cases_for("shuffle"))
+def test_post_lockup_shuffle_within_the_bounds(case: str) -> None:
+    assert_group("shuffle", case)
+
+
+@pytest.mark.parametrize("case", cases_for("slip_vs_none"))
+def test_proposed_no_worse_than_none_in_slip(case: str) -> None:
+    p, n = run(case, "proposed"), run(case, "none")
+    assert p["rms_slip_error_rad_s"] <= n["rms_slip_error_rad_s"]
+
+
+@pytest.mark.xfail(strict=True, reason="T_d RMS: proposed <= none on 2 of 11 runnable cases today (inertia_minus_10, tps_12); "
+                   "the T_d target of the IP and the hand-over transient dominate, not the DOB")
+def test_proposed_no_worse_than_none_in_drive_torque_on_90_percent() -> None:
+    better, total = [], 0
+    for case in CASES:
+        try:
+            p, n = run(case, "proposed"), run(case, "none")
+        except pytest.skip.Exception:
+            continue
+        total += 1
+        if p["rms_drive_torque_error_nm"] <= n["rms_drive_torque_error_nm"]:
+            better.append(case)
+    assert total and len(better) >= 0.9 * total, f"proposed <= none in T_d RMS on {len(better)}/{total}: {better}"
