@@ -23,6 +23,11 @@ function the offline loop uses, then :func:`brdct_hil.metrics.compute_metrics`. 
 ``runlog_decoded.csv`` by default), ``rx_stats.json`` (controller) and ``ecu_rx_stats.json``,
 ``timing.json`` (realtime ticker statistics).
 
+``--scenario FILE`` applies a scenario (:mod:`brdct_hil.scenario`) over the node's controller and
+plant configs and hands both nodes the resolved files (``scenario_controller.yaml``,
+``scenario_plant.yaml`` in ``DIR``); ``--check`` applies the bounds of ``config/metrics.yaml`` and
+exits 1 on a miss, as ``simulate`` does; a run that cannot shift is a one-line error, exit 1.
+
 Why lockstep soft-HIL differs slightly from ``simulate`` (same plant, same noise sequence,
 same controller, same order of operations): the DBC quantises every sensor value (speeds
 0.01 rad/s, angles 2e-5 rad, forces 0.5 N, torques 0.01 / 0.05 N m) and every command (0.01 N m,
