@@ -144,7 +144,7 @@ def bench_realtime(out: Path) -> dict[str, object]:
             "wake_lateness_us": {k: None if v is None else round(v, 1) for k, v in t["lateness_us"].items()},
         }  # fmt: skip
     m = res.metrics
-    doc["shift_completed"] = not m["diverged"]
+    doc["shift_completed"] = bool(m["locked_up"]) and not m["diverged"]  # clutch 2 locked (plant truth), no divergence
     doc["controller_fault_bits"] = res.controller["fault_bits"]
     doc["rms_slip_error_rad_s"] = m["rms_slip_error_rad_s"]
     doc["rms_drive_torque_error_nm"] = m["rms_drive_torque_error_nm"]

@@ -428,7 +428,9 @@ def _divergence(trace: Any, t: np.ndarray, ph: _Phases, track: dict[str, Any], i
         start = ph.t_rel if ph.t_rel is not None else ph.t_req + shift.tp_duration_s
         deadline = start + p.ip_timeout_factor * shift.ip_duration_s
         if ph.t_lock is None and t[-1] >= deadline:
-            return f"no clutch-2 lock-up within {p.ip_timeout_factor:g} x the planned {shift.ip_duration_s:g} s IP (by t = {deadline:.3f} s)"
+            aborted = np.flatnonzero(np.rint(np.nan_to_num(_col(trace, "phase"), nan=-1.0)) == int(Phase.ABORTED))
+            why = f" (shift aborted at t = {t[aborted[0]]:.3f} s)" if aborted.size else ""
+            return f"no clutch-2 lock-up within {p.ip_timeout_factor:g} x the planned {shift.ip_duration_s:g} s IP (by t = {deadline:.3f} s){why}"
         if ph.t_lock is not None and ph.t_lock > deadline:
             return f"clutch 2 locked at t = {ph.t_lock:.3f} s, after {p.ip_timeout_factor:g} x the planned {shift.ip_duration_s:g} s IP"
     for key, bound, unit in (("max_abs_slip_error_rad_s", p.max_abs_slip_error_rad_s, "rad/s"),
@@ -590,14 +592,18 @@ def print_metrics_table(metrics: Mapping[str, Any], reference: Mapping[str, Any]
     print(format_metrics_table(metrics, reference, ref_label))
 
 
-def run_verdict(metrics: Mapping[str, Any], bounds: CheckBounds | None, command: str) -> int:
+def run_verdict(metrics: Mapping[str, Any], bounds: CheckBounds | None, command: str, *, safe_state: str | None = None) -> int:
     """Exit code of a scored run, printing why it is not 0.
 
-    1 with one line on stderr when the shift never started (``no_shift_reason``); with
-    ``bounds`` (``--check``) the bounds are printed and a missed one gives 1; else 0.
+    1 with one line on stderr when the shift never started (``no_shift_reason``), unless the
+    controller was taken to its safe state (``safe_state``: why; then the missing shift is that
+    defined reaction and only noted); with ``bounds`` (``--check``) the bounds are printed and a
+    missed one gives 1; else 0.
     """
     code = 0
-    if not metrics.get("shift_started"):
+    if not metrics.get("shift_started") and safe_state is not None:
+        print(f"brdct-hil {command}: note: no shift: the controller went to its safe state ({safe_state})", file=sys.stderr)
+    elif not metrics.get("shift_started"):
         print(f"brdct-hil {command}: error: scenario {metrics.get('scenario')!r} cannot shift: {metrics.get('no_shift_reason')}", file=sys.stderr)
         code = 1
     if bounds is not None:

@@ -509,7 +509,9 @@ def _softhil_cmd(args: argparse.Namespace) -> int:
         from brdct_hil.scenario import load_scenario
 
         bounds = params.bounds.merged(load_scenario(args.scenario).bounds if args.scenario is not None else None)
-    return run_verdict(res.metrics, bounds, "softhil")
+    first = res.controller.get("rx_stats", {}).get("safety", {}).get("first_fault")
+    safe = first if first not in (None, "SUPERVISOR_STOP") else None  # the supervisor's stop ends every run
+    return run_verdict(res.metrics, bounds, "softhil", safe_state=safe)
 
 
 def run_service(config: str | Path | None, out: str | Path | None, *, json_result: str | Path | None = None) -> int:

@@ -113,6 +113,14 @@ def test_no_lockup_within_twice_the_planned_ip_is_diverged(ctrl_cfg) -> None:  #
     assert m["diverged"] is True and "no clutch-2 lock-up within 2 x the planned 0.8 s IP" in m["diverged_reason"]
 
 
+def test_an_aborted_shift_without_lockup_says_so(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    tr = synthetic(t_end=3.0)
+    tr["locked2"][:] = 0.0
+    tr["phase"][tr["t_s"] >= 1.2] = float(Phase.ABORTED)
+    m = metrics(tr, ctrl_cfg)
+    assert m["diverged"] is True and m["diverged_reason"].endswith("(shift aborted at t = 1.200 s)")
+
+
 def test_lockup_too_late_is_diverged_and_a_short_trace_is_not_judged(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
     late = metrics(synthetic(t_end=3.0, t_lock=2.7), ctrl_cfg)  # release 1.05 + 2 x 0.8 = 2.65 s
     assert late["locked_up"] and late["diverged"] and "after 2 x the planned" in late["diverged_reason"]

@@ -108,3 +108,15 @@ def test_softhil_applies_the_scenario_to_both_nodes_and_checks(tmp_path: Path, c
         head = next(f).strip().split(",")
         first = dict(zip(head, next(f).strip().split(",")))
     assert float(first["t_ps_nm"]) == pytest.approx(25.0, abs=0.1)  # the bench was preloaded to the scenario's T_ps
+
+
+def test_softhil_cannot_shift_is_one_line_and_exit_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A 0.4 s run ends before clutch 1 reaches the shift point, with no fault: exit 1 with the
+    reason (tests/test_inject.py: the same short run with a fault that trips the safety layer is
+    that defined reaction and exits 0)."""
+    sc = write(tmp_path, "name: too_short\noperating_point: {duration_s: 0.4}\n")
+    code = cli.main(["softhil", "--scenario", str(sc), "--no-plot", "--out", str(tmp_path / "o")])
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "error" in ln]
+    assert code == 1
+    assert len(err) == 1 and err[0].startswith("brdct-hil softhil: error: scenario 'too_short' cannot shift: clutch-1 speed peaked at ")
+    assert err[0].endswith(" rpm < 300 rpm shift point")
