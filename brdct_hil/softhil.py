@@ -467,23 +467,24 @@ def format_safety(ctrl: dict[str, Any], ecu: dict[str, Any]) -> str:
 
 def _softhil_cmd(args: argparse.Namespace) -> int:
     from brdct_hil.metrics import load_metrics_config, run_verdict
+    from brdct_hil.scenario import apply_scenario, load_scenario
 
     node = load_node_config(args.config)
     inject = _inject_specs(args)
     params = load_metrics_config(args.metrics_config)
+    sc = load_scenario(args.scenario) if args.scenario is not None else None  # a bad file: one line, before any bus
     stop = StopFlag()
     with stop_on_signals(stop):
         res = run_softhil(node, args.out, interface=args.interface, mode=args.mode, law=args.law, plot=not args.no_plot, stop=stop,
                           inject=inject, scenario=args.scenario, metrics_params=params)  # fmt: skip
     reference = None
     if args.compare_offline:
-        from brdct_hil.scenario import apply_scenario, load_scenario
         from brdct_hil.simulate import run_offline
         from sim_ecu.plant_params import load_plant
 
         ctrl_cfg, plant_cfg = load_controller(node.controller), load_plant(node.plant)
-        if args.scenario is not None:
-            ctrl_cfg, plant_cfg = apply_scenario(load_scenario(args.scenario), ctrl_cfg, plant_cfg, str(args.scenario))
+        if sc is not None:
+            ctrl_cfg, plant_cfg = apply_scenario(sc, ctrl_cfg, plant_cfg, str(args.scenario))
         law = res.metrics["law"]
         off = run_offline(replace(ctrl_cfg, law=law), plant_cfg)
         reference = compute_metrics(off.data, ctrl_cfg, law, params=params, scenario=res.metrics["scenario"],
@@ -504,11 +505,7 @@ def _softhil_cmd(args: argparse.Namespace) -> int:
         print(f"softhil: stopped by {stop.reason}; the results are partial", file=sys.stderr)
         return 130
     print("wrote " + ", ".join(str(p) for p in res.files.values()))
-    bounds = None
-    if args.check:
-        from brdct_hil.scenario import load_scenario
-
-        bounds = params.bounds.merged(load_scenario(args.scenario).bounds if args.scenario is not None else None)
+    bounds = params.bounds.merged(sc.bounds if sc is not None else None) if args.check else None
     first = res.controller.get("rx_stats", {}).get("safety", {}).get("first_fault")
     safe = first if first not in (None, "SUPERVISOR_STOP") else None  # the supervisor's stop ends every run
     return run_verdict(res.metrics, bounds, "softhil", safe_state=safe)
