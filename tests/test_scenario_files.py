@@ -120,3 +120,15 @@ def test_softhil_cannot_shift_is_one_line_and_exit_1(tmp_path: Path, capsys: pyt
     assert code == 1
     assert len(err) == 1 and err[0].startswith("brdct-hil softhil: error: scenario 'too_short' cannot shift: clutch-1 speed peaked at ")
     assert err[0].endswith(" rpm < 300 rpm shift point")
+
+
+def test_sensor_set_label_from_the_scenario_else_the_plant_config_else_default(plant_cfg) -> None:  # type: ignore[no-untyped-def]
+    from types import SimpleNamespace
+
+    from brdct_hil.scenario import sensor_set_name
+
+    assert sensor_set_name(plant_cfg) == "default"
+    assert sensor_set_name(SimpleNamespace(sensor_set="realistic")) == "realistic"
+    assert sensor_set_name(SimpleNamespace(sensors=SimpleNamespace(name="ideal"))) == "ideal"
+    assert sensor_set_name(SimpleNamespace(sensor_set="realistic"), Scenario(name="x", sensor_set="default")) == "default"
+    assert sensor_set_name(SimpleNamespace(sensor_set="realistic"), Scenario(name="x")) == "realistic"
