@@ -62,9 +62,11 @@ def _campaign(args: argparse.Namespace) -> int:
     # one run per id (identical inputs are one run)
     seen: set[str] = set()
     pending = [r for r in pending if not (r.run_id in seen or seen.add(r.run_id))]
+    n_done = len(runs) - len(pending)
+    limited = f" (--limit {args.limit} of {len(pending)})" if args.limit is not None and args.limit < len(pending) else ""
     if args.limit is not None:
         pending = pending[: args.limit]
-    print(f"campaign {spec.name}: {len(runs)} runs, {len(runs) - len(pending)} already done, {len(pending)} to run"
+    print(f"campaign {spec.name}: {len(runs)} runs, {n_done} already done, {len(pending)} to run{limited}"
           + (f" on {args.scheduler}" if client else ""), file=sys.stderr)
     t0 = time.perf_counter()
     new_runs, interrupted = _drive(pending, store, args, client)

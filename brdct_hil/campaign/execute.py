@@ -68,6 +68,8 @@ def execute(run: RunInput) -> dict[str, Any]:
         status, message, failed = classify(metrics, run.bounds)
         row.update(status=status, message=message, failed_bounds="; ".join(failed))
         row.update({k: v for k, v in metrics.items() if k != "law"})
+    row.setdefault("scenario", run.scenario)
+    row.setdefault("sensor_set", run.sensor_set)
     row["wall_s"] = time.perf_counter() - t0
     return row
 
@@ -81,4 +83,4 @@ def _simulate(run: RunInput) -> dict[str, Any]:
     ctrl = from_mapping(ControllerConfig, run.controller, "controller")
     plant = from_mapping(PlantConfig, run.plant, "plant")
     trace = run_offline(ctrl, plant, law=run.law)
-    return compute_metrics(trace.data, ctrl, run.law)
+    return compute_metrics(trace.data, ctrl, run.law, scenario=run.scenario, sensor_set=run.sensor_set)

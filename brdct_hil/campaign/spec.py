@@ -5,7 +5,7 @@ samples, the laws to compare and the pass bounds::
 
     base: {controller: null, plant: null}     # null = the shipped defaults; paths relative to the spec
     set: {plant.duration_s: 2.6}              # fixed overrides, any config key
-    grid: {controller.shift.t_ps_nm: [12, 17, 25]}
+    grid: {controller.shift.t_ps_nm: [12, 17, 25]}   # or scenario: [../scenarios/a.yaml, ...]
     montecarlo:
       n: 1000
       seed: 2026
@@ -15,6 +15,8 @@ samples, the laws to compare and the pass bounds::
         plant.sensors.seed: {integers: [1, 1000000]}
     laws: [proposed, none]
     bounds: ["rms_slip_error_rad_s <= 0.15", "diverged == false"]
+    check_bounds: false        # true: also the --check bounds of config/metrics.yaml (with each
+                               # scenario's changes), as `simulate --scenario F --check` applies them
 
 Config keys are ``controller.<dotted key>`` or ``plant.<dotted key>``. Every run is expanded and
 its configs validated before the first run starts, so a bad spec is one error line, never a
@@ -44,7 +46,9 @@ from brdct_hil.errors import ConfigError
 LOG = logging.getLogger(__name__)
 
 #: Top-level keys of a spec.
-SPEC_KEYS = ("name", "base", "set", "grid", "montecarlo", "laws", "bounds")
+SPEC_KEYS = ("name", "base", "set", "grid", "montecarlo", "laws", "bounds", "check_bounds")
+#: Grid key whose values are scenario files (relative to the spec), applied before the other keys.
+SCENARIO_KEY = "scenario"
 #: Config roots an override may address.
 CONFIG_ROOTS = ("controller", "plant")
 #: Distribution name -> number of parameters (a list, or a mapping with these names).
@@ -134,6 +138,8 @@ class RunInput:
     sample: dict[str, Any]
     bounds: tuple[Bound, ...]
     code_version: str
+    scenario: str = "default"  # the scenario's name (metrics.json ``scenario``)
+    sensor_set: str = "default"  # the run's sensor set (metrics.json ``sensor_set``)
 
 
 @dataclass
@@ -152,6 +158,7 @@ class CampaignSpec:
     laws: list[str]
     bounds: list[Bound]
     base_paths: dict[str, Path] = field(default_factory=dict)
+    check_bounds: bool = False
 
     @property
     def grid_keys(self) -> list[str]:
@@ -287,9 +294,15 @@ def load_spec(path: str | Path) -> CampaignSpec:
     fixed = {_check_key(p, "set", k): v for k, v in _mapping(p, "set", raw.get("set")).items()}
     grid: dict[str, list[Any]] = {}
     for k, values in _mapping(p, "grid", raw.get("grid")).items():
-        _check_key(p, "grid", k)
+        if k != SCENARIO_KEY:
+            _check_key(p, "grid", k)
         if not isinstance(values, list) or not values:
             raise _err(p, f"grid.{k}", "must be a non-empty list of values")
+        if k == SCENARIO_KEY:
+            for v in values:
+                if not isinstance(v, str):
+                    raise _err(p, "grid.scenario", f"each value is a scenario file path, got {_show(v)}")
+                _load_scenario(p, v)  # a bad scenario file is an error before any run
         grid[k] = values
     mc = dict(_mapping(p, "montecarlo", raw.get("montecarlo")))
     for key in mc:
@@ -318,14 +331,34 @@ def load_spec(path: str | Path) -> CampaignSpec:
     if not isinstance(bounds_raw, list):
         raise _err(p, "bounds", "must be a list of 'metric OP value' strings")
     bounds = [parse_bound(p, b, METRIC_KEYS) for b in bounds_raw]
+    check_bounds = raw.get("check_bounds", False)
+    if not isinstance(check_bounds, bool):
+        raise _err(p, "check_bounds", f"must be true or false, got {_show(check_bounds)}")
     name = raw.get("name", p.stem)
     if not isinstance(name, str) or not name:
         raise _err(p, "name", "must be a non-empty string")
     return CampaignSpec(
         path=p, name=name, controller=ctrl, plant=plant, fixed=fixed, grid=grid, n_samples=n, seed=seed,
         distributions=dists, laws=list(laws), bounds=bounds,
-        base_paths={"controller": ctrl_path, "plant": plant_path},
+        base_paths={"controller": ctrl_path, "plant": plant_path}, check_bounds=check_bounds,
     )
+
+
+def _load_scenario(spec_path: Path, value: str) -> Any:
+    from brdct_hil.scenario import load_scenario
+
+    return load_scenario((spec_path.parent / value).resolve())
+
+
+def check_bounds_for(scenario: Any) -> list[Bound]:
+    """The ``--check`` bounds of ``config/metrics.yaml`` with a scenario's changes, as :class:`Bound`."""
+    from brdct_hil.metrics import load_metrics_config
+
+    cb = load_metrics_config().bounds.merged(scenario.bounds if scenario is not None else None)
+    out = [Bound(k, "<=", float(v), f"{k} <= {v:g}") for k, v in cb.max.items()]
+    out += [Bound(k, ">=", float(v), f"{k} >= {v:g}") for k, v in cb.min.items()]
+    out += [Bound(k, "==", bool(v), f"{k} == {'true' if v else 'false'}") for k, v in cb.equal.items()]
+    return out
 
 
 # --------------------------------------------------------------------------- expansion
@@ -390,6 +423,7 @@ def _plain(value: Any) -> Any:
 def expand(spec: CampaignSpec, code: str | None = None) -> list[RunInput]:
     """Every run of the campaign, its configs validated (one ConfigError naming run and key)."""
     from brdct_hil.params import ControllerConfig, from_mapping
+    from brdct_hil.scenario import sensor_set_name
     from sim_ecu.plant_params import PlantConfig
 
     code = code or code_version()
@@ -402,8 +436,15 @@ def expand(spec: CampaignSpec, code: str | None = None) -> list[RunInput]:
     index = 0
     for point in points:
         with_point = copy.deepcopy(base)
+        scenario = None
+        if SCENARIO_KEY in point:
+            scenario = _load_scenario(spec.path, point[SCENARIO_KEY])
+            with_point = _with_scenario(spec.path, with_point, scenario, point[SCENARIO_KEY])
         for key, value in point.items():
-            _apply(spec.path, with_point, key, value, "grid")
+            if key != SCENARIO_KEY:
+                _apply(spec.path, with_point, key, value, "grid")
+        bounds = tuple(spec.bounds) + (tuple(check_bounds_for(scenario)) if spec.check_bounds else ())
+        sc_name = scenario.name if scenario is not None else "default"
         for i in range(n_samples):
             configs = copy.deepcopy(with_point)
             sample: dict[str, Any] = {}
@@ -418,15 +459,31 @@ def expand(spec: CampaignSpec, code: str | None = None) -> list[RunInput]:
                         _apply(spec.path, configs, key, _plain(val), f"montecarlo.params.{dist.label}")
             where = f"run {index} ({_describe(point, sample)})"
             from_mapping(ControllerConfig, configs["controller"], f"{spec.path}: {where}: controller")
-            from_mapping(PlantConfig, configs["plant"], f"{spec.path}: {where}: plant")
+            plant_cfg = from_mapping(PlantConfig, configs["plant"], f"{spec.path}: {where}: plant")
+            sensor_set = sensor_set_name(plant_cfg, scenario)
             for law in spec.laws:
                 rid = run_id(configs["controller"], configs["plant"], law, code)
-                runs.append(RunInput(rid, index, law, configs["controller"], configs["plant"], dict(point), sample, tuple(spec.bounds), code))
+                runs.append(RunInput(rid, index, law, configs["controller"], configs["plant"], dict(point), sample, bounds, code,
+                                     scenario=sc_name, sensor_set=sensor_set))
             index += 1
     ids = [r.run_id for r in runs]
     if len(set(ids)) != len(ids):
         LOG.warning("%s: %d runs have identical inputs (same id); each is run once", spec.path, len(ids) - len(set(ids)))
     return runs
+
+
+def _with_scenario(path: Path, configs: dict[str, Any], scenario: Any, source: str) -> dict[str, Any]:
+    """``configs`` with a scenario file applied (as ``simulate --scenario`` applies it)."""
+    import dataclasses
+
+    from brdct_hil.params import ControllerConfig, from_mapping
+    from brdct_hil.scenario import apply_scenario
+    from sim_ecu.plant_params import PlantConfig
+
+    ctrl = from_mapping(ControllerConfig, configs["controller"], f"{path}: base controller")
+    plant = from_mapping(PlantConfig, configs["plant"], f"{path}: base plant")
+    ctrl, plant = apply_scenario(scenario, ctrl, plant, source)
+    return {"controller": dataclasses.asdict(ctrl), "plant": dataclasses.asdict(plant)}
 
 
 def _describe(point: Mapping[str, Any], sample: Mapping[str, Any]) -> str:
