@@ -51,7 +51,7 @@ from typing import Any
 import can
 
 from brdct_hil.bus import contract
-from brdct_hil.bus.codec import BusCodec
+from brdct_hil.bus.codec import BusCodec, FrameStatus
 from brdct_hil.bus.contract import CtrlMode, FaultBit, ModeRequest, ShiftRequest
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_own_frames
@@ -146,8 +146,8 @@ class ControllerService(BusNode):
         self.sensor_set = LockstepSet(contract.SENSOR_SET)
         self.cycles = CycleCount()
         self.echo = EchoFilter(echoes_own_frames(node.bus))
-        self._id_cmd = self.codec.frame_id("CTRL_CMD")
-        self._id_status = self.codec.frame_id("CTRL_STATUS")
+        c = self.codec  # ID, ID format and CAN FD flag as the DBC gives them
+        self._tx_format = {n: (c.frame_id(n), c.is_extended(n), c.is_fd(n)) for n in ("CTRL_CMD", "CTRL_STATUS")}
         self._tx_counter = {"CTRL_CMD": 0, "CTRL_STATUS": 0}
         # service state (armed / fault: the safety layer's state machine)
         self.events = 0  # reasons and rejections since the last CTRL_STATUS
@@ -229,17 +229,13 @@ class ControllerService(BusNode):
         """One received frame at (monotonic or simulated) time ``t_s``."""
         if self.echo.is_echo(msg):
             return
-        err = error_frame_of(msg)
-        if err is not None:  # SocketCAN error frame: bus health (bus-off, error passive), never a data frame
-            self.frames_rx += 1
-            if self.runlog is not None:
-                self.runlog.rx(msg)
-            self.safety.receive_error_frame(err, t_s)
-            return
-        dec = self.codec.decode(msg.arbitration_id, msg.data)
+        dec = self.codec.decode_message(msg)  # keyed by (ID, ID format); remote/CAN FD/error frames told apart
         self.frames_rx += 1
         if self.runlog is not None:
             self.runlog.rx(msg, dec)
+        if dec.status is FrameStatus.ERROR_FRAME:  # SocketCAN error frame: bus health (bus-off, error passive)
+            self.safety.receive_error_frame(error_frame_of(msg), t_s)  # type: ignore[arg-type]
+            return
         if dec.name is not None and dec.name in contract.SENSOR_SET or dec.name == "BENCH_STATUS":
             self._last_bench_mono = self.clock()
         if not self.safety.receive(dec, t_s):  # E2E failed: counted by the RX checks, reported in CTRL_STATUS
@@ -399,10 +395,8 @@ class ControllerService(BusNode):
 
     def _send(self, name: str, signals: dict[str, float], counter: int) -> None:
         data = self.codec.encode(name, signals, counter)
-        msg = can.Message(
-            arbitration_id=self._id_cmd if name == "CTRL_CMD" else self._id_status,
-            data=data, is_extended_id=False, timestamp=time.time(),
-        )  # fmt: skip
+        fid, extended, fd = self._tx_format[name]
+        msg = can.Message(arbitration_id=fid, data=data, is_extended_id=extended, is_fd=fd, timestamp=time.time())
         res = self.sender.send(msg)  # allow-list, bounded retries of ENOBUFS; never raises
         if not res.ok:  # a comms fault for the bus health (consecutive failures fault), the frame is lost
             self.events |= FaultBit.BUS_ERROR

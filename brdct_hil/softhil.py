@@ -390,6 +390,8 @@ def format_rx_stats(stats: dict[str, Any]) -> str:
         )
     unknown = stats.get("unknown_ids", {})
     lines.append("unknown IDs: " + (", ".join(f"{k} x{v}" for k, v in unknown.items()) if unknown else "none"))
+    for reason, ids in stats.get("not_data_frames", {}).items():  # remote / CAN FD-mismatched / error frames
+        lines.append(f"{reason.replace('_', ' ')}: " + ", ".join(f"{k} x{v}" for k, v in ids.items()))
     return "\n".join(lines)
 
 

@@ -63,7 +63,7 @@ from typing import Any
 import can
 
 from brdct_hil.bus import contract
-from brdct_hil.bus.codec import BusCodec, FrameStatus
+from brdct_hil.bus.codec import NOT_DATA_FRAME, BusCodec
 from brdct_hil.bus.contract import BenchState, CtrlMode, ModeRequest, ShiftRequest
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_own_frames
@@ -142,7 +142,7 @@ class BenchEcu(BusNode):
     ) -> None:
         super().__init__(node, bus, out_dir, codec=codec, stop=stop, clock=clock)
         self.injector = injector
-        self._delayed: list[tuple[float, int, int, bytes]] = []  # (due t_k, seq, frame id, data)
+        self._delayed: list[tuple[float, int, int, bytes, tuple[bool, bool]]] = []  # (due t_k, seq, id, data, format)
         self._t_inject = 0.0  # the cycle time the injector judges its windows by
         self._delay_seq = 0
         self.injected_rx_drops = 0
@@ -173,6 +173,7 @@ class BenchEcu(BusNode):
         self.supervisor = _Supervisor(ecu.shift_request_at_s, max(1, round(self.codec.cycle_time_s("SUPERVISOR_REQ") / self.period))) if ecu.supervisor else None
         self.echo = EchoFilter(echoes_own_frames(node.bus))
         self._ids = {n: self.codec.frame_id(n) for n in self.codec.names}
+        self._format = {n: (self.codec.is_extended(n), self.codec.is_fd(n)) for n in self.codec.names}  # the DBC's
         self._clip = {
             n: {s: self.codec.signal_range(n, s) for s in self.codec.signal_names(n)}
             for n in (*contract.SENSOR_SET, "BENCH_STATUS")
@@ -241,7 +242,7 @@ class BenchEcu(BusNode):
     def receive(self, msg: can.Message, t_s: float) -> None:
         if self.echo.is_echo(msg):
             return
-        dec = self.codec.decode(msg.arbitration_id, msg.data)
+        dec = self.codec.decode_message(msg)  # keyed by (ID, ID format); remote/CAN FD/error frames told apart
         if self.injector is not None and self.injector.apply_rx(self.k * self.period, dec.name):
             self.injected_rx_drops += 1  # heartbeat loss: the bench never saw this frame
             return
@@ -256,8 +257,8 @@ class BenchEcu(BusNode):
                 self._latest_cmd = (dec.counter, dec.signals)  # type: ignore[assignment]
                 if self.lockstep and self._phase == "await" and dec.counter == self.k % 16:
                     self._reply = dec.signals
-        elif dec.status is FrameStatus.UNKNOWN_ID:
-            self.cmd_rx.update(dec, t_s)  # counted as unknown
+        elif dec.status in NOT_DATA_FRAME:
+            self.cmd_rx.update(dec, t_s)  # counted: unknown ID, or not a data frame (remote, CAN FD, error)
 
     # -- actions ----------------------------------------------------------------------------
 
@@ -279,16 +280,17 @@ class BenchEcu(BusNode):
             counter = self._counters[name]
             self._counters[name] = (counter + 1) % 16
         data = self.codec.encode(name, signals, counter)
+        fmt = self._format[name]
         if self.injector is None:
-            self._send_raw(self._ids[name], data)
+            self._send_raw(self._ids[name], data, fmt)
             return
         t = self._t_inject
         for fid, out, delay in self.injector.apply_tx(t, name, signals, data):
             if delay > 0.0:
                 self._delay_seq += 1
-                heapq.heappush(self._delayed, (t + delay, self._delay_seq, fid, out))
+                heapq.heappush(self._delayed, (t + delay, self._delay_seq, fid, out, fmt))
             else:
-                self._send_raw(fid, out)
+                self._send_raw(fid, out, fmt)
 
     def _send_injected(self, t_s: float) -> None:
         """Delayed frames now due, then this cycle's babble."""
@@ -296,13 +298,15 @@ class BenchEcu(BusNode):
         if self.injector is None:
             return
         while self._delayed and self._delayed[0][0] <= t_s + 1e-12:
-            _, _, fid, data = heapq.heappop(self._delayed)
-            self._send_raw(fid, data)
+            _, _, fid, data, fmt = heapq.heappop(self._delayed)
+            self._send_raw(fid, data, fmt)
         for fid, data, _ in self.injector.extra_frames(t_s):
             self._send_raw(fid, data)
 
-    def _send_raw(self, frame_id: int, data: bytes) -> None:
-        msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, timestamp=time.time())
+    def _send_raw(self, frame_id: int, data: bytes, fmt: tuple[bool, bool] = (False, False)) -> None:
+        """Send one frame; ``fmt`` is (29-bit ID, CAN FD) as the DBC gives them (babble: classic 11-bit)."""
+        extended, fd = fmt
+        msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=extended, is_fd=fd, timestamp=time.time())
         try:
             self.bus.send(msg)
         except can.CanError as exc:
@@ -506,6 +510,7 @@ class BenchEcu(BusNode):
             "node": "bench_ecu",
             "messages": {**hb["messages"], **cmd["messages"]},
             "unknown_ids": cmd["unknown_ids"],
+            "not_data_frames": cmd["not_data_frames"],
             "frames_received": self.frames_rx,
             "frames_sent": self.frames_tx,
             "echoes_dropped": self.echo.echoes,

@@ -431,7 +431,7 @@ class Injector:
             kind = a.spec.kind
             if kind in _SIGNAL_KINDS or kind == "freeze_counter":
                 if values is None:
-                    dec = self.codec.decode(frame_id, data)
+                    dec = self.codec.decode(frame_id, data, self.codec.is_extended(frame_name))
                     counter = dec.counter
                     values = dict(signals) if signals is not None else dict(dec.signals)
                     if not values:  # undecodable bytes (another fault already broke them): leave them

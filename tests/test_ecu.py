@@ -164,6 +164,43 @@ def test_heartbeat_loss_enters_latched_safe_state(rig, tmp_path: Path) -> None: 
     assert 50 <= lost <= 52
 
 
+def _cmd_payload(codec: BusCodec, counter: int) -> bytes:
+    """A valid CTRL_CMD (40 Nm, 300 N: unlike every command the tests send) with ``counter``."""
+    return codec.encode("CTRL_CMD", {"PmsmTorqueCmd": 40.0, "Act1ForceCmd": 300.0, "Act2ForceCmd": 0.0, "CtrlMode": CtrlMode.LOCKSTEP}, counter)
+
+
+def _not_obeyed_then_real_reply(ecu: BenchEcu, ctrl: Ctrl) -> None:
+    assert not ecu.poll() and ecu.k == 0  # no reply for cycle 0 yet
+    stats = ecu.cmd_rx.stats()
+    assert stats.messages["CTRL_CMD"].received == 0
+    ctrl.command(0)  # the real 11-bit CTRL_CMD
+    assert ecu.poll() and ecu.k == 1 and ecu.cmd == PlantCommand(17.0, 250.0, 0.0)
+
+
+def test_issue9_bench_ignores_a_29bit_ctrl_cmd_alias(rig, codec: BusCodec) -> None:  # type: ignore[no-untyped-def]
+    ecu, ctrl = rig()
+    ctrl.heartbeat()
+    ecu.poll()  # set 0 out, waiting for CTRL_CMD counter 0
+    ctrl.bus.send(can.Message(arbitration_id=codec.frame_id("CTRL_CMD"), is_extended_id=True, data=_cmd_payload(codec, 0)))
+    _not_obeyed_then_real_reply(ecu, ctrl)
+    assert ecu.rx_stats()["unknown_ids"] == {"0x00000100": 1}
+
+
+def test_issue9_bench_counts_remote_fd_and_error_frames_with_the_ctrl_cmd_id(rig, codec: BusCodec) -> None:  # type: ignore[no-untyped-def]
+    ecu, ctrl = rig()
+    ctrl.heartbeat()
+    ecu.poll()
+    fid = codec.frame_id("CTRL_CMD")
+    ctrl.bus.send(can.Message(arbitration_id=fid, is_extended_id=False, is_fd=True, data=_cmd_payload(codec, 0)))
+    ctrl.bus.send(can.Message(arbitration_id=fid, is_extended_id=False, is_remote_frame=True, dlc=8))
+    # 0x100 is also CAN_ERR_RESTARTED: an error frame's ID field holds error classes, never a frame ID
+    ctrl.bus.send(can.Message(arbitration_id=fid, is_extended_id=False, is_error_frame=True, data=_cmd_payload(codec, 0)))
+    _not_obeyed_then_real_reply(ecu, ctrl)
+    doc = ecu.rx_stats()
+    assert doc["not_data_frames"] == {"error_frame": {"0x100": 1}, "fd_mismatch": {"0x100": 1}, "remote_frame": {"0x100": 1}}
+    assert doc["messages"]["CTRL_CMD"]["bad_dlc"] == 0 and doc["unknown_ids"] == {}
+
+
 def test_lockstep_reply_timeout_enters_safe_state_and_goes_on(rig) -> None:  # type: ignore[no-untyped-def]
     ecu, ctrl = rig()
     ctrl.heartbeat()

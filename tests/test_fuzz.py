@@ -14,6 +14,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import can
 import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
@@ -104,7 +105,8 @@ def test_rx_checks_on_valid_crc_garbage(frames: list[tuple[str, int, float]], ex
 
 
 def test_1e5_random_frames_fast_loop() -> None:
-    """10^5 frames: random IDs/lengths/bytes, plus CRC-valid mutations; decode + RX checks, no exception."""
+    """10^5 frames: random IDs/lengths/bytes, plus CRC-valid mutations, a fifth of them as a 29-bit, remote,
+    CAN FD or error frame; decode (as received) + RX checks, no exception."""
     rng = random.Random(20240501)
     rx = new_rx()
     names = sorted(CODEC.names)
@@ -121,7 +123,9 @@ def test_1e5_random_frames_fast_loop() -> None:
         else:
             fid = rng.randint(0, 0x7FF)
             data = rng.randbytes(rng.randint(0, 8))
-        dec = CODEC.decode(fid, data)
+        flag = rng.choice(("is_extended_id", "is_remote_frame", "is_fd", "is_error_frame")) if rng.random() < 0.2 else None
+        msg = can.Message(arbitration_id=fid, data=data, **{"is_extended_id": False, **({flag: True} if flag else {})})
+        dec = CODEC.decode_message(msg)
         statuses[dec.status] = statuses.get(dec.status, 0) + 1
         t += rng.random() * 2e-4
         rx.update(dec, t)

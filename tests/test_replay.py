@@ -385,10 +385,8 @@ def test_vector_decode_equals_cantools_and_codec_for_every_frame(tmp_path, codec
                 assert st == "remote_frame"
                 continue
             fid, data = int(chunk.can_id[i]), chunk.payload(i)
-            ref = codec.decode(fid, data) if not f & FLAG_EXT else None
-            if ref is None or ref.status is FrameStatus.UNKNOWN_ID or (f & FLAG_EXT):
-                assert st == "unknown_id"
-                continue
+            ref = codec.decode_message(can.Message(arbitration_id=fid, is_extended_id=bool(f & FLAG_EXT),
+                                                   is_fd=bool(f & FLAG_FD), data=data))  # the online rule
             assert st == ref.status.value
             if ref.status is not FrameStatus.OK:
                 continue
@@ -720,6 +718,105 @@ def test_onto_bus_withholds_commands_unless_allowed(tmp_path, capsys, short_msgs
         assert [bytes(m.data) for m in got] == [bytes(m.data) for m in msgs if m.arbitration_id in keep]
     finally:
         rx.shutdown()
+
+
+def _replay_onto(capsys, tmp_path: Path, msgs: list[can.Message], *args) -> tuple[int, str, list[can.Message]]:
+    """Write ``msgs`` as BLF, replay them ``--onto-bus`` a fresh virtual channel at full speed; (code, stdout, received)."""
+    log = write(tmp_path / "r.blf", msgs)
+    chan = f"onto-{time.monotonic_ns()}"
+    rx = _collect(chan)
+    try:
+        code, out, _ = replay(capsys, log, "--onto-bus", f"virtual:{chan}", "--speed", "0", *args)
+        return code, out, _drain(rx)
+    finally:
+        rx.shutdown()
+
+
+def _key(m: can.Message) -> tuple:
+    return (m.arbitration_id, m.is_extended_id, m.is_fd, m.is_remote_frame, bytes(m.data) if not m.is_remote_frame else b"")
+
+
+def _aliases(codec: BusCodec, fid: int, data: bytes, t: float) -> list[can.Message]:
+    """Frames with ID number ``fid`` that are not its 11-bit data frame: 29-bit, CAN FD, remote."""
+    return [
+        can.Message(timestamp=t, arbitration_id=fid, is_extended_id=True, data=data, is_rx=False, channel=0),
+        can.Message(timestamp=t + 1e-6, arbitration_id=fid, is_extended_id=False, is_fd=True, data=data, is_rx=False, channel=0),
+        can.Message(timestamp=t + 2e-6, arbitration_id=fid, is_extended_id=False, is_remote_frame=True, dlc=len(data),
+                    is_rx=False, channel=0),
+    ]
+
+
+def test_issue9_onto_bus_withholds_ctrl_cmd_and_frames_with_its_id_number(tmp_path, capsys, short_msgs, codec) -> None:
+    cmd_id = codec.frame_id("CTRL_CMD")
+    msgs = list(short_msgs[:400])
+    t = msgs[200].timestamp
+    last_cmd = bytes(next(m for m in reversed(msgs) if m.arbitration_id == cmd_id).data)
+    extra = [*_aliases(codec, cmd_id, last_cmd, t),  # a logged 29-bit 0x00000100 with a valid CTRL_CMD, ...
+             can.Message(timestamp=t, arbitration_id=codec.frame_id("BENCH_SPEED"), is_extended_id=True, data=bytes(8), channel=0)]
+    msgs[200:200] = extra
+    code, out, got = _replay_onto(capsys, tmp_path, msgs, "--out", tmp_path / "o")
+    assert code == 0
+    assert [_key(m) for m in got] == [_key(m) for m in msgs if m.arbitration_id != cmd_id]  # 29-bit 0x110 forwarded
+    ob = summary(tmp_path / "o")["onto_bus"]
+    n_cmd = sum(1 for m in short_msgs[:400] if m.arbitration_id == cmd_id)
+    assert (ob["commands_withheld"], ob["command_aliases_withheld"]) == (n_cmd, 3)
+    assert "+3 other frames with its ID number" in out
+    code, _, got = _replay_onto(capsys, tmp_path, msgs, "--allow-commands")
+    assert code == 0 and [_key(m) for m in got] == [_key(m) for m in msgs]
+
+
+def test_issue9_onto_bus_withholds_a_29bit_ctrl_cmd_of_the_dbc(tmp_path, capsys, short_msgs, codec) -> None:
+    """Where the DBC gives CTRL_CMD a 29-bit ID, its 29-bit frames are the commands (and the 11-bit one an alias)."""
+    import re
+
+    dbc = tmp_path / "ext.dbc"
+    dbc.write_text(re.sub(r"\b(BO_|SG_|VAL_) 256\b", r"\1 2147483904", codec.path.read_text(encoding="utf-8")), encoding="utf-8")
+    ext = BusCodec(dbc)
+    assert ext.message("CTRL_CMD").is_extended_frame and ext.frame_id("CTRL_CMD") == 0x100
+    cmd_id = 0x100
+    msgs = []
+    for m in short_msgs[:300]:
+        msgs.append(m)
+        if m.arbitration_id == cmd_id:
+            msgs.append(can.Message(timestamp=m.timestamp + 1e-6, arbitration_id=cmd_id, is_extended_id=True, data=m.data,
+                                    is_rx=False, channel=0))
+    n = sum(1 for m in short_msgs[:300] if m.arbitration_id == cmd_id)
+    code, _, got = _replay_onto(capsys, tmp_path, msgs, "--dbc", dbc, "--out", tmp_path / "o")
+    s = summary(tmp_path / "o")
+    assert code == 0 and all(m.arbitration_id != cmd_id for m in got) and len(got) == len(msgs) - 2 * n
+    assert (s["onto_bus"]["commands_withheld"], s["onto_bus"]["command_aliases_withheld"]) == (n, n)
+    assert s["messages"]["CTRL_CMD"]["id"] == "0x00000100" and s["messages"]["CTRL_CMD"]["ok"] == n
+    assert s["unknown_ids"] == {"0x100": n}
+
+
+def test_issue9_replay_decodes_by_id_format_and_never_remote_fd_or_error_frames(tmp_path, capsys, short_msgs, codec) -> None:
+    """Aliases of CTRL_CMD and BENCH_SPEED with altered payloads change neither decoding nor the re-run; 29-bit IDs
+    print with 8 hex digits."""
+    cmd_id, speed_id = codec.frame_id("CTRL_CMD"), codec.frame_id("BENCH_SPEED")
+    msgs = list(short_msgs)
+    i_cmd = [i for i, m in enumerate(msgs) if m.arbitration_id == cmd_id][700]
+    dec = codec.decode(cmd_id, msgs[i_cmd].data)
+    fake_cmd = codec.encode("CTRL_CMD", {**dec.signals, "Act2ForceCmd": dec.signals["Act2ForceCmd"] + 0.25}, dec.counter)
+    i_speed = [i for i, m in enumerate(msgs) if m.arbitration_id == speed_id][500]
+    sp = codec.decode(speed_id, msgs[i_speed].data)
+    fake_speed = codec.encode("BENCH_SPEED", {**sp.signals, "PsSpeed": sp.signals["PsSpeed"] + 30.0}, sp.counter)
+    t_cmd, t_speed = msgs[i_cmd].timestamp - 1e-5, msgs[i_speed].timestamp - 1e-5
+    msgs[i_cmd:i_cmd] = [*_aliases(codec, cmd_id, fake_cmd, t_cmd),
+                         can.Message(timestamp=t_cmd + 3e-6, arbitration_id=cmd_id, is_error_frame=True, data=fake_cmd, channel=0)]
+    msgs[i_speed:i_speed] = _aliases(codec, speed_id, fake_speed, t_speed)[:2]
+    code, _, err = replay(capsys, write(tmp_path / "run.blf", msgs), "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == 0
+    assert_bit_identical(s, 1200)  # the re-run saw only the real frames
+    assert s["decoded"] == len(short_msgs)
+    assert s["unknown_ids"] == {"0x00000100": 1, "0x00000110": 1}
+    assert s["rejected"] == {"unknown_id": 2, "fd_mismatch": 2, "remote_frame": 1, "error_frame": 1}
+    cmd, speed = s["messages"]["CTRL_CMD"], s["messages"]["BENCH_SPEED"]
+    assert (cmd["ok"], cmd["fd_mismatch_frames"], cmd["remote_frames"], cmd["id"]) == (1200, 1, 1, "0x100")
+    assert (speed["ok"], speed["fd_mismatch_frames"], speed["crc_failures"], speed["dlc_failures"]) == (1200, 1, 0, 0)
+    assert "id=0x00000100" in err and "id=0x00000110" in err and "id=0x100" not in err and "id=0x110" not in err
+    rows = (tmp_path / "o" / "signals" / "BENCH_SPEED.csv").read_text().splitlines()
+    assert len(rows) == 1 + 1200
 
 
 def test_onto_bus_keeps_the_timing(tmp_path, capsys) -> None:

@@ -47,6 +47,37 @@ def _frames(codec: BusCodec) -> tuple[list[can.Message], list[can.Message]]:
     return rx, tx
 
 
+@pytest.mark.parametrize("fmt", ["blf", "log"])
+def test_issue9_decoded_csv_keys_frames_by_id_and_id_format(tmp_path: Path, codec: BusCodec, fmt: str) -> None:
+    """A 29-bit frame with a DBC frame's ID number and a valid payload is not that frame; IDs print by format."""
+    t = 1_700_000_000.0
+    stop = codec.encode("SUPERVISOR_REQ", {"ShiftRequest": 0, "ModeRequest": 0, "ResetRequest": 0}, 0)
+    speed = codec.encode("BENCH_SPEED", {"PsSpeed": 100.0, "Clutch2Speed": 50.0, "WheelSpeed": 12.5}, 0)
+    frames = [
+        can.Message(timestamp=t, arbitration_id=0x080, data=stop, is_extended_id=True),
+        can.Message(timestamp=t + 1e-3, arbitration_id=0x080, data=stop, is_extended_id=False),
+        can.Message(timestamp=t + 2e-3, arbitration_id=0x110, data=speed, is_extended_id=True),
+        can.Message(timestamp=t + 3e-3, arbitration_id=0x110, data=speed, is_extended_id=False, is_fd=True),
+        can.Message(timestamp=t + 4e-3, arbitration_id=0x110, is_extended_id=False, is_remote_frame=True, dlc=8),
+    ]
+    with RunLog(tmp_path, codec, fmt=fmt) as log:
+        for m in frames:
+            log.rx(m)
+    rows = list(csv.DictReader(open(log.csv_path, encoding="utf-8")))
+    got = [(r["id"], r["frame"], r["status"], r["ModeRequest"], r["PsSpeed"]) for r in rows]
+    assert got == [
+        ("0x00000080", "", "unknown_id", "", ""),
+        ("0x080", "SUPERVISOR_REQ", "ok", "0", ""),
+        ("0x00000110", "", "unknown_id", "", ""),
+        ("0x110", "", "fd_mismatch", "", ""),
+        ("0x110", "", "remote_frame", "", ""),
+    ]
+    assert log.counts["rx"] == {"ok": 1, "unknown_id": 2, "bad_dlc": 0, "bad_crc": 0, "fd_mismatch": 1, "remote_frame": 1}
+    back = read_frames(log.path)  # the raw log keeps what the frames were
+    assert [(m.arbitration_id, m.is_extended_id, m.is_fd, m.is_remote_frame) for m in back] == [
+        (m.arbitration_id, m.is_extended_id, m.is_fd, m.is_remote_frame) for m in frames]
+
+
 @pytest.mark.parametrize("fmt", ["blf", "asc", "log"])
 def test_formats_read_back_with_python_can(tmp_path: Path, codec: BusCodec, fmt: str) -> None:
     rx, tx = _frames(codec)

@@ -401,7 +401,7 @@ def test_unknown_id_flood_faults_but_strays_do_not(codec: BusCodec, params: Safe
         flood_results.append(rx.evaluate(k * MS))
     first = next(i for i, r in enumerate(flood_results) if r.fault_bits & FaultBit.RX_DLC_OR_UNKNOWN)
     assert first <= 11
-    assert rx.stats()["unknown_ids"] == {"0x1": 100 + 30 * 5}
+    assert rx.stats()["unknown_ids"] == {"0x001": 100 + 30 * 5}
 
 
 # -- config against the DBC -------------------------------------------------------------------------

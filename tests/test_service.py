@@ -45,6 +45,7 @@ class Bench:
     def __init__(self, codec: BusCodec, bus: can.BusABC) -> None:
         self.codec, self.bus = codec, bus
         self.counters: dict[str, int] = {}
+        self.w = W_PS  # input shaft and clutch-1 speed (clutch 1 locked, first gear)
 
     def send(self, name: str, signals: dict, counter: int | None = None, *, raw: bytes | None = None, frame_id: int | None = None) -> None:
         if counter is None:
@@ -58,12 +59,13 @@ class Bench:
         self.send("SUPERVISOR_REQ", {"ShiftRequest": shift, "ModeRequest": mode, "ResetRequest": reset})
 
     def status(self, state: int = 0) -> None:
-        self.send("BENCH_STATUS", {"Clutch1Speed": W_PS, "BenchState": state, "CtrlHeartbeatLost": 0,
+        self.send("BENCH_STATUS", {"Clutch1Speed": self.w, "BenchState": state, "CtrlHeartbeatLost": 0,
                                    "Clutch1Temp": 363.15, "Clutch2Temp": 363.15})
 
-    def sensor_set(self, k: int, w_ps: float = W_PS) -> None:
+    def sensor_set(self, k: int, w_ps: float | None = None) -> None:
         tag = k % 16
-        self.send("BENCH_SPEED", {"PsSpeed": w_ps, "Clutch2Speed": W_PS * 8.34 / 15.4, "WheelSpeed": W_PS / 15.4}, tag)
+        w = self.w
+        self.send("BENCH_SPEED", {"PsSpeed": w if w_ps is None else w_ps, "Clutch2Speed": w * 8.34 / 15.4, "WheelSpeed": w / 15.4}, tag)
         self.send("BENCH_ACTUATOR", {"Act1Angle": 0.05, "Act2Angle": 0.0, "Act1Force": 250.0, "Act2Force": 0.0}, tag)
         self.send("BENCH_TORQUE", {"PsTorque": 17.0, "DriveTorque": 250.0}, tag)
 
@@ -237,6 +239,67 @@ def test_supervisor_stop_ends_the_service(rig) -> None:  # type: ignore[no-untyp
     svc.poll()
     assert svc.done and svc.end_reason == "supervisor stop" and not svc.armed
     assert svc.fault & FaultBit.SUPERVISOR_STOP
+
+
+def _supervisor_stop(bench: Bench) -> bytes:
+    """A valid SUPERVISOR_REQ ``ModeRequest = stop`` payload with the next counter (accepted if it were that frame)."""
+    counter = bench.counters.get("SUPERVISOR_REQ", 0)
+    bench.counters["SUPERVISOR_REQ"] = (counter + 1) % 16
+    return bench.codec.encode("SUPERVISOR_REQ", {"ShiftRequest": 0, "ModeRequest": 0, "ResetRequest": 0}, counter)
+
+
+def _start_shift(svc: ControllerService, bench: Bench) -> int:
+    """Arm, then run at 320 rpm (above the 300 rpm trigger) until the shift is under way; the next cycle."""
+    bench.received()
+    bench.supervisor()
+    bench.w = 320 * 2 * math.pi / 60
+    for k in range(40):
+        _step(svc, bench, k)
+        if svc.ctrl.phase == Phase.TORQUE_PHASE:
+            return k + 1
+    raise AssertionError(f"the shift did not start (phase {svc.ctrl.phase})")
+
+
+def test_issue9_29bit_alias_of_supervisor_req_is_unknown_not_a_stop(rig, codec: BusCodec) -> None:  # type: ignore[no-untyped-def]
+    """A 29-bit 0x00000080 carrying a valid SUPERVISOR_REQ stop is no SUPERVISOR_REQ (the DBC's is 11-bit)."""
+    svc, bench, out = rig
+    k = _start_shift(svc, bench)
+    bench.bus.send(can.Message(arbitration_id=codec.frame_id("SUPERVISOR_REQ"), is_extended_id=True, data=_supervisor_stop(bench)))
+    for k in range(k, k + 3):
+        _step(svc, bench, k)
+    assert not svc.done and svc.armed and svc.fault == 0 and not svc.stop_requested
+    assert svc.ctrl.phase in (Phase.TORQUE_PHASE, Phase.INERTIA_PHASE)  # the shift goes on
+    stats = svc.monitor.stats()
+    assert dict(stats.unknown_ids) == {(1 << 32) | 0x80: 1} and stats.as_dict()["unknown_ids"] == {"0x00000080": 1}
+    assert stats.messages["SUPERVISOR_REQ"].received == 1  # only the run request
+    assert svc.safety.rx.unknown_frames == 1
+    svc.flush()
+    rows = [r for r in csv.DictReader(open(out / "runlog_decoded.csv", encoding="utf-8")) if r["direction"] == "rx"]
+    alias = [r for r in rows if r["id"] == "0x00000080"]
+    assert len(alias) == 1 and alias[0]["frame"] == "" and alias[0]["status"] == "unknown_id" and alias[0]["ModeRequest"] == ""
+    assert [r["frame"] for r in rows if r["id"] == "0x080"] == ["SUPERVISOR_REQ"]  # the real one, 3 hex digits
+
+
+def test_issue9_remote_fd_and_error_frames_with_a_dbc_id_are_counted_never_decoded(rig, codec: BusCodec) -> None:  # type: ignore[no-untyped-def]
+    svc, bench, out = rig
+    k = _start_shift(svc, bench)
+    sup = codec.frame_id("SUPERVISOR_REQ")
+    bench.bus.send(can.Message(arbitration_id=sup, is_extended_id=False, is_fd=True, data=_supervisor_stop(bench)))
+    bench.bus.send(can.Message(arbitration_id=sup, is_extended_id=False, is_remote_frame=True, dlc=3))
+    bench.bus.send(can.Message(arbitration_id=0x080, is_extended_id=False, is_error_frame=True, data=bytes(8)))  # CAN_ERR_BUSERROR
+    for k in range(k, k + 3):
+        _step(svc, bench, k)
+    assert not svc.done and svc.armed and svc.fault == 0 and svc.ctrl.phase in (Phase.TORQUE_PHASE, Phase.INERTIA_PHASE)
+    stats = svc.monitor.stats()
+    assert stats.as_dict()["not_data_frames"] == {"fd_mismatch": {"0x080": 1}, "remote_frame": {"0x080": 1}}
+    assert stats.messages["SUPERVISOR_REQ"].received == 1 and stats.messages["SUPERVISOR_REQ"].bad_dlc == 0
+    assert stats.unknown_ids == {} and svc.safety.health.error_frames == 1  # the error frame: bus health
+    svc.flush()
+    counts = svc.runlog.counts["rx"]  # type: ignore[union-attr]
+    assert (counts["fd_mismatch"], counts["remote_frame"], counts["error_frame"]) == (1, 1, 1)
+    rows = [r for r in csv.DictReader(open(out / "runlog_decoded.csv", encoding="utf-8")) if r["id"] == "0x080"]
+    assert [(r["frame"], r["status"]) for r in rows] == [
+        ("SUPERVISOR_REQ", "ok"), ("", "fd_mismatch"), ("", "remote_frame"), ("", "error_frame")]
 
 
 def test_realtime_ticks_without_a_bench(tmp_path: Path, codec: BusCodec, ctrl_cfg, feedback) -> None:  # type: ignore[no-untyped-def]

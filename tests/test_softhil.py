@@ -214,6 +214,30 @@ def test_injected_bad_frames_are_counted_logged_and_harmless(lockstep: dict, tmp
 
 
 @pytest.mark.slow
+def test_issue9_every_node_sends_the_id_format_the_dbc_gives(lockstep: dict, tmp_path: Path) -> None:
+    """With every DBC frame made 29-bit, controller and bench still meet (each sends and accepts only the
+    DBC's format) and the shift is the same bit for bit."""
+    import re
+    from dataclasses import replace
+
+    from brdct_hil.bus.interfaces import load_node_config
+
+    dbc = tmp_path / "ext.dbc"
+    text = BusCodec.default().path.read_text(encoding="utf-8")
+    dbc.write_text(re.sub(r"\b(BO_|SG_|VAL_) (\d+)\b", lambda m: f"{m[1]} {int(m[2]) | 0x80000000}", text), encoding="utf-8")
+    assert all(m.is_extended_frame for m in BusCodec(dbc).database.messages)
+    node = load_node_config()
+    node = replace(node, dbc=dbc, timing=replace(node.timing, busload_limit_percent=80.0))  # 29-bit frames are longer
+    res = run_softhil(node, out_dir=tmp_path / "o", plot=False)
+    assert sha(res.files["trace"]) == sha(lockstep["out"] / "trace.csv")
+    stats = json.loads((tmp_path / "o" / "rx_stats.json").read_text())
+    assert stats["unknown_ids"] == {} and stats["messages"]["BENCH_SPEED"]["ok"] == 2600
+    with open(tmp_path / "o" / "runlog_decoded.csv", encoding="utf-8") as f:
+        ids = {row["id"] for row in csv.DictReader(f)}
+    assert ids == {"0x00000080", "0x00000100", "0x00000110", "0x00000111", "0x00000112", "0x00000180", "0x00000190"}
+
+
+@pytest.mark.slow
 def test_realtime_virtual_completes(tmp_path: Path) -> None:
     """1 kHz realtime on the virtual bus (bench thread + controller thread, each on its own
     absolute-deadline ticker). Overruns and period jitter are reported, not bounded here (a

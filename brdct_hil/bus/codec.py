@@ -13,6 +13,14 @@ every frame in ``tests/test_codec.py``.
 * ``decode`` never raises for bus data: it returns a :class:`DecodedFrame` with status
   ``UNKNOWN_ID``, ``BAD_DLC``, ``BAD_CRC`` or ``OK``. Counter plausibility and freshness
   are the receiver's job (:mod:`brdct_hil.bus.freshness`).
+* A frame is identified by its ID *and* its ID format (:func:`frame_key`): the 11-bit frame
+  0x100 and the 29-bit frame 0x00000100 are two frames, and only the one the DBC defines
+  (``is_extended_frame``) is that message. :meth:`BusCodec.screen` is the one rule that says
+  whether a received frame is a data frame of a DBC message at all: an error frame, an ID
+  (with its format) not in the DBC, a remote frame, or a frame whose CAN FD flag differs from
+  the DBC frame's (``is_fd``) is not, and is never decoded (status ``ERROR_FRAME``,
+  ``UNKNOWN_ID``, ``REMOTE_FRAME``, ``FD_MISMATCH``). :meth:`BusCodec.decode_message` applies
+  it to a received ``can.Message``; every receiver decodes through it.
 
 The DBC shipped with the repository is ``dbc/brdct_bench.dbc`` (the one source of
 truth); ``brdct_hil/bus/data/brdct_bench.dbc`` is a byte-identical copy so an installed
@@ -25,7 +33,7 @@ import enum
 import operator
 from collections.abc import Mapping
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import cantools
 from cantools.database.can import Database, Message, Signal
@@ -37,10 +45,15 @@ from brdct_hil.errors import DbcError
 
 __all__ = [
     "DEFAULT_DBC_NAME",
+    "EXTENDED_KEY_BIT",
+    "NOT_DATA_FRAME",
     "BusCodec",
     "DecodedFrame",
     "FrameStatus",
     "default_dbc_path",
+    "frame_key",
+    "id_text",
+    "key_text",
     "load_database",
 ]
 
@@ -51,19 +64,55 @@ DATA_ID_ATTRIBUTE = "E2EDataID"
 
 class FrameStatus(enum.Enum):
     OK = "ok"
-    UNKNOWN_ID = "unknown_id"
+    UNKNOWN_ID = "unknown_id"  # ID and ID format not in the DBC
     BAD_DLC = "bad_dlc"
     BAD_CRC = "bad_crc"
+    REMOTE_FRAME = "remote_frame"  # a DBC frame's ID, but a remote (RTR) frame: no data
+    FD_MISMATCH = "fd_mismatch"  # a DBC frame's ID, but CAN FD where the DBC says classic (or back)
+    ERROR_FRAME = "error_frame"  # a controller error frame (its ID field holds error classes)
+
+
+#: Statuses of frames that are not data frames of any DBC message (never decoded, no name).
+NOT_DATA_FRAME = frozenset(
+    {FrameStatus.UNKNOWN_ID, FrameStatus.REMOTE_FRAME, FrameStatus.FD_MISMATCH, FrameStatus.ERROR_FRAME}
+)
+
+#: Added to a 29-bit ID in a frame's lookup key (above every 29-bit ID).
+EXTENDED_KEY_BIT = 1 << 32
+
+
+def frame_key(frame_id: int, extended: bool) -> int:
+    """The lookup key of a frame: its ID, plus :data:`EXTENDED_KEY_BIT` for a 29-bit ID."""
+    return frame_id | EXTENDED_KEY_BIT if extended else frame_id
+
+
+def id_text(frame_id: int, extended: bool) -> str:
+    """A frame ID as printed everywhere: 29-bit as 8 hex digits (``0x00000110``), 11-bit as 3 (``0x110``)."""
+    return f"0x{frame_id:08X}" if extended else f"0x{frame_id:03X}"
+
+
+def key_text(key: int) -> str:
+    """:func:`id_text` of a :func:`frame_key`."""
+    return id_text(key & ~EXTENDED_KEY_BIT, bool(key & EXTENDED_KEY_BIT))
 
 
 class DecodedFrame(NamedTuple):
-    """One received frame. ``signals`` (SI) and ``counter`` are filled only when status is OK."""
+    """One received frame. ``signals`` (SI) and ``counter`` are filled only when status is OK.
+
+    ``name`` is the DBC message this is a data frame of (None for the statuses in
+    :data:`NOT_DATA_FRAME`); ``frame_id`` and ``extended`` are the frame's ID and ID format.
+    """
 
     name: str | None
     frame_id: int
     status: FrameStatus
     signals: dict[str, float]
     counter: int | None
+    extended: bool = False
+
+    @property
+    def key(self) -> int:
+        return frame_key(self.frame_id, self.extended)
 
 
 # -- DBC loading ---------------------------------------------------------------------------
@@ -160,7 +209,7 @@ class _FrameCodec:
     """
 
     __slots__ = (
-        "name", "frame_id", "length", "data_id", "crc_prefix", "crc_index", "fields",
+        "name", "frame_id", "extended", "fd", "length", "data_id", "crc_prefix", "crc_index", "fields",
         "dec_le", "dec_be", "enc_le", "enc_be", "payload_names", "counter", "counter_be", "message",
     )
 
@@ -170,6 +219,8 @@ class _FrameCodec:
         self.message = message
         self.name = message.name
         self.frame_id = message.frame_id
+        self.extended = bool(message.is_extended_frame)
+        self.fd = bool(message.is_fd)
         self.length = message.length
         attr = message.dbc.attributes.get(DATA_ID_ATTRIBUTE) if message.dbc is not None else None
         self.data_id = int(attr.value) if attr is not None else message.frame_id & 0xFFFF
@@ -220,10 +271,10 @@ class _FrameCodec:
 
     def decode(self, data: bytes | bytearray | memoryview) -> DecodedFrame:
         if len(data) != self.length:
-            return DecodedFrame(self.name, self.frame_id, FrameStatus.BAD_DLC, {}, None)
+            return DecodedFrame(self.name, self.frame_id, FrameStatus.BAD_DLC, {}, None, self.extended)
         i = self.crc_index
         if i is not None and not self._crc_ok(data, i):
-            return DecodedFrame(self.name, self.frame_id, FrameStatus.BAD_CRC, {}, None)
+            return DecodedFrame(self.name, self.frame_id, FrameStatus.BAD_CRC, {}, None, self.extended)
         out: dict[str, float] = {}
         le = int.from_bytes(data, "little")
         for name, shift, mask, sign_bit, scale, offset in self.dec_le:
@@ -241,7 +292,7 @@ class _FrameCodec:
                 out[name] = raw * scale + offset
         c = self.counter
         counter = None if c is None else ((be if self.counter_be else le) >> c.shift) & c.mask
-        return DecodedFrame(self.name, self.frame_id, FrameStatus.OK, out, counter)
+        return DecodedFrame(self.name, self.frame_id, FrameStatus.OK, out, counter, self.extended)
 
     # -- encode --------------------------------------------------------------------------
 
@@ -330,14 +381,15 @@ class BusCodec:
         self.database: Database = load_database(self.path)
         contract.check_database(self.database, self.path, require)
         self._by_name: dict[str, _FrameCodec] = {}
-        self._by_id: dict[int, _FrameCodec] = {}
+        self._by_key: dict[int, _FrameCodec] = {}
         for message in self.database.messages:
             frame = _FrameCodec(message, self.path)
-            if frame.frame_id in self._by_id:
-                other = self._by_id[frame.frame_id].name
-                raise DbcError(f"{self.path}: frames {other} and {frame.name} share ID 0x{frame.frame_id:X}")
+            key = frame_key(frame.frame_id, frame.extended)
+            if key in self._by_key:
+                other = self._by_key[key].name
+                raise DbcError(f"{self.path}: frames {other} and {frame.name} share ID {key_text(key)}")
             self._by_name[frame.name] = frame
-            self._by_id[frame.frame_id] = frame
+            self._by_key[key] = frame
 
     @classmethod
     def default(cls) -> BusCodec:
@@ -366,8 +418,21 @@ class BusCodec:
     def frame_id(self, name: str) -> int:
         return self._frame(name).frame_id
 
-    def name_of(self, frame_id: int) -> str | None:
-        frame = self._by_id.get(frame_id)
+    def is_extended(self, name: str) -> bool:
+        """True when the DBC gives frame ``name`` a 29-bit ID."""
+        return self._frame(name).extended
+
+    def is_fd(self, name: str) -> bool:
+        """True when the DBC defines frame ``name`` as a CAN FD frame."""
+        return self._frame(name).fd
+
+    def key(self, name: str) -> int:
+        """:func:`frame_key` of frame ``name``."""
+        frame = self._frame(name)
+        return frame_key(frame.frame_id, frame.extended)
+
+    def name_of(self, frame_id: int, extended: bool = False) -> str | None:
+        frame = self._by_key.get(frame_key(frame_id, extended))
         return None if frame is None else frame.name
 
     def length(self, name: str) -> int:
@@ -404,10 +469,48 @@ class BusCodec:
         """
         return self._frame(name).encode(signals, counter)
 
-    def decode(self, frame_id: int, data: bytes | bytearray | memoryview) -> DecodedFrame:
-        """Decode received bytes; never raises for bus content."""
-        frame = self._by_id.get(frame_id)
+    def screen(
+        self, frame_id: int, *, extended: bool, remote: bool = False, fd: bool = False, error: bool = False
+    ) -> FrameStatus | None:
+        """None when this frame is a data frame of a DBC message (decode it), else why it is not.
+
+        The one rule every receiver applies (the online nodes through :meth:`decode_message`,
+        the replay per group of rows): an error frame is ``ERROR_FRAME``; an ID whose format
+        (``extended``) the DBC does not define under that ID is ``UNKNOWN_ID``; a remote
+        frame is ``REMOTE_FRAME``; a CAN FD flag that differs from the DBC frame's is
+        ``FD_MISMATCH``.
+        """
+        found = self._classify(frame_id, extended, remote, fd, error)
+        return found if type(found) is FrameStatus else None
+
+    def _classify(self, frame_id: int, extended: bool, remote: bool, fd: bool, error: bool) -> _FrameCodec | FrameStatus:
+        if error:
+            return FrameStatus.ERROR_FRAME
+        frame = self._by_key.get(frame_key(frame_id, extended))
         if frame is None:
-            return DecodedFrame(None, frame_id, FrameStatus.UNKNOWN_ID, {}, None)
+            return FrameStatus.UNKNOWN_ID
+        if remote:
+            return FrameStatus.REMOTE_FRAME
+        if fd != frame.fd:
+            return FrameStatus.FD_MISMATCH
+        return frame
+
+    def decode_message(self, msg: Any) -> DecodedFrame:
+        """Decode a received ``can.Message`` (:meth:`screen` first); never raises for bus content."""
+        fid, ext = msg.arbitration_id, msg.is_extended_id
+        found = self._classify(fid, ext, msg.is_remote_frame, msg.is_fd, msg.is_error_frame)
+        if type(found) is FrameStatus:
+            return DecodedFrame(None, fid, found, {}, None, bool(ext))
+        return found.decode(msg.data)  # type: ignore[union-attr]
+
+    def decode(self, frame_id: int, data: bytes | bytearray | memoryview, extended: bool = False) -> DecodedFrame:
+        """Decode the payload of a data frame with ID ``frame_id`` (29-bit when ``extended``).
+
+        For a received ``can.Message`` use :meth:`decode_message`, which also tells remote,
+        CAN FD and error frames apart. Never raises for bus content.
+        """
+        frame = self._by_key.get(frame_key(frame_id, extended))
+        if frame is None:
+            return DecodedFrame(None, frame_id, FrameStatus.UNKNOWN_ID, {}, None, extended)
         return frame.decode(data)
 

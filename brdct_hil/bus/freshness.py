@@ -20,6 +20,10 @@ Rules (one message):
 * ``timeouts`` counts fresh -> stale transitions (detected at the next update or query),
   and once for a message that never arrived within its timeout after the first call.
 
+Frames that are no data frame of a DBC message (:data:`~brdct_hil.bus.codec.NOT_DATA_FRAME`)
+touch no message: an unknown ID (with its format) is counted per ID in ``unknown_ids``; a
+remote, CAN FD-mismatched or error frame is counted per reason and ID in ``not_data_frames``.
+
 Lockstep: all frames of a sensor set carry counter ``k mod 16``;
 :meth:`RxMonitor.common_counter` returns that ``k mod 16`` once every frame of the set
 has been accepted with it.
@@ -29,10 +33,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from types import MappingProxyType
 
-from brdct_hil.bus.codec import BusCodec, DecodedFrame, FrameStatus
+from brdct_hil.bus.codec import NOT_DATA_FRAME, BusCodec, DecodedFrame, FrameStatus, key_text
 from brdct_hil.bus.e2e import COUNTER_MODULO, CounterCheck, CounterResult, LeakyWindow
 from brdct_hil.errors import DbcError
 
@@ -55,14 +59,21 @@ class MessageStats:
 @dataclass(frozen=True)
 class RxStats:
     messages: Mapping[str, MessageStats]
-    unknown_ids: Mapping[int, int]
+    unknown_ids: Mapping[int, int]  # frame key (:func:`~brdct_hil.bus.codec.frame_key`) -> frames
+    not_data_frames: Mapping[str, Mapping[int, int]] = field(default_factory=dict)  # reason -> frame key -> frames
 
     def as_dict(self) -> dict[str, object]:
-        """JSON-ready: ``{"messages": {name: {...}}, "unknown_ids": {"0x123": n}}``."""
+        """JSON-ready: ``{"messages": {name: {...}}, "unknown_ids": {"0x123": n, "0x00000123": n},
+        "not_data_frames": {"remote_frame": {"0x110": n}}}``."""
         return {
             "messages": {name: asdict(s) for name, s in self.messages.items()},
-            "unknown_ids": {f"0x{fid:X}": n for fid, n in sorted(self.unknown_ids.items())},
+            "unknown_ids": _by_id_text(self.unknown_ids),
+            "not_data_frames": {reason: _by_id_text(ids) for reason, ids in sorted(self.not_data_frames.items())},
         }
+
+
+def _by_id_text(counts: Mapping[int, int]) -> dict[str, int]:
+    return {key_text(key): n for key, n in sorted(counts.items())}
 
 
 class _RxState:
@@ -114,6 +125,7 @@ class RxMonitor:
                 timeout_factor * codec.cycle_time_s(name), max_delta_counter, bad_counter_limit
             )
         self._unknown: dict[int, int] = {}
+        self._not_data: dict[str, dict[int, int]] = {}
         self._t0 = t0_s
 
     @property
@@ -126,8 +138,13 @@ class RxMonitor:
         """Account one received frame at time ``t_s``; True when its values were accepted."""
         if self._t0 is None:
             self._t0 = t_s
-        if decoded.status is FrameStatus.UNKNOWN_ID:
-            self._unknown[decoded.frame_id] = self._unknown.get(decoded.frame_id, 0) + 1
+        if decoded.status in NOT_DATA_FRAME:
+            key = decoded.key
+            if decoded.status is FrameStatus.UNKNOWN_ID:
+                self._unknown[key] = self._unknown.get(key, 0) + 1
+            else:
+                ids = self._not_data.setdefault(decoded.status.value, {})
+                ids[key] = ids.get(key, 0) + 1
             return False
         st = self._states.get(decoded.name)  # type: ignore[arg-type]
         if st is None:  # a known frame we do not watch (e.g. our own TX echo)
@@ -236,4 +253,5 @@ class RxMonitor:
             )
             for name, st in self._states.items()
         }
-        return RxStats(MappingProxyType(messages), MappingProxyType(dict(self._unknown)))
+        not_data = {reason: MappingProxyType(dict(ids)) for reason, ids in self._not_data.items()}
+        return RxStats(MappingProxyType(messages), MappingProxyType(dict(self._unknown)), MappingProxyType(not_data))

@@ -319,17 +319,22 @@ class EchoFilter:
 
     def __init__(self, active: bool, limit: int = 4096) -> None:
         self.active = active
-        self._pending: deque[tuple[int, bytes]] = deque(maxlen=limit)
+        self._pending: deque[tuple[int, bool, bool, bool, bytes]] = deque(maxlen=limit)
         self.echoes = 0
+
+    @staticmethod
+    def _key(msg: can.Message) -> tuple[int, bool, bool, bool, bytes]:
+        """A frame as the bus carries it: ID, ID format, remote and CAN FD flags, payload."""
+        return (msg.arbitration_id, bool(msg.is_extended_id), bool(msg.is_remote_frame), bool(msg.is_fd), bytes(msg.data))
 
     def sent(self, msg: can.Message) -> None:
         if self.active:
-            self._pending.append((msg.arbitration_id, bytes(msg.data)))
+            self._pending.append(self._key(msg))
 
     def is_echo(self, msg: can.Message) -> bool:
         if not self.active or not self._pending:
             return False
-        key = (msg.arbitration_id, bytes(msg.data))
+        key = self._key(msg)
         pending = self._pending
         for i in range(min(len(pending), 64)):  # echoes come back in order; look a little ahead
             if pending[i] == key:

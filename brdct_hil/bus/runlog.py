@@ -12,7 +12,11 @@ any other and counted per direction and status (:attr:`RunLog.counts`).
 
 The decoded CSV has one row per frame: ``time_s, direction, frame, id, dlc, status,
 counter``, one column per DBC payload signal (SI, empty when the frame does not carry it)
-and the raw ``data`` in hex.
+and the raw ``data`` in hex. Frames are looked up by ID *and* ID format
+(:meth:`~brdct_hil.bus.codec.BusCodec.decode_message`): ``id`` prints a 29-bit ID with 8 hex
+digits (``0x00000080``), an 11-bit one with 3 (``0x080``), and ``frame`` is empty for every
+frame that is no data frame of a DBC message (status ``unknown_id``, ``remote_frame``,
+``fd_mismatch``, ``error_frame``).
 
 :class:`RunLog` is a context manager: the files are flushed and closed on a normal exit,
 on an exception, and (with :func:`brdct_hil.bus.timing.stop_on_signals` ending the loop)
@@ -29,13 +33,14 @@ from types import TracebackType
 
 import can
 
-from brdct_hil.bus.codec import BusCodec, DecodedFrame, FrameStatus
+from brdct_hil.bus.codec import BusCodec, DecodedFrame, FrameStatus, id_text
 from brdct_hil.errors import UserError
 
 __all__ = ["RUNLOG_SUFFIX", "RunLog", "count_frames", "read_frames"]
 
 RUNLOG_SUFFIX = {"blf": ".blf", "asc": ".asc", "log": ".log"}
-_STATUSES = tuple(s.value for s in FrameStatus)
+#: Counted from the start; the other statuses (remote, CAN FD-mismatched, error frames) once seen.
+_STATUSES = tuple(s.value for s in (FrameStatus.OK, FrameStatus.UNKNOWN_ID, FrameStatus.BAD_DLC, FrameStatus.BAD_CRC))
 
 
 class RunLog:
@@ -119,8 +124,9 @@ class RunLog:
         if self._closed:
             return
         if decoded is None:
-            decoded = self.codec.decode(msg.arbitration_id, msg.data)
-        self.counts[direction][decoded.status.value] += 1
+            decoded = self.codec.decode_message(msg)
+        counts = self.counts[direction]
+        counts[decoded.status.value] = counts.get(decoded.status.value, 0) + 1
         # one bus per log: BLF/ASC number it 1 (python-can's channel2int would read digits out of
         # a channel *name*), the candump log names it
         msg.channel = self._log_channel
@@ -130,7 +136,7 @@ class RunLog:
             row[0] = repr(msg.timestamp)
             row[1] = direction
             row[2] = decoded.name or ""
-            row[3] = f"0x{msg.arbitration_id:X}"
+            row[3] = id_text(msg.arbitration_id, bool(msg.is_extended_id))
             row[4] = msg.dlc
             row[5] = decoded.status.value
             row[6] = "" if decoded.counter is None else decoded.counter

@@ -32,7 +32,7 @@ Exit status: 0 when the log was read to its end (bad frames are counted, not fat
 a usage error (missing file, unknown format, bad DBC/config/option).
 
 ``--onto-bus`` sends the log's own frames with their original timing (``--speed``) and
-withholds CTRL_CMD unless ``--allow-commands``; see :mod:`brdct_hil.replay.onto_bus`.
+withholds CTRL_CMD (and frames with its ID number in another form) unless ``--allow-commands``; see :mod:`brdct_hil.replay.onto_bus`.
 
 The frame -> ``Measurement`` mapping shared with the online service is
 :func:`measurement_from_frames` (:mod:`brdct_hil.bus.measure`).
@@ -96,8 +96,11 @@ def _print_report(summary: dict, out: Path | None) -> None:
         print(f"  first divergence: {'none' if fd is None else f'{fd:.6f} s'}")
     if summary["onto_bus"] is not None:
         ob = summary["onto_bus"]
+        aliases = ob["command_aliases_withheld"]
+        held = ob["commands_withheld"] + aliases
         print(f"  onto {ob['bus']}: {ob['sent']:,} sent, {ob['commands_withheld']:,} CTRL_CMD withheld"
-              f"{' (add --allow-commands to send them)' if ob['commands_withheld'] else ''}, "
+              f"{f' (+{aliases:,} other frames with its ID number)' if aliases else ''}"
+              f"{' (add --allow-commands to send them)' if held else ''}, "
               f"{ob['error_frames_skipped']:,} error frames skipped, {ob['send_errors']:,} send errors")
     for note in summary["notes"]:
         print(f"  note: {note}")

@@ -9,9 +9,12 @@ mask``, sign extension, ``raw * scale + offset`` (the same float operations as c
 and the codec, so the values are bit-identical), the E2E CRC through the 256-entry table
 one byte column at a time, and the 4-bit counter.
 
-Statuses match :meth:`BusCodec.decode <brdct_hil.bus.codec.BusCodec.decode>`
-(``ok``, ``unknown_id``, ``bad_dlc``, ``bad_crc``) plus ``error_frame`` and
-``remote_frame`` for frames that carry no data. Frames longer than 8 bytes (CAN FD
+Statuses are those of :class:`~brdct_hil.bus.codec.FrameStatus`, decided as online: rows
+are grouped by frame key (ID *and* ID format, :func:`~brdct_hil.bus.codec.frame_key`: a
+29-bit 0x00000110 is not the 11-bit BENCH_SPEED 0x110), and within a DBC frame's rows
+:meth:`BusCodec.screen <brdct_hil.bus.codec.BusCodec.screen>` says per remote/CAN FD flag
+combination which are no data frames of it (``remote_frame``, ``fd_mismatch``: counted,
+never decoded); error frames are ``error_frame``. Frames longer than 8 bytes (CAN FD
 layouts) fall back to the codec per frame. ``tests/test_replay.py`` proves the result
 equal to ``cantools.Message.decode`` and ``BusCodec.decode`` for every frame of a random log.
 """
@@ -24,14 +27,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from brdct_hil.bus import contract
-from brdct_hil.bus.codec import BusCodec, FrameStatus
+from brdct_hil.bus.codec import EXTENDED_KEY_BIT, BusCodec, FrameStatus, frame_key, id_text, key_text
 from brdct_hil.bus.e2e import CRC8_INIT, CRC8_TABLE, CRC8_XOROUT
-from brdct_hil.replay.reader import FLAG_ERR, FLAG_EXT, FLAG_RTR, Chunk
+from brdct_hil.replay.reader import FLAG_ERR, FLAG_EXT, FLAG_FD, FLAG_RTR, Chunk
 
 __all__ = [
     "BAD_CRC",
     "BAD_DLC",
     "ERROR_FRAME",
+    "FD_MISMATCH",
     "OK",
     "REMOTE_FRAME",
     "STATUS_NAMES",
@@ -41,11 +45,13 @@ __all__ = [
     "FrameLayout",
     "SignalLayout",
     "VectorDecoder",
+    "chunk_keys",
 ]
 
-OK, UNKNOWN_ID, BAD_DLC, BAD_CRC, ERROR_FRAME, REMOTE_FRAME = range(6)
-#: status code -> reason name used in the summary (``rejected``).
-STATUS_NAMES = ("ok", "unknown_id", "bad_dlc", "bad_crc", "error_frame", "remote_frame")
+OK, UNKNOWN_ID, BAD_DLC, BAD_CRC, ERROR_FRAME, REMOTE_FRAME, FD_MISMATCH = range(7)
+#: status code -> reason name used in the summary (``rejected``): the FrameStatus values.
+STATUS_NAMES = ("ok", "unknown_id", "bad_dlc", "bad_crc", "error_frame", "remote_frame", "fd_mismatch")
+_CODE = {FrameStatus(name): code for code, name in enumerate(STATUS_NAMES)}
 
 _TABLE = np.array(CRC8_TABLE, dtype=np.uint8)
 _SPECIAL = np.uint64(1 << 40)  # key of error frames (never a DBC frame)
@@ -79,11 +85,17 @@ class FrameLayout:
 
     @property
     def key(self) -> int:
-        return self.frame_id | (int(self.extended) << 32)
+        return frame_key(self.frame_id, self.extended)
 
     @property
     def id_text(self) -> str:
-        return f"0x{self.frame_id:08X}" if self.extended else f"0x{self.frame_id:03X}"
+        return id_text(self.frame_id, self.extended)
+
+
+def chunk_keys(chunk: Chunk) -> np.ndarray:
+    """:func:`~brdct_hil.bus.codec.frame_key` of every row (uint64)."""
+    ext = (chunk.flags & FLAG_EXT) != 0
+    return chunk.can_id.astype(np.uint64) | np.where(ext, np.uint64(EXTENDED_KEY_BIT), np.uint64(0))
 
 
 def _decimals(scale: float, offset: float) -> int:
@@ -134,7 +146,7 @@ class FrameBlock:
 
     layout: FrameLayout
     rows: np.ndarray  # int64 indices into the chunk
-    status: np.ndarray  # uint8 per row: OK, BAD_DLC, BAD_CRC or REMOTE_FRAME
+    status: np.ndarray  # uint8 per row: OK, BAD_DLC, BAD_CRC, REMOTE_FRAME or FD_MISMATCH
     counter: np.ndarray  # int16, -1 where not OK
     values: dict[str, np.ndarray]  # signal -> float64 (NaN where not OK)
 
@@ -171,7 +183,7 @@ class VectorDecoder:
         n = len(chunk)
         status = np.full(n, UNKNOWN_ID, dtype=np.uint8)
         flags = chunk.flags
-        key = chunk.can_id.astype(np.uint64) | ((flags & FLAG_EXT).astype(np.uint64) << np.uint64(32))
+        key = chunk_keys(chunk)
         err = (flags & FLAG_ERR) != 0
         if err.any():
             key[err] = _SPECIAL
@@ -191,9 +203,7 @@ class VectorDecoder:
             rows = order[s:e]
             lay = self._by_key.get(k)
             if lay is None:
-                ext = bool(k >> 32)
-                fid = k & 0x1FFFFFFF
-                unknown[f"0x{fid:08X}" if ext else f"0x{fid:03X}"] = e - s
+                unknown[key_text(k)] = e - s
                 unknown_rows.append(rows)
                 continue
             block = self._decode_rows(lay, chunk, rows)
@@ -205,10 +215,11 @@ class VectorDecoder:
     def _decode_rows(self, lay: FrameLayout, chunk: Chunk, rows: np.ndarray) -> FrameBlock:
         m = rows.size
         length = chunk.length[rows]
-        rtr = (chunk.flags[rows] & FLAG_RTR) != 0
+        screened = self._screen(lay, chunk.flags[rows])
+        not_data = screened != OK
         st = np.where(length == lay.length, OK, BAD_DLC).astype(np.uint8)
         if lay.length > 8 or chunk.data.shape[1] < 8:
-            return self._decode_slow(lay, chunk, rows, st, rtr)
+            return self._decode_slow(lay, chunk, rows, st, screened)
         d = chunk.data[rows, :8]  # fancy index: a contiguous copy
         i = lay.crc_index
         if i is not None:
@@ -218,7 +229,7 @@ class VectorDecoder:
                     state = _TABLE[state ^ d[:, b]]
             bad_crc = (state ^ np.uint8(CRC8_XOROUT)) != d[:, i]
             st[(st == OK) & bad_crc] = BAD_CRC
-        st[rtr] = REMOTE_FRAME
+        st[not_data] = screened[not_data]
         le = _from_bytes_u64(d)
         be = None
         if any(s.big_endian for s in lay.signals) or (lay.counter is not None and lay.counter.big_endian):
@@ -248,17 +259,26 @@ class VectorDecoder:
             counter = np.full(m, -1, dtype=np.int16)
         return FrameBlock(lay, rows, st, counter, values)
 
-    def _decode_slow(self, lay: FrameLayout, chunk: Chunk, rows: np.ndarray, st: np.ndarray, rtr: np.ndarray) -> FrameBlock:
+    def _screen(self, lay: FrameLayout, flags: np.ndarray) -> np.ndarray:
+        """Per row of ``lay``'s key: OK for a data frame of it, else the status :meth:`BusCodec.screen` gives."""
+        kind = flags & (FLAG_RTR | FLAG_FD)
+        out = np.full(kind.size, OK, dtype=np.uint8)
+        for k in np.unique(kind).tolist():
+            status = self.codec.screen(lay.frame_id, extended=lay.extended, remote=bool(k & FLAG_RTR), fd=bool(k & FLAG_FD))
+            if status is not None:
+                out[kind == k] = _CODE[status]
+        return out
+
+    def _decode_slow(self, lay: FrameLayout, chunk: Chunk, rows: np.ndarray, st: np.ndarray, screened: np.ndarray) -> FrameBlock:
         m = rows.size
         values = {s.name: np.full(m, math.nan) for s in lay.signals}
         counter = np.full(m, -1, dtype=np.int16)
-        codes = {FrameStatus.OK: OK, FrameStatus.BAD_DLC: BAD_DLC, FrameStatus.BAD_CRC: BAD_CRC}
         for j, r in enumerate(rows.tolist()):
-            if rtr[j]:
-                st[j] = REMOTE_FRAME
+            if screened[j] != OK:
+                st[j] = screened[j]
                 continue
-            dec = self.codec.decode(lay.frame_id, chunk.payload(r))
-            st[j] = codes.get(dec.status, BAD_DLC)
+            dec = self.codec.decode(lay.frame_id, chunk.payload(r), lay.extended)
+            st[j] = _CODE[dec.status]
             if dec.status is FrameStatus.OK:
                 for name, v in dec.signals.items():
                     values[name][j] = v

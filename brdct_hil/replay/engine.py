@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from brdct_hil.bus.codec import BusCodec, default_dbc_path
+from brdct_hil.bus.codec import BusCodec, default_dbc_path, frame_key
 from brdct_hil.errors import UserError
 from brdct_hil.replay.decode import VectorDecoder
 from brdct_hil.bus.measure import COMMAND_FRAME
@@ -103,7 +103,9 @@ def _resolve_filters(names: list[str], decoder: VectorDecoder) -> tuple[set[str]
             ident = None
         if ident is None:
             raise UserError(f"--filter {raw!r}: no such frame in the DBC (frames: {', '.join(decoder.layouts)}; or give an ID as 0x...)")
-        keys.extend((ident, ident | (1 << 32)))
+        if ident > 0x1FFFFFFF:
+            raise UserError(f"--filter {raw!r}: a CAN ID has at most 29 bits (0x1FFFFFFF)")
+        keys.extend((frame_key(ident, False), frame_key(ident, True)))  # an ID number: both ID formats
         for lay in decoder.layouts.values():
             if lay.frame_id == ident:
                 frames.add(lay.name)

@@ -10,8 +10,14 @@ than ``max_idle_s`` (60 s).
 
 Safety: ``CTRL_CMD`` frames (the controller's commands: PMSM torque and clutch actuator
 forces) are **withheld** unless ``allow_commands`` (``--allow-commands``) is given:
-replaying commands onto a real bench moves hardware. The count of withheld frames is
-reported. Naming ``CTRL_CMD`` in ``--filter`` without ``--allow-commands`` is an error.
+replaying commands onto a real bench moves hardware. A CTRL_CMD frame is its data frame
+with the ID *and* ID format the DBC gives it (:func:`~brdct_hil.bus.codec.frame_key`),
+whatever its payload (a bad CRC is still a command frame). Frames with the same ID number in
+another form -- the other ID format (a 29-bit 0x00000100 for the 11-bit 0x100), a remote
+frame, a CAN FD frame -- are no commands by the DBC, but a bench that filters on the ID
+number alone would take them for one: unless the DBC defines them as another message, they
+are withheld as well, counted apart (``command_aliases_withheld``). The counts of withheld frames are reported. Naming
+``CTRL_CMD`` in ``--filter`` without ``--allow-commands`` is an error.
 """
 
 from __future__ import annotations
@@ -21,8 +27,9 @@ from typing import Any
 
 import numpy as np
 
+from brdct_hil.bus.codec import EXTENDED_KEY_BIT
 from brdct_hil.errors import BusConfigError
-from brdct_hil.replay.decode import DecodedChunk
+from brdct_hil.replay.decode import BAD_CRC, BAD_DLC, OK, DecodedChunk, chunk_keys
 from brdct_hil.replay.reader import (
     FLAG_BRS,
     FLAG_ERR,
@@ -31,6 +38,9 @@ from brdct_hil.replay.reader import (
     FLAG_FD,
     FLAG_RTR,
 )
+
+#: Statuses of a DBC frame's data frames (decodable or not): the rows a frame key names.
+_DATA_FRAME = np.array([OK, BAD_DLC, BAD_CRC], dtype=np.uint8)
 
 __all__ = ["BusReplayer", "open_bus", "parse_bus_spec"]
 
@@ -61,11 +71,12 @@ class BusReplayer:
         self.bus = bus
         self.speed = speed
         self.allowed = allowed  # sorted keys (id | ext << 32) to send, None = all
-        self.command_key = command_key
+        self.command_key = command_key  # frame key of CTRL_CMD
         self.allow_commands = allow_commands
         self.max_idle_s = max_idle_s
         self.max_send_errors = max_send_errors
         self.sent = self.filtered = self.commands_withheld = self.error_frames = self.send_errors = 0
+        self.command_aliases_withheld = 0
         self.first_send_error: str | None = None
         self._t0: float | None = None
         self._wall0 = 0.0
@@ -80,7 +91,7 @@ class BusReplayer:
         if not n:
             return
         flags = chunk.flags
-        key = chunk.can_id.astype(np.uint64) | ((flags & FLAG_EXT).astype(np.uint64) << np.uint64(32))
+        key = chunk_keys(chunk)
         send = (flags & FLAG_ERR) == 0
         self.error_frames += int(n - send.sum())
         if self.allowed is not None:
@@ -88,9 +99,12 @@ class BusReplayer:
             self.filtered += int((send & ~keep).sum())
             send &= keep
         if self.command_key is not None and not self.allow_commands:
-            cmd = key == np.uint64(self.command_key)
+            data = np.isin(dec.status, _DATA_FRAME)  # data frames of a DBC message (another one: not an alias)
+            cmd = (key == np.uint64(self.command_key)) & data
+            alias = (chunk.can_id == self.command_key & ~EXTENDED_KEY_BIT) & ~data
             self.commands_withheld += int((send & cmd).sum())
-            send &= ~cmd
+            self.command_aliases_withheld += int((send & alias).sum())
+            send &= ~(cmd | alias)
         rows = np.flatnonzero(send).tolist()
         t = chunk.t
         clock = time.perf_counter
@@ -144,6 +158,7 @@ class BusReplayer:
             "speed": self.speed,
             "not_in_filter": self.filtered,
             "commands_withheld": self.commands_withheld,
+            "command_aliases_withheld": self.command_aliases_withheld,
             "error_frames_skipped": self.error_frames,
             "send_errors": self.send_errors,
             "first_send_error": self.first_send_error,

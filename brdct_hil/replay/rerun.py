@@ -324,7 +324,7 @@ class RerunEngine:
         err = None
         try:
             payload_re = self.codec.encode(COMMAND_FRAME, command_signals(e.cmd, mode), e.counter)
-            re_values = self.codec.decode(self.cmd_id, payload_re).signals
+            re_values = self.codec.decode(self.cmd_id, payload_re, self.codec.is_extended(COMMAND_FRAME)).signals
         except ValueError as exc:
             self.encode_errors += 1
             payload_re = b""

@@ -24,17 +24,19 @@ from typing import Any
 
 import numpy as np
 
+from brdct_hil.bus.codec import id_text
 from brdct_hil.replay.decode import (
     BAD_CRC,
     BAD_DLC,
     ERROR_FRAME,
+    FD_MISMATCH,
     OK,
     REMOTE_FRAME,
     STATUS_NAMES,
     DecodedChunk,
     FrameBlock,
 )
-from brdct_hil.replay.reader import FLAG_RX, Problems
+from brdct_hil.replay.reader import FLAG_EXT, FLAG_RX, Problems
 
 __all__ = ["MessageStatistics", "StatsCollector"]
 
@@ -51,7 +53,7 @@ class MessageStatistics:
         self.frame_id = frame_id
         self.cycle_s = cycle_s
         self.gap_s = gap_factor * cycle_s if cycle_s else None
-        self.count = self.ok = self.bad_crc = self.bad_dlc = self.remote = 0
+        self.count = self.ok = self.bad_crc = self.bad_dlc = self.remote = self.fd_mismatch = 0
         self.rx = self.tx = 0
         self.t_first: float | None = None
         self.t_last: float | None = None
@@ -84,6 +86,7 @@ class MessageStatistics:
         self.bad_crc += int(crc.sum())
         self.bad_dlc += int(dlc.sum())
         self.remote += int((st == REMOTE_FRAME).sum())
+        self.fd_mismatch += int((st == FD_MISMATCH).sum())
         rx = int(((flags & FLAG_RX) != 0).sum())
         self.rx += rx
         self.tx += n - rx
@@ -199,6 +202,7 @@ class MessageStatistics:
             "crc_failures": self.bad_crc,
             "dlc_failures": self.bad_dlc,
             "remote_frames": self.remote,
+            "fd_mismatch_frames": self.fd_mismatch,
             f"first_counter_failure_{unit}s": self.counter_first,
             f"first_crc_failure_{unit}s": self.crc_first,
             f"first_dlc_failure_{unit}s": self.dlc_first,
@@ -231,9 +235,9 @@ class StatsCollector:
         if self.t_first is None:
             self.t_first = float(chunk.t[0])
         self.t_last = float(chunk.t[-1])
-        counts = np.bincount(dec.status, minlength=6)
+        counts = np.bincount(dec.status, minlength=len(STATUS_NAMES))
         self.decoded += int(counts[OK])
-        for code in range(1, 6):
+        for code in range(1, len(STATUS_NAMES)):
             if counts[code]:
                 reason = STATUS_NAMES[code]
                 self.rejected[reason] = self.rejected.get(reason, 0) + int(counts[code])
@@ -243,8 +247,8 @@ class StatsCollector:
             rows = dec.unknown_rows
             room = self.problems.keep - len(self.problems.first)
             for r in rows[: max(0, room)].tolist():
-                cid = int(chunk.can_id[r])
-                self.problems.add("unknown_id", self.unit, int(chunk.rec[r]), t_s=float(chunk.t[r]), id=f"0x{cid:X}")
+                ident = id_text(int(chunk.can_id[r]), bool(chunk.flags[r] & FLAG_EXT))
+                self.problems.add("unknown_id", self.unit, int(chunk.rec[r]), t_s=float(chunk.t[r]), id=ident)
             if rows.size > max(0, room):
                 self.problems.counts["unknown_id"] = self.problems.counts.get("unknown_id", 0) + int(rows.size) - max(0, room)
         err = np.flatnonzero(dec.status == ERROR_FRAME)
@@ -255,7 +259,7 @@ class StatsCollector:
             self.messages[name].update(block, chunk.rec[rows], chunk.t[rows], chunk.flags[rows])
             bad = block.status != OK
             if bad.any():
-                for code in (BAD_DLC, BAD_CRC, REMOTE_FRAME):
+                for code in (BAD_DLC, BAD_CRC, REMOTE_FRAME, FD_MISMATCH):
                     sel = block.status == code
                     if sel.any():
                         detail = ""

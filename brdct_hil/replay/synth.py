@@ -69,18 +69,18 @@ def synthetic_messages(
             counter = k % 16 if name in _CYCLE else counters[name]
             counters[name] = (counters[name] + 1) % 16
             data = bytearray(codec.encode(name, vals, counter))
-            arb = codec.frame_id(name)
+            arb, extended = codec.frame_id(name), codec.is_extended(name)
             r = rng.random()
             if r < bad_crc:
                 data[-1] ^= 0x5A
             elif r < bad_crc + bad_dlc:
                 data = data[:-1]
             elif r < bad_crc + bad_dlc + unknown:
-                arb = 0x7E0 + rng.randint(0, 15)
+                arb, extended = 0x7E0 + rng.randint(0, 15), False
             yield can.Message(
                 timestamp=t0 + k * dt + j * 20e-6,
                 arbitration_id=arb,
-                is_extended_id=False,
+                is_extended_id=extended,
                 is_rx=name not in _TX,
                 dlc=len(data),
                 data=bytes(data),

@@ -14,9 +14,11 @@ Modules, one job each:
 
 :class:`SafetyLayer` wires them for a service loop. Per received frame::
 
-    frame = error_frame_of(msg)                     # SocketCAN error frame?
-    if frame: safety.receive_error_frame(frame, t)  # else:
-    else:     safety.receive(codec.decode(msg.arbitration_id, msg.data), t)
+    dec = codec.decode_message(msg)                 # keyed by (ID, ID format); remote/FD/error told apart
+    if dec.status is FrameStatus.ERROR_FRAME:       # SocketCAN error frame: bus health
+        safety.receive_error_frame(error_frame_of(msg), t)
+    else:
+        safety.receive(dec, t)
 
 Per controller cycle ``k`` at core time ``t``::
 

@@ -35,6 +35,7 @@ from typing import Any
 
 import can
 
+from brdct_hil.bus.codec import id_text
 from brdct_hil.bus.contract import FaultBit
 from brdct_hil.safety.config import BusErrorParams
 
@@ -319,7 +320,7 @@ class SafeSender:
         send: Callable[[can.Message], Any],
         params: BusErrorParams,
         *,
-        allow: Callable[[int], bool] | None = None,
+        allow: Callable[[int, bool], bool] | None = None,
         health: BusHealth | None = None,
     ) -> None:
         self._send = send
@@ -333,9 +334,9 @@ class SafeSender:
         self.last_error: str | None = None
 
     def send(self, msg: can.Message) -> SendResult:
-        if self.allow is not None and not self.allow(msg.arbitration_id):
+        if self.allow is not None and not self.allow(msg.arbitration_id, bool(msg.is_extended_id)):
             self.refused += 1
-            self.last_error = f"ID 0x{msg.arbitration_id:X} is not on the TX allow-list"
+            self.last_error = f"ID {id_text(msg.arbitration_id, bool(msg.is_extended_id))} is not on the TX allow-list"
             return SendResult(False, 0, self.last_error, refused=True)
         attempts = 0
         while True:

@@ -35,7 +35,11 @@ Checks (commaai panda ``rx_checks`` / AUTOSAR E2E style):
 * **Bench state**: BENCH_STATUS ``BenchState = safe_state`` or ``CtrlHeartbeatLost = 1`` is
   ``BENCH_SAFE_STATE`` at once (the bench no longer applies our commands).
 * **Unknown IDs**: a leaky level (+1 per unknown-ID frame, leaking ``unknown_id_leak_per_s``)
-  at ``unknown_id_limit`` is ``RX_DLC_OR_UNKNOWN`` (a foreign or babbling node).
+  at ``unknown_id_limit`` is ``RX_DLC_OR_UNKNOWN`` (a foreign or babbling node). An ID is
+  known only with the ID format the DBC gives it (a 29-bit 0x00000080 is not SUPERVISOR_REQ).
+  A remote or CAN FD-mismatched frame with a DBC frame's ID is no data frame of it either
+  (:meth:`~brdct_hil.bus.codec.BusCodec.screen`): counted by reason (``not_data_frames``) and
+  fed to the same level.
 
 Measurement: from the last usable values of each frame; ``Clutch1Speed`` (10 ms) is carried
 forward between two BENCH_STATUS frames with the 1 ms clutch-2 speed, as
@@ -61,7 +65,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
-from brdct_hil.bus.codec import BusCodec, DecodedFrame, FrameStatus
+from brdct_hil.bus.codec import NOT_DATA_FRAME, BusCodec, DecodedFrame, FrameStatus
 from brdct_hil.bus.contract import SENSOR_SET, BenchState, FaultBit
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.measure import MeasurementBuilder
@@ -305,9 +309,13 @@ class RxChecks:
         """
         self.last_plausible = False
         status = decoded.status
-        if status is FrameStatus.UNKNOWN_ID:
+        if status in NOT_DATA_FRAME:
             self.monitor.update(decoded, t_s)
-            self._unknown(t_s)
+            if status is FrameStatus.ERROR_FRAME:  # bus health's business (SafetyLayer.receive_error_frame)
+                return False
+            if status is FrameStatus.UNKNOWN_ID:
+                self.unknown_frames += 1
+            self._foreign(t_s)
             self._events |= FaultBit.RX_DLC_OR_UNKNOWN
             return False
         st = self._msgs.get(decoded.name)  # type: ignore[arg-type]
@@ -388,8 +396,8 @@ class RxChecks:
     def _count(self, kind: str) -> None:
         self.plausibility_rejects[kind] = self.plausibility_rejects.get(kind, 0) + 1
 
-    def _unknown(self, t_s: float) -> None:
-        self.unknown_frames += 1
+    def _foreign(self, t_s: float) -> None:
+        """A frame of no DBC message (unknown ID, remote, CAN FD-mismatched): fills the unknown-ID level."""
         self._leak_unknown(t_s)
         self._unknown_level += 1.0
 

@@ -41,7 +41,7 @@ import bisect
 import math
 from typing import NamedTuple
 
-from brdct_hil.bus.codec import BusCodec
+from brdct_hil.bus.codec import BusCodec, frame_key
 from brdct_hil.bus.contract import FaultBit
 from brdct_hil.control.shift import Phase
 from brdct_hil.model.ballramp import BallRamp
@@ -126,7 +126,7 @@ class TxGate:
         self.params = params
         self.dt_s = dt_s
         self.safe_force_n = safe_force_n
-        self.allowed_ids = frozenset(codec.frame_id(n) for n in params.allowed_frames)
+        self.allowed_keys = frozenset(codec.key(n) for n in params.allowed_frames)  # (ID, ID format)
         tie: TieUpParams = params.tie_up
         self.capacity = CapacityEstimator(ramp, tie.mu, max_force_n=max(abs(params.force_max_n), abs(params.force_min_n)))
         self._t_step = params.t_ps_rate_nm_s * dt_s
@@ -139,9 +139,9 @@ class TxGate:
 
     # -- allow-list ---------------------------------------------------------------------------
 
-    def allow_id(self, arbitration_id: int) -> bool:
-        """True when the controller may send ``arbitration_id``."""
-        if arbitration_id in self.allowed_ids:
+    def allow_id(self, arbitration_id: int, extended: bool = False) -> bool:
+        """True when the controller may send ``arbitration_id`` (a 29-bit ID when ``extended``)."""
+        if frame_key(arbitration_id, extended) in self.allowed_keys:
             return True
         self.refused_ids += 1
         return False
