@@ -6,7 +6,7 @@
 
 bus:                          # python-can: can.Bus(interface=, channel=, bitrate=, receive_own_messages=, **options)
   interface: virtual          # virtual | udp_multicast | socketcan | pcan | kvaser | vector | ... (any python-can interface)
-  channel: brdct-softhil      # virtual: any name; udp_multicast: a multicast group (e.g. 239.74.163.2); socketcan: vcan0/can0
+  channel: brdct-softhil      # virtual: any name; udp_multicast: an IPv4 multicast group (e.g. 239.74.163.2), always on loopback only (127.0.0.1, TTL 0, own group); socketcan: vcan0/can0
   bitrate: 1000000            # bit/s; also the bus-load check at start-up (ignored by virtual/udp_multicast drivers)
   receive_own_messages: false
   options: {}                 # any further python-can keyword arguments, e.g. {port: 43113} for udp_multicast

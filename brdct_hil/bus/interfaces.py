@@ -11,7 +11,9 @@ file and the dotted key. ``bus.options`` (any further python-can keyword argumen
 ``port`` for ``udp_multicast`` or ``fd`` for socketcan) is checked here because its keys are
 free. Paths (``dbc``, ``controller``, ``plant``) are relative to the config file's folder.
 
-:func:`open_bus` builds the python-can bus. An interface python-can does not know, a driver
+:func:`open_bus` builds the python-can bus (through :func:`make_bus`, which every bus the project
+opens goes through: ``udp_multicast`` stays on loopback and on its own group, see
+:mod:`brdct_hil.bus.loopback`). An interface python-can does not know, a driver
 that is not installed, or a channel that cannot be opened is one :class:`BusConfigError`
 naming the interface and channel (never a traceback).
 
@@ -50,6 +52,7 @@ __all__ = [
     "bus_label",
     "echoes_own_frames",
     "load_node_config",
+    "make_bus",
     "open_bus",
 ]
 
@@ -287,9 +290,19 @@ def open_bus(bus_cfg: BusConfig) -> can.BusABC:
     if bus_cfg.receive_own_messages:
         kwargs["receive_own_messages"] = True
     try:
-        return can.Bus(interface=iface, channel=bus_cfg.channel, bitrate=bus_cfg.bitrate, **kwargs)
+        return make_bus(iface, bus_cfg.channel, bitrate=bus_cfg.bitrate, **kwargs)
     except Exception as exc:  # python-can drivers raise CanError, OSError, ImportError, ValueError, ...
         raise BusConfigError(f"cannot open {bus_label(bus_cfg)}: {_describe(exc)}") from None
+
+
+def make_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
+    """``can.Bus(interface=, channel=, **kwargs)``; ``udp_multicast`` is always
+    :class:`~brdct_hil.bus.loopback.LoopbackMulticastBus` (loopback only, its own group only)."""
+    if interface == "udp_multicast":
+        from brdct_hil.bus.loopback import LoopbackMulticastBus
+
+        return LoopbackMulticastBus(channel, **kwargs)
+    return can.Bus(interface=interface, channel=channel, **kwargs)
 
 
 def _describe(exc: BaseException) -> str:

@@ -44,11 +44,11 @@ def parse_bus_spec(spec: str) -> tuple[str, str]:
 
 
 def open_bus(spec: str, **kwargs: Any) -> Any:
-    import can
+    from brdct_hil.bus.interfaces import make_bus
 
     interface, channel = parse_bus_spec(spec)
     try:
-        return can.Bus(interface=interface, channel=channel, **kwargs)
+        return make_bus(interface, channel, **kwargs)
     except Exception as exc:  # noqa: BLE001 - python-can raises many types for a bad interface/channel
         text = " ".join(str(exc).split()) or type(exc).__name__
         raise BusConfigError(f"--onto-bus {spec}: cannot open interface {interface!r} channel {channel!r}: {text}") from None
