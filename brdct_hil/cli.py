@@ -2,7 +2,10 @@
 
 Each front module registers its own subcommand through ``register(subparsers)`` and
 sets ``func`` on its parser; :func:`main` dispatches. Every expected error is a
-:class:`brdct_hil.errors.UserError` and is printed as one line (exit 2), never a traceback.
+:class:`brdct_hil.errors.UserError` and is printed as one line (exit 2), never a traceback; Ctrl-C
+(also during the start-up imports) is one line and exit 130. The commands that run a shift
+(``softhil``, ``run``, ``sim-ecu``) exit 1 when the shift did not succeed and 128 + N when
+signal N stopped them (:func:`brdct_hil.bus.timing.exit_status`).
 """
 
 from __future__ import annotations
@@ -37,7 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    try:
+        parser = build_parser()  # imports every front module: Ctrl-C here is common on a slow start
+    except KeyboardInterrupt:
+        print("brdct-hil: interrupted", file=sys.stderr)
+        return 130
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

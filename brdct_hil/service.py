@@ -99,6 +99,7 @@ class ServiceResult:
     frames_tx: int
     rx_stats: dict[str, Any]
     timing: dict[str, Any] | None
+    failure: str | None = None  # why the shift did not succeed (exit code 1), None when it did
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -524,6 +525,15 @@ class ControllerService(BusNode):
     def timing_stats(self) -> TickStats | None:
         return None if self.ticker is None else self.ticker.stats()
 
+    def failure(self) -> str | None:
+        """Why the run did not succeed, or None: a fault bit latched (a supervisor stop only counts
+        once the shift reached second gear: the scenario's end), or the shift aborted."""
+        done = self.ctrl.seq.completed
+        bits = self.fault & ~FaultBit.SUPERVISOR_STOP if done else self.fault
+        if bits:
+            return f"phase {self.ctrl.phase.name}, fault bits 0x{bits:04X} ({FaultBit(bits).name})"
+        return "shift aborted" if self.ctrl.phase == Phase.ABORTED and not done else None
+
     def result(self) -> ServiceResult:
         ts = self.timing_stats()
         return ServiceResult(
@@ -536,4 +546,5 @@ class ControllerService(BusNode):
             frames_tx=self.frames_tx,
             rx_stats=self.rx_stats(),
             timing=None if ts is None else ts.as_dict(),
+            failure=self.failure(),
         )

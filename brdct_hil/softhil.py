@@ -45,6 +45,7 @@ import dataclasses
 import json
 import os
 import random
+import signal
 import subprocess
 import sys
 import threading
@@ -66,7 +67,7 @@ from brdct_hil.bus.interfaces import (
     open_bus,
 )
 from brdct_hil.bus.runlog import RUNLOG_SUFFIX
-from brdct_hil.bus.timing import StopFlag, stop_on_signals
+from brdct_hil.bus.timing import StopFlag, exit_status, stop_on_signals
 from brdct_hil.errors import UserError
 from brdct_hil.metrics import compute_metrics, format_metrics_table, write_trace_csv
 from brdct_hil.params import LAWS, ControllerConfig, load_controller
@@ -75,6 +76,7 @@ __all__ = ["SoftHilResult", "join_traces", "register", "run_service", "run_softh
 
 INTERFACES = ("virtual", "udp_multicast")
 DEFAULT_OUT = Path("out/softhil")
+_STOP_GRACE_S = 10.0  # a stopped node writes its partial results within this long, or it is killed
 _RUN_SEQ = iter(range(1, 1 << 30))
 
 
@@ -210,45 +212,66 @@ def _run_processes(node: NodeConfig, out: Path, stop: StopFlag, timeout_s: float
         encoding="utf-8",
     )
     base = [sys.executable, "-m", "brdct_hil"]
-    procs = {
-        "sim-ecu": subprocess.Popen([*base, "sim-ecu", "--config", str(cfg_path), "--out", str(out), "--json-result", str(out / "ecu_result.json"),
-                                     *(a for spec in inject for a in ("--inject", spec))],
-                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True),
-        "run": subprocess.Popen([*base, "run", "--config", str(cfg_path), "--out", str(out), "--json-result", str(out / "ctrl_result.json")],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True),
+    argv = {
+        "sim-ecu": [*base, "sim-ecu", "--config", str(cfg_path), "--out", str(out), "--json-result", str(out / "ecu_result.json"),
+                    *(a for spec in inject for a in ("--inject", spec))],
+        "run": [*base, "run", "--config", str(cfg_path), "--out", str(out), "--json-result", str(out / "ctrl_result.json")],
     }
-    outputs: dict[str, tuple[str, str]] = {}
-    deadline = time.monotonic() + timeout_s
-    try:
-        for name, p in procs.items():
-            while p.poll() is None:
-                if stop or time.monotonic() > deadline:
-                    for q in procs.values():
-                        if q.poll() is None:
-                            q.terminate()
-                    if not stop:
-                        stop.set("timeout")
-                try:
-                    p.wait(timeout=0.1)
-                except subprocess.TimeoutExpired:
-                    pass
-            outputs[name] = p.communicate()
-    finally:
-        for q in procs.values():
-            if q.poll() is None:
-                q.kill()
-                q.wait()
+    errs = {name: out / f"{name.replace('-', '_')}.stderr.txt" for name in argv}
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    for name, args in argv.items():
+        with open(errs[name], "wb") as err:  # a file, not a pipe: a chatty node can never block on it
+            procs[name] = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=err)
+    _wait_nodes(procs, stop, timeout_s)
+    stopped_ok = _stopped_codes(stop)
     for name, p in procs.items():
-        (out / f"{name.replace('-', '_')}.stderr.txt").write_text(outputs[name][1], encoding="utf-8")
-        if p.returncode != 0:
-            last = [ln for ln in outputs[name][1].splitlines() if ln.strip()]
+        if p.returncode not in (0, 1, *stopped_ok):  # 1: ran to its end, the shift failed (its result says why)
+            last = [ln for ln in errs[name].read_text(encoding="utf-8", errors="replace").splitlines() if ln.strip()]
             why = last[-1] if last else f"exit code {p.returncode}"
             if stop.reason == "timeout":
                 why = f"did not finish within {timeout_s:g} s ({why})"
             raise UserError(f"softhil: brdct-hil {name} failed: {why}")
-    ctrl = json.loads((out / "ctrl_result.json").read_text())
-    ecu = json.loads((out / "ecu_result.json").read_text())
+    ctrl, ecu = (_node_result(out / f, name) for f, name in (("ctrl_result.json", "run"), ("ecu_result.json", "sim-ecu")))
     return ctrl, ecu, {"controller": ctrl.get("timing"), "ecu": ecu.get("timing")}
+
+
+def _node_result(path: Path, name: str) -> dict[str, Any]:
+    if not path.is_file():
+        raise UserError(f"softhil: brdct-hil {name} wrote no result ({path})")
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def _wait_nodes(procs: dict[str, subprocess.Popen[bytes]], stop: StopFlag, timeout_s: float) -> None:
+    """Wait for both nodes. On a stop (signal or ``timeout_s``) each live node gets the signal
+    once (SIGTERM for the timeout) and ``_STOP_GRACE_S`` to write its partial results; then it is killed."""
+    deadline = time.monotonic() + timeout_s
+    kill_at: float | None = None
+    try:
+        while any(p.poll() is None for p in procs.values()):
+            now = time.monotonic()
+            if kill_at is None and (stop or now > deadline):
+                if not stop:
+                    stop.set("timeout")
+                for p in procs.values():
+                    if p.poll() is None:
+                        p.send_signal(stop.signum or signal.SIGTERM)
+                kill_at = now + _STOP_GRACE_S
+            elif kill_at is not None and now > kill_at:
+                break
+            time.sleep(0.02)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def _stopped_codes(stop: StopFlag) -> tuple[int, ...]:
+    """Exit codes of a node that a stop signal ended (its handler: 128 + N; before it: -N)."""
+    if stop.signum is None:
+        return ()
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    return (*(128 + s for s in sigs), *(-s for s in sigs))
 
 
 # -- join and score -----------------------------------------------------------------------
@@ -354,7 +377,7 @@ def run_softhil(
         raise UserError("softhil: frame injection needs --interface virtual in lockstep mode")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for stale in ("ctrl_trace.csv", "ecu_truth.csv", "metrics.json", "trace.csv"):
+    for stale in ("ctrl_trace.csv", "ecu_truth.csv", "metrics.json", "trace.csv", "ctrl_result.json", "ecu_result.json"):
         (out / stale).unlink(missing_ok=True)
     stop = stop if stop is not None else StopFlag()
     if interface == "virtual":
@@ -436,8 +459,14 @@ def _softhil_cmd(args: argparse.Namespace) -> int:
     inject = _inject_specs(args)
     stop = StopFlag()
     with stop_on_signals(stop):
-        res = run_softhil(node, args.out, interface=args.interface, mode=args.mode, law=args.law, plot=not args.no_plot, stop=stop,
-                          inject=inject)  # fmt: skip
+        try:
+            res = run_softhil(node, args.out, interface=args.interface, mode=args.mode, law=args.law, plot=not args.no_plot, stop=stop,
+                              inject=inject)  # fmt: skip
+        except UserError as exc:
+            if stop.exit_code is None:
+                raise
+            print(f"brdct-hil softhil: stopped by {stop.reason} before there were results ({exc})", file=sys.stderr)
+            return stop.exit_code
     reference = None
     if args.compare_offline:
         from brdct_hil.simulate import run_offline
@@ -459,11 +488,10 @@ def _softhil_cmd(args: argparse.Namespace) -> int:
     print(format_rx_stats(res.controller["rx_stats"]))
     if inject:
         print(format_safety(res.controller, res.ecu))
-    if stop:
-        print(f"softhil: stopped by {stop.reason}; the results are partial", file=sys.stderr)
-        return 130
     print("wrote " + ", ".join(str(p) for p in res.files.values()))
-    return 0
+    ctrl_failure, ecu_failure = res.controller.get("failure"), res.ecu.get("failure")
+    failure = "; ".join(why for why in (ctrl_failure and f"controller: {ctrl_failure}", ecu_failure) if why)
+    return exit_status("softhil", stop, failure or None)
 
 
 def run_service(config: str | Path | None, out: str | Path | None, *, json_result: str | Path | None = None) -> int:
@@ -473,7 +501,7 @@ def run_service(config: str | Path | None, out: str | Path | None, *, json_resul
     node = load_node_config(config)
     out_dir = Path(out) if out is not None else Path(node.out_dir)
     stop = StopFlag()
-    with stop_on_signals(stop):
+    with stop_on_signals(stop):  # until the results are written: a second signal only repeats the stop
         svc = ControllerService(node, None, out_dir, stop=stop)  # config, DBC, bus load checked before the bus opens
         svc.bus = open_bus(node.bus)
         try:
@@ -482,16 +510,16 @@ def run_service(config: str | Path | None, out: str | Path | None, *, json_resul
         finally:
             svc.bus.shutdown()
         res = svc.result()
-    if json_result is not None:
-        Path(json_result).write_text(json.dumps(dataclasses.asdict(res), indent=2) + "\n", encoding="utf-8")
-    print(f"brdct-hil run: {res.end_reason}; {res.cycles} cycles ({res.armed_cycles} armed), phase {res.phase}, "
-          f"fault bits 0x{res.fault_bits:04X}, frames rx {res.frames_rx} tx {res.frames_tx}")
-    line = _format_timing("timing", res.timing)
-    if line:
-        print(line)
-    print(format_rx_stats(res.rx_stats))
-    print(f"wrote {out_dir / 'rx_stats.json'}" + (f", {svc.runlog.path}" if svc.runlog is not None else ""))
-    return 0
+        if json_result is not None:
+            Path(json_result).write_text(json.dumps(dataclasses.asdict(res), indent=2) + "\n", encoding="utf-8")
+        print(f"brdct-hil run: {res.end_reason}; {res.cycles} cycles ({res.armed_cycles} armed), phase {res.phase}, "
+              f"fault bits 0x{res.fault_bits:04X}, frames rx {res.frames_rx} tx {res.frames_tx}")
+        line = _format_timing("timing", res.timing)
+        if line:
+            print(line)
+        print(format_rx_stats(res.rx_stats))
+        print(f"wrote {out_dir / 'rx_stats.json'}" + (f", {svc.runlog.path}" if svc.runlog is not None else ""))
+        return exit_status("run", stop, res.failure)
 
 
 def _run_cmd(args: argparse.Namespace) -> int:

@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from brdct_hil.bus.interfaces import load_node_config, open_bus
-from brdct_hil.bus.timing import StopFlag, stop_on_signals
+from brdct_hil.bus.timing import StopFlag, exit_status, stop_on_signals
 
 
 def run_ecu(config: str | Path | None, out: str | Path | None, *, json_result: str | Path | None = None,
@@ -22,7 +22,7 @@ def run_ecu(config: str | Path | None, out: str | Path | None, *, json_result: s
     codec = BusCodec(node.dbc or default_dbc_path())
     faults = Injector(inject, codec) if inject else None  # a bad SPEC: one line, before the bus opens
     stop = StopFlag()
-    with stop_on_signals(stop):
+    with stop_on_signals(stop):  # until the results are written: a second signal only repeats the stop
         ecu = BenchEcu(node, None, out_dir, stop=stop, codec=codec, injector=faults)  # type: ignore[arg-type]  # configs checked before the bus opens
         ecu.bus = open_bus(node.bus)
         try:
@@ -31,13 +31,13 @@ def run_ecu(config: str | Path | None, out: str | Path | None, *, json_result: s
         finally:
             ecu.bus.shutdown()
         res = ecu.result()
-    if json_result is not None:
-        Path(json_result).write_text(json.dumps(dataclasses.asdict(res), indent=2) + "\n", encoding="utf-8")
-    safe = f", safe state: {res.safe_reason}" if res.safe_reason else ""
-    print(f"brdct-hil sim-ecu: {res.end_reason}; {res.cycles} cycles, bench {res.state}{safe}, "
-          f"frames rx {res.frames_rx} tx {res.frames_tx}")
-    print(f"wrote {out_dir / 'ecu_truth.csv'}, {out_dir / 'ecu_rx_stats.json'}")
-    return 0
+        if json_result is not None:
+            Path(json_result).write_text(json.dumps(dataclasses.asdict(res), indent=2) + "\n", encoding="utf-8")
+        safe = f", safe state: {res.safe_reason}" if res.safe_reason else ""
+        print(f"brdct-hil sim-ecu: {res.end_reason}; {res.cycles} cycles, bench {res.state}{safe}, "
+              f"frames rx {res.frames_rx} tx {res.frames_tx}")
+        print(f"wrote {out_dir / 'ecu_truth.csv'}, {out_dir / 'ecu_rx_stats.json'}")
+        return exit_status("sim-ecu", stop, res.failure)
 
 
 def _cmd(args: argparse.Namespace) -> int:

@@ -101,6 +101,7 @@ class EcuResult:
     frames_tx: int
     rx_stats: dict[str, Any]
     timing: dict[str, Any] | None
+    failure: str | None = None  # the bench ended in its safe state (exit code 1); None otherwise
 
 
 class _Supervisor:
@@ -527,4 +528,5 @@ class BenchEcu(BusNode):
             frames_tx=self.frames_tx,
             rx_stats=self.rx_stats(),
             timing=ts,
+            failure=f"the bench ended in its safe state ({self.safe_reason})" if self.state == BenchState.SAFE_STATE else None,
         )

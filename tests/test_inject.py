@@ -486,8 +486,9 @@ def test_softhil_cli_inject_one_line_errors_and_auto_realtime(tmp_path, capsys) 
     short.write_text(yaml.safe_dump(data))
     code = main(["softhil", "--config", str(short), "--out", str(tmp_path / "ok"), "--no-plot", "--inject-file", str(cfg),
                  "--inject", "babble:0x7F0:rate_hz=100@0.35s+0.01s"])  # fmt: skip
-    out = capsys.readouterr().out
-    assert code == 0
+    out, err = capsys.readouterr()
+    assert code == 1  # the run ended with the shift aborted: results written, the exit code says so
+    assert "softhil: shift not completed: controller: phase ABORTED" in err and "PLAUSIBILITY" in err
     assert "fault out_of_range:BENCH_TORQUE.PsTorque:value=300@0.3s+0.1s: 100 frames affected" in out
     assert "armed -> fault" in out and "safety: state safe" in out and "PLAUSIBILITY" in out
 
@@ -547,7 +548,7 @@ def _sigkill_run(tmp_path):  # type: ignore[no-untyped-def]
                 t_kill = time.monotonic()
         if t_kill is None:
             return None
-        assert ecu.wait(timeout=30) == 0  # the bench finishes its scenario in its safe state, no crash
+        assert ecu.wait(timeout=30) == 1  # the bench finishes its scenario in its safe state (exit 1), no crash
         assert ctrl.wait(timeout=10) == -signal.SIGKILL
     finally:
         for p in (ecu, ctrl):

@@ -170,6 +170,7 @@ def test_two_concurrent_softhil_pairs_on_one_port_stay_clean(tmp_path: Path) -> 
         assert _counter_errors(ctrl["rx_stats"]) == 0 and _counter_errors(ecu["rx_stats"]) == 0, (group, ctrl["rx_stats"], ecu["rx_stats"])
         assert ctrl["cycles"] == ecu["cycles"] == 2600 and ctrl["end_reason"] == "supervisor stop", (group, ctrl)
         assert ecu["state"] == "normal" and ecu["end_reason"] == "scenario complete", (group, ecu)
+        assert ctrl.get("failure") is None and ecu.get("failure") is None, group
     assert len(results) == 2
 
 

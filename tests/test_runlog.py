@@ -100,7 +100,7 @@ def test_bad_format_and_unreadable_log(tmp_path: Path, codec: BusCodec) -> None:
 @pytest.mark.parametrize("fmt", ["blf", "log"])
 def test_service_log_closed_on_sigterm(tmp_path: Path, fmt: str) -> None:
     """`brdct-hil run` (lockstep, no bench yet: it sends its 10 ms heartbeat) stops cleanly on
-    SIGTERM: exit 0, the run log readable with every frame it sent, rx_stats.json written."""
+    SIGTERM: exit 143 (128 + SIGTERM), the run log readable with every frame it sent, rx_stats.json written."""
     data = yaml.safe_load((CONFIG_DIR / "softhil.yaml").read_text())
     data["controller"] = str(CONFIG_DIR / "controller.yaml")
     data["plant"] = str(CONFIG_DIR / "plant.yaml")
@@ -118,7 +118,7 @@ def test_service_log_closed_on_sigterm(tmp_path: Path, fmt: str) -> None:
     time.sleep(0.5)
     p.send_signal(signal.SIGTERM)
     stdout, stderr = p.communicate(timeout=30)
-    assert p.returncode == 0, stderr
+    assert p.returncode == 143, stderr
     assert "stopped by SIGTERM" in stdout and "Traceback" not in stderr
     stats = json.loads((out / "rx_stats.json").read_text())
     counted = count_frames(log_path)

@@ -15,7 +15,8 @@ accepted with the same counter. :class:`CycleCount` turns the 4-bit tags back in
 
 **Stop signals** (:func:`stop_on_signals`): SIGINT/SIGTERM set a :class:`StopFlag` that the
 loops poll, so they end through their normal exit path and every ``with`` block (run log,
-bus) closes. The previous handlers are restored on exit.
+bus) closes. The previous handlers are restored on exit. :func:`exit_status` turns the end of
+a run into the command's exit code (0 shift done, 1 shift not done, 128 + N stopped by signal N).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import math
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -36,6 +38,7 @@ __all__ = [
     "LockstepSet",
     "StopFlag",
     "TickStats",
+    "exit_status",
     "percentiles",
     "stop_on_signals",
 ]
@@ -203,22 +206,45 @@ class CycleCount:
 
 
 class StopFlag:
-    """A thread-safe stop request with its reason."""
+    """A thread-safe stop request with its reason (and the signal, when a signal asked)."""
 
     def __init__(self) -> None:
         self._event = threading.Event()
         self.reason: str | None = None
+        self.signum: int | None = None
 
-    def set(self, reason: str = "stop") -> None:
+    def set(self, reason: str = "stop", signum: int | None = None) -> None:
         if not self._event.is_set():
             self.reason = reason
+            self.signum = signum
         self._event.set()
+
+    @property
+    def exit_code(self) -> int | None:
+        """``128 + N`` when signal N stopped the run (SIGINT 130, SIGTERM 143), else None."""
+        return None if self.signum is None else 128 + self.signum
 
     def __bool__(self) -> bool:
         return self._event.is_set()
 
     def wait(self, timeout: float) -> bool:
         return self._event.wait(timeout)
+
+
+def exit_status(command: str, stop: StopFlag, failure: str | None) -> int:
+    """Exit code of a command that ran a shift (``softhil``, ``run``, ``sim-ecu``); results are written.
+
+    ``128 + N`` when signal N stopped it (partial results), 1 when it ran to its end but the
+    shift did not succeed (``failure``: aborted, fault bits latched, bench in its safe state;
+    printed as one line on stderr), 0 otherwise. (2 is a UserError, from the CLI.)
+    """
+    if stop.exit_code is not None:
+        print(f"brdct-hil {command}: stopped by {stop.reason}; the results are partial", file=sys.stderr)
+        return stop.exit_code
+    if failure:
+        print(f"brdct-hil {command}: shift not completed: {failure}", file=sys.stderr)
+        return 1
+    return 0
 
 
 @contextlib.contextmanager
@@ -230,7 +256,7 @@ def stop_on_signals(flag: StopFlag, signals: Iterable[int] = (signal.SIGINT, sig
     previous = {}
 
     def handler(signum: int, _frame: object) -> None:
-        flag.set(signal.Signals(signum).name)
+        flag.set(signal.Signals(signum).name, signum)
 
     for s in signals:
         previous[s] = signal.signal(s, handler)

@@ -45,6 +45,11 @@ class ShiftSequencer:
         self.phase = phase
         self.phase_start_s[phase] = t_s
 
+    @property
+    def completed(self) -> bool:
+        """The shift reached second gear (an abort after it is the end of the run, not a failed shift)."""
+        return Phase.SECOND_GEAR in self.phase_start_s
+
     def elapsed(self, t_s: float) -> float:
         """Time since the current phase began [s]."""
         return t_s - self.phase_start_s.get(self.phase, t_s)

@@ -211,22 +211,23 @@ class Nodes:
         self.nodes[name] = node
         return node
 
-    def check_alive(self, *names: str) -> None:
-        """Fail at once when one of ``names`` (default all) exited with an error."""
+    def check_alive(self, *names: str, ok: tuple[int, ...] = (0,)) -> None:
+        """Fail at once when one of ``names`` (default all) exited with a code not in ``ok``
+        (1: the run ended but the shift did not succeed, e.g. the safety layer tripped)."""
         for name in names or tuple(self.nodes):
             node = self.nodes[name]
             rc = node.poll()
-            if rc not in (None, 0):
+            if rc is not None and rc not in ok:
                 self.fail(f"brdct-hil {name} exited with {rc}")
 
-    def wait(self, names: Sequence[str], timeout_s: float, what: str = "") -> None:
+    def wait(self, names: Sequence[str], timeout_s: float, what: str = "", ok: tuple[int, ...] = (0,)) -> None:
         deadline = time.monotonic() + timeout_s
         while any(self.nodes[n].poll() is None for n in names):
-            self.check_alive()
+            self.check_alive(ok=ok)
             if time.monotonic() > deadline:
                 self.fail(f"timed out after {timeout_s:.0f} s waiting for {', '.join(names)} {what}".rstrip())
             time.sleep(0.1)
-        self.check_alive()
+        self.check_alive(ok=ok)
 
     def fail(self, why: str) -> None:
         self.kill_all()
@@ -781,7 +782,7 @@ def test_cangen_flood_during_shift(vcan_channel, vcan_work_dir, vcan_slowdown, i
         with nodes_of(out, _launch_mode()) as nodes:
             nodes.start("sim-ecu", _node_argv("sim-ecu", config, out))
             nodes.start("run", _node_argv("run", config, out))
-            nodes.wait(["sim-ecu", "run"], 90.0 * vcan_slowdown, "(shift under a cangen flood)")
+            nodes.wait(["sim-ecu", "run"], 90.0 * vcan_slowdown, "(shift under a cangen flood)", ok=(0, 1))  # 1: a trip, checked below
             timings = nodes.timings()
         flood_alive = gen.poll() is None
     finally:
@@ -831,8 +832,10 @@ def test_cangen_flood_during_shift(vcan_channel, vcan_work_dir, vcan_slowdown, i
     assert ecu["end_reason"] == "scenario complete" and ecu["cycles"] == in_process["ecu"]["cycles"], ecu
     rows = _read_trace(out / "ctrl_trace.csv")
     phases = _phases_before_abort(rows)
+    rc = {n: timings[n]["rc"] for n in ("run", "sim-ecu")}
     if Phase.ABORTED in phases:  # the safety layer tripped (as designed): the abort must be reported
         _assert_flood_trip_reported(out, rows, ctrl, stats, codec)
+        assert rc["run"] == 1 and rc["sim-ecu"] == (0 if ecu["state"] == "normal" else 1), rc  # the exit codes say so too
         # After the trip the controller only commands safe values. Frames the flood made its socket
         # drop (receive queue full while the process stalled) leave lockstep sets incomplete; the
         # bench then waits lockstep_reply_s and goes to its own safe state: also as designed.
@@ -841,6 +844,7 @@ def test_cangen_flood_during_shift(vcan_channel, vcan_work_dir, vcan_slowdown, i
         return
     assert ctrl["cycles"] == ecu["cycles"], (ctrl, ecu)
     assert ecu["state"] == "normal", ecu
+    assert rc == {"run": 0, "sim-ecu": 0}, rc
     assert phases[:5] == [Phase.FIRST_GEAR, Phase.TORQUE_PHASE, Phase.INERTIA_PHASE, Phase.LOCKUP, Phase.SECOND_GEAR], phases
     assert ctrl["armed_cycles"] == in_process["ctrl"]["armed_cycles"]
     metrics = _score(out, config, in_process["metrics"]["max_sensitivity_db"])
