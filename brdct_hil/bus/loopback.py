@@ -73,9 +73,11 @@ class _LoopbackGroup(GeneralPurposeUdpMulticastBus):
                 self.timestamp_nanosecond = True
             except OSError:  # not on this OS: python-can falls back to SIOCGSTAMP / the clock
                 self.timestamp_nanosecond = False
-        except OSError as exc:
+        except BaseException as exc:  # e.g. OverflowError for a port beyond 65535: never leak the socket
             sock.close()
-            raise can.CanInitializationError(f"cannot set up the loopback multicast socket: {exc}") from exc
+            if isinstance(exc, OSError):
+                raise can.CanInitializationError(f"cannot set up the loopback multicast socket: {exc}") from exc
+            raise
         return sock
 
 
