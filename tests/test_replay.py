@@ -536,6 +536,82 @@ def test_corrupt_blf_container_is_skipped(tmp_path, capsys, shift_msgs) -> None:
     assert 0 < s["frames"] < len(shift_msgs)
 
 
+def _blf_containers(data: bytes) -> list[int]:
+    """Byte offsets of the top-level objects (log containers) of a BLF."""
+    import struct
+
+    pos, out = 144, []
+    while pos + 16 <= len(data):
+        size = struct.unpack_from("<4sHHLL", data, pos)[3]
+        out.append(pos)
+        pos += size + size % 4
+    return out
+
+
+def _python_can_count(path: Path) -> int:
+    with can.BLFReader(str(path)) as r:
+        return sum(1 for _ in r)
+
+
+def test_issue9_3_blf_bad_container_signature_keeps_the_frames_before(tmp_path, capsys, shift_msgs) -> None:
+    data = bytearray(write(tmp_path / "full.blf", shift_msgs).read_bytes())
+    offs = _blf_containers(bytes(data))
+    assert len(offs) >= 3
+    damaged = offs[-2]
+    before = tmp_path / "before.blf"
+    before.write_bytes(bytes(data[:damaged]))
+    expected = _python_can_count(before)
+    data[damaged : damaged + 4] = b"XXXX"
+    bad = tmp_path / "bad.blf"
+    bad.write_bytes(bytes(data))
+    code, _out, err = replay(capsys, bad, "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == 1 and not s["complete"]
+    assert 0 < expected < len(shift_msgs)
+    assert s["frames"] == s["decoded"] == expected  # every frame before the damage, counted
+    assert f"byte {damaged}" in s["error"] and "XXXX" in s["error"]
+    assert s["rerun"]["compared"] > 0 and s["rerun"]["diverged"] == 0  # and replayed
+    assert "error:" in err
+
+
+def test_issue9_3_concatenated_blfs_are_both_read(tmp_path, capsys, short_msgs) -> None:
+    one = write(tmp_path / "one.blf", short_msgs).read_bytes()
+    cat = tmp_path / "cat.blf"
+    cat.write_bytes(one + one)
+    code, out, _err = replay(capsys, cat, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert s["frames"] == s["decoded"] == 2 * len(short_msgs)
+    assert s["messages"]["BENCH_SPEED"]["count"] == 2 * sum(m.arbitration_id == 0x110 for m in short_msgs)
+    assert s["error"] is None and code == 0
+    assert any(f"second file header at byte {len(one)}" in n for n in s["notes"])
+    assert "concatenated" in out
+
+
+def test_issue9_3_truncated_blf_gz_keeps_the_frames_before(tmp_path, capsys, shift_msgs) -> None:
+    raw = write(tmp_path / "full.blf", shift_msgs).read_bytes()
+    offs = _blf_containers(raw)
+    gz = gzip.compress(raw)
+    cut = tmp_path / "cut.blf.gz"
+    cut.write_bytes(gz[: len(gz) * 3 // 4])
+    avail = len(zlib_prefix(cut.read_bytes()))
+    whole = [o for o in offs[1:] if o <= avail]  # containers that end inside the readable prefix
+    prefix = tmp_path / "prefix.blf"
+    prefix.write_bytes(raw[: whole[-1]])
+    at_least = _python_can_count(prefix)
+    code, _out, _err = replay(capsys, cut, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert not s["complete"] and code != 0 and "truncated" in s["error"]
+    assert at_least > 0
+    assert at_least <= s["frames"] == s["decoded"] < len(shift_msgs)
+
+
+def zlib_prefix(gz: bytes) -> bytes:
+    """What a gzip stream cut short still decompresses to."""
+    import zlib
+
+    return zlib.decompressobj(wbits=31).decompress(gz)
+
+
 @pytest.mark.parametrize("content", [b"", b"not a blf file at all" * 20, b"LOGG"])
 def test_unreadable_blf_exits_1_with_summary(tmp_path, capsys, content) -> None:
     log = tmp_path / "x.blf"

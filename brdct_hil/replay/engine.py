@@ -247,6 +247,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
             replayer.close()
     elapsed = time.perf_counter() - t_start
 
+    notes.extend(source.notes)
     files: dict[str, Any] = {}
     if rerun is not None:
         rerun.finish()

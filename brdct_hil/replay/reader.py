@@ -11,8 +11,11 @@ Formats (chosen by suffix, ``.gz`` allowed on every one, or forced with ``fmt``)
   runs of same-size CAN objects. Timestamps are bit-identical to python-can's
   (``ticks / 1e5`` or ``ticks / 1e9`` is the correctly rounded quotient, like
   ``float(Decimal(ticks) * factor)``). Objects spanning containers, padding, CAN FD,
-  error frames and unknown object types are handled like python-can; a truncated file or
-  a corrupt container is reported with the object number reached instead of raising.
+  error frames and unknown object types are handled like python-can. A corrupt container
+  body is skipped and counted; a damaged container header, a truncated file or ``.gz``
+  stops the read with the object, container and byte reached, after every frame before
+  the damage was handed on. Two BLF files concatenated (``cat a.blf b.blf``) are both
+  read, each with its own start time, and said so in :attr:`LogSource.notes`.
 * ``.log``  own candump ``-L`` parser (:class:`CandumpSource`), the full format python-can
   reads and writes: ``(ts) iface ID#DATA [R|T]``, extended IDs (more than 3 hex digits),
   remote frames ``ID#R[len]``, CAN FD ``ID##<flags>DATA``, error frames (CAN_ERR_FLAG).
@@ -85,7 +88,15 @@ FORMATS: dict[str, str] = {
 
 
 class ReadFailure(Exception):
-    """The log cannot be read further (unreadable, truncated, corrupt beyond resync)."""
+    """The log cannot be read further (unreadable, truncated, corrupt beyond resync).
+
+    ``truncated``: the file ends early (cut inside an object, a ``.gz`` stream ended), as
+    opposed to damaged or not a log at all.
+    """
+
+    def __init__(self, text: str, *, truncated: bool = False) -> None:
+        super().__init__(text)
+        self.truncated = truncated
 
 
 # -- problem collector -----------------------------------------------------------------------
@@ -270,6 +281,7 @@ class LogSource:
         self._raw: BinaryIO | None = None
         self.records = 0  # last record number reached
         self.ignored_objects = 0  # non-frame objects skipped (BLF markers, ...)
+        self.notes: list[str] = []  # facts about the log worth a line in the report
 
     def position(self) -> int:
         """Bytes of the file consumed so far (for the progress bar)."""
@@ -336,13 +348,41 @@ class BlfSource(LogSource):
     name = "blf"
 
     def chunks(self, size: int) -> Iterator[Chunk]:
+        """Frames of every log container; on damage the frames read before it come first, then
+        :class:`ReadFailure` says where (object, container, byte) and what."""
+        buf = _RowBuffer()
+        try:
+            yield from self._walk(size, buf)
+        except ReadFailure:
+            chunk = buf.take()
+            if chunk is not None:
+                yield chunk
+            raise
+
+    def _read(self, f: BinaryIO, n: int, container: int) -> bytes:
+        """Up to ``n`` bytes; a ``.gz`` cut short returns what it still had (its frames are kept)."""
+        parts: list[bytes] = []
+        got = 0
+        try:
+            while got < n:
+                part = f.read1(n - got) if self.gz else f.read(n - got)  # type: ignore[attr-defined]
+                if not part:
+                    break
+                parts.append(part)
+                got += len(part)
+        except EOFError as exc:  # the gzip stream ended early
+            if not got:
+                raise ReadFailure(self._where(container, f"file truncated ({exc})"), truncated=True) from None
+        except (OSError, zlib.error) as exc:
+            raise ReadFailure(self._where(container, f"read error: {exc}")) from None
+        self._offset += got
+        return b"".join(parts)
+
+    def _file_header(self, f: BinaryIO, head: bytes) -> None:
+        """Parse a BLF file header whose first ``len(head)`` bytes were read already."""
         from can.io.blf import systemtime_to_timestamp
 
-        f = self._open_binary()
-        try:
-            head = f.read(_FILE_HEADER.size)
-        except (OSError, EOFError, zlib.error) as exc:
-            raise ReadFailure(f"cannot read the BLF file header: {exc}") from None
+        head += self._read(f, _FILE_HEADER.size - len(head), 0)
         if len(head) < _FILE_HEADER.size:
             raise ReadFailure(f"not a BLF file: {len(head)} bytes, shorter than the {_FILE_HEADER.size}-byte header")
         header = _FILE_HEADER.unpack(head)
@@ -350,39 +390,51 @@ class BlfSource(LogSource):
             raise ReadFailure(f"not a BLF file: signature {header[0]!r}, expected b'LOGG'")
         self.start_timestamp = systemtime_to_timestamp(header[14:22])
         self.object_count = header[12]
-        f.read(max(0, header[1] - _FILE_HEADER.size))
+        self._read(f, max(0, header[1] - _FILE_HEADER.size), 0)
+
+    def _walk(self, size: int, buf: _RowBuffer) -> Iterator[Chunk]:
+        self._offset = 0  # bytes of the (decompressed) stream consumed
+        self._at = 0  # where the current top-level object starts
         self._obj = 0  # inner objects seen
         self._dtypes: dict[int, np.dtype] = {}
-        buf = _RowBuffer()
+        f = self._open_binary()
+        self._file_header(f, b"")
         tail = b""
         container = 0
         while True:
-            try:
-                base = f.read(_OBJ_BASE.size)
-            except (OSError, EOFError, zlib.error) as exc:
-                raise ReadFailure(self._where(container, f"read error: {exc}")) from None
+            self._at = self._offset
+            base = self._read(f, _OBJ_BASE.size, container)
             if not base:
                 break
+            if base[:4] == b"LOGG":
+                # a second BLF file appended to the first (cat a.blf b.blf): read it too
+                self._file_header(f, base)
+                self.notes.append(f"two BLF files concatenated: a second file header at byte {self._at} "
+                                  f"(after object {self._obj}); both read, each with its own start time")
+                if tail.strip(b"\0"):
+                    self.problems.add("truncated", self.unit, self._obj + 1, f"{len(tail)} bytes of an incomplete object before the second file header")
+                tail = b""
+                continue
             if len(base) < _OBJ_BASE.size:
-                raise ReadFailure(self._where(container, f"file truncated inside an object header ({len(base)} of 16 bytes)"))
+                raise ReadFailure(self._where(container, f"file truncated inside an object header ({len(base)} of 16 bytes)"), truncated=True)
             signature, _, _, obj_size, obj_type = _OBJ_BASE.unpack(base)
             if signature != b"LOBJ":
-                raise ReadFailure(self._where(container, f"corrupt: object signature {signature!r}, expected b'LOBJ'"))
+                raise ReadFailure(self._where(container, f"corrupt: object signature {signature!r}, expected b'LOBJ'; "
+                                              "the rest of the file is not read"))
+            if obj_size < _OBJ_BASE.size:
+                raise ReadFailure(self._where(container, f"corrupt: object size {obj_size} (< 16); the rest of the file is not read"))
             want = obj_size - _OBJ_BASE.size
-            try:
-                body = f.read(want)
-                f.read(obj_size % 4)
-            except (OSError, EOFError, zlib.error) as exc:
-                raise ReadFailure(self._where(container, f"read error: {exc}")) from None
+            body = self._read(f, want, container)
+            self._read(f, obj_size % 4, container)
             truncated = len(body) < want
             if obj_type != _LOG_CONTAINER:
                 self.ignored_objects += 1
                 if truncated:
-                    raise ReadFailure(self._where(container, "file truncated inside a top-level object"))
+                    raise ReadFailure(self._where(container, "file truncated inside a top-level object"), truncated=True)
                 continue
             container += 1
             if len(body) < _CONTAINER.size:
-                raise ReadFailure(self._where(container, "file truncated inside a log container header"))
+                raise ReadFailure(self._where(container, "file truncated inside a log container header"), truncated=True)
             method, _ = _CONTAINER.unpack_from(body)
             payload = body[_CONTAINER.size :]
             if method == 0:
@@ -392,7 +444,7 @@ class BlfSource(LogSource):
                     data = zlib.decompressobj().decompress(payload)
                 except zlib.error as exc:
                     if truncated:
-                        raise ReadFailure(self._where(container, f"file truncated inside log container ({exc})")) from None
+                        raise ReadFailure(self._where(container, f"file truncated inside log container ({exc})"), truncated=True) from None
                     self.problems.add("corrupt_container", self.unit, self._obj, f"log container {container}: {exc}; skipped")
                     tail = b""
                     continue
@@ -404,15 +456,10 @@ class BlfSource(LogSource):
                 data = tail + data
             pos = self._parse(data, buf, container)
             tail = data[pos:]
-            if truncated:
-                # keep what was salvaged, then stop with the place reached
-                chunk = buf.take()
-                if chunk is not None:
-                    yield chunk
+            if truncated:  # the frames salvaged from it are yielded by chunks()
                 raise ReadFailure(
                     self._where(container, f"file truncated inside log container {container} "
-                                f"({len(body)} of {want} bytes); frames up to there were read")
-                )
+                                f"({len(body)} of {want} bytes); frames up to there were read"), truncated=True)
             while len(buf) >= size:
                 chunk = buf.take()
                 assert chunk is not None
@@ -424,7 +471,7 @@ class BlfSource(LogSource):
             self.problems.add("truncated", self.unit, self._obj + 1, f"{len(tail)} bytes of an incomplete object at the end of the last container")
 
     def _where(self, container: int, text: str) -> str:
-        return f"object {self._obj} (log container {container}): {text}"
+        return f"object {self._obj} (log container {container}, byte {self._at}): {text}"
 
     def _parse(self, data: bytes, buf: _RowBuffer, container: int) -> int:
         """Parse complete objects of ``data``; return where the incomplete tail starts."""
