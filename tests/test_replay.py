@@ -22,7 +22,7 @@ from brdct_hil.bus.e2e import e2e_crc
 from brdct_hil.control.controller import ShiftController
 from brdct_hil.replay import measurement_from_frames
 from brdct_hil.replay.decode import STATUS_NAMES, VectorDecoder
-from brdct_hil.replay.engine import ReplayOptions, run_replay
+from brdct_hil.replay.engine import EXIT_TRUNCATED, ReplayOptions, run_replay
 from brdct_hil.bus.measure import (
     MeasurementBuilder,
     command_signals,
@@ -511,9 +511,9 @@ def test_truncated_blf_reports_the_object_reached(tmp_path, capsys, shift_msgs) 
     cut = tmp_path / "cut.blf"
     cut.write_bytes(full[: len(full) // 2 + 77])
     code, _out, err = replay(capsys, cut, "--out", tmp_path / "o", "--no-plots")
-    assert code == 1
+    assert code == EXIT_TRUNCATED  # was 1 before exit 3 said "truncated" (issue 9.8)
     s = summary(tmp_path / "o")
-    assert s["complete"] is False
+    assert s["complete"] is False and s["truncated"] is True
     assert "truncated" in s["error"] and "object" in s["error"]
     assert 0 < s["frames"] < len(shift_msgs)
     assert s["frames"] == s["decoded"]
@@ -690,9 +690,45 @@ def test_truncated_gzip_exits_1(tmp_path, capsys, short_msgs) -> None:
     cut.write_bytes(gz[: len(gz) // 2])
     code, _, _err = replay(capsys, cut, "--out", tmp_path / "o", "--no-rerun", "--no-plots")
     s = summary(tmp_path / "o")
-    assert code == 1 and not s["complete"]
+    assert code == EXIT_TRUNCATED and not s["complete"] and s["truncated"] is True  # was 1 before exit 3 (issue 9.8)
     assert 0 < s["decoded"] < len(short_msgs)
     assert "line" in s["error"]
+
+
+def test_issue9_8_blf_never_closed_by_its_writer_exits_3(tmp_path, capsys, short_msgs) -> None:
+    """A killed writer leaves python-can's provisional header (file size 144): every frame is
+    read and re-run, and the exit code, the summary and stderr say "truncated"."""
+    import struct
+
+    data = bytearray(write(tmp_path / "ok.blf", short_msgs).read_bytes())
+    struct.pack_into("<Q", data, 16, 144)  # the header BLFWriter writes before stop()
+    log = tmp_path / "killed.blf"
+    log.write_bytes(bytes(data))
+    code, _out, err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == EXIT_TRUNCATED == 3
+    assert s["truncated"] is True and s["complete"] is False and "never completed" in s["error"]
+    assert s["frames"] == s["decoded"] == len(short_msgs) and s["rerun"]["diverged"] == 0
+    assert "truncated" in err
+    code, _out, _err = replay(capsys, tmp_path / "ok.blf", "--out", tmp_path / "o2", "--no-plots", "--no-rerun")
+    assert code == 0 and summary(tmp_path / "o2")["truncated"] is False
+
+
+def test_issue9_8_asc_without_end_of_trigger_block_exits_3(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.asc", short_msgs[:500]).read_text().splitlines(keepends=True)
+    assert lines[-1].startswith("End TriggerBlock")
+    log = tmp_path / "killed.asc"
+    log.write_text("".join(lines[:-1]))
+    code, _out, _err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 3 and s["truncated"] is True and "End TriggerBlock" in s["error"]
+    assert s["frames"] == s["decoded"] == 500
+
+
+def test_issue9_8_help_documents_exit_3(capsys) -> None:
+    with pytest.raises(SystemExit):
+        cli.main(["replay", "--help"])
+    assert "3: log truncated" in " ".join(capsys.readouterr().out.split())
 
 
 def test_usage_errors_exit_2(tmp_path, capsys) -> None:

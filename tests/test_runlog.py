@@ -125,3 +125,52 @@ def test_service_log_closed_on_sigterm(tmp_path: Path, fmt: str) -> None:
     assert counted["tx"] == stats["frames_sent"] >= 20 and counted["rx"] == stats["frames_received"] == 0
     rows = list(csv.DictReader(open(out / "runlog_decoded.csv", encoding="utf-8")))
     assert len(rows) == counted["total"] and {r["frame"] for r in rows} <= {"CTRL_STATUS", "CTRL_CMD"}
+
+
+_KILLED_WRITER = """
+import sys, time
+from brdct_hil.bus.codec import BusCodec
+from brdct_hil.bus.runlog import RunLog
+from brdct_hil.replay.synth import synthetic_messages
+codec = BusCodec.default()
+log = RunLog(sys.argv[1], codec)
+t0 = time.monotonic()
+for n, msg in enumerate(synthetic_messages(codec, 10**6, t0=time.time()), 1):
+    msg.timestamp = time.time()
+    (log.rx if msg.is_rx else log.tx)(msg)
+    if n % 20 == 0:
+        print(n, flush=True)
+    time.sleep(max(0.0, t0 + n / 2000.0 - time.monotonic()))  # realtime, 2000 frames/s
+"""
+
+
+def test_issue9_8_sigkill_loses_at_most_the_flush_window(tmp_path: Path, capsys) -> None:
+    """A process writing the run log at 2000 frames/s is SIGKILLed 1.5 s in: the BLF and the
+    decoded CSV hold every frame but those of the last 0.1 s (200 frames; 400 allowed for
+    scheduling), and replay says the log is truncated (exit 3, ``truncated`` true)."""
+    from brdct_hil import cli
+
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(out)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, cwd=REPO)
+    logged = 0
+    deadline = time.monotonic() + 60
+    try:
+        assert p.stdout is not None
+        while logged < 3000 and time.monotonic() < deadline:
+            line = p.stdout.readline()
+            if not line:
+                break
+            logged = int(line)
+        p.send_signal(signal.SIGKILL)
+    finally:
+        p.kill()
+        p.wait(timeout=30)
+    assert p.returncode == -signal.SIGKILL and logged >= 3000, p.stderr.read() if p.stderr else ""
+    code = cli.main(["replay", str(out / "runlog.blf"), "--out", str(tmp_path / "o"), "--no-rerun", "--no-plots"])
+    capsys.readouterr()
+    s = json.loads((tmp_path / "o" / "replay_summary.json").read_text())
+    assert logged - 400 <= s["frames"] == s["decoded"] <= logged + 200
+    rows = list(csv.DictReader(open(out / "runlog_decoded.csv", encoding="utf-8")))
+    assert logged - 400 <= len(rows) <= logged + 200
+    assert code == 3 and s["truncated"] is True and "never completed" in s["error"]

@@ -17,6 +17,17 @@ and the raw ``data`` in hex.
 :class:`RunLog` is a context manager: the files are flushed and closed on a normal exit,
 on an exception, and (with :func:`brdct_hil.bus.timing.stop_on_signals` ending the loop)
 on SIGINT/SIGTERM. :meth:`RunLog.close` is idempotent.
+
+Loss bound on a crash (SIGKILL, a fault of the interpreter): both files are handed to the
+operating system whenever ``flush_interval_s`` (0.1 s, monotonic clock) have passed since
+the last flush or ``flush_frames`` (1000) frames were logged since, checked at every
+frame; so a killed run loses at most the frames of the last 0.1 s, and at most 1000,
+before its last logged frame (the OS keeps what it was handed; a power cut of the machine
+itself is not covered, there is no fsync). python-can's ``BLFWriter`` only writes whole log containers of
+``max_container_size`` (128 KiB, about 2 700 frames) by itself; the run log closes a
+container at every flush instead (a valid BLF with more, smaller containers). A BLF whose
+writer never reached :meth:`close` keeps its provisional file header, by which
+``brdct-hil replay`` tells it is truncated.
 """
 
 from __future__ import annotations
@@ -54,6 +65,8 @@ class RunLog:
         fmt: str = "blf",
         decoded_csv: bool = True,
         channel: str = "can0",
+        flush_interval_s: float = 0.1,
+        flush_frames: int = 1000,
     ) -> None:
         if fmt not in RUNLOG_SUFFIX:
             raise UserError(f"run log format {fmt!r}: must be one of {', '.join(RUNLOG_SUFFIX)}")
@@ -67,6 +80,10 @@ class RunLog:
         self.csv_path: Path | None = out / f"{name}_decoded.csv" if decoded_csv else None
         self.counts: dict[str, dict[str, int]] = {d: dict.fromkeys(_STATUSES, 0) for d in ("rx", "tx")}
         self._closed = False
+        self.flush_interval_s = flush_interval_s
+        self.flush_frames = flush_frames
+        self._unflushed = 0  # frames logged since the last flush
+        self._flushed_at = time.monotonic()
         channel = "".join(channel.split()) or "can0"
         try:
             if fmt == "blf":
@@ -140,20 +157,23 @@ class RunLog:
                     row[cols[sig]] = repr(value)
             row[-1] = bytes(msg.data).hex()
             self._csv.writerow(row)
+        self._unflushed += 1
+        if self._unflushed >= self.flush_frames or time.monotonic() - self._flushed_at >= self.flush_interval_s:
+            self.flush()
 
     # -- lifecycle -------------------------------------------------------------------------
 
     def flush(self) -> None:
+        """Hand everything logged so far to the OS (a BLF writer closes its current container)."""
         if self._closed:
             return
+        self._unflushed = 0
+        self._flushed_at = time.monotonic()
+        if isinstance(self._writer, can.BLFWriter):
+            self._writer._flush()  # noqa: SLF001 - python-can's container write; no public flush
+        self._writer.file.flush()
         if self._csv_file is not None:
             self._csv_file.flush()
-        flush = getattr(self._writer, "flush", None)
-        if flush is not None:
-            try:
-                flush()
-            except Exception:  # pragma: no cover - BLF flushes whole containers only
-                pass
 
     def close(self) -> None:
         if self._closed:

@@ -20,7 +20,8 @@ With ``--out DIR``:
   compare), ``first_divergence_s`` (log time since the first frame of the first cycle
   whose recomputed CTRL_CMD bytes differ from the logged ones; null when none); plus
   ``messages`` (per-frame statistics), ``rerun``, ``problems`` (counts and the first 200
-  with their ``line`` / ``object`` / ``record`` number), ``complete`` and ``error``;
+  with their ``line`` / ``object`` / ``record`` number), ``complete``, ``truncated`` (the
+  log ends early: see exit 3) and ``error``;
 * ``DIR/signals/<FRAME>.csv`` (and ``.parquet`` when pyarrow is importable): decoded
   signals of the good frames (``--filter`` restricts which frames);
 * ``DIR/rerun.csv``: per sensor set the recorded and recomputed commands, their
@@ -28,8 +29,11 @@ With ``--out DIR``:
 * ``DIR/shift.png`` and ``DIR/commands.png`` (matplotlib, optional).
 
 Exit status: 0 when the log was read to its end (bad frames are counted, not fatal),
-1 when it could not be (unreadable, truncated, corrupt: the summary says where), 2 for
-a usage error (missing file, unknown format, bad DBC/config/option).
+1 when it could not be (unreadable, corrupt: the summary says where), 2 for a usage
+error (missing file, unknown format, bad DBC/config/option), 3 when the log is
+truncated: it ends early, cut inside a record or a ``.gz`` stream, or its writer never
+closed it (a BLF whose header was never completed, an ASC without ``End TriggerBlock``:
+a run killed mid-way); every frame up to the end was read, counted and re-run.
 
 ``--onto-bus`` sends the log's own frames with their original timing (``--speed``) and
 withholds CTRL_CMD unless ``--allow-commands``; see :mod:`brdct_hil.replay.onto_bus`.
@@ -160,7 +164,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
             "Decode a CAN log with the DBC (BLF, ASC, candump .log, TRC, CSV, MF4, SQLite; .gz too), "
             "compute per-message statistics, re-run the shift controller on the recorded sensor frames "
             "and compare with the recorded CTRL_CMD frames; optionally replay the frames onto a bus. "
-            "Exit 0: log read to the end; 1: log unreadable/truncated (summary says where); 2: usage error."
+            "Exit 0: log read to the end; 1: log unreadable or corrupt (summary says where); 2: usage error; "
+            "3: log truncated (cut short, or its writer was killed before closing it; all frames before were read)."
         ),
     )
     p.add_argument("log", metavar="LOG", help="the log file")

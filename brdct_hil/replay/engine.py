@@ -26,10 +26,11 @@ from brdct_hil.bus.measure import COMMAND_FRAME
 from brdct_hil.replay.reader import Problems, ReadFailure, open_source
 from brdct_hil.replay.stats import StatsCollector
 
-__all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "ReplayOptions", "run_replay"]
+__all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "EXIT_TRUNCATED", "ReplayOptions", "run_replay"]
 
 EXIT_OK = 0
 EXIT_INCOMPLETE = 1  # the log could not be read to its end (summary still written)
+EXIT_TRUNCATED = 3  # the log ends early: cut, or its writer never closed it (crash); all before was read
 SUMMARY_NAME = "replay_summary.json"
 
 
@@ -215,6 +216,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
 
     progress = _Progress(source.size, sys.stderr.isatty() if opts.progress is None else opts.progress)
     fatal: str | None = None
+    truncated = False
     interrupted = False
     t_start = time.perf_counter()
     chunk_size = min(opts.chunk_size, 1024) if replayer is not None else opts.chunk_size
@@ -234,6 +236,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
             del chunk, dec  # not alive while the reader builds the next chunk: memory stays one chunk
     except ReadFailure as exc:
         fatal = str(exc)
+        truncated = exc.truncated
     except KeyboardInterrupt:
         interrupted = True
         fatal = "interrupted"
@@ -248,6 +251,8 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
     elapsed = time.perf_counter() - t_start
 
     notes.extend(source.notes)
+    if fatal is None and source.truncated is not None:
+        fatal, truncated = f"truncated: {source.truncated}", True
     files: dict[str, Any] = {}
     if rerun is not None:
         rerun.finish()
@@ -284,6 +289,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
         "record_unit": source.unit,
         "dbc": str(codec.path),
         "complete": fatal is None,
+        "truncated": truncated,
         "error": fatal,
         "frames": stats.frames + garbled,
         "decoded": stats.decoded,
@@ -317,4 +323,4 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
             raise UserError(f"--out {out}: cannot write {SUMMARY_NAME}: {exc.strerror or exc}") from None
     if interrupted:
         raise KeyboardInterrupt
-    return summary, EXIT_OK if fatal is None else EXIT_INCOMPLETE
+    return summary, EXIT_OK if fatal is None else EXIT_TRUNCATED if truncated else EXIT_INCOMPLETE

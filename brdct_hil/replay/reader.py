@@ -99,6 +99,13 @@ class ReadFailure(Exception):
         self.truncated = truncated
 
 
+def _read_error(where: str, exc: BaseException) -> ReadFailure:
+    """A read error of the (possibly gzipped) file: EOFError is a stream cut short."""
+    if isinstance(exc, EOFError):
+        return ReadFailure(f"{where}: file truncated: {exc}", truncated=True)
+    return ReadFailure(f"{where}: read error (corrupt file?): {exc}")
+
+
 # -- problem collector -----------------------------------------------------------------------
 
 
@@ -282,6 +289,7 @@ class LogSource:
         self.records = 0  # last record number reached
         self.ignored_objects = 0  # non-frame objects skipped (BLF markers, ...)
         self.notes: list[str] = []  # facts about the log worth a line in the report
+        self.truncated: str | None = None  # read to its end, but the log says it ends early (why)
 
     def position(self) -> int:
         """Bytes of the file consumed so far (for the progress bar)."""
@@ -390,7 +398,23 @@ class BlfSource(LogSource):
             raise ReadFailure(f"not a BLF file: signature {header[0]!r}, expected b'LOGG'")
         self.start_timestamp = systemtime_to_timestamp(header[14:22])
         self.object_count = header[12]
+        self._file_start = self._offset - len(head)
+        self._header_size, self._declared_size = header[1], header[10]
         self._read(f, max(0, header[1] - _FILE_HEADER.size), 0)
+
+    def _file_end(self) -> None:
+        """At the end of one BLF file: does its header say it was closed, and this long?"""
+        size = self._offset - self._file_start
+        declared = self._declared_size
+        if self.truncated is not None:
+            return
+        if declared == self._header_size and size > declared:
+            # python-can (like CANoe) writes the real size into the header when the log is closed
+            self.truncated = (f"BLF file header at byte {self._file_start} was never completed (it says {declared} bytes, "
+                              f"{size} are there): the writer did not close the log (killed or crashed?); "
+                              f"every frame up to the end was read")
+        elif declared > size:
+            self.truncated = f"BLF file at byte {self._file_start} is {size} bytes, its header says {declared}: cut short?"
 
     def _walk(self, size: int, buf: _RowBuffer) -> Iterator[Chunk]:
         self._offset = 0  # bytes of the (decompressed) stream consumed
@@ -408,6 +432,9 @@ class BlfSource(LogSource):
                 break
             if base[:4] == b"LOGG":
                 # a second BLF file appended to the first (cat a.blf b.blf): read it too
+                self._offset -= len(base)
+                self._file_end()
+                self._offset += len(base)
                 self._file_header(f, base)
                 self.notes.append(f"two BLF files concatenated: a second file header at byte {self._at} "
                                   f"(after object {self._obj}); both read, each with its own start time")
@@ -467,6 +494,7 @@ class BlfSource(LogSource):
         chunk = buf.take()
         if chunk is not None:
             yield chunk
+        self._file_end()
         if tail.strip(b"\0"):
             self.problems.add("truncated", self.unit, self._obj + 1, f"{len(tail)} bytes of an incomplete object at the end of the last container")
 
@@ -606,6 +634,7 @@ class _LineCounter:
     def __init__(self, binary: BinaryIO) -> None:
         self._text = io.TextIOWrapper(binary, encoding="utf-8", errors="replace", newline=None)  # type: ignore[arg-type]
         self.line = 0
+        self.blocks_begun = self.blocks_ended = 0  # ASC "Begin Triggerblock" / "End TriggerBlock" lines
         self._pushed: list[str] = []
         self.closed = False
 
@@ -619,6 +648,10 @@ class _LineCounter:
         if not line:
             raise StopIteration
         self.line += 1
+        if line[:1] in ("B", "E", "b", "e"):
+            low = line[:18].lower()
+            self.blocks_begun += low.startswith("begin triggerblock")
+            self.blocks_ended += low.startswith("end triggerblock")
         return line
 
     def readline(self) -> str:
@@ -654,7 +687,7 @@ class CandumpSource(LogSource):
                 chunk = buf.take()
                 if chunk is not None:
                     yield chunk
-                raise ReadFailure(f"line {no + 1}: read error (truncated or corrupt file?): {exc}") from None
+                raise _read_error(f"line {no + 1}", exc) from None
             if block:
                 block = rest + block
                 cut = block.rfind(b"\n") + 1
@@ -833,7 +866,7 @@ class PythonCanSource(LogSource):
                     chunk = buf.take()
                     if chunk is not None:
                         yield chunk
-                    raise ReadFailure(f"{self.unit} {self.where(index)}: read error (truncated or corrupt file?): {exc}") from None
+                    raise _read_error(f"{self.unit} {self.where(index)}", exc) from None
                 except Exception as exc:  # noqa: BLE001 - python-can readers raise anything on bad input
                     loc = self.where(index)
                     header_failed = self.suffix == ".trc" and getattr(getattr(reader, "_parse_cols", None), "__name__", "") == "<lambda>"
@@ -849,6 +882,10 @@ class PythonCanSource(LogSource):
             chunk = buf.take()
             if chunk is not None:
                 yield chunk
+            lines = self._lines
+            if lines is not None and lines.blocks_begun > lines.blocks_ended:
+                self.truncated = (f"line {lines.line}: the log ends inside a trigger block (no 'End TriggerBlock'): "
+                                  "the writer did not close it (killed or crashed?) or the file was cut")
         finally:
             log.removeHandler(capture)
             log.propagate = old_propagate
