@@ -731,6 +731,78 @@ def test_issue9_8_help_documents_exit_3(capsys) -> None:
     assert "3: log truncated" in " ".join(capsys.readouterr().out.split())
 
 
+def _set_time(line: str, stamp: str) -> str:
+    return f"({stamp})" + line[line.index(")") + 1 :]
+
+
+def _shift_time(line: str, by_s: float) -> str:
+    return _set_time(line, f"{float(line[1 : line.index(')')]) + by_s:.6f}")
+
+
+def test_issue9_9_bad_timestamps_are_counted_and_timing_stays_sane(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.log", short_msgs).read_text().splitlines()
+    lines[100] = _set_time(lines[100], "inf")
+    lines[200] = _set_time(lines[200], "nan")
+    lines[300] = _set_time(lines[300], "1699999000.000000")  # one frame 1000 s behind its neighbours
+    lines[2000:] = [_shift_time(x, -5.0) for x in lines[2000:]]  # the clock set back 5 s for good
+    log = tmp_path / "bad_time.log"
+    log.write_text("\n".join(lines) + "\n")
+    code, _out, err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["frames"] == s["decoded"] == len(short_msgs)
+    assert {k: v for k, v in s["problems"]["counts"].items() if k.startswith("timestamp")} == {
+        "timestamp_nonfinite": 2, "timestamp_outlier": 1, "timestamp_backwards": 1}
+    where = {(p["reason"], p["line"]) for p in s["problems"]["first"]}
+    assert {("timestamp_nonfinite", 101), ("timestamp_nonfinite", 201), ("timestamp_outlier", 301),
+            ("timestamp_backwards", 2001)} <= where
+    assert "timestamp_backwards 1" in err
+    assert s["duration_s"] == pytest.approx(1.2, abs=0.01)
+    for name, m in s["messages"].items():
+        ia = m["inter_arrival_s"]
+        assert ia["mean"] is not None and ia["std"] is not None and ia["negative"] == 0, name
+        assert 0 <= ia["min"] <= ia["max"] <= 0.11, name
+        assert m["rate_hz"] == pytest.approx(1.0 / m["cycle_time_s"], rel=0.02), name
+    assert s["rerun"]["diverged"] == 0 and s["first_divergence_s"] is None
+
+
+def test_issue9_9_first_divergence_uses_sane_log_time(tmp_path, capsys, codec, short_msgs) -> None:
+    msgs = list(short_msgs)
+    cmd_id = codec.frame_id("CTRL_CMD")
+    i = [k for k, m in enumerate(msgs) if m.arbitration_id == cmd_id][700]
+    dec = codec.decode(cmd_id, msgs[i].data)
+    sig = dict(dec.signals, Act2ForceCmd=dec.signals["Act2ForceCmd"] + 0.25)
+    msgs[i] = can.Message(timestamp=msgs[i].timestamp, arbitration_id=cmd_id, is_extended_id=False,
+                          data=codec.encode("CTRL_CMD", sig, dec.counter), is_rx=False)
+    lines = write(tmp_path / "run.log", msgs).read_text().splitlines()
+    lines[0] = _set_time(lines[0], "nan")
+    lines[1000:] = [_shift_time(x, -3.0) for x in lines[1000:]]
+    (tmp_path / "bad.log").write_text("\n".join(lines) + "\n")
+    code, _out, _ = replay(capsys, tmp_path / "bad.log", "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["rerun"]["diverged"] == 1
+    assert s["first_divergence_s"] == pytest.approx(msgs[i].timestamp - T0, abs=1e-3)
+
+
+def test_issue9_9_onto_bus_never_sleeps_on_a_bad_timestamp(tmp_path, short_msgs) -> None:
+    import subprocess
+    import sys
+
+    lines = write(tmp_path / "ok.log", short_msgs[:400]).read_text().splitlines()
+    lines[50] = _set_time(lines[50], "inf")
+    lines[100] = _set_time(lines[100], "nan")
+    lines[150:] = [_shift_time(x, -30.0) for x in lines[150:]]
+    (tmp_path / "bad.log").write_text("\n".join(lines) + "\n")
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-m", "brdct_hil", "replay", str(tmp_path / "bad.log"), "--out", str(tmp_path / "o"),
+                        "--onto-bus", f"virtual:bad-time-{time.time_ns()}", "--no-plots"],
+                       capture_output=True, text=True, timeout=30, cwd=Path(__file__).resolve().parents[1])
+    took = time.monotonic() - t0
+    assert p.returncode == 0, p.stderr
+    s = summary(tmp_path / "o")
+    assert s["onto_bus"]["sent"] + s["onto_bus"]["commands_withheld"] == 400
+    assert took < 20  # the log spans 0.1 s; before, the inf line slept 60 s
+
+
 def test_usage_errors_exit_2(tmp_path, capsys) -> None:
     code, _, err = replay(capsys, tmp_path / "missing.blf")
     assert code == 2 and "not found" in err

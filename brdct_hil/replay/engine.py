@@ -23,7 +23,7 @@ from brdct_hil.bus.codec import BusCodec, default_dbc_path
 from brdct_hil.errors import UserError
 from brdct_hil.replay.decode import VectorDecoder
 from brdct_hil.bus.measure import COMMAND_FRAME
-from brdct_hil.replay.reader import Problems, ReadFailure, open_source
+from brdct_hil.replay.reader import Problems, ReadFailure, Timeline, open_source
 from brdct_hil.replay.stats import StatsCollector
 
 __all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "EXIT_TRUNCATED", "ReplayOptions", "run_replay"]
@@ -178,6 +178,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
         ms = codec.message(name).cycle_time
         cycle[name] = ms / 1000.0 if ms else None
     stats = StatsCollector(decoder.layouts, cycle, source.unit, problems)
+    timeline = Timeline(problems, source.unit)
 
     out = opts.out
     if out is not None:
@@ -222,6 +223,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
     chunk_size = min(opts.chunk_size, 1024) if replayer is not None else opts.chunk_size
     try:
         for chunk in source.chunks(chunk_size):
+            timeline.apply(chunk)  # finite, never backwards; bad timestamps counted
             dec = decoder.decode(chunk)
             stats.update(dec)
             if writer is not None:

@@ -6,7 +6,9 @@ and are skipped (counted). Timing: frame ``i`` leaves at ``(t_i - t_0) / speed``
 the first one (absolute schedule on ``time.perf_counter``, so no drift accumulates);
 ``--speed 0`` sends as fast as the bus accepts. python-can's ``MessageSync`` has no speed
 factor, hence this small scheduler; like MessageSync it compresses idle periods longer
-than ``max_idle_s`` (60 s).
+than ``max_idle_s`` (60 s). A non-finite timestamp or a step back in time is no wait
+(the frame goes right after the one before; the engine's
+:class:`~brdct_hil.replay.reader.Timeline` has counted and repaired them already).
 
 Safety: ``CTRL_CMD`` frames (the controller's commands: PMSM torque and clutch actuator
 forces) are **withheld** unless ``allow_commands`` (``--allow-commands``) is given:
@@ -16,6 +18,7 @@ reported. Naming ``CTRL_CMD`` in ``--filter`` without ``--allow-commands`` is an
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -68,6 +71,7 @@ class BusReplayer:
         self.sent = self.filtered = self.commands_withheld = self.error_frames = self.send_errors = 0
         self.first_send_error: str | None = None
         self._t0: float | None = None
+        self._last_ts = 0.0  # log time of the last frame sent (a step back or a nan is no wait)
         self._wall0 = 0.0
         self._skipped = 0.0
         self._consecutive_errors = 0
@@ -96,10 +100,13 @@ class BusReplayer:
         clock = time.perf_counter
         for r in rows:
             ts = float(t[r])
-            if self._t0 is None:
+            if not math.isfinite(ts) or (self._t0 is not None and ts < self._last_ts):  # no wait
+                ts = self._last_ts
+            elif self._t0 is None:
                 self._t0 = ts
                 self._wall0 = clock()
-            if self.speed > 0:
+            self._last_ts = ts
+            if self.speed > 0 and self._t0 is not None:
                 due = self._wall0 + self._skipped + (ts - self._t0) / self.speed
                 wait = due - clock()
                 if wait > self.max_idle_s:

@@ -35,6 +35,7 @@ from __future__ import annotations
 import gzip
 import io
 import logging
+import math
 import struct
 import zlib
 from collections.abc import Iterator
@@ -62,6 +63,7 @@ __all__ = [
     "Problems",
     "PythonCanSource",
     "ReadFailure",
+    "Timeline",
     "detect_format",
     "open_source",
 ]
@@ -160,6 +162,9 @@ class Chunk:
     flags: np.ndarray  # uint8 FLAG_* bits
     length: np.ndarray  # uint8 payload bytes
     data: np.ndarray  # uint8 (n, 8) or (n, 64)
+
+    #: set by :class:`Timeline`: True where the log's timestamp was unusable (replaced)
+    t_bad: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.rec.size)
@@ -315,6 +320,99 @@ class LogSource:
 
     def chunks(self, size: int) -> Iterator[Chunk]:  # pragma: no cover - abstract
         raise NotImplementedError
+
+
+# -- timestamps -----------------------------------------------------------------------------
+
+#: how many frames after a backwards step are searched for time coming back (an outlier)
+_OUTLIER_LOOKAHEAD = 16
+
+
+class Timeline:
+    """Makes the timestamps of a log usable for timing: finite and never going backwards.
+
+    Applied to every chunk in log order (:meth:`apply`). A log whose time is finite and
+    monotonic is left bit-for-bit as it is. Otherwise, each kind counted as a problem with
+    its record number and the raw value:
+
+    * ``timestamp_nonfinite`` (nan, inf): the frame takes the previous frame's time;
+    * ``timestamp_outlier``: one frame (or a short run, up to 16 frames) out of line with
+      its neighbours -- behind the frame before it while the frames after it come back, or
+      ahead of both the frame before and the frame after it; it takes the previous time;
+    * ``timestamp_backwards``: time steps back and stays back (clock set back, logs
+      appended): the rest of the log is shifted so that the step counts as zero.
+
+    The frames themselves are kept (decoded, counted, re-run); :attr:`Chunk.t_bad` marks
+    the ones whose time was replaced, so the statistics skip the steps to and from them.
+    """
+
+    def __init__(self, problems: Problems, unit: str) -> None:
+        self.problems = problems
+        self.unit = unit
+        self.offset = 0.0  # added to the raw time since a step back
+        self.last_raw: float | None = None  # raw and handed-on time of the last frame kept as it was
+        self.last: float | None = None
+        self.prev_raw: float | None = None  # the same for the kept frame before it
+        self.prev: float | None = None
+
+    def apply(self, chunk: Chunk) -> None:
+        t = chunk.t
+        if not len(chunk):
+            return
+        clean = bool(np.isfinite(t).all()) and bool((np.diff(t) >= 0).all())
+        if clean and (self.last_raw is None or t[0] >= self.last_raw):
+            if self.offset:
+                chunk.t = t + self.offset
+            if t.size >= 2:
+                self.prev_raw, self.prev = float(t[-2]), float(chunk.t[-2])
+            else:
+                self.prev_raw, self.prev = self.last_raw, self.last
+            self.last_raw, self.last = float(t[-1]), float(chunk.t[-1])
+            return
+        chunk.t, chunk.t_bad = self._repair(chunk.t, chunk.rec)
+
+    def _repair(self, raw: np.ndarray, rec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        out = np.empty(raw.size, dtype=np.float64)
+        bad = np.zeros(raw.size, dtype=bool)
+        values = raw.tolist()
+        last_i = -1  # index in this chunk of the last frame kept (-1: an earlier chunk)
+        for i, x in enumerate(values):
+            if not math.isfinite(x):
+                self._count("timestamp_nonfinite", rec[i], x)
+                bad[i] = True
+                out[i] = self._hold(values, i)
+                continue
+            if self.last_raw is not None and x < self.last_raw:
+                ahead = values[i + 1 : i + 1 + _OUTLIER_LOOKAHEAD]
+                if any(v >= self.last_raw for v in ahead if math.isfinite(v)):  # time comes back: this one is off
+                    self._count("timestamp_outlier", rec[i], x)
+                    bad[i] = True
+                    out[i] = self.last
+                    continue
+                if last_i == i - 1 >= 0 and self.prev_raw is not None and x >= self.prev_raw:
+                    # the frame before jumped ahead of both its neighbours: it was the outlier
+                    self._count("timestamp_outlier", rec[i - 1], self.last_raw)
+                    bad[i - 1] = True
+                    out[i - 1] = self.prev
+                    self.last_raw, self.last = self.prev_raw, self.prev
+                else:
+                    self._count("timestamp_backwards", rec[i], x, f"{x - self.last_raw:.6g} s")
+                    self.offset = self.last - x  # type: ignore[operator]
+            out[i] = x + self.offset
+            self.prev_raw, self.prev = self.last_raw, self.last
+            self.last_raw, self.last = x, float(out[i])
+            last_i = i
+        return out, bad
+
+    def _hold(self, values: list[float], i: int) -> float:
+        """Time for a frame without one: the previous frame's, else the next finite one's."""
+        if self.last is not None:
+            return self.last
+        nxt = next((v for v in values[i + 1 :] if math.isfinite(v)), 0.0)
+        return nxt + self.offset
+
+    def _count(self, reason: str, rec: Any, raw: float, detail: str = "") -> None:
+        self.problems.add(reason, self.unit, int(rec), f"timestamp {raw!r}" + (f" (step {detail})" if detail else ""))
 
 
 # ---- BLF -----------------------------------------------------------------------------------

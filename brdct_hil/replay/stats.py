@@ -10,7 +10,9 @@ numbers. Nothing grows with the log:
 * percentiles come from a fixed log-spaced histogram (200 bins per decade from 100 ns to
   10^4 s: +-0.6 % resolution); ``dt == 0`` (frames with the same timestamp) has its own bin;
 * the inter-arrival time runs over *every* frame of the ID (good or bad): it is the bus
-  timing; the counter check runs over the good (``ok``) frames only.
+  timing; the counter check runs over the good (``ok``) frames only;
+* timestamps come repaired by :class:`~brdct_hil.replay.reader.Timeline` (finite, never
+  backwards); the steps to and from a frame whose log time was unusable are left out.
 
 Counter rule: the 4-bit counter of consecutive good frames must advance by exactly 1
 (mod 16); a repeat (delta 0) and a jump (delta > 1, ``delta - 1`` frames lost) each count
@@ -63,6 +65,7 @@ class MessageStatistics:
         self.zero_dt = 0
         self.negative_dt = 0
         self.hist = np.zeros(_EDGES.size + 1, dtype=np.int64)
+        self.last_bad = False  # the last frame's log time was unusable (see Timeline)
         self.gaps = 0
         self.gap_first: list[dict[str, float | int]] = []
         self.last_counter: int | None = None
@@ -71,7 +74,8 @@ class MessageStatistics:
         self.crc_first: list[int] = []
         self.dlc_first: list[int] = []
 
-    def update(self, block: FrameBlock, rec: np.ndarray, t: np.ndarray, flags: np.ndarray) -> None:
+    def update(self, block: FrameBlock, rec: np.ndarray, t: np.ndarray, flags: np.ndarray,
+               t_bad: np.ndarray | None = None) -> None:
         n = block.rows.size
         if not n:
             return
@@ -91,18 +95,26 @@ class MessageStatistics:
             self.crc_first += rec[crc][: _KEEP - len(self.crc_first)].tolist()
         if len(self.dlc_first) < _KEEP and dlc.any():
             self.dlc_first += rec[dlc][: _KEEP - len(self.dlc_first)].tolist()
-        self._timing(rec, t)
+        self._timing(rec, t, t_bad)
         self._counters(block.counter[ok], rec[ok])
 
-    def _timing(self, rec: np.ndarray, t: np.ndarray) -> None:
+    def _timing(self, rec: np.ndarray, t: np.ndarray, t_bad: np.ndarray | None) -> None:
         if self.t_first is None:
             self.t_first = float(t[0])
             tt, rr = t, rec
+            bb = t_bad
         else:
             tt = np.concatenate(([self.t_last], t))
             rr = np.concatenate(([-1], rec))
+            bb = None if t_bad is None and not self.last_bad else np.concatenate(
+                ([self.last_bad], np.zeros(t.size, dtype=bool) if t_bad is None else t_bad))
         self.t_last = float(t[-1])
+        self.last_bad = bool(t_bad[-1]) if t_bad is not None else False
         dt = np.diff(tt)
+        if bb is not None and bb.any():  # a step to or from a frame whose log time was unusable
+            keep = np.flatnonzero(~(bb[:-1] | bb[1:]))
+            dt, tt, rr = dt[keep], tt[keep], rr[keep + 1]
+            rr = np.concatenate(([-1], rr))
         if not dt.size:
             return
         # Chan's parallel merge of mean and M2
@@ -252,7 +264,8 @@ class StatsCollector:
             self.problems.add_many("error_frame", self.unit, chunk.rec[err])
         for name, block in dec.blocks.items():
             rows = block.rows
-            self.messages[name].update(block, chunk.rec[rows], chunk.t[rows], chunk.flags[rows])
+            t_bad = chunk.t_bad[rows] if chunk.t_bad is not None else None
+            self.messages[name].update(block, chunk.rec[rows], chunk.t[rows], chunk.flags[rows], t_bad)
             bad = block.status != OK
             if bad.any():
                 for code in (BAD_DLC, BAD_CRC, REMOTE_FRAME):
