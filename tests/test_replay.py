@@ -684,6 +684,53 @@ def test_python_can_text_formats_resume_after_a_garbled_line(tmp_path, capsys, s
     assert len(lines) == n_before
 
 
+def test_issue9_10_asc_lines_python_can_skips_are_counted(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.asc", short_msgs[:300]).read_text().splitlines()
+    first = next(i for i, x in enumerate(lines) if " Rx " in x or " Tx " in x)
+    bad = {first + 20: "garbage line here", first + 40: lines[first + 40].split(" d ")[0],  # no data part
+           first + 60: "@@@@", first + 80: "  0.0x1 1 110 Rx d 1 00", first + 100: "1.0 1 ZZZ Rx d 8 00"}
+    for i, text in bad.items():
+        lines[i] = text
+    events = ["   0.0600 1  Statistic: D 0 R 0 XD 0 XR 0 E 0 O 0 B 0.00%", "   0.0600 CAN 1 Status:chip status error active",
+              "// a comment", ""]
+    lines[first + 120 : first + 120] = events
+    log = tmp_path / "bad.asc"
+    log.write_text("\n".join(lines) + "\n")
+    code, _out, err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 0, err
+    assert s["rejected"] == {"garbled": 5}
+    assert s["decoded"] == 300 - 5 and s["frames"] == 300
+    assert {p["line"] for p in s["problems"]["first"] if p["reason"] == "garbled"} == {i + 1 for i in bad}
+    assert s["ignored_objects"] == 2  # the two events are not frames, and not garbage either
+
+
+def test_issue9_10_trc_line_python_can_skips_is_counted(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.trc", short_msgs[:300]).read_text().splitlines()
+    target = next(i for i in range(len(lines) // 2, len(lines)) if " DT " in lines[i])
+    lines[target] = lines[target].replace(" DT ", " XX ")
+    log = tmp_path / "bad.trc"
+    log.write_text("\n".join(lines) + "\n")
+    code, _out, _err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["rejected"] == {"garbled": 1} and s["decoded"] == 299
+    assert [p["line"] for p in s["problems"]["first"]] == [target + 1]
+
+
+@pytest.mark.parametrize("name", ["random.asc", "blf_bytes.log", "random.trc", "random.csv"])
+def test_issue9_10_a_log_without_a_frame_is_an_error(tmp_path, capsys, short_msgs, name) -> None:
+    log = tmp_path / name
+    if name.startswith("blf"):
+        log.write_bytes(write(tmp_path / "real.blf", short_msgs[:2000]).read_bytes())
+    else:
+        log.write_bytes(random.Random(9).randbytes(20000))
+    code, _out, err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == 1 and not s["complete"]
+    assert "no CAN frame" in s["error"] and "--format" in s["error"] and "error:" in err
+    assert s["decoded"] == 0 and s["frames"] == sum(s["problems"]["counts"].values()) > 0  # every line counted
+
+
 def test_truncated_gzip_exits_1(tmp_path, capsys, short_msgs) -> None:
     gz = write(tmp_path / "r.log.gz", short_msgs).read_bytes()
     cut = tmp_path / "cut.log.gz"
@@ -816,8 +863,8 @@ def test_usage_errors_exit_2(tmp_path, capsys) -> None:
     assert code == 2 and "DBC" in err
     code, _, err = replay(capsys, tmp_path / "e.log", "--config", tmp_path / "nope.yaml")
     assert code == 2 and "nope.yaml" in err
-    code, out, _ = replay(capsys, tmp_path / "e.log")
-    assert code == 0 and "0 frames" in out
+    code, _out, err = replay(capsys, tmp_path / "e.log")
+    assert code == 1 and "empty file" in err  # was exit 0, "0 frames": a log without a frame is an error (issue 9.10)
 
 
 # -- outputs ---------------------------------------------------------------------------------------

@@ -29,7 +29,9 @@ With ``--out DIR``:
 * ``DIR/shift.png`` and ``DIR/commands.png`` (matplotlib, optional).
 
 Exit status: 0 when the log was read to its end (bad frames are counted, not fatal),
-1 when it could not be (unreadable, corrupt: the summary says where), 2 for a usage
+1 when it could not be (unreadable, corrupt: the summary says where) or holds no CAN
+frame at all (empty, or not the format its suffix says: random bytes, a BLF named
+``.log``; every unusable line is still counted), 2 for a usage
 error (missing file, unknown format, bad DBC/config/option), 3 when the log is
 truncated: it ends early, cut inside a record or a ``.gz`` stream, or its writer never
 closed it (a BLF whose header was never completed, an ASC without ``End TriggerBlock``:
@@ -164,7 +166,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
             "Decode a CAN log with the DBC (BLF, ASC, candump .log, TRC, CSV, MF4, SQLite; .gz too), "
             "compute per-message statistics, re-run the shift controller on the recorded sensor frames "
             "and compare with the recorded CTRL_CMD frames; optionally replay the frames onto a bus. "
-            "Exit 0: log read to the end; 1: log unreadable or corrupt (summary says where); 2: usage error; "
+            "Exit 0: log read to the end; 1: log unreadable, corrupt (summary says where) or without any CAN frame; "
+            "2: usage error; "
             "3: log truncated (cut short, or its writer was killed before closing it; all frames before were read)."
         ),
     )

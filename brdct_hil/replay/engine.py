@@ -159,6 +159,16 @@ def write_summary(path: Path, summary: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def _no_frame_reason(source: Any, problems: Problems) -> str:
+    """Why a log that was read without a single CAN frame in it is an error."""
+    if source.size == 0:
+        return "empty file: no CAN frame in it"
+    bad = sum(problems.counts.values())
+    kind = {"log": "candump -L", "db": "SQLite"}.get(source.name, source.name.upper())
+    return (f"no CAN frame in the log ({bad:,} unreadable {source.unit}s, {source.ignored_objects:,} non-frame "
+            f"{source.unit}s): is it really a {kind} log? (the format comes from the suffix; see --format)")
+
+
 def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
     """Replay ``opts.log``; returns (summary, exit code). UserError for bad options/inputs."""
     if opts.chunk_size < 1:
@@ -255,6 +265,8 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
     notes.extend(source.notes)
     if fatal is None and source.truncated is not None:
         fatal, truncated = f"truncated: {source.truncated}", True
+    if stats.frames == 0 and not interrupted and (fatal is None or truncated):
+        fatal, truncated = _no_frame_reason(source, problems), False
     files: dict[str, Any] = {}
     if rerun is not None:
         rerun.finish()

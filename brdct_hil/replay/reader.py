@@ -23,7 +23,10 @@ Formats (chosen by suffix, ``.gz`` allowed on every one, or forced with ``fmt``)
 * ``.asc .trc .csv .mf4 .db``  python-can's own readers (:class:`PythonCanSource`), fed
   through a line-counting wrapper so every frame and every problem carries its line
   number. A reader exception on one line is counted and the reader resumes on the next
-  line with its header state kept (``.mf4`` needs ``asammdf``, ``.db`` is SQLite).
+  line with its header state kept (``.mf4`` needs ``asammdf``, ``.db`` is SQLite). A line
+  python-can reads without making a frame of it is counted too: as ``garbled``, or as an
+  ignored object when it is a log event that is no CAN frame (ASC ``Statistic:``,
+  ``Status:``, TRC status lines); headers, comments and blank lines are not counted.
 
 Record numbers: the 1-based *line* of a text log, the 1-based *object* (inside the log
 containers) of a BLF, the 1-based *record* (message) of MF4/SQLite; :attr:`LogSource.unit`
@@ -36,6 +39,7 @@ import gzip
 import io
 import logging
 import math
+import re
 import struct
 import zlib
 from collections.abc import Iterator
@@ -733,6 +737,8 @@ class _LineCounter:
         self._text = io.TextIOWrapper(binary, encoding="utf-8", errors="replace", newline=None)  # type: ignore[arg-type]
         self.line = 0
         self.blocks_begun = self.blocks_ended = 0  # ASC "Begin Triggerblock" / "End TriggerBlock" lines
+        self.pending: list[tuple[int, str]] | None = None  # (number, text) of lines no frame came from yet
+        self.spill: Any = None  # called with the current line number when ``pending`` grows long
         self._pushed: list[str] = []
         self.closed = False
 
@@ -746,6 +752,10 @@ class _LineCounter:
         if not line:
             raise StopIteration
         self.line += 1
+        if self.pending is not None:
+            self.pending.append((self.line, line))
+            if len(self.pending) > 4096 and self.spill is not None:  # many lines without a frame
+                self.spill(self.line)
         if line[:1] in ("B", "E", "b", "e"):
             low = line[:18].lower()
             self.blocks_begun += low.startswith("begin triggerblock")
@@ -868,7 +878,8 @@ class CandumpSource(LogSource):
 
 
 class _CanLogCapture(logging.Handler):
-    """Counts python-can reader warnings (e.g. TRC lines it could not parse) as problems."""
+    """Keeps python-can reader warnings (e.g. TRC lines it could not parse) for the line they
+    are about; lines without a record are counted through :meth:`PythonCanSource.account`."""
 
     def __init__(self, source: PythonCanSource) -> None:
         super().__init__(logging.WARNING)
@@ -876,8 +887,32 @@ class _CanLogCapture(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         src = self.source
-        line = src._lines.line if src._lines is not None else None
-        src.problems.add("garbled", src.unit, line, f"python-can: {record.getMessage()[:120]}")
+        if src._lines is not None:
+            src._warned[src._lines.line] = f"python-can: {record.getMessage()[:120]}"
+        else:
+            src.problems.add("garbled", src.unit, None, f"python-can: {record.getMessage()[:120]}")
+
+
+_ASC_HEADER = re.compile(r"\s*(?:$|//|date\s|base\s|(?:no\s+)?internal\s+events|begin\s+triggerblock|end\s+triggerblock)", re.I)
+_ASC_EVENT = re.compile(r"\s*\d+(?:\.\d*)?\s+(?:(?!\d+\s|CANFD\s)\S|(?:\d+|CANFD)\s+(?:Statistic:|Status:|ErrorFrame|SV:|EV:))")
+_TRC_EVENT = re.compile(r"\s*\d+\)?\s+\S+(?:\s+\S+){0,3}?\s+(?:ST|EC|ER|EV|Warng|Error|Status)\b|.*\bFFFFFFFF\b")
+
+
+def _line_kind(suffix: str, text: str) -> str | None:
+    """What a line python-can read without making a frame of it is: ``None`` (header,
+    comment, blank), ``"ignored"`` (a log event that is not a CAN frame) or ``"garbled"``."""
+    if suffix == ".asc":
+        if _ASC_HEADER.match(text) or re.match(r"\s*\d+(?:\.\d*)?\s+Start of measurement", text):
+            return None
+        return "ignored" if _ASC_EVENT.match(text) else "garbled"
+    stripped = text.strip()
+    if not stripped or stripped.startswith(";"):
+        return None
+    if suffix == ".trc":
+        return "ignored" if _TRC_EVENT.match(text) else "garbled"
+    if suffix == ".csv" and stripped.lower().startswith("timestamp,"):
+        return None
+    return "garbled"
 
 
 class PythonCanSource(LogSource):
@@ -889,6 +924,27 @@ class PythonCanSource(LogSource):
         self.name = suffix.lstrip(".")
         self.unit = "line" if suffix in (".asc", ".trc", ".csv") else "record"
         self._lines: _LineCounter | None = None
+        self._warned: dict[int, str] = {}  # line -> python-can warning about it
+
+    def account(self, upto: int, used: int | None = None) -> None:
+        """Count the lines before ``upto`` that gave no frame (``used``: one that was counted
+        already, the frame's line or a failed one); the line ``upto`` itself stays pending."""
+        lines = self._lines
+        if lines is None or not lines.pending:
+            return
+        keep = [item for item in lines.pending if item[0] >= upto]
+        for no, text in lines.pending:
+            if no >= upto or no == used:
+                continue
+            warned = self._warned.pop(no, None)
+            kind = "garbled" if warned else _line_kind(self.suffix, text)
+            if kind == "garbled":
+                self.problems.add("garbled", self.unit, no, warned or f"python-can made no frame of {text.strip()[:80]!r}")
+            elif kind == "ignored":
+                self.ignored_objects += 1
+        lines.pending = keep
+        if upto > lines.line:
+            self._warned.clear()
 
     def _reader(self) -> Any:
         import can
@@ -898,6 +954,7 @@ class PythonCanSource(LogSource):
             raise ReadFailure(f"python-can has no reader for {self.suffix}")
         if self.suffix in (".asc", ".trc", ".csv"):
             self._lines = _LineCounter(self._open_binary())
+            self._lines.pending, self._lines.spill = [], self.account
             return cls(self._lines)
         if self.gz:
             raise ReadFailure(f"compressed {self.suffix} files are not supported; decompress first")
@@ -946,6 +1003,7 @@ class PythonCanSource(LogSource):
                             | (FLAG_BRS if msg.bitrate_switch else 0)
                             | (FLAG_ESI if msg.error_state_indicator else 0)
                         )
+                        self.account(loc + 1, used=loc)  # the lines before this frame's gave none
                         data = bytes(msg.data or b"")
                         if len(data) > 64:
                             self.problems.add("garbled", self.unit, loc, f"payload of {len(data)} bytes")
@@ -974,9 +1032,12 @@ class PythonCanSource(LogSource):
                             yield chunk
                         raise ReadFailure(f"{self.unit} {loc}: python-can {self.name} reader failed: {type(exc).__name__}: {exc}") from None
                     last_fail = loc
+                    self.account(loc + 1, used=loc)
                     self.problems.add("garbled", self.unit, loc, f"{type(exc).__name__}: {str(exc)[:120]}")
                     reader = self._resume(reader)
             self.records = self.where(index)
+            if self._lines is not None:
+                self.account(self._lines.line + 1)
             chunk = buf.take()
             if chunk is not None:
                 yield chunk
