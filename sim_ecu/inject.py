@@ -42,7 +42,9 @@ a run is reproducible): the ECU hands it every frame it is about to send
 each with a send delay), asks it about every frame it received (:meth:`Injector.apply_rx`:
 True = drop it, the bench never saw it), and once per cycle sends :meth:`Injector.extra_frames`
 (the babble). In lockstep a delayed frame is due at the first cycle with ``t >= t_sent + delay``.
-A bad SPEC is one :class:`InjectSpecError` line naming the spec and the problem.
+A bad SPEC is one :class:`InjectSpecError` line naming the spec and the problem; so is one
+that would change nothing: a frame fault on a frame the bench does not send (its sender in
+the DBC is not ``BENCH``; e.g. ``drop:CTRL_CMD``), or ``heartbeat_loss`` on one it sends.
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from brdct_hil.bus import contract
 from brdct_hil.bus.codec import BusCodec
 from brdct_hil.errors import UserError
 
@@ -341,6 +344,7 @@ class Injector:
         parsed = [s if isinstance(s, FaultSpec) else parse_spec(s) for s in specs]
         self._all = [_Active(s, i) for i, s in enumerate(parsed)]
         names = set(codec.names)
+        self.sent = frozenset(n for n in names if contract.BENCH in (codec.message(n).senders or ()))
         for a in self._all:
             self._validate(a, names)
         self._tx = [a for a in self._all if a.spec.kind not in ("babble", "heartbeat_loss")]
@@ -370,6 +374,7 @@ class Injector:
             return  # '*'
         if frame not in names:
             raise _err(spec.text, f"no frame {frame!r} in {codec.path} (frames: {', '.join(sorted(names))})")
+        self._check_side(spec, frame, names)
         signal = spec.signal
         if spec.kind in _SIGNAL_KINDS:
             if signal not in codec.signal_names(frame):
@@ -381,6 +386,19 @@ class Injector:
                 raise _err(spec.text, f"value {a.value:g} outside the DBC range [{lo:g}, {hi:g}] of {frame}.{signal} (it could not be sent)")
         elif signal is not None:
             raise _err(spec.text, f"{spec.kind} targets a whole frame, not a signal")
+
+    def _check_side(self, spec: FaultSpec, frame: str, names: set[str]) -> None:
+        """A fault must act on a frame the bench handles: ``heartbeat_loss`` on one it receives,
+        every other kind (but babble) on one it sends; else it would change nothing."""
+        sent, received = sorted(self.sent), sorted(names - self.sent)
+        if spec.kind == "heartbeat_loss":
+            if frame in self.sent:
+                raise _err(spec.text, f"the bench sends {frame}, it does not receive it; heartbeat_loss "
+                                      f"can hide what it receives: {', '.join(received)}")
+        elif frame not in self.sent:
+            hint = f"; to keep the bench from seeing {frame}, use heartbeat_loss:{frame}" if frame in received else ""
+            raise _err(spec.text, f"the bench does not send {frame}, so {spec.kind} would change nothing; "
+                                  f"it can be injected into the frames the bench sends: {', '.join(sent)}{hint}")
 
     def _crc_byte(self, name: str) -> int:
         msg = self.codec.message(name)

@@ -121,6 +121,38 @@ def test_specs_naming_unknown_frames_or_values(codec: BusCodec, text: str) -> No
     assert BAD_NAMES[text] in str(exc.value) and text in str(exc.value)
 
 
+SIDE_ERRORS = {
+    "drop:CTRL_CMD@1s+1s": "the bench does not send CTRL_CMD, so drop would change nothing",
+    "delay:SUPERVISOR_REQ@1s+1s": "the bench does not send SUPERVISOR_REQ",
+    "stuck:CTRL_CMD.Act1ForceCmd@1s+1s": "the bench does not send CTRL_CMD",
+    "silence:CTRL_STATUS@1s+1s": "the bench does not send CTRL_STATUS",
+    "heartbeat_loss:BENCH_SPEED@1s+1s": "the bench sends BENCH_SPEED, it does not receive it",
+}
+
+
+@pytest.mark.parametrize("text", list(SIDE_ERRORS))
+def test_issue9_15_faults_on_frames_the_bench_does_not_handle_are_rejected(codec: BusCodec, text: str) -> None:
+    with pytest.raises(InjectSpecError) as exc:
+        Injector([text], codec)
+    msg = str(exc.value)
+    assert SIDE_ERRORS[text] in msg and text in msg and "\n" not in msg
+    if text.startswith("heartbeat_loss"):
+        assert "CTRL_CMD, CTRL_STATUS, SUPERVISOR_REQ" in msg  # what it can hide
+    else:
+        assert "BENCH_ACTUATOR, BENCH_SPEED, BENCH_STATUS, BENCH_TORQUE" in msg  # what can be injected
+
+
+def test_issue9_15_softhil_rejects_drop_ctrl_cmd(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from brdct_hil.cli import main
+
+    assert main(["softhil", "--out", str(tmp_path / "x"), "--no-plot", "--inject", "drop:CTRL_CMD@1s+1s"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "heartbeat_loss:CTRL_CMD" in err[0] and "BENCH_SPEED" in err[0]
+    # the kinds and frames that do act are still accepted
+    Injector(["drop:BENCH_SPEED@1s+1s", "heartbeat_loss:CTRL_CMD@1s+1s", "babble:CTRL_CMD@1s+1s", "silence:*@1s+1s"],
+             BusCodec.default())
+
+
 def test_specs_from_config_and_file(tmp_path, codec: BusCodec) -> None:  # type: ignore[no-untyped-def]
     assert [s.kind for s in specs_from_config(["drop:BENCH_SPEED@1s+1s", "silence:*@2s+1s"], "x.yaml")] == ["drop", "silence"]
     assert specs_from_config(None, "x.yaml") == []

@@ -623,6 +623,23 @@ def test_unreadable_blf_exits_1_with_summary(tmp_path, capsys, content) -> None:
     assert s["frames"] == 0 and "error:" in err
 
 
+@pytest.mark.parametrize("name,content,reason", [
+    ("junk.blf", b"junk", "not a BLF file"),
+    ("empty.trc", b"", "empty file"),
+    ("empty.blf", b"", "BLF"),
+])
+def test_issue9_15_unreadable_log_error_with_path_and_no_empty_report(tmp_path, capsys, name, content, reason) -> None:
+    log = tmp_path / name
+    log.write_bytes(content)
+    code, out, err = replay(capsys, log, "--out", tmp_path / "o")
+    assert code == 1
+    assert "frames" not in out  # no report of nothing
+    first = err.splitlines()[0]
+    assert first.startswith(f"brdct-hil replay: error: {log}: ") and reason in first
+    s = summary(tmp_path / "o")
+    assert s["frames"] == 0 and reason in s["error"] and not s["complete"]
+
+
 def test_candump_garbled_lines_unknown_ids_dlc_crc_are_counted_with_line_numbers(tmp_path, capsys, short_msgs, codec) -> None:
     lines = write(tmp_path / "ok.log", short_msgs[:2000]).read_text().splitlines()
     speed_id = codec.frame_id("BENCH_SPEED")

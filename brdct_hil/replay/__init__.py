@@ -146,15 +146,21 @@ def _run(args: argparse.Namespace) -> int:
         plots=not args.no_plots,
     )
     summary, code = run_replay(opts)
+    error = f"brdct-hil replay: error: {summary['log']}: {summary['error']}" if summary["error"] else None
     if args.json:
         from brdct_hil.replay.engine import _clean
 
         print(json.dumps(_clean(summary), indent=2))
+    elif summary["frames"] == 0 and error is not None:  # nothing read: the error alone, no empty report
+        print(error, file=sys.stderr)
+        if opts.out is not None:
+            print(f"  wrote {opts.out / 'replay_summary.json'}", file=sys.stderr)
+        return code
     else:
         _print_report(summary, opts.out)
     _warn_problems(summary)
-    if summary["error"]:
-        print(f"brdct-hil replay: error: {summary['error']}", file=sys.stderr)
+    if error is not None:
+        print(error, file=sys.stderr)
     return code
 
 

@@ -166,7 +166,7 @@ def _no_frame_reason(source: Any, problems: Problems) -> str:
     bad = sum(problems.counts.values())
     kind = {"log": "candump -L", "db": "SQLite"}.get(source.name, source.name.upper())
     return (f"no CAN frame in the log ({bad:,} unreadable {source.unit}s, {source.ignored_objects:,} non-frame "
-            f"{source.unit}s): is it really a {kind} log? (the format comes from the suffix; see --format)")
+            f"{source.unit}s): is it really in {kind} format? (the format comes from the suffix; see --format)")
 
 
 def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
