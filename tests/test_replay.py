@@ -22,7 +22,7 @@ from brdct_hil.bus.e2e import e2e_crc
 from brdct_hil.control.controller import ShiftController
 from brdct_hil.replay import measurement_from_frames
 from brdct_hil.replay.decode import STATUS_NAMES, VectorDecoder
-from brdct_hil.replay.engine import ReplayOptions, run_replay
+from brdct_hil.replay.engine import EXIT_TRUNCATED, ReplayOptions, run_replay
 from brdct_hil.bus.measure import (
     MeasurementBuilder,
     command_signals,
@@ -509,9 +509,9 @@ def test_truncated_blf_reports_the_object_reached(tmp_path, capsys, shift_msgs) 
     cut = tmp_path / "cut.blf"
     cut.write_bytes(full[: len(full) // 2 + 77])
     code, _out, err = replay(capsys, cut, "--out", tmp_path / "o", "--no-plots")
-    assert code == 1
+    assert code == EXIT_TRUNCATED  # was 1 before exit 3 said "truncated" (issue 9.8)
     s = summary(tmp_path / "o")
-    assert s["complete"] is False
+    assert s["complete"] is False and s["truncated"] is True
     assert "truncated" in s["error"] and "object" in s["error"]
     assert 0 < s["frames"] < len(shift_msgs)
     assert s["frames"] == s["decoded"]
@@ -534,6 +534,82 @@ def test_corrupt_blf_container_is_skipped(tmp_path, capsys, shift_msgs) -> None:
     assert 0 < s["frames"] < len(shift_msgs)
 
 
+def _blf_containers(data: bytes) -> list[int]:
+    """Byte offsets of the top-level objects (log containers) of a BLF."""
+    import struct
+
+    pos, out = 144, []
+    while pos + 16 <= len(data):
+        size = struct.unpack_from("<4sHHLL", data, pos)[3]
+        out.append(pos)
+        pos += size + size % 4
+    return out
+
+
+def _python_can_count(path: Path) -> int:
+    with can.BLFReader(str(path)) as r:
+        return sum(1 for _ in r)
+
+
+def test_issue9_3_blf_bad_container_signature_keeps_the_frames_before(tmp_path, capsys, shift_msgs) -> None:
+    data = bytearray(write(tmp_path / "full.blf", shift_msgs).read_bytes())
+    offs = _blf_containers(bytes(data))
+    assert len(offs) >= 3
+    damaged = offs[-2]
+    before = tmp_path / "before.blf"
+    before.write_bytes(bytes(data[:damaged]))
+    expected = _python_can_count(before)
+    data[damaged : damaged + 4] = b"XXXX"
+    bad = tmp_path / "bad.blf"
+    bad.write_bytes(bytes(data))
+    code, _out, err = replay(capsys, bad, "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == 1 and not s["complete"]
+    assert 0 < expected < len(shift_msgs)
+    assert s["frames"] == s["decoded"] == expected  # every frame before the damage, counted
+    assert f"byte {damaged}" in s["error"] and "XXXX" in s["error"]
+    assert s["rerun"]["compared"] > 0 and s["rerun"]["diverged"] == 0  # and replayed
+    assert "error:" in err
+
+
+def test_issue9_3_concatenated_blfs_are_both_read(tmp_path, capsys, short_msgs) -> None:
+    one = write(tmp_path / "one.blf", short_msgs).read_bytes()
+    cat = tmp_path / "cat.blf"
+    cat.write_bytes(one + one)
+    code, out, _err = replay(capsys, cat, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert s["frames"] == s["decoded"] == 2 * len(short_msgs)
+    assert s["messages"]["BENCH_SPEED"]["count"] == 2 * sum(m.arbitration_id == 0x110 for m in short_msgs)
+    assert s["error"] is None and code == 0
+    assert any(f"second file header at byte {len(one)}" in n for n in s["notes"])
+    assert "concatenated" in out
+
+
+def test_issue9_3_truncated_blf_gz_keeps_the_frames_before(tmp_path, capsys, shift_msgs) -> None:
+    raw = write(tmp_path / "full.blf", shift_msgs).read_bytes()
+    offs = _blf_containers(raw)
+    gz = gzip.compress(raw)
+    cut = tmp_path / "cut.blf.gz"
+    cut.write_bytes(gz[: len(gz) * 3 // 4])
+    avail = len(zlib_prefix(cut.read_bytes()))
+    whole = [o for o in offs[1:] if o <= avail]  # containers that end inside the readable prefix
+    prefix = tmp_path / "prefix.blf"
+    prefix.write_bytes(raw[: whole[-1]])
+    at_least = _python_can_count(prefix)
+    code, _out, _err = replay(capsys, cut, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert not s["complete"] and code != 0 and "truncated" in s["error"]
+    assert at_least > 0
+    assert at_least <= s["frames"] == s["decoded"] < len(shift_msgs)
+
+
+def zlib_prefix(gz: bytes) -> bytes:
+    """What a gzip stream cut short still decompresses to."""
+    import zlib
+
+    return zlib.decompressobj(wbits=31).decompress(gz)
+
+
 @pytest.mark.parametrize("content", [b"", b"not a blf file at all" * 20, b"LOGG"])
 def test_unreadable_blf_exits_1_with_summary(tmp_path, capsys, content) -> None:
     log = tmp_path / "x.blf"
@@ -543,6 +619,23 @@ def test_unreadable_blf_exits_1_with_summary(tmp_path, capsys, content) -> None:
     s = summary(tmp_path / "o")
     assert s["complete"] is False and "BLF" in s["error"]
     assert s["frames"] == 0 and "error:" in err
+
+
+@pytest.mark.parametrize("name,content,reason", [
+    ("junk.blf", b"junk", "not a BLF file"),
+    ("empty.trc", b"", "empty file"),
+    ("empty.blf", b"", "BLF"),
+])
+def test_issue9_15_unreadable_log_error_with_path_and_no_empty_report(tmp_path, capsys, name, content, reason) -> None:
+    log = tmp_path / name
+    log.write_bytes(content)
+    code, out, err = replay(capsys, log, "--out", tmp_path / "o")
+    assert code == 1
+    assert "frames" not in out  # no report of nothing
+    first = err.splitlines()[0]
+    assert first.startswith(f"brdct-hil replay: error: {log}: ") and reason in first
+    s = summary(tmp_path / "o")
+    assert s["frames"] == 0 and reason in s["error"] and not s["complete"]
 
 
 def test_candump_garbled_lines_unknown_ids_dlc_crc_are_counted_with_line_numbers(tmp_path, capsys, short_msgs, codec) -> None:
@@ -606,15 +699,170 @@ def test_python_can_text_formats_resume_after_a_garbled_line(tmp_path, capsys, s
     assert len(lines) == n_before
 
 
+def test_issue9_10_asc_lines_python_can_skips_are_counted(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.asc", short_msgs[:300]).read_text().splitlines()
+    first = next(i for i, x in enumerate(lines) if " Rx " in x or " Tx " in x)
+    bad = {first + 20: "garbage line here", first + 40: lines[first + 40].split(" d ")[0],  # no data part
+           first + 60: "@@@@", first + 80: "  0.0x1 1 110 Rx d 1 00", first + 100: "1.0 1 ZZZ Rx d 8 00"}
+    for i, text in bad.items():
+        lines[i] = text
+    events = ["   0.0600 1  Statistic: D 0 R 0 XD 0 XR 0 E 0 O 0 B 0.00%", "   0.0600 CAN 1 Status:chip status error active",
+              "// a comment", ""]
+    lines[first + 120 : first + 120] = events
+    log = tmp_path / "bad.asc"
+    log.write_text("\n".join(lines) + "\n")
+    code, _out, err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 0, err
+    assert s["rejected"] == {"garbled": 5}
+    assert s["decoded"] == 300 - 5 and s["frames"] == 300
+    assert {p["line"] for p in s["problems"]["first"] if p["reason"] == "garbled"} == {i + 1 for i in bad}
+    assert s["ignored_objects"] == 2  # the two events are not frames, and not garbage either
+
+
+def test_issue9_10_trc_line_python_can_skips_is_counted(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.trc", short_msgs[:300]).read_text().splitlines()
+    target = next(i for i in range(len(lines) // 2, len(lines)) if " DT " in lines[i])
+    lines[target] = lines[target].replace(" DT ", " XX ")
+    log = tmp_path / "bad.trc"
+    log.write_text("\n".join(lines) + "\n")
+    code, _out, _err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["rejected"] == {"garbled": 1} and s["decoded"] == 299
+    assert [p["line"] for p in s["problems"]["first"]] == [target + 1]
+
+
+@pytest.mark.parametrize("name", ["random.asc", "blf_bytes.log", "random.trc", "random.csv"])
+def test_issue9_10_a_log_without_a_frame_is_an_error(tmp_path, capsys, short_msgs, name) -> None:
+    log = tmp_path / name
+    if name.startswith("blf"):
+        log.write_bytes(write(tmp_path / "real.blf", short_msgs[:2000]).read_bytes())
+    else:
+        log.write_bytes(random.Random(9).randbytes(20000))
+    code, _out, err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == 1 and not s["complete"]
+    assert "no CAN frame" in s["error"] and "--format" in s["error"] and "error:" in err
+    assert s["decoded"] == 0 and s["frames"] == sum(s["problems"]["counts"].values()) > 0  # every line counted
+
+
 def test_truncated_gzip_exits_1(tmp_path, capsys, short_msgs) -> None:
     gz = write(tmp_path / "r.log.gz", short_msgs).read_bytes()
     cut = tmp_path / "cut.log.gz"
     cut.write_bytes(gz[: len(gz) // 2])
     code, _, _err = replay(capsys, cut, "--out", tmp_path / "o", "--no-rerun", "--no-plots")
     s = summary(tmp_path / "o")
-    assert code == 1 and not s["complete"]
+    assert code == EXIT_TRUNCATED and not s["complete"] and s["truncated"] is True  # was 1 before exit 3 (issue 9.8)
     assert 0 < s["decoded"] < len(short_msgs)
     assert "line" in s["error"]
+
+
+def test_issue9_8_blf_never_closed_by_its_writer_exits_3(tmp_path, capsys, short_msgs) -> None:
+    """A killed writer leaves python-can's provisional header (file size 144): every frame is
+    read and re-run, and the exit code, the summary and stderr say "truncated"."""
+    import struct
+
+    data = bytearray(write(tmp_path / "ok.blf", short_msgs).read_bytes())
+    struct.pack_into("<Q", data, 16, 144)  # the header BLFWriter writes before stop()
+    log = tmp_path / "killed.blf"
+    log.write_bytes(bytes(data))
+    code, _out, err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == EXIT_TRUNCATED == 3
+    assert s["truncated"] is True and s["complete"] is False and "never completed" in s["error"]
+    assert s["frames"] == s["decoded"] == len(short_msgs) and s["rerun"]["diverged"] == 0
+    assert "truncated" in err
+    code, _out, _err = replay(capsys, tmp_path / "ok.blf", "--out", tmp_path / "o2", "--no-plots", "--no-rerun")
+    assert code == 0 and summary(tmp_path / "o2")["truncated"] is False
+
+
+def test_issue9_8_asc_without_end_of_trigger_block_exits_3(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.asc", short_msgs[:500]).read_text().splitlines(keepends=True)
+    assert lines[-1].startswith("End TriggerBlock")
+    log = tmp_path / "killed.asc"
+    log.write_text("".join(lines[:-1]))
+    code, _out, _err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 3 and s["truncated"] is True and "End TriggerBlock" in s["error"]
+    assert s["frames"] == s["decoded"] == 500
+
+
+def test_issue9_8_help_documents_exit_3(capsys) -> None:
+    with pytest.raises(SystemExit):
+        cli.main(["replay", "--help"])
+    assert "3: log truncated" in " ".join(capsys.readouterr().out.split())
+
+
+def _set_time(line: str, stamp: str) -> str:
+    return f"({stamp})" + line[line.index(")") + 1 :]
+
+
+def _shift_time(line: str, by_s: float) -> str:
+    return _set_time(line, f"{float(line[1 : line.index(')')]) + by_s:.6f}")
+
+
+def test_issue9_9_bad_timestamps_are_counted_and_timing_stays_sane(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.log", short_msgs).read_text().splitlines()
+    lines[100] = _set_time(lines[100], "inf")
+    lines[200] = _set_time(lines[200], "nan")
+    lines[300] = _set_time(lines[300], "1699999000.000000")  # one frame 1000 s behind its neighbours
+    lines[2000:] = [_shift_time(x, -5.0) for x in lines[2000:]]  # the clock set back 5 s for good
+    log = tmp_path / "bad_time.log"
+    log.write_text("\n".join(lines) + "\n")
+    code, _out, err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["frames"] == s["decoded"] == len(short_msgs)
+    assert {k: v for k, v in s["problems"]["counts"].items() if k.startswith("timestamp")} == {
+        "timestamp_nonfinite": 2, "timestamp_outlier": 1, "timestamp_backwards": 1}
+    where = {(p["reason"], p["line"]) for p in s["problems"]["first"]}
+    assert {("timestamp_nonfinite", 101), ("timestamp_nonfinite", 201), ("timestamp_outlier", 301),
+            ("timestamp_backwards", 2001)} <= where
+    assert "timestamp_backwards 1" in err
+    assert s["duration_s"] == pytest.approx(1.2, abs=0.01)
+    for name, m in s["messages"].items():
+        ia = m["inter_arrival_s"]
+        assert ia["mean"] is not None and ia["std"] is not None and ia["negative"] == 0, name
+        assert 0 <= ia["min"] <= ia["max"] <= 0.11, name
+        assert m["rate_hz"] == pytest.approx(1.0 / m["cycle_time_s"], rel=0.02), name
+    assert s["rerun"]["diverged"] == 0 and s["first_divergence_s"] is None
+
+
+def test_issue9_9_first_divergence_uses_sane_log_time(tmp_path, capsys, codec, short_msgs) -> None:
+    msgs = list(short_msgs)
+    cmd_id = codec.frame_id("CTRL_CMD")
+    i = [k for k, m in enumerate(msgs) if m.arbitration_id == cmd_id][700]
+    dec = codec.decode(cmd_id, msgs[i].data)
+    sig = dict(dec.signals, Act2ForceCmd=dec.signals["Act2ForceCmd"] + 0.25)
+    msgs[i] = can.Message(timestamp=msgs[i].timestamp, arbitration_id=cmd_id, is_extended_id=False,
+                          data=codec.encode("CTRL_CMD", sig, dec.counter), is_rx=False)
+    lines = write(tmp_path / "run.log", msgs).read_text().splitlines()
+    lines[0] = _set_time(lines[0], "nan")
+    lines[1000:] = [_shift_time(x, -3.0) for x in lines[1000:]]
+    (tmp_path / "bad.log").write_text("\n".join(lines) + "\n")
+    code, _out, _ = replay(capsys, tmp_path / "bad.log", "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["rerun"]["diverged"] == 1
+    assert s["first_divergence_s"] == pytest.approx(msgs[i].timestamp - T0, abs=1e-3)
+
+
+def test_issue9_9_onto_bus_never_sleeps_on_a_bad_timestamp(tmp_path, short_msgs) -> None:
+    import subprocess
+    import sys
+
+    lines = write(tmp_path / "ok.log", short_msgs[:400]).read_text().splitlines()
+    lines[50] = _set_time(lines[50], "inf")
+    lines[100] = _set_time(lines[100], "nan")
+    lines[150:] = [_shift_time(x, -30.0) for x in lines[150:]]
+    (tmp_path / "bad.log").write_text("\n".join(lines) + "\n")
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-m", "brdct_hil", "replay", str(tmp_path / "bad.log"), "--out", str(tmp_path / "o"),
+                        "--onto-bus", f"virtual:bad-time-{time.time_ns()}", "--no-plots"],
+                       capture_output=True, text=True, timeout=30, cwd=Path(__file__).resolve().parents[1])
+    took = time.monotonic() - t0
+    assert p.returncode == 0, p.stderr
+    s = summary(tmp_path / "o")
+    assert s["onto_bus"]["sent"] + s["onto_bus"]["commands_withheld"] == 400
+    assert took < 20  # the log spans 0.1 s; before, the inf line slept 60 s
 
 
 def test_usage_errors_exit_2(tmp_path, capsys) -> None:
@@ -630,8 +878,8 @@ def test_usage_errors_exit_2(tmp_path, capsys) -> None:
     assert code == 2 and "DBC" in err
     code, _, err = replay(capsys, tmp_path / "e.log", "--config", tmp_path / "nope.yaml")
     assert code == 2 and "nope.yaml" in err
-    code, out, _ = replay(capsys, tmp_path / "e.log")
-    assert code == 0 and "0 frames" in out
+    code, _out, err = replay(capsys, tmp_path / "e.log")
+    assert code == 1 and "empty file" in err  # was exit 0, "0 frames": a log without a frame is an error (issue 9.10)
 
 
 # -- outputs ---------------------------------------------------------------------------------------

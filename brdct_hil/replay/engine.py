@@ -23,13 +23,14 @@ from brdct_hil.bus.codec import BusCodec, default_dbc_path, frame_key
 from brdct_hil.errors import UserError
 from brdct_hil.replay.decode import VectorDecoder
 from brdct_hil.bus.measure import COMMAND_FRAME
-from brdct_hil.replay.reader import Problems, ReadFailure, open_source
+from brdct_hil.replay.reader import Problems, ReadFailure, Timeline, open_source
 from brdct_hil.replay.stats import StatsCollector
 
-__all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "ReplayOptions", "run_replay"]
+__all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "EXIT_TRUNCATED", "ReplayOptions", "run_replay"]
 
 EXIT_OK = 0
 EXIT_INCOMPLETE = 1  # the log could not be read to its end (summary still written)
+EXIT_TRUNCATED = 3  # the log ends early: cut, or its writer never closed it (crash); all before was read
 SUMMARY_NAME = "replay_summary.json"
 
 
@@ -160,6 +161,16 @@ def write_summary(path: Path, summary: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def _no_frame_reason(source: Any, problems: Problems) -> str:
+    """Why a log that was read without a single CAN frame in it is an error."""
+    if source.size == 0:
+        return "empty file: no CAN frame in it"
+    bad = sum(problems.counts.values())
+    kind = {"log": "candump -L", "db": "SQLite"}.get(source.name, source.name.upper())
+    return (f"no CAN frame in the log ({bad:,} unreadable {source.unit}s, {source.ignored_objects:,} non-frame "
+            f"{source.unit}s): is it really in {kind} format? (the format comes from the suffix; see --format)")
+
+
 def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
     """Replay ``opts.log``; returns (summary, exit code). UserError for bad options/inputs."""
     if opts.chunk_size < 1:
@@ -179,6 +190,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
         ms = codec.message(name).cycle_time
         cycle[name] = ms / 1000.0 if ms else None
     stats = StatsCollector(decoder.layouts, cycle, source.unit, problems)
+    timeline = Timeline(problems, source.unit)
 
     out = opts.out
     if out is not None:
@@ -217,11 +229,13 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
 
     progress = _Progress(source.size, sys.stderr.isatty() if opts.progress is None else opts.progress)
     fatal: str | None = None
+    truncated = False
     interrupted = False
     t_start = time.perf_counter()
     chunk_size = min(opts.chunk_size, 1024) if replayer is not None else opts.chunk_size
     try:
         for chunk in source.chunks(chunk_size):
+            timeline.apply(chunk)  # finite, never backwards; bad timestamps counted
             dec = decoder.decode(chunk)
             stats.update(dec)
             if writer is not None:
@@ -236,6 +250,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
             del chunk, dec  # not alive while the reader builds the next chunk: memory stays one chunk
     except ReadFailure as exc:
         fatal = str(exc)
+        truncated = exc.truncated
     except KeyboardInterrupt:
         interrupted = True
         fatal = "interrupted"
@@ -249,6 +264,11 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
             replayer.close()
     elapsed = time.perf_counter() - t_start
 
+    notes.extend(source.notes)
+    if fatal is None and source.truncated is not None:
+        fatal, truncated = f"truncated: {source.truncated}", True
+    if stats.frames == 0 and not interrupted and (fatal is None or truncated):
+        fatal, truncated = _no_frame_reason(source, problems), False
     files: dict[str, Any] = {}
     if rerun is not None:
         rerun.finish()
@@ -285,6 +305,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
         "record_unit": source.unit,
         "dbc": str(codec.path),
         "complete": fatal is None,
+        "truncated": truncated,
         "error": fatal,
         "frames": stats.frames + garbled,
         "decoded": stats.decoded,
@@ -318,4 +339,4 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
             raise UserError(f"--out {out}: cannot write {SUMMARY_NAME}: {exc.strerror or exc}") from None
     if interrupted:
         raise KeyboardInterrupt
-    return summary, EXIT_OK if fatal is None else EXIT_INCOMPLETE
+    return summary, EXIT_OK if fatal is None else EXIT_TRUNCATED if truncated else EXIT_INCOMPLETE

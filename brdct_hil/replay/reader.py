@@ -11,8 +11,11 @@ Formats (chosen by suffix, ``.gz`` allowed on every one, or forced with ``fmt``)
   runs of same-size CAN objects. Timestamps are bit-identical to python-can's
   (``ticks / 1e5`` or ``ticks / 1e9`` is the correctly rounded quotient, like
   ``float(Decimal(ticks) * factor)``). Objects spanning containers, padding, CAN FD,
-  error frames and unknown object types are handled like python-can; a truncated file or
-  a corrupt container is reported with the object number reached instead of raising.
+  error frames and unknown object types are handled like python-can. A corrupt container
+  body is skipped and counted; a damaged container header, a truncated file or ``.gz``
+  stops the read with the object, container and byte reached, after every frame before
+  the damage was handed on. Two BLF files concatenated (``cat a.blf b.blf``) are both
+  read, each with its own start time, and said so in :attr:`LogSource.notes`.
 * ``.log``  own candump ``-L`` parser (:class:`CandumpSource`), the full format python-can
   reads and writes: ``(ts) iface ID#DATA [R|T]``, extended IDs (more than 3 hex digits),
   remote frames ``ID#R[len]``, CAN FD ``ID##<flags>DATA``, error frames (CAN_ERR_FLAG).
@@ -20,7 +23,10 @@ Formats (chosen by suffix, ``.gz`` allowed on every one, or forced with ``fmt``)
 * ``.asc .trc .csv .mf4 .db``  python-can's own readers (:class:`PythonCanSource`), fed
   through a line-counting wrapper so every frame and every problem carries its line
   number. A reader exception on one line is counted and the reader resumes on the next
-  line with its header state kept (``.mf4`` needs ``asammdf``, ``.db`` is SQLite).
+  line with its header state kept (``.mf4`` needs ``asammdf``, ``.db`` is SQLite). A line
+  python-can reads without making a frame of it is counted too: as ``garbled``, or as an
+  ignored object when it is a log event that is no CAN frame (ASC ``Statistic:``,
+  ``Status:``, TRC status lines); headers, comments and blank lines are not counted.
 
 Record numbers: the 1-based *line* of a text log, the 1-based *object* (inside the log
 containers) of a BLF, the 1-based *record* (message) of MF4/SQLite; :attr:`LogSource.unit`
@@ -32,6 +38,8 @@ from __future__ import annotations
 import gzip
 import io
 import logging
+import math
+import re
 import struct
 import zlib
 from collections.abc import Iterator
@@ -59,6 +67,7 @@ __all__ = [
     "Problems",
     "PythonCanSource",
     "ReadFailure",
+    "Timeline",
     "detect_format",
     "open_source",
 ]
@@ -85,7 +94,22 @@ FORMATS: dict[str, str] = {
 
 
 class ReadFailure(Exception):
-    """The log cannot be read further (unreadable, truncated, corrupt beyond resync)."""
+    """The log cannot be read further (unreadable, truncated, corrupt beyond resync).
+
+    ``truncated``: the file ends early (cut inside an object, a ``.gz`` stream ended), as
+    opposed to damaged or not a log at all.
+    """
+
+    def __init__(self, text: str, *, truncated: bool = False) -> None:
+        super().__init__(text)
+        self.truncated = truncated
+
+
+def _read_error(where: str, exc: BaseException) -> ReadFailure:
+    """A read error of the (possibly gzipped) file: EOFError is a stream cut short."""
+    if isinstance(exc, EOFError):
+        return ReadFailure(f"{where}: file truncated: {exc}", truncated=True)
+    return ReadFailure(f"{where}: read error (corrupt file?): {exc}")
 
 
 # -- problem collector -----------------------------------------------------------------------
@@ -142,6 +166,9 @@ class Chunk:
     flags: np.ndarray  # uint8 FLAG_* bits
     length: np.ndarray  # uint8 payload bytes
     data: np.ndarray  # uint8 (n, 8) or (n, 64)
+
+    #: set by :class:`Timeline`: True where the log's timestamp was unusable (replaced)
+    t_bad: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.rec.size)
@@ -270,6 +297,8 @@ class LogSource:
         self._raw: BinaryIO | None = None
         self.records = 0  # last record number reached
         self.ignored_objects = 0  # non-frame objects skipped (BLF markers, ...)
+        self.notes: list[str] = []  # facts about the log worth a line in the report
+        self.truncated: str | None = None  # read to its end, but the log says it ends early (why)
 
     def position(self) -> int:
         """Bytes of the file consumed so far (for the progress bar)."""
@@ -295,6 +324,99 @@ class LogSource:
 
     def chunks(self, size: int) -> Iterator[Chunk]:  # pragma: no cover - abstract
         raise NotImplementedError
+
+
+# -- timestamps -----------------------------------------------------------------------------
+
+#: how many frames after a backwards step are searched for time coming back (an outlier)
+_OUTLIER_LOOKAHEAD = 16
+
+
+class Timeline:
+    """Makes the timestamps of a log usable for timing: finite and never going backwards.
+
+    Applied to every chunk in log order (:meth:`apply`). A log whose time is finite and
+    monotonic is left bit-for-bit as it is. Otherwise, each kind counted as a problem with
+    its record number and the raw value:
+
+    * ``timestamp_nonfinite`` (nan, inf): the frame takes the previous frame's time;
+    * ``timestamp_outlier``: one frame (or a short run, up to 16 frames) out of line with
+      its neighbours -- behind the frame before it while the frames after it come back, or
+      ahead of both the frame before and the frame after it; it takes the previous time;
+    * ``timestamp_backwards``: time steps back and stays back (clock set back, logs
+      appended): the rest of the log is shifted so that the step counts as zero.
+
+    The frames themselves are kept (decoded, counted, re-run); :attr:`Chunk.t_bad` marks
+    the ones whose time was replaced, so the statistics skip the steps to and from them.
+    """
+
+    def __init__(self, problems: Problems, unit: str) -> None:
+        self.problems = problems
+        self.unit = unit
+        self.offset = 0.0  # added to the raw time since a step back
+        self.last_raw: float | None = None  # raw and handed-on time of the last frame kept as it was
+        self.last: float | None = None
+        self.prev_raw: float | None = None  # the same for the kept frame before it
+        self.prev: float | None = None
+
+    def apply(self, chunk: Chunk) -> None:
+        t = chunk.t
+        if not len(chunk):
+            return
+        clean = bool(np.isfinite(t).all()) and bool((np.diff(t) >= 0).all())
+        if clean and (self.last_raw is None or t[0] >= self.last_raw):
+            if self.offset:
+                chunk.t = t + self.offset
+            if t.size >= 2:
+                self.prev_raw, self.prev = float(t[-2]), float(chunk.t[-2])
+            else:
+                self.prev_raw, self.prev = self.last_raw, self.last
+            self.last_raw, self.last = float(t[-1]), float(chunk.t[-1])
+            return
+        chunk.t, chunk.t_bad = self._repair(chunk.t, chunk.rec)
+
+    def _repair(self, raw: np.ndarray, rec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        out = np.empty(raw.size, dtype=np.float64)
+        bad = np.zeros(raw.size, dtype=bool)
+        values = raw.tolist()
+        last_i = -1  # index in this chunk of the last frame kept (-1: an earlier chunk)
+        for i, x in enumerate(values):
+            if not math.isfinite(x):
+                self._count("timestamp_nonfinite", rec[i], x)
+                bad[i] = True
+                out[i] = self._hold(values, i)
+                continue
+            if self.last_raw is not None and x < self.last_raw:
+                ahead = values[i + 1 : i + 1 + _OUTLIER_LOOKAHEAD]
+                if any(v >= self.last_raw for v in ahead if math.isfinite(v)):  # time comes back: this one is off
+                    self._count("timestamp_outlier", rec[i], x)
+                    bad[i] = True
+                    out[i] = self.last
+                    continue
+                if last_i == i - 1 >= 0 and self.prev_raw is not None and x >= self.prev_raw:
+                    # the frame before jumped ahead of both its neighbours: it was the outlier
+                    self._count("timestamp_outlier", rec[i - 1], self.last_raw)
+                    bad[i - 1] = True
+                    out[i - 1] = self.prev
+                    self.last_raw, self.last = self.prev_raw, self.prev
+                else:
+                    self._count("timestamp_backwards", rec[i], x, f"{x - self.last_raw:.6g} s")
+                    self.offset = self.last - x  # type: ignore[operator]
+            out[i] = x + self.offset
+            self.prev_raw, self.prev = self.last_raw, self.last
+            self.last_raw, self.last = x, float(out[i])
+            last_i = i
+        return out, bad
+
+    def _hold(self, values: list[float], i: int) -> float:
+        """Time for a frame without one: the previous frame's, else the next finite one's."""
+        if self.last is not None:
+            return self.last
+        nxt = next((v for v in values[i + 1 :] if math.isfinite(v)), 0.0)
+        return nxt + self.offset
+
+    def _count(self, reason: str, rec: Any, raw: float, detail: str = "") -> None:
+        self.problems.add(reason, self.unit, int(rec), f"timestamp {raw!r}" + (f" (step {detail})" if detail else ""))
 
 
 # ---- BLF -----------------------------------------------------------------------------------
@@ -336,13 +458,41 @@ class BlfSource(LogSource):
     name = "blf"
 
     def chunks(self, size: int) -> Iterator[Chunk]:
+        """Frames of every log container; on damage the frames read before it come first, then
+        :class:`ReadFailure` says where (object, container, byte) and what."""
+        buf = _RowBuffer()
+        try:
+            yield from self._walk(size, buf)
+        except ReadFailure:
+            chunk = buf.take()
+            if chunk is not None:
+                yield chunk
+            raise
+
+    def _read(self, f: BinaryIO, n: int, container: int) -> bytes:
+        """Up to ``n`` bytes; a ``.gz`` cut short returns what it still had (its frames are kept)."""
+        parts: list[bytes] = []
+        got = 0
+        try:
+            while got < n:
+                part = f.read1(n - got) if self.gz else f.read(n - got)  # type: ignore[attr-defined]
+                if not part:
+                    break
+                parts.append(part)
+                got += len(part)
+        except EOFError as exc:  # the gzip stream ended early
+            if not got:
+                raise ReadFailure(self._where(container, f"file truncated ({exc})"), truncated=True) from None
+        except (OSError, zlib.error) as exc:
+            raise ReadFailure(self._where(container, f"read error: {exc}")) from None
+        self._offset += got
+        return b"".join(parts)
+
+    def _file_header(self, f: BinaryIO, head: bytes) -> None:
+        """Parse a BLF file header whose first ``len(head)`` bytes were read already."""
         from can.io.blf import systemtime_to_timestamp
 
-        f = self._open_binary()
-        try:
-            head = f.read(_FILE_HEADER.size)
-        except (OSError, EOFError, zlib.error) as exc:
-            raise ReadFailure(f"cannot read the BLF file header: {exc}") from None
+        head += self._read(f, _FILE_HEADER.size - len(head), 0)
         if len(head) < _FILE_HEADER.size:
             raise ReadFailure(f"not a BLF file: {len(head)} bytes, shorter than the {_FILE_HEADER.size}-byte header")
         header = _FILE_HEADER.unpack(head)
@@ -350,39 +500,70 @@ class BlfSource(LogSource):
             raise ReadFailure(f"not a BLF file: signature {header[0]!r}, expected b'LOGG'")
         self.start_timestamp = systemtime_to_timestamp(header[14:22])
         self.object_count = header[12]
-        f.read(max(0, header[1] - _FILE_HEADER.size))
+        self._file_start = self._offset - len(head)
+        self._header_size, self._declared_size = header[1], header[10]
+        self._read(f, max(0, header[1] - _FILE_HEADER.size), 0)
+
+    def _file_end(self) -> None:
+        """At the end of one BLF file: does its header say it was closed, and this long?"""
+        size = self._offset - self._file_start
+        declared = self._declared_size
+        if self.truncated is not None:
+            return
+        if declared == self._header_size and size > declared:
+            # python-can (like CANoe) writes the real size into the header when the log is closed
+            self.truncated = (f"BLF file header at byte {self._file_start} was never completed (it says {declared} bytes, "
+                              f"{size} are there): the writer did not close the log (killed or crashed?); "
+                              f"every frame up to the end was read")
+        elif declared > size:
+            self.truncated = f"BLF file at byte {self._file_start} is {size} bytes, its header says {declared}: cut short?"
+
+    def _walk(self, size: int, buf: _RowBuffer) -> Iterator[Chunk]:
+        self._offset = 0  # bytes of the (decompressed) stream consumed
+        self._at = 0  # where the current top-level object starts
         self._obj = 0  # inner objects seen
         self._dtypes: dict[int, np.dtype] = {}
-        buf = _RowBuffer()
+        f = self._open_binary()
+        self._file_header(f, b"")
         tail = b""
         container = 0
         while True:
-            try:
-                base = f.read(_OBJ_BASE.size)
-            except (OSError, EOFError, zlib.error) as exc:
-                raise ReadFailure(self._where(container, f"read error: {exc}")) from None
+            self._at = self._offset
+            base = self._read(f, _OBJ_BASE.size, container)
             if not base:
                 break
+            if base[:4] == b"LOGG":
+                # a second BLF file appended to the first (cat a.blf b.blf): read it too
+                self._offset -= len(base)
+                self._file_end()
+                self._offset += len(base)
+                self._file_header(f, base)
+                self.notes.append(f"two BLF files concatenated: a second file header at byte {self._at} "
+                                  f"(after object {self._obj}); both read, each with its own start time")
+                if tail.strip(b"\0"):
+                    self.problems.add("truncated", self.unit, self._obj + 1, f"{len(tail)} bytes of an incomplete object before the second file header")
+                tail = b""
+                continue
             if len(base) < _OBJ_BASE.size:
-                raise ReadFailure(self._where(container, f"file truncated inside an object header ({len(base)} of 16 bytes)"))
+                raise ReadFailure(self._where(container, f"file truncated inside an object header ({len(base)} of 16 bytes)"), truncated=True)
             signature, _, _, obj_size, obj_type = _OBJ_BASE.unpack(base)
             if signature != b"LOBJ":
-                raise ReadFailure(self._where(container, f"corrupt: object signature {signature!r}, expected b'LOBJ'"))
+                raise ReadFailure(self._where(container, f"corrupt: object signature {signature!r}, expected b'LOBJ'; "
+                                              "the rest of the file is not read"))
+            if obj_size < _OBJ_BASE.size:
+                raise ReadFailure(self._where(container, f"corrupt: object size {obj_size} (< 16); the rest of the file is not read"))
             want = obj_size - _OBJ_BASE.size
-            try:
-                body = f.read(want)
-                f.read(obj_size % 4)
-            except (OSError, EOFError, zlib.error) as exc:
-                raise ReadFailure(self._where(container, f"read error: {exc}")) from None
+            body = self._read(f, want, container)
+            self._read(f, obj_size % 4, container)
             truncated = len(body) < want
             if obj_type != _LOG_CONTAINER:
                 self.ignored_objects += 1
                 if truncated:
-                    raise ReadFailure(self._where(container, "file truncated inside a top-level object"))
+                    raise ReadFailure(self._where(container, "file truncated inside a top-level object"), truncated=True)
                 continue
             container += 1
             if len(body) < _CONTAINER.size:
-                raise ReadFailure(self._where(container, "file truncated inside a log container header"))
+                raise ReadFailure(self._where(container, "file truncated inside a log container header"), truncated=True)
             method, _ = _CONTAINER.unpack_from(body)
             payload = body[_CONTAINER.size :]
             if method == 0:
@@ -392,7 +573,7 @@ class BlfSource(LogSource):
                     data = zlib.decompressobj().decompress(payload)
                 except zlib.error as exc:
                     if truncated:
-                        raise ReadFailure(self._where(container, f"file truncated inside log container ({exc})")) from None
+                        raise ReadFailure(self._where(container, f"file truncated inside log container ({exc})"), truncated=True) from None
                     self.problems.add("corrupt_container", self.unit, self._obj, f"log container {container}: {exc}; skipped")
                     tail = b""
                     continue
@@ -404,15 +585,10 @@ class BlfSource(LogSource):
                 data = tail + data
             pos = self._parse(data, buf, container)
             tail = data[pos:]
-            if truncated:
-                # keep what was salvaged, then stop with the place reached
-                chunk = buf.take()
-                if chunk is not None:
-                    yield chunk
+            if truncated:  # the frames salvaged from it are yielded by chunks()
                 raise ReadFailure(
                     self._where(container, f"file truncated inside log container {container} "
-                                f"({len(body)} of {want} bytes); frames up to there were read")
-                )
+                                f"({len(body)} of {want} bytes); frames up to there were read"), truncated=True)
             while len(buf) >= size:
                 chunk = buf.take()
                 assert chunk is not None
@@ -420,11 +596,12 @@ class BlfSource(LogSource):
         chunk = buf.take()
         if chunk is not None:
             yield chunk
+        self._file_end()
         if tail.strip(b"\0"):
             self.problems.add("truncated", self.unit, self._obj + 1, f"{len(tail)} bytes of an incomplete object at the end of the last container")
 
     def _where(self, container: int, text: str) -> str:
-        return f"object {self._obj} (log container {container}): {text}"
+        return f"object {self._obj} (log container {container}, byte {self._at}): {text}"
 
     def _parse(self, data: bytes, buf: _RowBuffer, container: int) -> int:
         """Parse complete objects of ``data``; return where the incomplete tail starts."""
@@ -559,6 +736,9 @@ class _LineCounter:
     def __init__(self, binary: BinaryIO) -> None:
         self._text = io.TextIOWrapper(binary, encoding="utf-8", errors="replace", newline=None)  # type: ignore[arg-type]
         self.line = 0
+        self.blocks_begun = self.blocks_ended = 0  # ASC "Begin Triggerblock" / "End TriggerBlock" lines
+        self.pending: list[tuple[int, str]] | None = None  # (number, text) of lines no frame came from yet
+        self.spill: Any = None  # called with the current line number when ``pending`` grows long
         self._pushed: list[str] = []
         self.closed = False
 
@@ -572,6 +752,14 @@ class _LineCounter:
         if not line:
             raise StopIteration
         self.line += 1
+        if self.pending is not None:
+            self.pending.append((self.line, line))
+            if len(self.pending) > 4096 and self.spill is not None:  # many lines without a frame
+                self.spill(self.line)
+        if line[:1] in ("B", "E", "b", "e"):
+            low = line[:18].lower()
+            self.blocks_begun += low.startswith("begin triggerblock")
+            self.blocks_ended += low.startswith("end triggerblock")
         return line
 
     def readline(self) -> str:
@@ -607,7 +795,7 @@ class CandumpSource(LogSource):
                 chunk = buf.take()
                 if chunk is not None:
                     yield chunk
-                raise ReadFailure(f"line {no + 1}: read error (truncated or corrupt file?): {exc}") from None
+                raise _read_error(f"line {no + 1}", exc) from None
             if block:
                 block = rest + block
                 cut = block.rfind(b"\n") + 1
@@ -690,7 +878,8 @@ class CandumpSource(LogSource):
 
 
 class _CanLogCapture(logging.Handler):
-    """Counts python-can reader warnings (e.g. TRC lines it could not parse) as problems."""
+    """Keeps python-can reader warnings (e.g. TRC lines it could not parse) for the line they
+    are about; lines without a record are counted through :meth:`PythonCanSource.account`."""
 
     def __init__(self, source: PythonCanSource) -> None:
         super().__init__(logging.WARNING)
@@ -698,8 +887,32 @@ class _CanLogCapture(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         src = self.source
-        line = src._lines.line if src._lines is not None else None
-        src.problems.add("garbled", src.unit, line, f"python-can: {record.getMessage()[:120]}")
+        if src._lines is not None:
+            src._warned[src._lines.line] = f"python-can: {record.getMessage()[:120]}"
+        else:
+            src.problems.add("garbled", src.unit, None, f"python-can: {record.getMessage()[:120]}")
+
+
+_ASC_HEADER = re.compile(r"\s*(?:$|//|date\s|base\s|(?:no\s+)?internal\s+events|begin\s+triggerblock|end\s+triggerblock)", re.I)
+_ASC_EVENT = re.compile(r"\s*\d+(?:\.\d*)?\s+(?:(?!\d+\s|CANFD\s)\S|(?:\d+|CANFD)\s+(?:Statistic:|Status:|ErrorFrame|SV:|EV:))")
+_TRC_EVENT = re.compile(r"\s*\d+\)?\s+\S+(?:\s+\S+){0,3}?\s+(?:ST|EC|ER|EV|Warng|Error|Status)\b|.*\bFFFFFFFF\b")
+
+
+def _line_kind(suffix: str, text: str) -> str | None:
+    """What a line python-can read without making a frame of it is: ``None`` (header,
+    comment, blank), ``"ignored"`` (a log event that is not a CAN frame) or ``"garbled"``."""
+    if suffix == ".asc":
+        if _ASC_HEADER.match(text) or re.match(r"\s*\d+(?:\.\d*)?\s+Start of measurement", text):
+            return None
+        return "ignored" if _ASC_EVENT.match(text) else "garbled"
+    stripped = text.strip()
+    if not stripped or stripped.startswith(";"):
+        return None
+    if suffix == ".trc":
+        return "ignored" if _TRC_EVENT.match(text) else "garbled"
+    if suffix == ".csv" and stripped.lower().startswith("timestamp,"):
+        return None
+    return "garbled"
 
 
 class PythonCanSource(LogSource):
@@ -711,6 +924,27 @@ class PythonCanSource(LogSource):
         self.name = suffix.lstrip(".")
         self.unit = "line" if suffix in (".asc", ".trc", ".csv") else "record"
         self._lines: _LineCounter | None = None
+        self._warned: dict[int, str] = {}  # line -> python-can warning about it
+
+    def account(self, upto: int, used: int | None = None) -> None:
+        """Count the lines before ``upto`` that gave no frame (``used``: one that was counted
+        already, the frame's line or a failed one); the line ``upto`` itself stays pending."""
+        lines = self._lines
+        if lines is None or not lines.pending:
+            return
+        keep = [item for item in lines.pending if item[0] >= upto]
+        for no, text in lines.pending:
+            if no >= upto or no == used:
+                continue
+            warned = self._warned.pop(no, None)
+            kind = "garbled" if warned else _line_kind(self.suffix, text)
+            if kind == "garbled":
+                self.problems.add("garbled", self.unit, no, warned or f"python-can made no frame of {text.strip()[:80]!r}")
+            elif kind == "ignored":
+                self.ignored_objects += 1
+        lines.pending = keep
+        if upto > lines.line:
+            self._warned.clear()
 
     def _reader(self) -> Any:
         import can
@@ -720,6 +954,7 @@ class PythonCanSource(LogSource):
             raise ReadFailure(f"python-can has no reader for {self.suffix}")
         if self.suffix in (".asc", ".trc", ".csv"):
             self._lines = _LineCounter(self._open_binary())
+            self._lines.pending, self._lines.spill = [], self.account
             return cls(self._lines)
         if self.gz:
             raise ReadFailure(f"compressed {self.suffix} files are not supported; decompress first")
@@ -768,6 +1003,7 @@ class PythonCanSource(LogSource):
                             | (FLAG_BRS if msg.bitrate_switch else 0)
                             | (FLAG_ESI if msg.error_state_indicator else 0)
                         )
+                        self.account(loc + 1, used=loc)  # the lines before this frame's gave none
                         data = bytes(msg.data or b"")
                         if len(data) > 64:
                             self.problems.add("garbled", self.unit, loc, f"payload of {len(data)} bytes")
@@ -786,7 +1022,7 @@ class PythonCanSource(LogSource):
                     chunk = buf.take()
                     if chunk is not None:
                         yield chunk
-                    raise ReadFailure(f"{self.unit} {self.where(index)}: read error (truncated or corrupt file?): {exc}") from None
+                    raise _read_error(f"{self.unit} {self.where(index)}", exc) from None
                 except Exception as exc:  # noqa: BLE001 - python-can readers raise anything on bad input
                     loc = self.where(index)
                     header_failed = self.suffix == ".trc" and getattr(getattr(reader, "_parse_cols", None), "__name__", "") == "<lambda>"
@@ -796,12 +1032,19 @@ class PythonCanSource(LogSource):
                             yield chunk
                         raise ReadFailure(f"{self.unit} {loc}: python-can {self.name} reader failed: {type(exc).__name__}: {exc}") from None
                     last_fail = loc
+                    self.account(loc + 1, used=loc)
                     self.problems.add("garbled", self.unit, loc, f"{type(exc).__name__}: {str(exc)[:120]}")
                     reader = self._resume(reader)
             self.records = self.where(index)
+            if self._lines is not None:
+                self.account(self._lines.line + 1)
             chunk = buf.take()
             if chunk is not None:
                 yield chunk
+            lines = self._lines
+            if lines is not None and lines.blocks_begun > lines.blocks_ended:
+                self.truncated = (f"line {lines.line}: the log ends inside a trigger block (no 'End TriggerBlock'): "
+                                  "the writer did not close it (killed or crashed?) or the file was cut")
         finally:
             log.removeHandler(capture)
             log.propagate = old_propagate
