@@ -246,3 +246,26 @@ def test_report_files(tmp_path):
     report = (out / "report.md").read_text()
     for png in ("histograms.png", "heatmap.png"):
         assert (out / png).stat().st_size > 1000 and png in report
+
+
+def test_scenario_grid_applies_each_scenario_and_its_check_bounds(tmp_path):
+    scen = Path(__file__).resolve().parents[1] / "config" / "scenarios"
+    text = f"""
+name: scen
+grid: {{scenario: ["{scen / 'default.yaml'}", "{scen / 'tps_12.yaml'}"]}}
+laws: [proposed]
+check_bounds: true
+"""
+    runs = expand(load_spec(_spec(tmp_path, text)), code="x")
+    assert [r.scenario for r in runs] == ["default", "tps_12"]
+    assert runs[1].controller["shift"]["t_ps_nm"] == 12.0 and runs[0].controller["shift"]["t_ps_nm"] == 17.0
+    bounds = [{b.metric for b in r.bounds} for r in runs]
+    assert "skill_tv" in bounds[0] and "skill_tv" not in bounds[1]  # tps_12 drops it
+
+
+def test_bad_scenario_file_in_the_grid_is_exit_2(tmp_path, capsys):
+    bad = tmp_path / "bad_scenario.yaml"
+    bad.write_text("name: x\nmismatch: {inertia_scale: -1}\n")
+    spec = _spec(tmp_path, f"grid: {{scenario: ['{bad}']}}\n")
+    assert main(["campaign", str(spec), "--out", str(tmp_path / "o")]) == 2
+    assert "inertia_scale" in capsys.readouterr().err
