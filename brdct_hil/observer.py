@@ -105,7 +105,9 @@ class EHDOB:
 
     Call :meth:`reset` once with the first measurement, then every sample :meth:`update`
     with the new measurement followed by :meth:`set_inputs` with the inputs that will act
-    until the next sample.
+    until the next sample. Every state exists from construction: before :meth:`reset`
+    (:attr:`started` false) ``D_hat`` is the start estimate, :meth:`reset_channel` sets it,
+    and only :meth:`update` refuses (``RuntimeError``: there is no previous measurement).
     """
 
     def __init__(
@@ -128,6 +130,11 @@ class EHDOB:
         self._fbr_proj: tuple[float, float] | None = None
         self._held = False
         self._history: deque[tuple[list[list[float]], list[float]]] = deque(maxlen=history_samples)
+        # the last measurement, f1 and z: placeholders (the ramp at rest) until reset() sets them;
+        # every attribute exists from construction, so each method is defined in every state
+        self._x = [0.0, 0.0, 0.0]
+        self._f1 = ramp.f1(0.0)
+        self._z = [0.0, 0.0]
         self.reset_state()
 
     # -- helpers ---------------------------------------------------------------------------
@@ -156,6 +163,9 @@ class EHDOB:
             self.g[ch][-1] = estimate[ch] / self.gains[ch][-1]
         self.d_hat = [float(estimate[0]), float(estimate[1])]
         self._started = False
+        self._held = False
+        self._history.clear()
+        self._fbr_proj = None
 
     def reset(
         self,
@@ -179,11 +189,16 @@ class EHDOB:
         self._started = True
 
     def reset_channel(self, channel: int, estimate: float = 0.0) -> None:
-        """Restart one channel (e.g. ``d`` when its clutch starts to engage) at ``estimate``."""
-        m = self._modes[self._mode]
-        row = m.p1 if channel == 0 else [v / self._f1 for v in m.p2]
-        x = self._x
-        self._z[channel] = row[0] * x[0] + row[1] * x[1] + row[2] * x[2]  # g_0 = 0
+        """Restart one channel (e.g. ``d`` when its clutch starts to engage) at ``estimate``.
+
+        Before :meth:`reset` only the channel's summators and estimate are set (``z`` follows
+        from the first measurement there).
+        """
+        if self._started:
+            m = self._modes[self._mode]
+            row = m.p1 if channel == 0 else [v / self._f1 for v in m.p2]
+            x = self._x
+            self._z[channel] = row[0] * x[0] + row[1] * x[1] + row[2] * x[2]  # g_0 = 0
         g = self.g[channel]
         for k in range(len(g)):
             g[k] = 0.0

@@ -9,10 +9,17 @@ this same object. Per sample (``dt``):
 4. in the IP the composite law ``u = alpha(x) + beta(x) D_hat`` (eq. 22, 32), with ``alpha`` the
    reference feed-forward plus the Glover-McFarlane loop-shaping controller (eq. 44-46);
 5. clutch torque -> actuator force through the ball-ramp kinematics (eq. 7, 13-15).
+
+:meth:`ShiftController.step` never raises. A state the law is not defined for (a measurement
+outside the core's envelope, an EH-DOB that never ran before the torque phase, a non-finite
+estimate or command) is a *core fault*: the shift is aborted, :attr:`ShiftController.fault`
+holds the reason (the first one, latched) and every later step returns the aborted command.
+The caller (the service's safety layer, the replay) reports it; a fresh core clears it.
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -53,6 +60,18 @@ _LOCKED_SLIP_RAD_S = 0.1  # clutch 1 counts as locked below this slip (speed noi
 _BREAKAWAY_ROLLBACK_S = 0.02  # a break-away is seen ~10-20 ms late: restore the estimate from before
 _SLIP_RATE_WINDOW = 10  # samples for the slip rate at the start of the inertia phase
 
+# The core's envelope: beyond these a value is no measurement of this bench at all (the DBC
+# ranges end at 655 rad/s, +-1600 N m, +-2048 N, 0.164 rad; the safety layer's ranges are
+# tighter still). Inside it the law's arithmetic stays finite; outside it is a core fault.
+_MAX_SPEED_RAD_S = 1.0e4
+_MAX_TORQUE_NM = 1.0e5
+_MAX_FORCE_N = 1.0e5
+_ANGLE_MARGIN = 1.0  # angles within [-m, 1 + m] * theta_max
+
+
+class _CoreFault(Exception):
+    """Raised inside :meth:`ShiftController.step` only; its message is the fault reason."""
+
 
 def _clamp(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else hi if v > hi else v
@@ -90,6 +109,10 @@ class ShiftController:
         self._lock_from: tuple[float, float] | None = None
         self._c1_released = False
         self._last: Command | None = None
+        self._t_last_s = -math.inf
+        th_max = cfg.ballramp.theta_max_rad
+        self._theta_range = (-_ANGLE_MARGIN * th_max, (1.0 + _ANGLE_MARGIN) * th_max)
+        self.fault: str | None = None  # reason of the core fault (latched), None while healthy
 
     # -- public ------------------------------------------------------------------------------
     def request_shift(self) -> None:
@@ -108,11 +131,28 @@ class ShiftController:
         return (m.w_ps_rad_s - m.w_c2_rad_s, m.w_c2_rad_s / self._ratio2 - m.w_v_rad_s, m.t_d_nm)
 
     def step(self, m: Measurement) -> Command:
-        """One controller sample."""
+        """One controller sample; never raises (an impossible state is a core fault, see the module)."""
+        if self.fault is None:
+            try:
+                return self._step(m)
+            except _CoreFault as exc:
+                reason = str(exc)
+            except (ArithmeticError, ValueError) as exc:  # the checks below are meant to leave none
+                reason = f"numerical error: {type(exc).__name__}: {exc}"
+            self.fault = f"t = {m.t_s:.6g} s, phase {self.seq.phase.name.lower()}: {reason}"
+            self.seq.abort(m.t_s)
+        return self._limited(self._aborted_command())
+
+    def _step(self, m: Measurement) -> Command:
         cfg, ramp = self.cfg, self.ramp
+        self._check_measurement(m)
         x = self.state_vector(m)
         f1 = ramp.f1(m.theta2_rad)
+        if not (0.0 < f1 < math.inf):
+            raise _CoreFault(f"ball-ramp f1({m.theta2_rad:.6g} rad) = {f1:.6g} m: eq. 18 is not invertible there")
         tv_hat, d_hat = self._observe(m, x, f1)
+        if not (math.isfinite(tv_hat) and math.isfinite(d_hat)):
+            raise _CoreFault(f"EH-DOB estimate not finite: T_v_hat {tv_hat!r} N m, d_hat {d_hat!r} N")
         lim_d = cfg.limits.d_hat_limit_n
         d_hat = _clamp(d_hat, -lim_d, lim_d)  # a diverging estimate must not drive the actuator
         use_dob = cfg.law != "none"
@@ -134,14 +174,48 @@ class ShiftController:
         phase = self.seq.advance(m.t_s, m.w_c1_rad_s, x[0])
         if phase != prev:
             self._enter(phase, m, x, tv_hat)
-        cmd = self._phase_command(phase, m, x, f1, tv_hat, d_hat)
-        lim = cfg.limits
-        cmd.t_ps_nm = _clamp(cmd.t_ps_nm, lim.t_ps_min_nm, lim.t_ps_max_nm)
-        cmd.force1_n = _clamp(cmd.force1_n, lim.force_min_n, lim.force_max_n)
-        cmd.force2_n = _clamp(cmd.force2_n, lim.force_min_n, lim.force_max_n)
+        cmd = self._limited(self._phase_command(phase, m, x, f1, tv_hat, d_hat))
+        if not (math.isfinite(cmd.t_ps_nm) and math.isfinite(cmd.force1_n) and math.isfinite(cmd.force2_n)):
+            raise _CoreFault(f"command not finite: T_ps {cmd.t_ps_nm!r} N m, F1 {cmd.force1_n!r} N, F2 {cmd.force2_n!r} N")
         cmd.t_v_hat_nm, cmd.d_hat_n, cmd.mu_hat = tv_hat, d_hat, self.mu_hat
         self._last = cmd
         return cmd
+
+    def _limited(self, cmd: Command) -> Command:
+        """The law's own command limits (the safety gate has its own)."""
+        lim = self.cfg.limits
+        cmd.t_ps_nm = _clamp(cmd.t_ps_nm, lim.t_ps_min_nm, lim.t_ps_max_nm)
+        cmd.force1_n = _clamp(cmd.force1_n, lim.force_min_n, lim.force_max_n)
+        cmd.force2_n = _clamp(cmd.force2_n, lim.force_min_n, lim.force_max_n)
+        return cmd
+
+    def _check_measurement(self, m: Measurement) -> None:
+        """The core's envelope (see ``_MAX_SPEED_RAD_S``) and time that does not run backwards."""
+        if not (self._t_last_s <= m.t_s < math.inf):
+            raise _CoreFault(f"sample time {m.t_s!r} s is not finite or before the previous one ({self._t_last_s:.6g} s)")
+        self._t_last_s = m.t_s
+        w, f, t = _MAX_SPEED_RAD_S, _MAX_FORCE_N, _MAX_TORQUE_NM
+        lo, hi = self._theta_range
+        if not (  # one chained test per sample (NaN fails every comparison); the reason only on failure
+            -w <= m.w_ps_rad_s <= w and -w <= m.w_c1_rad_s <= w and -w <= m.w_c2_rad_s <= w and -w <= m.w_v_rad_s <= w
+            and lo <= m.theta1_rad <= hi and lo <= m.theta2_rad <= hi and -f <= m.force1_n <= f and -f <= m.force2_n <= f
+            and -t <= m.t_ps_nm <= t and -t <= m.t_d_nm <= t
+        ):
+            raise _CoreFault(self._envelope_violation(m))
+
+    def _envelope_violation(self, m: Measurement) -> str:
+        lo, hi = self._theta_range
+        w, f, t = _MAX_SPEED_RAD_S, _MAX_FORCE_N, _MAX_TORQUE_NM
+        for name, value, low, high, unit in (
+            ("w_ps", m.w_ps_rad_s, -w, w, "rad/s"), ("w_c1", m.w_c1_rad_s, -w, w, "rad/s"),
+            ("w_c2", m.w_c2_rad_s, -w, w, "rad/s"), ("w_v", m.w_v_rad_s, -w, w, "rad/s"),
+            ("theta1", m.theta1_rad, lo, hi, "rad"), ("theta2", m.theta2_rad, lo, hi, "rad"),
+            ("force1", m.force1_n, -f, f, "N"), ("force2", m.force2_n, -f, f, "N"),
+            ("t_ps", m.t_ps_nm, -t, t, "N m"), ("t_d", m.t_d_nm, -t, t, "N m"),
+        ):  # fmt: skip
+            if not low <= value <= high:
+                return f"{name} = {value!r} {unit} outside the core's range [{low:g}, {high:g}]"
+        return "measurement outside the core's range"  # pragma: no cover - the caller found one
 
     def _observer_mode(self, m: Measurement) -> int | None:
         """Model for this sample: 1 = clutch 1 locked (first gear, TP), 0 = eq. 16 (IP), None = hold.
@@ -183,6 +257,12 @@ class ShiftController:
     def _enter(self, phase: Phase, m: Measurement, x: tuple[float, float, float], tv_hat: float) -> None:
         shift = self.cfg.shift
         if phase == Phase.TORQUE_PHASE:
+            if not self.observer.started:  # T_v_hat (the IP's end torque, eq. 32) would start at the IP from 0
+                slip1 = m.w_ps_rad_s - m.w_c1_rad_s
+                raise _CoreFault(
+                    f"shift point reached but the EH-DOB never ran: clutch 1 was not seen locked in first gear "
+                    f"(|w_ps - w_c1| = {abs(slip1):.3g} rad/s, locked below {_LOCKED_SLIP_RAD_S:g})"
+                )
             # torque the locked clutch 1 carries now: engine-side balance of eq. 1 with T_c2 = 0,
             # T_c1 = T_ps - J_ps w_ps' (eq. 15 at the clamped clutch is too sensitive to the
             # kinematic tables to size the hand-over)
@@ -243,8 +323,12 @@ class ShiftController:
             )
         if phase == Phase.SECOND_GEAR:
             return Command(shift.t_ps_nm, shift.open_force_n, shift.clamp_force_n, phase)
-        # ABORTED: the safety layer owns the ramp-down; the core asks for torque off, clutches open
-        return Command(0.0, shift.open_force_n, shift.open_force_n, phase)
+        return self._aborted_command()
+
+    def _aborted_command(self) -> Command:
+        """ABORTED: the safety layer owns the ramp-down; the core asks for torque off, clutches open."""
+        shift = self.cfg.shift
+        return Command(0.0, shift.open_force_n, shift.open_force_n, Phase.ABORTED)
 
     def _inertia_phase(
         self, m: Measurement, x: tuple[float, float, float], f1: float, tv_hat: float, d_hat: float
