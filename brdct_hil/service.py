@@ -42,6 +42,7 @@ from __future__ import annotations
 import csv
 import gc
 import json
+import logging
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -63,7 +64,7 @@ from brdct_hil.control.design import FeedbackDesign, design_feedback
 from brdct_hil.control.shift import Phase
 from brdct_hil.errors import ConfigError, UserError
 from brdct_hil.params import ControllerConfig, load_controller
-from brdct_hil.safety import CyclePlan, SafetyLayer, error_frame_of
+from brdct_hil.safety import CyclePlan, SafetyLayer, SafetyState, error_frame_of
 from brdct_hil.safety.config import SafetyParams, load_safety
 
 __all__ = ["CTRL_TRACE_COLUMNS", "REQUIRED_INPUTS", "ControllerService", "ServiceError", "ServiceResult"]
@@ -83,6 +84,8 @@ CTRL_TRACE_COLUMNS = (
 
 _NAN = float("nan")
 
+LOG = logging.getLogger(__name__)
+
 
 class ServiceError(UserError):
     """The service cannot go on (peer silent, start-up timeout); one line, exit 2."""
@@ -99,6 +102,8 @@ class ServiceResult:
     frames_tx: int
     rx_stats: dict[str, Any]
     timing: dict[str, Any] | None
+    core_fault: str | None = None  # the controller core's first fault (or exception), None when there was none
+    core_raised: bool = False  # the core raised: the service took the bench to the safe state and ended
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -165,6 +170,8 @@ class ControllerService(BusNode):
         self.end_reason = "running"
         self.frames_rx = 0
         self.frames_tx = 0
+        self.core_fault: str | None = None
+        self.core_raised = False
         self._t0 = 0.0
         self._started_mono: float | None = None
         self._last_bench_mono: float | None = None
@@ -304,6 +311,8 @@ class ControllerService(BusNode):
         return plan.rx.measurement if plan.rx.ok else None
 
     def core(self, t_s: float, m: Measurement | None, plan: CyclePlan) -> Command | None:
+        if self.core_raised and plan.state is not SafetyState.FAULT:  # the safe ramp is done: end
+            self._end(f"controller core error: {self.core_fault}")
         if plan.reset:
             self._reset()
         if plan.abort:
@@ -312,7 +321,28 @@ class ControllerService(BusNode):
             self._end("supervisor stop")
         if not plan.run_core or plan.measurement is None:
             return None
-        return self.ctrl.step(plan.measurement)
+        try:
+            cmd = self.ctrl.step(plan.measurement)
+        except Exception as exc:  # noqa: BLE001 - the core must never raise; if it does anyway, the bench goes safe
+            LOG.debug("controller core raised", exc_info=True)
+            self._core_fault(t_s, f"raised {type(exc).__name__}: {exc}", raised=True)
+            return None
+        if self.ctrl.fault is not None:
+            self._core_fault(t_s, self.ctrl.fault)
+        return cmd
+
+    def _core_fault(self, t_s: float, reason: str, *, raised: bool = False) -> None:
+        """The core failed (a core fault, or an exception): latch INTERNAL with the reason, abort the shift.
+
+        The safety layer then ramps the bench to its safe state as for any fault. After an exception
+        the core is not trusted again: the service ends once the safe state is reached.
+        """
+        if self.core_fault is None:
+            self.core_fault = reason
+        self.core_raised = self.core_raised or raised
+        LOG.error("brdct-hil run: error: controller core %s at cycle %d: %s; the bench is taken to the safe state",
+                  "raised" if raised else "fault", self.k, reason)
+        self._abort_now(t_s, FaultBit.INTERNAL, f"controller core: {reason}")
 
     def gate(self, t_s: float, cmd: Command | None) -> Command:
         """TX gate on the core's command (armed), else the safe ramp / safe command; the values to send."""
@@ -536,4 +566,6 @@ class ControllerService(BusNode):
             frames_tx=self.frames_tx,
             rx_stats=self.rx_stats(),
             timing=None if ts is None else ts.as_dict(),
+            core_fault=self.core_fault,
+            core_raised=self.core_raised,
         )

@@ -491,6 +491,9 @@ def run_service(config: str | Path | None, out: str | Path | None, *, json_resul
         print(line)
     print(format_rx_stats(res.rx_stats))
     print(f"wrote {out_dir / 'rx_stats.json'}" + (f", {svc.runlog.path}" if svc.runlog is not None else ""))
+    if res.core_fault is not None:  # the bench was taken to the safe state; the reason is in rx_stats.json too
+        print(f"brdct-hil run: error: controller core {'raised' if res.core_raised else 'fault'}: {res.core_fault}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -524,7 +527,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "run",
         help="the controller service on a CAN bus (realtime or lockstep)",
         description="Open the configured python-can bus, run EH-DOB + law + shift logic on the bench's frames, send "
-        "CTRL_CMD and CTRL_STATUS, obey SUPERVISOR_REQ; stop on the supervisor's stop request, SIGINT or SIGTERM.",
+        "CTRL_CMD and CTRL_STATUS, obey SUPERVISOR_REQ; stop on the supervisor's stop request, SIGINT or SIGTERM. "
+        "Exit 1 after a controller core fault (the bench is taken to the safe state; reason in rx_stats.json).",
     )
     r.add_argument("--config", type=Path, required=True, metavar="FILE", help="node config, e.g. config/bench.yaml")
     r.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: out_dir of the config)")
