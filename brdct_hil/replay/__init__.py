@@ -29,7 +29,8 @@ With ``--out DIR``:
 
 Exit status: 0 when the log was read to its end (bad frames are counted, not fatal),
 1 when it could not be (unreadable, truncated, corrupt: the summary says where), 2 for
-a usage error (missing file, unknown format, bad DBC/config/option).
+a usage error (missing file, unknown format, bad DBC/config/option), 4 when the controller
+re-run raised (counted as divergence; ``rerun.controller_error`` says where).
 
 ``--onto-bus`` sends the log's own frames with their original timing (``--speed``) and
 withholds CTRL_CMD unless ``--allow-commands``; see :mod:`brdct_hil.replay.onto_bus`.

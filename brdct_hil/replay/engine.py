@@ -26,10 +26,11 @@ from brdct_hil.bus.measure import COMMAND_FRAME
 from brdct_hil.replay.reader import Problems, ReadFailure, open_source
 from brdct_hil.replay.stats import StatsCollector
 
-__all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "ReplayOptions", "run_replay"]
+__all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "EXIT_RERUN_FAILED", "ReplayOptions", "run_replay"]
 
 EXIT_OK = 0
 EXIT_INCOMPLETE = 1  # the log could not be read to its end (summary still written)
+EXIT_RERUN_FAILED = 4  # the controller re-run raised: counted as divergence (rerun.controller_error says where)
 SUMMARY_NAME = "replay_summary.json"
 
 
@@ -251,7 +252,9 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
     if rerun is not None:
         rerun.finish()
         if rerun.controller_error:
-            notes.append(f"re-run stopped: controller raised at {rerun.controller_error}")
+            notes.append(f"re-run stopped: controller raised at {rerun.controller_error} (counted as divergence)")
+        if rerun.controller_fault:
+            notes.append(f"re-run: controller core fault at {rerun.controller_fault}")
         if rerun.steps == 0:
             notes.append("re-run: no complete sensor set (BENCH_SPEED + BENCH_ACTUATOR + BENCH_TORQUE with one counter, after a BENCH_STATUS)")
         if out is not None:
@@ -316,4 +319,6 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
             raise UserError(f"--out {out}: cannot write {SUMMARY_NAME}: {exc.strerror or exc}") from None
     if interrupted:
         raise KeyboardInterrupt
+    if fatal is None and rerun is not None and rerun.controller_error:
+        return summary, EXIT_RERUN_FAILED
     return summary, EXIT_OK if fatal is None else EXIT_INCOMPLETE

@@ -28,6 +28,11 @@ counter (:func:`~brdct_hil.bus.measure.command_signals`) and the bytes are compa
 the logged payload. Differences are taken after quantisation (the recomputed payload
 decoded again, minus the recorded values), so a bit-identical payload gives exactly 0.
 
+A re-run that cannot produce the command of an armed set counts as divergence: the core
+raising (``controller_error``; the re-run stops there, later armed sets are counted in
+``not_rerun_after_error``) diverges at that set, with the reason in ``first_divergence``. A
+core fault (``controller_fault``, the core aborts the shift) is compared like any command.
+
 Realtime-mode logs: the service then ticks on its own clock with the freshest samples and
 numbers CTRL_CMD with its own counter, so commands cannot be paired with sets exactly;
 ``unmatched_commands`` says how many were not compared.
@@ -184,7 +189,9 @@ class RerunEngine:
         self.safe_mode = self.missing_command = self.unmatched_commands = 0
         self.no_measurement = self.encode_errors = self.shift_requests = self.resets = 0
         self.rx_rejected = 0
-        self.controller_error: str | None = None
+        self.controller_error: str | None = None  # the core raised (a divergence; the re-run stops)
+        self.controller_fault: str | None = None  # the core's first fault (it aborted the shift)
+        self.not_rerun = 0  # armed sets after controller_error
         self.first_divergence: dict[str, Any] | None = None
         self._sumsq = dict.fromkeys(_CMD_SIGNALS, 0.0)
         self._maxabs = dict.fromkeys(_CMD_SIGNALS, 0.0)
@@ -308,13 +315,18 @@ class RerunEngine:
                 e.cmd = self.ctrl.step(e.m)
             except Exception as exc:  # noqa: BLE001 - a garbage log must not crash the replay
                 self.controller_error = f"cycle {e.k}: {type(exc).__name__}: {exc}"
+                self._diverged(e, mode, recorded, {"controller_error": self.controller_error})
             else:
                 self.steps += 1
+                if self.ctrl.fault is not None and self.controller_fault is None:
+                    self.controller_fault = f"cycle {e.k}: {self.ctrl.fault}"
                 self.phase_start.setdefault(Phase(e.cmd.phase).name.lower(), e.t_ctrl)
                 if recorded is None:
                     self._row(e, mode, None, None, False, False)
                 else:
                     self._compare(e, mode, *recorded)
+        else:
+            self.not_rerun += 1
         for _ in range(e.requests):
             self.ctrl.request_shift()
 
@@ -344,12 +356,7 @@ class RerunEngine:
             self.diverged += 1
             if self.first_divergence is None:
                 self.first_divergence = {
-                    "cycle": e.k,
-                    "t_log_s": t_log - (self.t0 or 0.0),
-                    "t_ctrl_s": e.t_ctrl,
-                    "timestamp": t_log,
-                    "record": rec,
-                    "counter": e.counter,
+                    **self._where(e, t_log, rec),
                     "phase": Phase(e.cmd.phase).name.lower(),
                     "recorded_hex": payload.hex(),
                     "recomputed_hex": payload_re.hex(),
@@ -359,6 +366,19 @@ class RerunEngine:
                     **({"encode_error": err} if err else {}),
                 }
         self._row(e, mode, rec_values, re_values, True, equal)
+
+    def _where(self, e: _Pending, t_log: float, rec: int | None) -> dict[str, Any]:
+        return {"cycle": e.k, "t_log_s": t_log - (self.t0 or 0.0), "t_ctrl_s": e.t_ctrl, "timestamp": t_log,
+                "record": rec, "counter": e.counter}
+
+    def _diverged(self, e: _Pending, mode: int, recorded: tuple[dict[str, float], bytes, float, int] | None,
+                  reason: dict[str, Any]) -> None:
+        """An armed set the re-run has no command for (the core raised): a divergence."""
+        self.diverged += 1
+        if self.first_divergence is None:
+            where = self._where(e, recorded[2], recorded[3]) if recorded else self._where(e, e.t_log, None)
+            self.first_divergence = {**where, **({"recorded_hex": recorded[1].hex()} if recorded else {}), **reason}
+        self._row(e, mode, recorded[0] if recorded else None, None, False, False)
 
     # -- output ------------------------------------------------------------------------------
 
@@ -431,6 +451,8 @@ class RerunEngine:
             "shift_requests": self.shift_requests,
             "controller_resets": self.resets,
             "controller_error": self.controller_error,
+            "controller_fault": self.controller_fault,
+            "not_rerun_after_error": self.not_rerun,
             "phase_start_s": self.phase_start,
             "first_divergence": self.first_divergence,
         }
