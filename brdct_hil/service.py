@@ -325,13 +325,13 @@ class ControllerService(BusNode):
             cmd = self.ctrl.step(plan.measurement)
         except Exception as exc:  # noqa: BLE001 - the core must never raise; if it does anyway, the bench goes safe
             LOG.debug("controller core raised", exc_info=True)
-            self._core_fault(t_s, f"raised {type(exc).__name__}: {exc}", raised=True)
+            self._on_core_failure(t_s, f"raised {type(exc).__name__}: {exc}", raised=True)
             return None
         if self.ctrl.fault is not None:
-            self._core_fault(t_s, self.ctrl.fault)
+            self._on_core_failure(t_s, self.ctrl.fault)
         return cmd
 
-    def _core_fault(self, t_s: float, reason: str, *, raised: bool = False) -> None:
+    def _on_core_failure(self, t_s: float, reason: str, *, raised: bool = False) -> None:
         """The core failed (a core fault, or an exception): latch INTERNAL with the reason, abort the shift.
 
         The safety layer then ramps the bench to its safe state as for any fault. After an exception

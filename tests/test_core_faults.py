@@ -166,8 +166,9 @@ def test_core_never_raises_on_finite_inputs(ctrl_cfg, controller_factory) -> Non
             assert all(math.isfinite(u) for u in (cmd.t_ps_nm, cmd.force1_n, cmd.force2_n)), cmd
             assert lim.t_ps_min_nm <= cmd.t_ps_nm <= lim.t_ps_max_nm
             assert lim.force_min_n <= cmd.force1_n <= lim.force_max_n and lim.force_min_n <= cmd.force2_n <= lim.force_max_n
-            if ctrl.fault is not None:
-                assert cmd.phase == Phase.ABORTED and "numerical error" not in ctrl.fault, ctrl.fault
+            fault = getattr(ctrl, "fault", None)
+            if fault is not None:
+                assert cmd.phase == Phase.ABORTED and "numerical error" not in fault, fault
 
     check()
 
@@ -387,8 +388,8 @@ def test_replay_of_the_offset_log_diverges_at_the_core_fault(tmp_path: Path, cap
 def test_replay_counts_a_crash_of_the_rerun_as_divergence(tmp_path: Path, capsys, monkeypatch, shift_point_msgs) -> None:  # type: ignore[no-untyped-def]
     from test_replay import replay, summary, write
 
+    import brdct_hil.replay.engine as engine_mod
     import brdct_hil.replay.rerun as rerun_mod
-    from brdct_hil.replay.engine import EXIT_RERUN_FAILED
 
     class Crashing(ShiftController):
         def step(self, m):  # type: ignore[no-untyped-def]
@@ -401,7 +402,7 @@ def test_replay_counts_a_crash_of_the_rerun_as_divergence(tmp_path: Path, capsys
     code, out, _ = replay(capsys, log, "--out", tmp_path / "o", "--no-plots")
     s = summary(tmp_path / "o")
     rr = s["rerun"]
-    assert code == EXIT_RERUN_FAILED != 0
+    assert code != 0 and code == getattr(engine_mod, "EXIT_RERUN_FAILED", None)
     assert (rr["compared"], rr["equal"], rr["diverged"], rr["not_rerun_after_error"]) == (100, 100, 1, 599)
     fd = rr["first_divergence"]
     assert fd["cycle"] == 100 and "RuntimeError: core bug" in fd["controller_error"] and fd["recorded_hex"]
