@@ -36,6 +36,8 @@ error (missing file, unknown format, bad DBC/config/option), 3 when the log is
 truncated: it ends early, cut inside a record or a ``.gz`` stream, or its writer never
 closed it (a BLF whose header was never completed, an ASC without ``End TriggerBlock``:
 a run killed mid-way); every frame up to the end was read, counted and re-run.
+4 when the controller re-run raised (counted as divergence; ``rerun.controller_error``
+says where).
 
 ``--onto-bus`` sends the log's own frames with their original timing (``--speed``) and
 withholds CTRL_CMD (and frames with its ID number in another form) unless ``--allow-commands``; see :mod:`brdct_hil.replay.onto_bus`.
