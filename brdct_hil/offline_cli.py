@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from brdct_hil.outdir import prepare_out_dir
 from brdct_hil.params import LAWS, load_controller
 
 
@@ -45,8 +46,7 @@ def _simulate(args: argparse.Namespace) -> int:
     cfg = load_controller(args.controller_config)
     plant = load_plant(args.plant_config)
     law = args.law or cfg.law
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out_dir(args.out)
     tty = sys.stderr.isatty()
 
     def progress(k: int, n: int) -> None:
@@ -92,9 +92,8 @@ def design_report(cfg_path: Path | None = None) -> dict[str, object]:
 def _design(args: argparse.Namespace) -> int:
     from brdct_hil.control.design import disturbance_sensitivity
 
+    out = prepare_out_dir(args.out)
     rep = design_report(args.controller_config)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     (out / "design.json").write_text(json.dumps(rep, indent=2) + "\n")
     cfg = load_controller(args.controller_config)
     w = np.logspace(-1, 3, 400)

@@ -68,6 +68,7 @@ from brdct_hil.bus.interfaces import (
 from brdct_hil.bus.runlog import RUNLOG_SUFFIX
 from brdct_hil.bus.timing import StopFlag, stop_on_signals
 from brdct_hil.errors import UserError
+from brdct_hil.outdir import prepare_out_dir
 from brdct_hil.metrics import compute_metrics, format_metrics_table, write_trace_csv
 from brdct_hil.params import LAWS, ControllerConfig, load_controller
 
@@ -352,8 +353,7 @@ def run_softhil(
             node = replace(node, timing=replace(node.timing, mode="realtime"))
     if injector is not None and (interface != "virtual" or node.timing.mode != "lockstep"):
         raise UserError("softhil: frame injection needs --interface virtual in lockstep mode")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out_dir(out_dir)
     for stale in ("ctrl_trace.csv", "ecu_truth.csv", "metrics.json", "trace.csv"):
         (out / stale).unlink(missing_ok=True)
     stop = stop if stop is not None else StopFlag()
@@ -471,7 +471,7 @@ def run_service(config: str | Path | None, out: str | Path | None, *, json_resul
     from brdct_hil.service import ControllerService
 
     node = load_node_config(config)
-    out_dir = Path(out) if out is not None else Path(node.out_dir)
+    out_dir = prepare_out_dir(out, "--out") if out is not None else prepare_out_dir(node.out_dir, f"{config}: out_dir")
     stop = StopFlag()
     with stop_on_signals(stop):
         svc = ControllerService(node, None, out_dir, stop=stop)  # config, DBC, bus load checked before the bus opens

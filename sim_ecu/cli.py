@@ -9,6 +9,7 @@ from pathlib import Path
 
 from brdct_hil.bus.interfaces import load_node_config, open_bus
 from brdct_hil.bus.timing import StopFlag, stop_on_signals
+from brdct_hil.outdir import prepare_out_dir
 
 
 def run_ecu(config: str | Path | None, out: str | Path | None, *, json_result: str | Path | None = None,
@@ -18,7 +19,7 @@ def run_ecu(config: str | Path | None, out: str | Path | None, *, json_result: s
     from sim_ecu.inject import Injector
 
     node = load_node_config(config)
-    out_dir = Path(out) if out is not None else Path(node.out_dir)
+    out_dir = prepare_out_dir(out, "--out") if out is not None else prepare_out_dir(node.out_dir, f"{config}: out_dir")
     codec = BusCodec(node.dbc or default_dbc_path())
     faults = Injector(inject, codec) if inject else None  # a bad SPEC: one line, before the bus opens
     stop = StopFlag()

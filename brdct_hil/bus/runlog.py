@@ -31,6 +31,7 @@ import can
 
 from brdct_hil.bus.codec import BusCodec, DecodedFrame, FrameStatus
 from brdct_hil.errors import UserError
+from brdct_hil.outdir import prepare_out_dir
 
 __all__ = ["RUNLOG_SUFFIX", "RunLog", "count_frames", "read_frames"]
 
@@ -57,11 +58,7 @@ class RunLog:
     ) -> None:
         if fmt not in RUNLOG_SUFFIX:
             raise UserError(f"run log format {fmt!r}: must be one of {', '.join(RUNLOG_SUFFIX)}")
-        out = Path(out_dir)
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise UserError(f"{out}: cannot create the output folder: {exc.strerror or exc}") from None
+        out = prepare_out_dir(out_dir, "run log folder")
         self.codec = codec
         self.path = out / f"{name}{RUNLOG_SUFFIX[fmt]}"
         self.csv_path: Path | None = out / f"{name}_decoded.csv" if decoded_csv else None

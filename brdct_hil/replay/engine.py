@@ -21,6 +21,7 @@ import numpy as np
 
 from brdct_hil.bus.codec import BusCodec, default_dbc_path
 from brdct_hil.errors import UserError
+from brdct_hil.outdir import prepare_out_dir
 from brdct_hil.replay.decode import VectorDecoder
 from brdct_hil.bus.measure import COMMAND_FRAME
 from brdct_hil.replay.reader import Problems, ReadFailure, open_source
@@ -180,10 +181,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
 
     out = opts.out
     if out is not None:
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise UserError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
+        prepare_out_dir(out)
 
     rerun = None
     do_rerun = opts.rerun and not opts.onto_bus
