@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import reprlib
+
 
 class UserError(Exception):
     """An input the user controls (file, option, config key, log) is wrong.
@@ -20,3 +22,34 @@ class DbcError(UserError):
 
 class BusConfigError(UserError):
     """A python-can interface or channel cannot be opened as configured."""
+
+
+
+#: Longest rendering of a user's value inside an error message (characters).
+SHOWN_MAX_CHARS = 60
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel = 3
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 6
+_REPR.maxstring = _REPR.maxother = _REPR.maxlong = SHOWN_MAX_CHARS
+
+
+def shown(value: object, limit: int = SHOWN_MAX_CHARS) -> str:
+    """A bounded ``repr(value)`` for an error message: at most about ``limit`` characters.
+
+    Every config error quotes values and keys through this, so a hostile value (a huge or
+    deeply nested list, a megabyte string) cannot turn one error line into megabytes.
+    Containers show their first items (``reprlib``); a shortened text states the full size.
+    """
+    try:
+        text = _REPR.repr(value)
+    except (ValueError, RecursionError):  # an int beyond Python's str digit limit
+        text = f"<{type(value).__name__}>"
+    note = ""
+    if isinstance(value, (list, tuple, dict, set, frozenset)) and "..." in text:
+        note = f" ({len(value)} items)"
+    elif isinstance(value, str) and len(value) + 2 > len(text):
+        note = f" ({len(value)} chars)"
+    if len(text) > limit:
+        text = text[: max(limit - 3, 1)] + "..."
+    return text + note

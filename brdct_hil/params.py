@@ -24,9 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
-import yaml
-
-from brdct_hil.errors import ConfigError
+from brdct_hil.errors import SHOWN_MAX_CHARS, ConfigError, shown
+from brdct_hil.safe_yaml import MAX_CONFIG_BYTES, load_text
 
 T = TypeVar("T")
 
@@ -138,7 +137,7 @@ class BallRampParams:
     def check(self, mu_max: float) -> list[tuple[str, str]]:
         errors = []
         if not 0.0 < self.ramp_angle_deg < 90.0:
-            return [("ramp_angle_deg", f"must lie in (0, 90) deg, got {self.ramp_angle_deg!r}")]
+            return [("ramp_angle_deg", f"must lie in (0, 90) deg, got {shown(self.ramp_angle_deg)}")]
         rbt = self.r_b_m * math.tan(self.ramp_angle_rad)
         if not rbt > 0.0:
             return [("r_b_m", "R_b tan(alpha) underflows to 0: no ramp")]
@@ -263,9 +262,10 @@ LAWS = ("proposed", "conventional", "none")
 
 
 def _key_text(key: Any) -> str:
-    """A key as it appears in a message: verbatim, or quoted when it holds control characters."""
+    """A key as it appears in a message: verbatim, or quoted (and cut) when it holds control
+    characters or is longer than a key name can sensibly be."""
     text = str(key)
-    return text if text.isprintable() else repr(text)
+    return text if text.isprintable() and len(text) <= SHOWN_MAX_CHARS else shown(text)
 
 
 def _looks_numeric(text: str) -> bool:
@@ -310,7 +310,7 @@ def _convert(value: Any, tp: Any, where: str, errors: list[str]) -> Any:
             hint = ""
             if isinstance(value, str) and _looks_numeric(value):
                 hint = " (YAML reads 2.0e5 as text: write 2.0e+5)"
-            errors.append(f"{where}: expected a number, got {type(value).__name__} {value!r}{hint}")
+            errors.append(f"{where}: expected a number, got {type(value).__name__} {shown(value)}{hint}")
             return None
         try:
             as_float = float(value)
@@ -318,22 +318,22 @@ def _convert(value: Any, tp: Any, where: str, errors: list[str]) -> Any:
             errors.append(f"{where}: number out of range, got an integer of {len(str(abs(value)))} digits")
             return None
         if not math.isfinite(as_float):
-            errors.append(f"{where}: must be finite, got {value!r}")
+            errors.append(f"{where}: must be finite, got {shown(value)}")
             return None
         return as_float
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            errors.append(f"{where}: expected an integer, got {type(value).__name__} {value!r}")
+            errors.append(f"{where}: expected an integer, got {type(value).__name__} {shown(value)}")
             return None
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            errors.append(f"{where}: expected true/false, got {type(value).__name__} {value!r}")
+            errors.append(f"{where}: expected true/false, got {type(value).__name__} {shown(value)}")
             return None
         return value
     if tp is str:
         if not isinstance(value, str):
-            errors.append(f"{where}: expected a string, got {type(value).__name__} {value!r}")
+            errors.append(f"{where}: expected a string, got {type(value).__name__} {shown(value)}")
             return None
         return value
     errors.append(f"{where}: unsupported field type {tp!r}")  # pragma: no cover
@@ -364,7 +364,7 @@ def _build(cls: type[T], data: Mapping[str, Any], prefix: str, errors: list[str]
         ok, msg = _RULES[rule]
         items = value if isinstance(value, list) else [value]
         if rule and any(isinstance(v, (int, float)) and not ok(v) for v in items):
-            errors.append(f"{where}: {msg}, got {value!r}")
+            errors.append(f"{where}: {msg}, got {shown(value)}")
             continue
         values[name] = value
     if len(errors) > start:
@@ -387,29 +387,42 @@ def from_mapping(cls: type[T], data: Any, source: str = "<mapping>") -> T:
     errors: list[str] = []
     obj = _build(cls, data, "", errors)
     if errors or obj is None:
-        detail = "; ".join(errors) if len(errors) > 1 else errors[0]
-        raise ConfigError(f"{source}: {detail}")
+        raise ConfigError(f"{source}: {join_errors(errors)}")
     return obj
 
 
+#: Problems one config error lists before it only counts the rest (keeps the line readable).
+MAX_LISTED_ERRORS = 10
+
+
+def join_errors(errors: list[str]) -> str:
+    """``"a; b; c"`` for a config error, the first :data:`MAX_LISTED_ERRORS` and a count of the rest."""
+    listed = "; ".join(errors[:MAX_LISTED_ERRORS])
+    more = len(errors) - MAX_LISTED_ERRORS
+    return listed + (f"; and {more} more problems" if more > 0 else "")
+
+
 def read_yaml(path: str | Path) -> Any:
-    """Parse a YAML file; syntax errors name the file and line."""
+    """Parse a YAML config file through the project's one safe loader (:mod:`brdct_hil.safe_yaml`).
+
+    Errors name the file and line; a file above :data:`~brdct_hil.safe_yaml.MAX_CONFIG_BYTES` is refused
+    unread.
+    """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        with p.open("rb") as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(f"{p}: file not found") from None
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{p}: larger than {MAX_CONFIG_BYTES // 1024} KiB, the limit for a config file")
+    try:
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1} column {mark.column + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"{p}:{where}: YAML syntax error: {problem}") from None
+    return load_text(text, str(p))
 
 
 def load_yaml(cls: type[T], path: str | Path, section: str | None = None) -> T:

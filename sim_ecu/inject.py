@@ -57,7 +57,7 @@ from types import MappingProxyType
 from typing import Any
 
 from brdct_hil.bus.codec import BusCodec
-from brdct_hil.errors import UserError
+from brdct_hil.errors import UserError, shown
 
 __all__ = [
     "FAULT_KINDS",
@@ -86,7 +86,7 @@ class InjectSpecError(UserError):
 
 
 def _err(text: str, problem: str) -> InjectSpecError:
-    return InjectSpecError(f"fault spec {text!r}: {problem}")
+    return InjectSpecError(f"fault spec {shown(text)}: {problem}")
 
 
 # -- parameters -----------------------------------------------------------------------------------
@@ -95,7 +95,7 @@ def _err(text: str, problem: str) -> InjectSpecError:
 def _number(text: str, key: str, raw: str) -> float:
     m = _VALUE_RE.match(raw)
     if m is None:
-        raise _err(text, f"{key}={raw!r} is not a number")
+        raise _err(text, f"{key}={shown(raw)} is not a number")
     value = float(m["num"])
     unit = m["unit"]
     if unit == "ms":
@@ -103,7 +103,7 @@ def _number(text: str, key: str, raw: str) -> float:
     elif unit == "kHz":
         value *= 1e3
     if not math.isfinite(value):
-        raise _err(text, f"{key}={raw!r} must be finite")
+        raise _err(text, f"{key}={shown(raw)} must be finite")
     return value
 
 
@@ -125,7 +125,7 @@ def _int(text: str, key: str, raw: str) -> int:
     try:
         return int(raw, 0)
     except ValueError:
-        raise _err(text, f"{key}={raw!r} is not an integer") from None
+        raise _err(text, f"{key}={shown(raw)} is not an integer") from None
 
 
 def _dlc(text: str, key: str, raw: str) -> int:
@@ -140,7 +140,7 @@ def _hex(text: str, key: str, raw: str) -> bytes:
     try:
         data = bytes.fromhex(digits)
     except ValueError:
-        raise _err(text, f"{key}={raw!r} is not hex bytes (e.g. data=0102ff)") from None
+        raise _err(text, f"{key}={shown(raw)} is not hex bytes (e.g. data=0102ff)") from None
     if len(data) > 8:
         raise _err(text, f"{key}= has {len(data)} bytes, at most 8")
     return data
@@ -148,7 +148,7 @@ def _hex(text: str, key: str, raw: str) -> bytes:
 
 def _side(text: str, key: str, raw: str) -> str:
     if raw not in ("max", "min"):
-        raise _err(text, f"{key}={raw!r} must be max or min")
+        raise _err(text, f"{key}={shown(raw)} must be max or min")
     return raw
 
 
@@ -210,12 +210,12 @@ def _parse_params(text: str, kind: str, raw: str | None) -> dict[str, Any]:
             key, eq, val = item.partition("=")
             key, val = key.strip(), val.strip()
             if not eq or not key or not val:
-                raise _err(text, f"parameter {item.strip()!r} is not key=value")
+                raise _err(text, f"parameter {shown(item.strip())} is not key=value")
             if key not in schema:
                 allowed = ", ".join(schema) or "none"
-                raise _err(text, f"unknown key {key!r} for {kind} (allowed: {allowed})")
+                raise _err(text, f"unknown key {shown(key)} for {kind} (allowed: {allowed})")
             if key in given:
-                raise _err(text, f"key {key!r} given twice")
+                raise _err(text, f"key {shown(key)} given twice")
             given[key] = val
     out: dict[str, Any] = {}
     for key, (parser, default) in schema.items():
@@ -234,28 +234,28 @@ def _check_target(text: str, kind: str, target: str) -> None:
     frame, dot, signal = target.partition(".")
     if kind in _SIGNAL_KINDS:
         if not dot or not _NAME_RE.match(frame) or not _NAME_RE.match(signal):
-            raise _err(text, f"{kind} needs a FRAME.Signal target, got {target!r}")
+            raise _err(text, f"{kind} needs a FRAME.Signal target, got {shown(target)}")
     elif kind == "babble":
         if not (_ID_RE.match(target) or _NAME_RE.match(target)):
-            raise _err(text, f"babble needs an ID (0x001) or a frame name, got {target!r}")
+            raise _err(text, f"babble needs an ID (0x001) or a frame name, got {shown(target)}")
     elif kind == "heartbeat_loss":
         if not _NAME_RE.match(target):
-            raise _err(text, f"heartbeat_loss needs the frame the bench receives (CTRL_STATUS), got {target!r}")
+            raise _err(text, f"heartbeat_loss needs the frame the bench receives (CTRL_STATUS), got {shown(target)}")
     elif target != "*" and not _NAME_RE.match(target):
-        raise _err(text, f"{kind} needs a frame name or '*', got {target!r}")
+        raise _err(text, f"{kind} needs a frame name or '*', got {shown(target)}")
 
 
 def parse_spec(text: str) -> FaultSpec:
     """Parse one SPEC (syntax only; :class:`Injector` checks names against the DBC)."""
     if not isinstance(text, str):
-        raise InjectSpecError(f"fault spec {text!r}: must be a string KIND:TARGET[:key=val,...]@START+DURATION")
+        raise InjectSpecError(f"fault spec {shown(text)}: must be a string KIND:TARGET[:key=val,...]@START+DURATION")
     spec = text.strip()
     head, at, timing = spec.rpartition("@")
     if not at:
         raise _err(spec, "missing @START+DURATION (e.g. @1.2s+0.3s)")
     m = _TIME_RE.match(timing.strip())
     if m is None:
-        raise _err(spec, f"bad timing {timing!r}: expected START+DURATION in s or ms, e.g. 1.2s+0.3s")
+        raise _err(spec, f"bad timing {shown(timing)}: expected START+DURATION in s or ms, e.g. 1.2s+0.3s")
     start = float(m["start"]) * (1e-3 if m["su"] == "ms" else 1.0)
     duration = math.inf if m["dur"] == "inf" else float(m["dur"]) * (1e-3 if m["du"] == "ms" else 1.0)
     if not math.isfinite(start):
@@ -265,7 +265,7 @@ def parse_spec(text: str) -> FaultSpec:
     kind, _, rest = head.partition(":")
     kind = kind.strip()
     if kind not in _SCHEMA:
-        raise _err(spec, f"unknown kind {kind!r} (one of {', '.join(FAULT_KINDS)})")
+        raise _err(spec, f"unknown kind {shown(kind)} (one of {', '.join(FAULT_KINDS)})")
     target, colon, raw = rest.partition(":")
     target = target.strip()
     _check_target(spec, kind, target)
@@ -354,7 +354,7 @@ class Injector:
         if spec.kind == "babble":
             if frame is not None:
                 if frame not in names:
-                    raise _err(spec.text, f"no frame {frame!r} in {codec.path}")
+                    raise _err(spec.text, f"no frame {shown(frame)} in {codec.path}")
                 a.frame_id = codec.frame_id(frame)
             else:
                 a.frame_id = int(spec.target, 0)
@@ -369,11 +369,11 @@ class Injector:
         if frame is None:
             return  # '*'
         if frame not in names:
-            raise _err(spec.text, f"no frame {frame!r} in {codec.path} (frames: {', '.join(sorted(names))})")
+            raise _err(spec.text, f"no frame {shown(frame)} in {codec.path} (frames: {', '.join(sorted(names))})")
         signal = spec.signal
         if spec.kind in _SIGNAL_KINDS:
             if signal not in codec.signal_names(frame):
-                raise _err(spec.text, f"frame {frame} has no signal {signal!r} (signals: {', '.join(sorted(codec.signal_names(frame)))})")
+                raise _err(spec.text, f"frame {frame} has no signal {shown(signal)} (signals: {', '.join(sorted(codec.signal_names(frame)))})")
             lo, hi = codec.signal_range(frame, signal)  # type: ignore[arg-type]
             if spec.kind == "out_of_range" and a.value is None:
                 a.value = hi if spec.params["side"] == "max" else lo

@@ -32,7 +32,7 @@ from typing import Any
 
 import can
 
-from brdct_hil.errors import BusConfigError, ConfigError
+from brdct_hil.errors import BusConfigError, ConfigError, shown
 from brdct_hil.params import CONFIG_DIR, from_mapping, read_yaml
 
 __all__ = [
@@ -88,7 +88,7 @@ class TimingConfig:
     def check(self) -> list[tuple[str, str]]:
         errors = []
         if self.mode not in MODES:
-            errors.append(("mode", f"must be one of {', '.join(MODES)}, got {self.mode!r}"))
+            errors.append(("mode", f"must be one of {', '.join(MODES)}, got {shown(self.mode)}"))
         if not 0.0 < self.busload_limit_percent <= 100.0:
             errors.append(("busload_limit_percent", "must be within (0, 100]"))
         return errors
@@ -104,7 +104,7 @@ class RunLogConfig:
     def check(self) -> list[tuple[str, str]]:
         errors = []
         if self.format not in RUNLOG_FORMATS:
-            errors.append(("format", f"must be one of {', '.join(RUNLOG_FORMATS)}, got {self.format!r}"))
+            errors.append(("format", f"must be one of {', '.join(RUNLOG_FORMATS)}, got {shown(self.format)}"))
         if not self.name or "/" in self.name:
             errors.append(("name", "must be a plain file stem"))
         return errors
@@ -186,7 +186,7 @@ class NodeConfig:
 
     def check(self) -> list[tuple[str, str]]:
         if self.law is not None and self.law not in ("proposed", "conventional", "none"):
-            return [("law", f"must be proposed, conventional or none, got {self.law!r}")]
+            return [("law", f"must be proposed, conventional or none, got {shown(self.law)}")]
         return []
 
     def path(self, key: str) -> Path | None:

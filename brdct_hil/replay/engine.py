@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from brdct_hil.bus.codec import BusCodec, default_dbc_path
-from brdct_hil.errors import UserError
+from brdct_hil.errors import UserError, shown
 from brdct_hil.outdir import prepare_out_dir
 from brdct_hil.replay.decode import VectorDecoder
 from brdct_hil.bus.measure import COMMAND_FRAME
@@ -142,7 +142,7 @@ def load_rerun_config(path: Path | None, law: str | None = None) -> Any:
             ctrl = data.get("controller")
             node_law = data.get("law")
             if not isinstance(ctrl, str):
-                raise UserError(f"{path}: controller: expected a file name, got {ctrl!r}")
+                raise UserError(f"{path}: controller: expected a file name, got {shown(ctrl)}")
             path = (path.parent / ctrl) if not Path(ctrl).is_absolute() else Path(ctrl)
     cfg = load_controller(path)
     chosen = law or node_law

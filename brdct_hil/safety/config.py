@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from brdct_hil.errors import ConfigError
-from brdct_hil.params import CONFIG_DIR, load_yaml, spec
+from brdct_hil.errors import ConfigError, shown
+from brdct_hil.params import CONFIG_DIR, join_errors, load_yaml, spec
 
 if TYPE_CHECKING:
     from brdct_hil.bus.codec import BusCodec
@@ -91,12 +91,12 @@ class PlausibilityParams:
             if split_signal_key(key) is None:
                 errors.append((f"ranges.{key}", "key must be FRAME.Signal"))
             elif len(rng) != 2 or not rng[0] < rng[1]:
-                errors.append((f"ranges.{key}", f"needs [min, max] with min < max, got {rng!r}"))
+                errors.append((f"ranges.{key}", f"needs [min, max] with min < max, got {shown(rng)}"))
         for key, step in self.gradients.items():
             if split_signal_key(key) is None:
                 errors.append((f"gradients.{key}", "key must be FRAME.Signal"))
             elif not step > 0.0:
-                errors.append((f"gradients.{key}", f"must be > 0, got {step!r}"))
+                errors.append((f"gradients.{key}", f"must be > 0, got {shown(step)}"))
         return errors
 
 
@@ -265,4 +265,4 @@ def check_against_codec(params: SafetyParams, codec: BusCodec, source: str | Pat
                 errors.append(f"{key}: {value:g} outside the DBC range [{lo:g}, {hi:g}] of CTRL_CMD.{signal}")
     if errors:
         unique = list(dict.fromkeys(errors))
-        raise ConfigError(f"{source}: " + "; ".join(unique))
+        raise ConfigError(f"{source}: " + join_errors(unique))
