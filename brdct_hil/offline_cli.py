@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from brdct_hil.outdir import prepare_out_dir
-from brdct_hil.params import LAWS, load_controller
+from brdct_hil.params import LAWS, load_controller, with_overrides
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -44,7 +44,7 @@ def _simulate(args: argparse.Namespace) -> int:
     from sim_ecu.plant_params import load_plant
 
     cfg = load_controller(args.controller_config)
-    plant = load_plant(args.plant_config)
+    plant = with_overrides(load_plant(args.plant_config), {"integration_step_s": args.step}, f"--step {args.step!r}")
     law = args.law or cfg.law
     out = prepare_out_dir(args.out)
     tty = sys.stderr.isatty()
@@ -53,7 +53,7 @@ def _simulate(args: argparse.Namespace) -> int:
         if tty:
             print(f"\rsimulate: {100 * k / n:5.1f} %", end="", file=sys.stderr, flush=True)
 
-    trace = run_offline(cfg, plant, law=law, integration_step_s=args.step, progress=progress)
+    trace = run_offline(cfg, plant, law=law, progress=progress)
     if tty:
         print("\r", end="", file=sys.stderr)
     metrics = compute_metrics(trace.data, cfg, law)

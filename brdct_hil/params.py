@@ -41,9 +41,15 @@ def _nonneg(value: float) -> bool:
     return value >= 0.0
 
 
-def spec(rule: str = "", *, default: Any = dataclasses.MISSING) -> Any:
-    """Field with a range rule: ``"positive"``, ``"nonneg"``, ``"unit"`` (0..1) or ``""``."""
-    meta = {"rule": rule}
+def spec(rule: str = "", *, default: Any = dataclasses.MISSING, within: tuple[float, float] | None = None, why: str = "") -> Any:
+    """Field with a range rule: ``"positive"``, ``"nonneg"``, ``"unit"`` (0..1) or ``""``.
+
+    ``within=(lo, hi)`` adds a sane physical range (inclusive; every item of a list), ``why``
+    the reason, which the error message repeats. A range keeps extreme but finite values
+    (``1e-300``, ``1e300``) from reaching the numerics, where they would overflow, divide by
+    zero or run for ever.
+    """
+    meta = {"rule": rule, "within": within, "why": why}
     if default is dataclasses.MISSING:
         return field(metadata=meta)
     if isinstance(default, (list, dict)):
@@ -68,15 +74,15 @@ _RULES = {
 class PowertrainParams:
     """Lumped BR-DCT powertrain, paper eq. 1-3 and Table III."""
 
-    j_ps_kg_m2: float = spec("positive")  # power source (PMSM + flywheel) inertia
-    j_eq2_kg_m2: float = spec("positive")  # output-side equivalent inertia, eq. 2
-    j_v_kg_m2: float = spec("positive")  # vehicle inertia at the wheel
-    r1: float = spec("positive")  # first gear ratio
-    r2: float = spec("positive")  # second gear ratio
-    rf1: float = spec("positive")  # first final drive ratio
-    rf2: float = spec("positive")  # second final drive ratio
-    k_d_nm_rad: float = spec("positive")  # drive shaft stiffness
-    c_d_nm_s_rad: float = spec("nonneg")  # drive shaft damping
+    j_ps_kg_m2: float = spec("positive", within=(1e-3, 100.0), why="PMSM rotor + flywheel of a car drive: 0.01..10 kg m^2")  # power source (PMSM + flywheel) inertia
+    j_eq2_kg_m2: float = spec("positive", within=(1e-2, 1e4), why="output-side inertia of a car transmission")  # output-side equivalent inertia, eq. 2
+    j_v_kg_m2: float = spec("positive", within=(1.0, 1e6), why="vehicle inertia at the wheel: a 40 t truck on 0.5 m wheels is 1e4 kg m^2")  # vehicle inertia at the wheel
+    r1: float = spec("positive", within=(0.1, 50.0), why="gear ratio of a car transmission")  # first gear ratio
+    r2: float = spec("positive", within=(0.1, 50.0), why="gear ratio of a car transmission")  # second gear ratio
+    rf1: float = spec("positive", within=(0.1, 50.0), why="final drive ratio of a car")  # first final drive ratio
+    rf2: float = spec("positive", within=(0.1, 50.0), why="final drive ratio of a car")  # second final drive ratio
+    k_d_nm_rad: float = spec("positive", within=(10.0, 1e7), why="drive-shaft stiffness: shuffle modes of 1..20 Hz")  # drive shaft stiffness
+    c_d_nm_s_rad: float = spec("nonneg", within=(0.0, 1e5), why="drive-shaft damping")  # drive shaft damping
 
     @property
     def ratio1(self) -> float:
@@ -104,26 +110,26 @@ class BallRampParams:
     beyond the touch point (0 below it), with ``x_p = R_b theta tan(alpha)`` (eq. 8).
     """
 
-    r_c_m: float = spec("positive")  # clutch disk effective radius
-    surfaces: int = spec("positive")  # friction surfaces (paper eq. 18-19: 2)
-    r_b_m: float = spec("positive")  # ball actuation radius
+    r_c_m: float = spec("positive", within=(1e-3, 1.0), why="a clutch disk radius")  # clutch disk effective radius
+    surfaces: int = spec("positive", within=(1, 16), why="friction surfaces of a clutch pack")  # friction surfaces (paper eq. 18-19: 2)
+    r_b_m: float = spec("positive", within=(1e-3, 1.0), why="a ball-ramp radius")  # ball actuation radius
     ramp_angle_deg: float = spec("positive")  # ramp angle alpha
-    r_a_m: float = spec("positive")  # lever actuation radius
-    r_s_m: float = spec("positive")  # return spring actuation radius
-    lever_a_m: float = spec("positive")  # moment arm of F_r
-    lever_b_m: float = spec("positive")  # moment arm of N_L
-    lever_af_m: float = spec("nonneg")  # moment arm of N_Lf
-    lever_bf_m: float = spec("nonneg")  # moment arm of F_rf
-    lever_a_slope_m_rad: float = spec()  # d a / d theta: lever geometry changes with angle
+    r_a_m: float = spec("positive", within=(1e-3, 1.0), why="a lever radius")  # lever actuation radius
+    r_s_m: float = spec("positive", within=(1e-3, 1.0), why="a return-spring radius")  # return spring actuation radius
+    lever_a_m: float = spec("positive", within=(1e-4, 1.0), why="a lever arm of an actuator")  # moment arm of F_r
+    lever_b_m: float = spec("positive", within=(1e-4, 1.0), why="a lever arm of an actuator")  # moment arm of N_L
+    lever_af_m: float = spec("nonneg", within=(0.0, 1.0), why="a lever arm of an actuator")  # moment arm of N_Lf
+    lever_bf_m: float = spec("nonneg", within=(0.0, 1.0), why="a lever arm of an actuator")  # moment arm of F_rf
+    lever_a_slope_m_rad: float = spec(within=(-10.0, 10.0), why="arm change per rad of ramp travel")  # d a / d theta: lever geometry changes with angle
     mu_lever: float = spec("unit")  # lever / vehicle-side-plate friction coefficient
-    spring_preload_n: float = spec("nonneg")  # return spring force at theta = 0
-    spring_rate_n_rad: float = spec("nonneg")  # return spring force per rad
-    spring_angle0_deg: float = spec()  # return spring angle beta at theta = 0
-    spring_angle_slope: float = spec()  # d beta / d theta (rad/rad)
-    touch_travel_m: float = spec("positive")  # plate travel to the touch point
-    disk_k1_n_m: float = spec("positive")  # linear disk compression stiffness
-    disk_k2_n_m2: float = spec("nonneg")  # quadratic disk compression stiffness
-    theta_max_rad: float = spec("positive")  # end stop of the ramp
+    spring_preload_n: float = spec("nonneg", within=(0.0, 1e5), why="a return-spring force")  # return spring force at theta = 0
+    spring_rate_n_rad: float = spec("nonneg", within=(0.0, 1e7), why="a return-spring rate")  # return spring force per rad
+    spring_angle0_deg: float = spec(within=(-180.0, 180.0), why="an angle")  # return spring angle beta at theta = 0
+    spring_angle_slope: float = spec(within=(-10.0, 10.0), why="spring angle change per rad of ramp travel")  # d beta / d theta (rad/rad)
+    touch_travel_m: float = spec("positive", within=(1e-6, 0.05), why="a clutch air gap")  # plate travel to the touch point
+    disk_k1_n_m: float = spec("positive", within=(1.0, 1e10), why="disk-pack stiffness")  # linear disk compression stiffness
+    disk_k2_n_m2: float = spec("nonneg", within=(0.0, 1e15), why="disk-pack progressive stiffness")  # quadratic disk compression stiffness
+    theta_max_rad: float = spec("positive", within=(1e-3, 6.3), why="a ramp stroke below one turn")  # end stop of the ramp
 
     @property
     def ramp_angle_rad(self) -> float:
@@ -164,18 +170,18 @@ class ObserverParams:
     """EH-DOB, paper eq. 48-55 (Table IV is not in the text: chosen values)."""
 
     order_q: int = spec("nonneg")  # polynomial order of the disturbance model, eq. 50
-    poles_rad_s: list[float] = spec()  # one real pole per channel [T_v, d], eq. 55 (all at -w)
+    poles_rad_s: list[float] = spec(within=(0.01, 1000.0), why="EH-DOB error poles must stay below the 1 kHz loop rate (the discrete gains use e^(-w dt))")  # one real pole per channel [T_v, d], eq. 55 (all at -w)
 
 
 @dataclass(frozen=True)
 class LoopShapingParams:
     """Glover-McFarlane design of the feedback law alpha(x), paper eq. 44-46."""
 
-    w1_gain: list[float] = spec()  # pre-compensator gains k_i, W1 = diag(k_i (s+z_i)/s)
-    w1_zero_rad_s: list[float] = spec()  # pre-compensator zeros z_i
-    output_scale: list[float] = spec()  # y_scaled = diag(output_scale) y
-    input_scale: list[float] = spec()  # u = diag(input_scale) u_scaled
-    gamma_factor: float = spec("positive")  # gamma = factor * gamma_min (> 1)
+    w1_gain: list[float] = spec(within=(1e-3, 1e3), why="pre-compensator gains beyond this make the design's Riccati equations ill-conditioned")  # pre-compensator gains k_i, W1 = diag(k_i (s+z_i)/s)
+    w1_zero_rad_s: list[float] = spec(within=(1e-3, 1e4), why="pre-compensator zeros within the loop's frequency range")  # pre-compensator zeros z_i
+    output_scale: list[float] = spec(within=(1e-6, 1e6), why="output scaling; beyond it the design is ill-conditioned")  # y_scaled = diag(output_scale) y
+    input_scale: list[float] = spec(within=(1e-6, 1e6), why="input scaling; beyond it the design is ill-conditioned")  # u = diag(input_scale) u_scaled
+    gamma_factor: float = spec("positive", within=(1.0, 10.0), why="gamma = 1.1..2 gamma_min is usual; far above it the robustness is lost")  # gamma = factor * gamma_min (> 1)
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
@@ -194,11 +200,11 @@ class LoopShapingParams:
 class LimitParams:
     """Command limits the law itself respects (the safety gate has its own)."""
 
-    t_ps_min_nm: float = spec()
-    t_ps_max_nm: float = spec()
-    force_min_n: float = spec()
-    force_max_n: float = spec("positive")
-    d_hat_limit_n: float = spec("positive")  # |d_hat| used by the law is clamped to this
+    t_ps_min_nm: float = spec(within=(-1e4, 1e4), why="a PMSM torque")
+    t_ps_max_nm: float = spec(within=(-1e4, 1e4), why="a PMSM torque")
+    force_min_n: float = spec(within=(-1e5, 1e5), why="an actuator force")
+    force_max_n: float = spec("positive", within=(-1e5, 1e5), why="an actuator force")
+    d_hat_limit_n: float = spec("positive", within=(0.0, 1e5), why="an actuator force")  # |d_hat| used by the law is clamped to this
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
@@ -213,17 +219,17 @@ class LimitParams:
 class ShiftParams:
     """1->2 power-on up-shift scenario and phase machine, paper Sec. V."""
 
-    t_ps_nm: float = spec()  # driver-demanded power source torque
-    trigger_clutch1_rpm: float = spec("positive")  # shift request at this clutch-1 speed
-    tp_duration_s: float = spec("positive")  # torque phase (open loop crossing)
-    ip_duration_s: float = spec("positive")  # inertia phase (closed loop)
-    tp_capacity_margin: float = spec("nonneg")  # off-going capacity margin during the TP
-    lockup_slip_rad_s: float = spec("positive")  # |slip| below which lock-up starts
-    lockup_ramp_s: float = spec("positive")  # clamp ramp of the on-coming clutch
-    lockup_timeout_s: float = spec("positive")  # extra time after the IP before forcing lock-up
-    clamp_force_n: float = spec("positive")  # force holding a closed clutch
-    open_force_n: float = spec()  # force of an open clutch (retracted)
-    mu_estimate_tau_s: float = spec("positive")  # low-pass of the eq. 14 friction estimate
+    t_ps_nm: float = spec(within=(-1e4, 1e4), why="a PMSM torque")  # driver-demanded power source torque
+    trigger_clutch1_rpm: float = spec("positive", within=(1.0, 2e4), why="a clutch speed of a car drive")  # shift request at this clutch-1 speed
+    tp_duration_s: float = spec("positive", within=(1e-3, 10.0), why="a torque phase lasts 0.1..1 s")  # torque phase (open loop crossing)
+    ip_duration_s: float = spec("positive", within=(1e-3, 10.0), why="an inertia phase lasts 0.2..2 s")  # inertia phase (closed loop)
+    tp_capacity_margin: float = spec("nonneg", within=(0.0, 10.0), why="a fraction of the clutch capacity")  # off-going capacity margin during the TP
+    lockup_slip_rad_s: float = spec("positive", within=(1e-4, 100.0), why="a slip speed")  # |slip| below which lock-up starts
+    lockup_ramp_s: float = spec("positive", within=(1e-3, 10.0), why="a clamp ramp")  # clamp ramp of the on-coming clutch
+    lockup_timeout_s: float = spec("positive", within=(1e-3, 10.0), why="a lock-up wait")  # extra time after the IP before forcing lock-up
+    clamp_force_n: float = spec("positive", within=(0.0, 1e5), why="an actuator force")  # force holding a closed clutch
+    open_force_n: float = spec(within=(-1e5, 1e5), why="an actuator force")  # force of an open clutch (retracted)
+    mu_estimate_tau_s: float = spec("positive", within=(1e-4, 10.0), why="a low-pass time constant")  # low-pass of the eq. 14 friction estimate
     tp_force_compensation: bool = spec()  # correct the on-coming actuator by d_hat in the TP
 
 
@@ -231,8 +237,8 @@ class ShiftParams:
 class ControllerConfig:
     """Everything the controller needs: nominal model, observer, law, limits, shift."""
 
-    sample_time_s: float = spec("positive")
-    mu_nominal: float = spec("positive")
+    sample_time_s: float = spec("positive", within=(1e-4, 0.1), why="the DBC cycles are 1-10 ms; the design discretises at this period")
+    mu_nominal: float = spec("positive", within=(0.01, 1.0), why="wet and dry clutch friction coefficients lie within 0.05..0.6")
     law: str = spec()  # proposed | conventional | none
     powertrain: PowertrainParams = spec()
     ballramp: BallRampParams = spec()
@@ -366,6 +372,11 @@ def _build(cls: type[T], data: Mapping[str, Any], prefix: str, errors: list[str]
         if rule and any(isinstance(v, (int, float)) and not ok(v) for v in items):
             errors.append(f"{where}: {msg}, got {shown(value)}")
             continue
+        within = fld.metadata.get("within")
+        if within is not None and any(isinstance(v, (int, float)) and not within[0] <= v <= within[1] for v in items):
+            why = fld.metadata.get("why", "")
+            errors.append(f"{where}: must lie within [{within[0]:g}, {within[1]:g}]{f' ({why})' if why else ''}, got {shown(value)}")
+            continue
         values[name] = value
     if len(errors) > start:
         return None
@@ -400,6 +411,17 @@ def join_errors(errors: list[str]) -> str:
     listed = "; ".join(errors[:MAX_LISTED_ERRORS])
     more = len(errors) - MAX_LISTED_ERRORS
     return listed + (f"; and {more} more problems" if more > 0 else "")
+
+
+def with_overrides(obj: T, changes: Mapping[str, Any], source: str) -> T:
+    """``obj`` with top-level fields replaced (``None`` = keep), validated by exactly the rules of a file.
+
+    A command-line override (``simulate --step``) goes through here, so it meets the same type,
+    finiteness, range and cross-field rules as the YAML key it replaces; ``source`` names it.
+    """
+    data = dataclasses.asdict(obj)  # type: ignore[call-overload]
+    data.update({k: v for k, v in changes.items() if v is not None})
+    return from_mapping(type(obj), data, source)
 
 
 def read_yaml(path: str | Path) -> Any:

@@ -15,7 +15,7 @@ from brdct_hil.control.controller import ShiftController
 from brdct_hil.control.design import FeedbackDesign
 from brdct_hil.control.shift import Phase
 from brdct_hil.model.ballramp import BallRamp
-from brdct_hil.params import ControllerConfig
+from brdct_hil.params import ControllerConfig, with_overrides
 from sim_ecu.plant import BrdctPlant, PlantCommand, SensorModel, SensorSample, Truth
 from sim_ecu.plant_params import PlantConfig
 
@@ -141,8 +141,9 @@ def run_offline(
     """Run the default up-shift offline and return its trace (one row per controller sample)."""
     if law is not None:
         ctrl_cfg = replace(ctrl_cfg, law=law)
-    if integration_step_s is not None:
-        plant_cfg = replace(plant_cfg, integration_step_s=integration_step_s)
+    overrides = {"integration_step_s": integration_step_s, "duration_s": duration_s}
+    if any(v is not None for v in overrides.values()):
+        plant_cfg = with_overrides(plant_cfg, overrides, "run_offline override")
     ctrl = ShiftController(ctrl_cfg, feedback)
     plant = BrdctPlant(plant_cfg)
     sensors = SensorModel(plant_cfg)
@@ -153,7 +154,7 @@ def run_offline(
     dt = ctrl_cfg.sample_time_s
     n_sub = max(1, round(dt / plant_cfg.integration_step_s))
     plant.dt = dt / n_sub
-    steps = int(round((duration_s or plant_cfg.duration_s) / dt))
+    steps = int(round(plant_cfg.duration_s / dt))
     trace = Trace()
     for k in range(steps):
         true_s = plant.sensors()

@@ -24,12 +24,12 @@ from brdct_hil.params import (
 class FrictionTruth:
     """``mu(w, T) = (mu_base + mu_slip_gain tanh(|w| / w_ref)) (1 + temp_coeff (T - T_ref))``."""
 
-    mu_base: float = spec("positive")
-    mu_slip_gain: float = spec()
-    mu_slip_ref_rad_s: float = spec("positive")
-    static_ratio: float = spec("positive")  # static / kinetic at zero slip (lock-up holding)
-    temp_coeff_per_k: float = spec()
-    temp_ref_c: float = spec()
+    mu_base: float = spec("positive", within=(0.01, 1.0), why="a clutch friction coefficient")
+    mu_slip_gain: float = spec(within=(-1.0, 1.0), why="change of the friction coefficient with slip")
+    mu_slip_ref_rad_s: float = spec("positive", within=(1e-3, 1e4), why="a slip speed")
+    static_ratio: float = spec("positive", within=(1.0, 3.0), why="static / kinetic friction")  # static / kinetic at zero slip (lock-up holding)
+    temp_coeff_per_k: float = spec(within=(-0.1, 0.1), why="relative friction change per kelvin")
+    temp_ref_c: float = spec(within=(-50.0, 400.0), why="a clutch temperature")
 
     def check(self) -> list[tuple[str, str]]:
         if self.static_ratio < 1.0:
@@ -41,10 +41,10 @@ class FrictionTruth:
 class ThermalTruth:
     """Lumped clutch-pack temperature: ``C T' = |T_c slip| - (T - T_amb) / R_th``."""
 
-    heat_capacity_j_k: float = spec("positive")
-    thermal_resistance_k_w: float = spec("positive")
-    initial_temp_c: float = spec()
-    ambient_c: float = spec()
+    heat_capacity_j_k: float = spec("positive", within=(1.0, 1e8), why="a clutch-pack heat capacity")
+    thermal_resistance_k_w: float = spec("positive", within=(1e-4, 1e4), why="a thermal resistance")
+    initial_temp_c: float = spec(within=(-50.0, 400.0), why="a clutch temperature")
+    ambient_c: float = spec(within=(-50.0, 400.0), why="an oil or ambient temperature")
 
 
 @dataclass(frozen=True)
@@ -56,10 +56,10 @@ class ActuatorTruth:
     that opposes the force's motion (see :meth:`sim_ecu.plant.ClutchTruth.update_force`).
     """
 
-    force_lag_s: float = spec("positive")
-    command_delay_s: float = spec("nonneg")
-    sensor_friction_n: float = spec("nonneg")
-    sensor_friction_rel: float = spec("nonneg")
+    force_lag_s: float = spec("positive", within=(1e-5, 1.0), why="an actuator force-loop time constant")
+    command_delay_s: float = spec("nonneg", within=(0.0, 1.0), why="a transport delay (a queue of delay/step samples)")
+    sensor_friction_n: float = spec("nonneg", within=(0.0, 1e4), why="a friction force")
+    sensor_friction_rel: float = spec("nonneg", within=(0.0, 1.0), why="friction as a fraction of the force")
     friction_presliding_ratio: float = spec("unit")
 
     def check(self) -> list[tuple[str, str]]:
@@ -70,16 +70,16 @@ class ActuatorTruth:
 
 @dataclass(frozen=True)
 class PmsmTruth:
-    torque_lag_s: float = spec("positive")
-    command_delay_s: float = spec("nonneg")
+    torque_lag_s: float = spec("positive", within=(1e-5, 1.0), why="a PMSM torque-loop time constant")
+    command_delay_s: float = spec("nonneg", within=(0.0, 1.0), why="a transport delay (a queue of delay/step samples)")
 
 
 @dataclass(frozen=True)
 class RoadLoadTruth:
     """``T_v(t) = rolling + brake(t)`` with a piecewise-linear brake profile ``[[t_s, nm], ...]``."""
 
-    rolling_nm: float = spec("nonneg")
-    aero_nm_s2_rad2: float = spec("nonneg")
+    rolling_nm: float = spec("nonneg", within=(0.0, 1e5), why="a road-load torque")
+    aero_nm_s2_rad2: float = spec("nonneg", within=(0.0, 100.0), why="an aerodynamic load coefficient")
     brake_profile: list[list[float]] = spec()
 
     def check(self) -> list[tuple[str, str]]:
@@ -96,20 +96,20 @@ class SensorTruth:
     """Gaussian sensor noise (1 sigma) before the DBC quantisation."""
 
     seed: int = spec("nonneg")
-    speed_noise_rad_s: float = spec("nonneg")
-    torque_noise_nm: float = spec("nonneg")
-    angle_noise_rad: float = spec("nonneg")
-    force_noise_n: float = spec("nonneg")
+    speed_noise_rad_s: float = spec("nonneg", within=(0.0, 100.0), why="a sensor noise")
+    torque_noise_nm: float = spec("nonneg", within=(0.0, 1e3), why="a sensor noise")
+    angle_noise_rad: float = spec("nonneg", within=(0.0, 1.0), why="a sensor noise")
+    force_noise_n: float = spec("nonneg", within=(0.0, 1e4), why="a sensor noise")
 
 
 @dataclass(frozen=True)
 class PlantConfig:
     """Everything the virtual bench integrates."""
 
-    integration_step_s: float = spec("positive")
-    initial_clutch1_rpm: float = spec("positive")
-    duration_s: float = spec("positive")
-    heartbeat_timeout_s: float = spec("positive")
+    integration_step_s: float = spec("positive", within=(1e-6, 1e-3), why="1 ms or finer for the clutch stick-slip and force lag; below 1 us a run takes millions of steps")
+    initial_clutch1_rpm: float = spec("positive", within=(1.0, 2e4), why="a clutch speed of a car drive")
+    duration_s: float = spec("positive", within=(1e-3, 60.0), why="one shift scenario takes about 2.6 s; 60 s bounds a run")
+    heartbeat_timeout_s: float = spec("positive", within=(1e-3, 10.0), why="a heartbeat watch of a few controller cycles")
     powertrain: PowertrainParams = spec()
     ballramp: BallRampParams = spec()
     friction: FrictionTruth = spec()

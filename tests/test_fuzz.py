@@ -284,7 +284,7 @@ def test_huge_integer_for_a_float_key_is_a_config_error(tmp_path: Path) -> None:
 
 def test_underflowing_ball_ramp_is_a_config_error(tmp_path: Path) -> None:
     doc = copy.deepcopy(DOCS["controller.yaml"])
-    doc["ballramp"].update(r_b_m=1e-320, ramp_angle_deg=1e-300)
+    doc["ballramp"].update(ramp_angle_deg=5e-324)  # radians(5e-324) underflows to 0 (r_b_m keeps its physical range)
     p = tmp_path / "c.yaml"
     p.write_text(yaml.safe_dump(doc))
     with pytest.raises(ConfigError, match="ballramp.r_b_m: R_b tan"):

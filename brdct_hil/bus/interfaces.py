@@ -33,7 +33,7 @@ from typing import Any
 import can
 
 from brdct_hil.errors import BusConfigError, ConfigError, shown
-from brdct_hil.params import CONFIG_DIR, from_mapping, read_yaml
+from brdct_hil.params import CONFIG_DIR, from_mapping, read_yaml, spec
 
 __all__ = [
     "MODES",
@@ -154,8 +154,8 @@ class EcuOptions:
     """The virtual bench ECU (``brdct-hil sim-ecu``)."""
 
     supervisor: bool = True  # also play the test supervisor: mode run + shift request, stop at the end
-    shift_request_at_s: float = 0.0  # plant time of the shift request (the shift starts at 300 rpm)
-    duration_s: float | None = None  # scenario length; null = plant.duration_s
+    shift_request_at_s: float = spec(default=0.0, within=(0.0, 60.0), why="within the scenario (plant.duration_s <= 60 s)")  # plant time of the shift request (the shift starts at 300 rpm)
+    duration_s: float | None = spec(default=None, within=(1e-3, 60.0), why="one shift scenario takes about 2.6 s; 60 s bounds a run")  # scenario length; null = plant.duration_s
     safe_force_n: float = 0.0  # actuator force of the bench's own safe state (open)
     # The bench's operating point before the controller takes over (first gear, clutch 1
     # clamped, source torque on): it should equal the controller's first-gear command

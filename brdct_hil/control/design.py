@@ -27,6 +27,7 @@ from brdct_hil.control.loopshaping import (
     series,
 )
 from brdct_hil.model.powertrain import LinearPowertrain
+from brdct_hil.errors import ConfigError
 from brdct_hil.params import ControllerConfig
 
 
@@ -61,8 +62,29 @@ def powertrain_plant(model: LinearPowertrain) -> StateSpace:
     return StateSpace(model.a, model.b, model.c, np.zeros((2, 2)))
 
 
+#: The config keys the feedback design depends on (named when the synthesis fails numerically).
+DESIGN_KEYS = ("powertrain.*", "loopshaping.w1_gain", "loopshaping.w1_zero_rad_s", "loopshaping.output_scale",
+               "loopshaping.input_scale", "loopshaping.gamma_factor", "sample_time_s")
+
+
 def design_feedback(cfg: ControllerConfig) -> FeedbackDesign:
-    """Synthesise and discretise ``alpha``'s feedback part for ``cfg``."""
+    """Synthesise and discretise ``alpha``'s feedback part for ``cfg``.
+
+    Raises
+    ------
+    ConfigError
+        The synthesis failed numerically (a Riccati equation without a stabilising solution, a
+        singular or non-finite matrix): the message names the keys the design depends on.
+    """
+    try:
+        with np.errstate(over="raise", invalid="raise", divide="raise"):
+            return _design_feedback(cfg)
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+        raise ConfigError(f"controller config: the loop-shaping design fails numerically ({exc}); "
+                          f"check {', '.join(DESIGN_KEYS)}") from None
+
+
+def _design_feedback(cfg: ControllerConfig) -> FeedbackDesign:
     ls = cfg.loopshaping
     model = LinearPowertrain.from_params(cfg.powertrain)
     plant = powertrain_plant(model)
