@@ -233,6 +233,60 @@ def test_contract_violations(tmp_path: Path, old: str, new: str, expect: str) ->
     assert expect in _one_line(exc)
 
 
+@pytest.mark.parametrize(
+    ("old", "new", "expect"),
+    [
+        ("PsSpeed : 0|16@1+ (0.01,0) [0|655.35]", "PsSpeed : 0|16@1+ (0.1,0) [0|6553.5]",
+         "frame BENCH_SPEED signal PsSpeed has factor 0.1, the contract expects 0.01"),
+        ("Clutch1Temp : 24|12@1+ (0.1,233.15)", "Clutch1Temp : 24|12@1+ (0.1,273.15)",
+         "frame BENCH_STATUS signal Clutch1Temp has offset 273.15, the contract expects 233.15"),
+        ("DriveTorque : 16|16@1- (0.05,0) [-1600|1600]", "DriveTorque : 16|12@1- (0.05,0) [-100|100]",
+         "frame BENCH_TORQUE signal DriveTorque has length 12, the contract expects 16"),
+        ("CtrlMode : 44|4@1+", "CtrlMode : 48|4@1+",
+         "frame CTRL_CMD signal CtrlMode has start bit 48, the contract expects 44"),
+        ("CycleCounter : 24|16@1+", "CycleCounter : 24|16@1-",
+         "frame CTRL_STATUS signal CycleCounter has signedness signed (-), the contract expects unsigned (+)"),
+        ("CtrlHeartbeatLost : 20|1@1+", "CtrlHeartbeatLost : 20|1@0+",
+         "signal CtrlHeartbeatLost has byte order big-endian (@0), the contract expects little-endian (@1)"),
+        ("BO_ 274 BENCH_TORQUE: 6 BENCH", "BO_ 274 BENCH_TORQUE: 7 BENCH",
+         "frame BENCH_TORQUE has DLC 7, the contract expects 6"),
+    ],
+    ids=["factor", "offset", "length", "start", "signed", "byte_order", "dlc"],
+)
+def test_issue9_13_dbc_scaling_and_identity_are_held_against_the_contract(tmp_path: Path, old: str, new: str, expect: str) -> None:
+    path = _broken(tmp_path, old, new)
+    with pytest.raises(DbcError) as exc:
+        BusCodec(path)
+    text = _one_line(exc)
+    assert str(path) in text and expect in text
+
+
+@pytest.mark.parametrize(
+    ("old_id", "new_id", "expect"),
+    [
+        (400, 401, "frame CTRL_STATUS has ID 0x191 (11-bit), the contract expects 0x190 (11-bit)"),
+        (256, 0x80000000 | 0x100, "frame CTRL_CMD has ID 0x00000100 (29-bit), the contract expects 0x100 (11-bit)"),
+    ],
+    ids=["id", "extended"],
+)
+def test_issue9_13_frame_id_and_format_are_held_against_the_contract(tmp_path: Path, old_id: int, new_id: int, expect: str) -> None:
+    import re
+
+    path = tmp_path / "renumbered.dbc"
+    path.write_text(re.sub(rf"(?<=BO_ |AL_ |SG_ ){old_id}(?= )", str(new_id), DBC_TEXT))
+    with pytest.raises(DbcError) as exc:
+        BusCodec(path)
+    text = _one_line(exc)
+    assert str(path) in text and expect in text
+
+
+def test_contract_layouts_cover_every_required_signal() -> None:
+    for name, spec in contract.REQUIRED.items():
+        assert set(spec.layouts) == set(spec.signals), name
+        assert spec.frame_id is not None and spec.dlc is not None and not spec.extended
+    assert contract.SignalLayout.parse("16|14@1+ (0.25,-1000)").text() == "16|14@1+ (0.25,-1000)"
+
+
 def test_custom_contract_subset_and_none(tmp_path: Path) -> None:
     path = _broken(tmp_path, " SG_ WheelSpeed :", " SG_ WheelSpd :")
     sub = {k: v for k, v in contract.REQUIRED.items() if k != "BENCH_SPEED"}

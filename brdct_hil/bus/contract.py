@@ -11,6 +11,8 @@ The enums below mirror the DBC ``VAL_`` tables; the check makes sure they agree.
 from __future__ import annotations
 
 import enum
+import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +36,7 @@ __all__ = [
     "CtrlMode",
     "FaultBit",
     "FrameSpec",
+    "SignalLayout",
     "ModeRequest",
     "ShiftPhase",
     "ShiftRequest",
@@ -117,13 +120,41 @@ def _choices(enum_type: type[enum.IntEnum]) -> Mapping[str, int]:
 
 
 @dataclass(frozen=True)
+class SignalLayout:
+    """Where a signal sits in its frame and how raw maps to SI: ``phys = offset + scale * raw``."""
+
+    start: int  # DBC start bit
+    length: int  # bits
+    little_endian: bool  # DBC @1 (Intel); @0 is Motorola
+    signed: bool  # DBC '-'
+    scale: float
+    offset: float
+
+    @classmethod
+    def parse(cls, text: str) -> SignalLayout:
+        """From the DBC ``SG_`` notation ``"start|length@order+/- (scale,offset)"``."""
+        m = _LAYOUT_RE.fullmatch(text)
+        if m is None:
+            raise ValueError(f"bad signal layout {text!r}")
+        return cls(int(m["start"]), int(m["length"]), m["order"] == "1", m["sign"] == "-", float(m["scale"]), float(m["offset"]))
+
+    def text(self) -> str:
+        return f"{self.start}|{self.length}@{1 if self.little_endian else 0}{'-' if self.signed else '+'} ({self.scale:g},{self.offset:g})"
+
+
+_LAYOUT_RE = re.compile(r"(?P<start>\d+)\|(?P<length>\d+)@(?P<order>[01])(?P<sign>[+-]) \((?P<scale>[^,]+),(?P<offset>[^)]+)\)")
+
+
+@dataclass(frozen=True)
 class FrameSpec:
     """What the contract requires of one frame.
 
+    ``frame_id`` (11-bit unless ``extended``) and ``dlc`` are the frame's identity on the bus.
     ``signals`` maps signal name -> SI unit as written in the DBC (``""`` for enums,
-    flags and counters). ``choices`` maps signal name -> {label: value} that must be
-    present in the DBC value table. ``e2e`` frames must carry :data:`COUNTER` (4 bit)
-    and :data:`CRC` (8 bit, one whole byte).
+    flags and counters); ``layouts`` maps signal name -> its bit position and scaling, which a
+    DBC must match exactly (a wrong factor decodes plausible but wrong values). ``choices`` maps
+    signal name -> {label: value} that must be present in the DBC value table. ``e2e`` frames
+    must carry :data:`COUNTER` (4 bit) and :data:`CRC` (8 bit, one whole byte).
     """
 
     sender: str
@@ -131,52 +162,78 @@ class FrameSpec:
     choices: Mapping[str, Mapping[str, int]] = field(default_factory=dict)
     e2e: bool = True
     cyclic: bool = True
+    frame_id: int | None = None
+    extended: bool = False
+    dlc: int | None = None
+    layouts: Mapping[str, SignalLayout] = field(default_factory=dict)
 
 
-def _spec(sender: str, signals: dict[str, str], choices: dict[str, Mapping[str, int]] | None = None) -> FrameSpec:
+def _spec(
+    sender: str,
+    frame_id: int,
+    dlc: int,
+    signals: dict[str, tuple[str, str]],
+    e2e_at: tuple[int, int],
+    choices: dict[str, Mapping[str, int]] | None = None,
+) -> FrameSpec:
+    """``signals``: name -> (DBC layout, unit); ``e2e_at``: start bits of Counter and Crc."""
+    layouts = {name: SignalLayout.parse(layout) for name, (layout, _) in signals.items()}
+    layouts[COUNTER] = SignalLayout(e2e_at[0], 4, True, False, 1.0, 0.0)
+    layouts[CRC] = SignalLayout(e2e_at[1], 8, True, False, 1.0, 0.0)
     return FrameSpec(
         sender=sender,
-        signals=MappingProxyType({**signals, COUNTER: "", CRC: ""}),
+        signals=MappingProxyType({**{n: unit for n, (_, unit) in signals.items()}, COUNTER: "", CRC: ""}),
         choices=MappingProxyType(choices or {}),
+        frame_id=frame_id,
+        dlc=dlc,
+        layouts=MappingProxyType(layouts),
     )
 
 
-#: frame name -> requirement. Read-only.
+#: frame name -> requirement, as in ``dbc/brdct_bench.dbc`` (IDs 11-bit). Read-only.
 REQUIRED: Mapping[str, FrameSpec] = MappingProxyType(
     {
-        "CTRL_CMD": _spec(
-            CTRL,
-            {"PmsmTorqueCmd": "N*m", "Act1ForceCmd": "N", "Act2ForceCmd": "N", "CtrlMode": ""},
-            {"CtrlMode": _choices(CtrlMode)},
-        ),
-        "BENCH_SPEED": _spec(BENCH, {"PsSpeed": "rad/s", "Clutch2Speed": "rad/s", "WheelSpeed": "rad/s"}),
-        "BENCH_ACTUATOR": _spec(
-            BENCH, {"Act1Angle": "rad", "Act2Angle": "rad", "Act1Force": "N", "Act2Force": "N"}
-        ),
-        "BENCH_TORQUE": _spec(BENCH, {"PsTorque": "N*m", "DriveTorque": "N*m"}),
-        "BENCH_STATUS": _spec(
-            BENCH,
-            {
-                "Clutch1Speed": "rad/s",
-                "BenchState": "",
-                "CtrlHeartbeatLost": "",
-                "Clutch1Temp": "K",
-                "Clutch2Temp": "K",
-            },
-            {"BenchState": _choices(BenchState)},
-        ),
-        "CTRL_STATUS": _spec(
-            CTRL,
-            {"ShiftPhase": "", "Armed": "", "FaultBits": "", "CycleCounter": ""},
-            {"ShiftPhase": _choices(ShiftPhase)},
-        ),
-        "SUPERVISOR_REQ": _spec(
-            SUPERVISOR,
-            {"ShiftRequest": "", "ResetRequest": "", "ModeRequest": ""},
-            {"ShiftRequest": _choices(ShiftRequest), "ModeRequest": _choices(ModeRequest)},
-        ),
+        "CTRL_CMD": _spec(CTRL, 0x100, 8, {
+            "PmsmTorqueCmd": ("0|16@1- (0.01,0)", "N*m"),
+            "Act1ForceCmd": ("16|14@1+ (0.25,-1000)", "N"),
+            "Act2ForceCmd": ("30|14@1+ (0.25,-1000)", "N"),
+            "CtrlMode": ("44|4@1+ (1,0)", ""),
+        }, (52, 56), {"CtrlMode": _choices(CtrlMode)}),
+        "BENCH_SPEED": _spec(BENCH, 0x110, 8, {
+            "PsSpeed": ("0|16@1+ (0.01,0)", "rad/s"),
+            "Clutch2Speed": ("16|16@1+ (0.01,0)", "rad/s"),
+            "WheelSpeed": ("32|20@1- (0.001,0)", "rad/s"),
+        }, (52, 56)),
+        "BENCH_ACTUATOR": _spec(BENCH, 0x111, 8, {
+            "Act1Angle": ("0|13@1+ (2e-05,0)", "rad"),
+            "Act2Angle": ("13|13@1+ (2e-05,0)", "rad"),
+            "Act1Force": ("26|13@1- (0.5,0)", "N"),
+            "Act2Force": ("39|13@1- (0.5,0)", "N"),
+        }, (52, 56)),
+        "BENCH_TORQUE": _spec(BENCH, 0x112, 6, {
+            "PsTorque": ("0|16@1- (0.01,0)", "N*m"),
+            "DriveTorque": ("16|16@1- (0.05,0)", "N*m"),
+        }, (36, 40)),
+        "BENCH_STATUS": _spec(BENCH, 0x180, 8, {
+            "Clutch1Speed": ("0|16@1+ (0.01,0)", "rad/s"),
+            "BenchState": ("16|4@1+ (1,0)", ""),
+            "CtrlHeartbeatLost": ("20|1@1+ (1,0)", ""),
+            "Clutch1Temp": ("24|12@1+ (0.1,233.15)", "K"),
+            "Clutch2Temp": ("36|12@1+ (0.1,233.15)", "K"),
+        }, (52, 56), {"BenchState": _choices(BenchState)}),
+        "CTRL_STATUS": _spec(CTRL, 0x190, 8, {
+            "ShiftPhase": ("0|4@1+ (1,0)", ""),
+            "Armed": ("4|1@1+ (1,0)", ""),
+            "FaultBits": ("8|16@1+ (1,0)", ""),
+            "CycleCounter": ("24|16@1+ (1,0)", ""),
+        }, (52, 56), {"ShiftPhase": _choices(ShiftPhase)}),
+        "SUPERVISOR_REQ": _spec(SUPERVISOR, 0x080, 3, {
+            "ShiftRequest": ("0|4@1+ (1,0)", ""),
+            "ModeRequest": ("4|2@1+ (1,0)", ""),
+            "ResetRequest": ("6|1@1+ (1,0)", ""),
+        }, (12, 16), {"ShiftRequest": _choices(ShiftRequest), "ModeRequest": _choices(ModeRequest)}),
     }
-)
+)  # fmt: skip
 
 #: The 1 ms sensor set of one cycle (lockstep: all carry Counter = k mod 16).
 SENSOR_SET: tuple[str, ...] = ("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE")
@@ -188,6 +245,7 @@ def _check_frame(message: Message, spec: FrameSpec) -> list[str]:
     if spec.sender not in (message.senders or []):
         problems.append(f"frame {name} is sent by {message.senders or 'no node'}, the contract expects {spec.sender}")
     signals = {s.name: s for s in message.signals}
+    problems.extend(_check_identity(message, spec))
     for sig_name, unit in spec.signals.items():
         sig = signals.get(sig_name)
         if sig is None:
@@ -195,6 +253,9 @@ def _check_frame(message: Message, spec: FrameSpec) -> list[str]:
             continue
         if (sig.unit or "") != unit:
             problems.append(f"frame {name} signal {sig_name} has unit {sig.unit or '(none)'!r}, the contract expects {unit or '(none)'!r}")
+        layout = spec.layouts.get(sig_name)
+        if layout is not None:
+            problems.extend(_check_layout(name, sig, layout))
     for sig_name, labels in spec.choices.items():
         sig = signals.get(sig_name)
         if sig is None:
@@ -208,6 +269,48 @@ def _check_frame(message: Message, spec: FrameSpec) -> list[str]:
     if spec.cyclic and not message.cycle_time:
         problems.append(f"frame {name} has no GenMsgCycleTime")
     return problems
+
+
+def _check_identity(message: Message, spec: FrameSpec) -> list[str]:
+    """Frame ID, 11/29-bit format and DLC as the contract fixes them."""
+    problems: list[str] = []
+    name = message.name
+
+    def ident(frame_id: int, extended: bool) -> str:
+        return f"0x{frame_id:08X} (29-bit)" if extended else f"0x{frame_id:03X} (11-bit)"
+
+    if spec.frame_id is not None and (message.frame_id, bool(message.is_extended_frame)) != (spec.frame_id, spec.extended):
+        problems.append(f"frame {name} has ID {ident(message.frame_id, bool(message.is_extended_frame))}, "
+                        f"the contract expects {ident(spec.frame_id, spec.extended)}")
+    if spec.dlc is not None and message.length != spec.dlc:
+        problems.append(f"frame {name} has DLC {message.length}, the contract expects {spec.dlc}")
+    return problems
+
+
+def _check_layout(frame: str, sig: Signal, want: SignalLayout) -> list[str]:
+    """Bit position, byte order, signedness, factor and offset of one signal, each named with both values."""
+    got = SignalLayout(int(sig.start), int(sig.length), sig.byte_order == "little_endian", bool(sig.is_signed),
+                       float(sig.scale), float(sig.offset))
+    problems = []
+    for what, a, b in (
+        ("start bit", got.start, want.start), ("length", got.length, want.length),
+        ("byte order", _order(got.little_endian), _order(want.little_endian)),
+        ("signedness", _sign(got.signed), _sign(want.signed)),
+        ("factor", got.scale, want.scale), ("offset", got.offset, want.offset),
+    ):  # fmt: skip
+        same = math.isclose(a, b, rel_tol=1e-9, abs_tol=0.0) if isinstance(a, float) else a == b
+        if not same:
+            problems.append(f"frame {frame} signal {sig.name} has {what} {a:g}, the contract expects {b:g}" if isinstance(a, float)
+                            else f"frame {frame} signal {sig.name} has {what} {a}, the contract expects {b}")
+    return problems
+
+
+def _order(little_endian: bool) -> str:
+    return "little-endian (@1)" if little_endian else "big-endian (@0)"
+
+
+def _sign(signed: bool) -> str:
+    return "signed (-)" if signed else "unsigned (+)"
 
 
 def _check_e2e_layout(message: Message, counter: Signal | None, crc: Signal | None) -> list[str]:
