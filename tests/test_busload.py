@@ -92,3 +92,34 @@ def test_cli_bad_dbc_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[s
     with pytest.raises(SystemExit) as exc:
         main(["dbc", "busload", "--cycle", "CTRL_CMD"])
     assert exc.value.code == 2
+
+
+@pytest.mark.parametrize(("argv", "expect"), [
+    (["--limit-percent", "nan"], "argument --limit-percent: expected a percentage within (0, 100] of the bit rate, got 'nan'"),
+    (["--limit-percent", "inf"], "argument --limit-percent: expected a percentage within (0, 100]"),
+    (["--limit-percent=-5"], "argument --limit-percent: expected a percentage within (0, 100]"),
+    (["--limit-percent", "0"], "argument --limit-percent: expected a percentage within (0, 100]"),
+    (["--limit-percent", "1e308"], "argument --limit-percent: expected a percentage within (0, 100]"),
+    (["--bitrate", "1"], "argument --bitrate: expected a whole number of bit/s within [10000, 1000000] (classic CAN)"),
+    (["--bitrate", "99999999999999999999"], "argument --bitrate: expected a whole number of bit/s within [10000, 1000000]"),
+    (["--cycle", "CTRL_CMD=inf"], "argument --cycle: expected FRAME=MS with MS within [0.1, 3.6e+06]"),
+    (["--cycle", "CTRL_CMD=1e-300"], "argument --cycle: expected FRAME=MS with MS within [0.1, 3.6e+06]"),
+    (["--cycle", "CTRL_CMD=1e300"], "argument --cycle: expected FRAME=MS with MS within [0.1, 3.6e+06]"),
+])  # fmt: skip
+def test_issue9_14_busload_numbers_are_validated_in_one_line(capsys: pytest.CaptureFixture[str], argv: list[str], expect: str) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["dbc", "busload", *argv])
+    captured = capsys.readouterr()
+    assert exc.value.code == 2 and captured.out == ""
+    assert captured.err.startswith(f"brdct-hil dbc busload: error: {expect}")
+    assert captured.err.count("\n") == 1 and "within limit" not in captured.err
+
+
+def test_library_refuses_non_finite_limits_and_periods() -> None:
+    for bad in (float("nan"), float("inf"), -5.0, 0.0):
+        with pytest.raises(UserError, match="bus-load limit .* must lie within \\(0, 100\\]"):
+            check_bus_load(BusCodec.default(), limit_percent=bad)
+    for period in (float("inf"), 1e-300, 1e300):
+        with pytest.raises(UserError, match="cycle override for CTRL_CMD: period .* s must lie within"):
+            bus_load(BusCodec.default(), cycle_overrides={"CTRL_CMD": period})
+    assert check_bus_load(BusCodec.default(), limit_percent=100.0).total_load_percent == pytest.approx(55.55)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import typing
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,7 +33,7 @@ from typing import Any
 from cantools.database.can import Database, Message
 
 from brdct_hil.bus.codec import BusCodec, default_dbc_path, load_database
-from brdct_hil.errors import UserError
+from brdct_hil.errors import UserError, shown
 
 __all__ = [
     "DEFAULT_BITRATE",
@@ -47,6 +48,11 @@ __all__ = [
 
 DEFAULT_BITRATE = 1_000_000
 DEFAULT_LIMIT_PERCENT = 60.0
+#: Bit rates of classic CAN (ISO 11898-1/-2: 10 kbit/s .. 1 Mbit/s); the load model covers only these.
+CLASSIC_BITRATE_RANGE = (10_000, 1_000_000)
+#: A cyclic frame period [s]: from 0.1 ms (an 8-byte classic frame takes 0.135 ms at 1 Mbit/s,
+#: so a shorter period cannot be met on any bus) to one hour (slower is not a cyclic frame).
+PERIOD_RANGE_S = (1e-4, 3600.0)
 _EVENT_SEND_TYPES = frozenset({"CyclicAndOnEvent", "OnEvent", "cyclicIfActive", "Event"})
 
 
@@ -151,9 +157,12 @@ def bus_load(
     unknown = sorted(set(overrides) - known)
     if unknown:
         raise UserError(f"cycle override for unknown frame(s) {', '.join(unknown)}")
+    lo, hi = PERIOD_RANGE_S
     for name, period in overrides.items():
         if not period > 0:
-            raise UserError(f"cycle override for {name}: period {period!r} s must be > 0")
+            raise UserError(f"cycle override for {name}: period {shown(period)} s must be > 0")
+        if not lo <= period <= hi:
+            raise UserError(f"cycle override for {name}: period {shown(period)} s must lie within [{lo:g}, {hi:g}] s")
     frames = []
     total = 0.0
     for m in sorted(db.messages, key=lambda m: (m.is_extended_frame, m.frame_id)):
@@ -171,6 +180,13 @@ def bus_load(
     return BusLoadReport(bitrate, tuple(frames), total, 100.0 * total / bitrate)
 
 
+def check_limit_percent(limit_percent: float) -> float:
+    """``limit_percent`` if it is a budget a bus can have: finite, within (0, 100] % of the bit rate."""
+    if not 0.0 < limit_percent <= 100.0:  # also false for nan
+        raise UserError(f"bus-load limit {shown(limit_percent)} %: must lie within (0, 100] % of the bit rate")
+    return limit_percent
+
+
 def check_bus_load(
     source: Database | BusCodec | str | Path,
     bitrate: int = DEFAULT_BITRATE,
@@ -178,6 +194,7 @@ def check_bus_load(
     limit_percent: float = DEFAULT_LIMIT_PERCENT,
 ) -> BusLoadReport:
     """:func:`bus_load`, raising :class:`UserError` with the numbers above ``limit_percent``."""
+    check_limit_percent(limit_percent)
     report = bus_load(source, bitrate, cycle_overrides)
     if report.total_load_percent > limit_percent:
         raise UserError(report.summary(limit_percent))
@@ -193,19 +210,28 @@ def _cycle_arg(text: str) -> tuple[str, float]:
         period_ms = float(ms)
     except ValueError:
         period_ms = float("nan")
-    if not sep or not name or not period_ms > 0:
-        raise argparse.ArgumentTypeError(f"expected FRAME=MS with MS > 0, got {text!r}")
+    lo, hi = (1e3 * v for v in PERIOD_RANGE_S)
+    if not sep or not name or not lo <= period_ms <= hi:
+        raise argparse.ArgumentTypeError(f"expected FRAME=MS with MS within [{lo:g}, {hi:g}] (a cyclic period), got {shown(text)}")
     return name, period_ms / 1000.0
 
 
-def _positive_int(text: str) -> int:
+def _bitrate_arg(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
         value = 0
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    lo, hi = CLASSIC_BITRATE_RANGE
+    if not lo <= value <= hi:
+        raise argparse.ArgumentTypeError(f"expected a whole number of bit/s within [{lo}, {hi}] (classic CAN), got {shown(text)}")
     return value
+
+
+def _limit_arg(text: str) -> float:
+    try:
+        return check_limit_percent(float(text))
+    except (ValueError, UserError):
+        raise argparse.ArgumentTypeError(f"expected a percentage within (0, 100] of the bit rate, got {shown(text)}") from None
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -226,10 +252,17 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+class _OneLineErrors(argparse.ArgumentParser):
+    """A bad option value is one line (``prog: error: ...``, exit 2), like every other error of the command."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add ``dbc busload``."""
     dbc = subparsers.add_parser("dbc", help="inspect the bus contract (DBC)")
-    dbc_sub = dbc.add_subparsers(dest="dbc_command", metavar="DBC_COMMAND")
+    dbc_sub = dbc.add_subparsers(dest="dbc_command", metavar="DBC_COMMAND", parser_class=_OneLineErrors)
     dbc_sub.required = True
     p = dbc_sub.add_parser(
         "busload",
@@ -238,8 +271,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "Exit 0 within the limit, 2 above it.",
     )
     p.add_argument("--dbc", metavar="FILE", help="DBC file (default: the shipped dbc/brdct_bench.dbc)")
-    p.add_argument("--bitrate", type=_positive_int, default=DEFAULT_BITRATE, metavar="N", help="bit/s (default 1000000)")
-    p.add_argument("--limit-percent", type=float, default=DEFAULT_LIMIT_PERCENT, metavar="P", help="budget in %% (default 60)")
+    p.add_argument("--bitrate", type=_bitrate_arg, default=DEFAULT_BITRATE, metavar="N", help="bit/s (default 1000000)")
+    p.add_argument("--limit-percent", type=_limit_arg, default=DEFAULT_LIMIT_PERCENT, metavar="P", help="budget in %% (default 60)")
     p.add_argument("--cycle", type=_cycle_arg, action="append", metavar="FRAME=MS", help="override a frame period (repeatable)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=_run)
