@@ -82,7 +82,7 @@ class PowertrainParams:
     rf1: float = spec("positive", within=(0.1, 50.0), why="final drive ratio of a car")  # first final drive ratio
     rf2: float = spec("positive", within=(0.1, 50.0), why="final drive ratio of a car")  # second final drive ratio
     k_d_nm_rad: float = spec("positive", within=(10.0, 1e7), why="drive-shaft stiffness: shuffle modes of 1..20 Hz")  # drive shaft stiffness
-    c_d_nm_s_rad: float = spec("nonneg", within=(0.0, 1e5), why="drive-shaft damping")  # drive shaft damping
+    c_d_nm_s_rad: float = spec("positive", within=(1.0, 1e5), why="drive-shaft damping; the composite law inverts C b_u, whose T_d row scales with c_d (eq. 32)")  # drive shaft damping
 
     @property
     def ratio1(self) -> float:

@@ -48,11 +48,14 @@ def _edit(tmp_path: Path, name: str, old: str, new: str) -> Path:
     ("w1_gain: [8.0, 8.0]", "w1_gain: [1.0e+300, 8.0]", "loopshaping.w1_gain"),
     ("k_d_nm_rad: 10000.0", "k_d_nm_rad: 1.0e+300", "powertrain.k_d_nm_rad"),
     ("output_scale: [1.0, 0.033333333]", "output_scale: [1.0e-300, 0.033333333]", "loopshaping.output_scale"),
-], ids=["sample_time", "j_ps_big", "j_ps_tiny", "poles", "w1_gain", "k_d", "output_scale"])  # fmt: skip
+    ("c_d_nm_s_rad: 100.0", "c_d_nm_s_rad: 0.0", "powertrain.c_d_nm_s_rad"),
+], ids=["sample_time", "j_ps_big", "j_ps_tiny", "poles", "w1_gain", "k_d", "output_scale", "no_damping"])  # fmt: skip
 def test_issue9_7_controller_extremes_are_refused_by_design(tmp_path, capsys, old, new, key) -> None:
     cfg = _edit(tmp_path, "controller.yaml", old, new)
     err = _one_line_error(capsys, ["design", "--controller-config", str(cfg), "--out", str(tmp_path / "o")])
-    assert f"{cfg}: {key}: must lie within [" in err
+    assert f"{cfg}: {key}: must " in err and ("must lie within [" in err or "must be > 0" in err)
+    # the same file through simulate: refused before any step (C b_u singular without damping, eq. 32)
+    _one_line_error(capsys, ["simulate", "--no-plot", "--controller-config", str(cfg), "--out", str(tmp_path / "o")])
 
 
 @pytest.mark.parametrize(("old", "new", "key"), [
