@@ -71,11 +71,20 @@ def test_issue9_7_plant_extremes_are_refused_before_any_run(tmp_path, capsys, ol
     assert f"{plant}: {key}: must lie within [" in err
 
 
-def test_node_config_ecu_duration_is_bounded(tmp_path) -> None:
+@pytest.mark.parametrize(("old", "new", "key"), [
+    ("  duration_s: null ", "  duration_s: 1.0e+300 ", "ecu.duration_s"),
+    ("  safe_force_n: 0.0 ", "  safe_force_n: 1.0e+300 ", "ecu.safe_force_n"),
+    ("  preload_force1_n: 250.0 ", "  preload_force1_n: -1.0e+300 ", "ecu.preload_force1_n"),
+    ("  timeout_factor: 10.0 ", "  timeout_factor: 1.0e+300 ", "rx.timeout_factor"),
+    ("  timeout_factor: 10.0 ", "  timeout_factor: 1.0e-300 ", "rx.timeout_factor"),
+    ("  end_grace_s: 0.05 ", "  end_grace_s: -1.0 ", "timeouts.end_grace_s"),
+    ("  start_s: 10.0 ", "  start_s: 1.0e+300 ", "timeouts.start_s"),
+], ids=["ecu_duration", "safe_force", "preload", "rx_timeout_big", "rx_timeout_tiny", "end_grace", "start"])  # fmt: skip
+def test_node_config_numbers_are_bounded(tmp_path, old, new, key) -> None:
     from brdct_hil.bus.interfaces import load_node_config
 
-    node = _edit(tmp_path, "softhil.yaml", "  duration_s: null ", "  duration_s: 1.0e+300 ")
-    with pytest.raises(ConfigError, match=r"ecu\.duration_s: must lie within \[0\.001, 60\]"):
+    node = _edit(tmp_path, "softhil.yaml", old, new)
+    with pytest.raises(ConfigError, match=rf"{key.replace('.', '[.]')}: must (lie within \[|be >= 0)"):
         load_node_config(node)
 
 

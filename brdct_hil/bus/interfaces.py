@@ -112,10 +112,10 @@ class RunLogConfig:
 
 @dataclass(frozen=True)
 class TimeoutConfig:
-    start_s: float = 10.0  # wait this long for the other node (first frames / heartbeat)
-    lockstep_reply_s: float = 2.0  # lockstep: wait this long for the reply of cycle k
-    idle_s: float = 2.0  # controller: end with an error when the bench is silent this long
-    end_grace_s: float = 0.05  # ECU realtime: keep publishing this long after the stop request
+    start_s: float = spec("positive", default=10.0, within=(0.0, 3600.0), why="an hour covers a booting VM or bench")  # wait this long for the other node (first frames / heartbeat)
+    lockstep_reply_s: float = spec("positive", default=2.0, within=(0.0, 600.0), why="a reply takes about 1 ms, 13 ms in a VM")  # lockstep: wait this long for the reply of cycle k
+    idle_s: float = spec("positive", default=2.0, within=(0.0, 3600.0), why="a silent bench is noticed within an hour at the latest")  # controller: end with an error when the bench is silent this long
+    end_grace_s: float = spec("nonneg", default=0.05, within=(0.0, 10.0), why="a few frames after the stop request")  # ECU realtime: keep publishing this long after the stop request
 
     def check(self) -> list[tuple[str, str]]:
         return [(k, "must be > 0") for k in ("start_s", "lockstep_reply_s", "idle_s") if not getattr(self, k) > 0]
@@ -125,7 +125,7 @@ class TimeoutConfig:
 class RxOptions:
     """:class:`~brdct_hil.bus.freshness.RxMonitor` settings of the controller's inputs."""
 
-    timeout_factor: float = 3.0  # stale after this many cycle times
+    timeout_factor: float = spec(default=3.0, within=(1.0, 1000.0), why="below one cycle a frame is always stale; 1000 cycles = 1 s at 1 ms")  # stale after this many cycle times
     max_delta_counter: int = 2  # largest counter jump still accepted
     bad_counter_limit: int = 5  # leaky-window level that invalidates a message
 
@@ -156,13 +156,13 @@ class EcuOptions:
     supervisor: bool = True  # also play the test supervisor: mode run + shift request, stop at the end
     shift_request_at_s: float = spec(default=0.0, within=(0.0, 60.0), why="within the scenario (plant.duration_s <= 60 s)")  # plant time of the shift request (the shift starts at 300 rpm)
     duration_s: float | None = spec(default=None, within=(1e-3, 60.0), why="one shift scenario takes about 2.6 s; 60 s bounds a run")  # scenario length; null = plant.duration_s
-    safe_force_n: float = 0.0  # actuator force of the bench's own safe state (open)
+    safe_force_n: float = spec(default=0.0, within=(-1000.0, 3000.0), why="the DBC range of CTRL_CMD.Act1ForceCmd")  # actuator force of the bench's own safe state (open)
     # The bench's operating point before the controller takes over (first gear, clutch 1
     # clamped, source torque on): it should equal the controller's first-gear command
     # (config/controller.yaml shift.t_ps_nm, clamp_force_n, open_force_n) for a bumpless start.
-    preload_t_ps_nm: float = 17.0
-    preload_force1_n: float = 250.0
-    preload_force2_n: float = 0.0
+    preload_t_ps_nm: float = spec(default=17.0, within=(-300.0, 300.0), why="the DBC range of CTRL_CMD.PmsmTorqueCmd")
+    preload_force1_n: float = spec(default=250.0, within=(-1000.0, 3000.0), why="the DBC range of CTRL_CMD.Act1ForceCmd")
+    preload_force2_n: float = spec(default=0.0, within=(-1000.0, 3000.0), why="the DBC range of CTRL_CMD.Act2ForceCmd")
     runlog: bool = False  # the ECU also writes its own run log (ecu_<runlog.name>.*)
 
 
