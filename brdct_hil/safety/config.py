@@ -53,13 +53,13 @@ def split_signal_key(key: str) -> tuple[str, str] | None:
 class RxCheckParams:
     """Freshness, E2E and hold-last-value rules of the receive stage."""
 
-    timeout_factor: float = spec("positive")  # stale when the last good frame is older than this many cycle times
+    timeout_factor: float = spec("positive", within=(0.0, 10.0), why="DESIGN 7: stale after a few periods; 10 cycle times is 10 ms for the sensor set")  # stale when the last good frame is older than this many cycle times
     max_delta_counter: int = spec("positive")  # largest accepted counter jump (2 = one lost frame tolerated)
-    bad_counter_limit: int = spec("positive")  # leaky bad-frame window level that invalidates a message
-    hold_max_cycles: int = spec("nonneg")  # controller cycles a message may be held (last usable values) before a fault
+    bad_counter_limit: int = spec("positive", within=(1, 100), why="a window deeper than 100 bad frames no longer detects a broken sender within a shift")  # leaky bad-frame window level that invalidates a message
+    hold_max_cycles: int = spec("nonneg", within=(0, 100), why="hold-last-value only for a bounded number of cycles (DESIGN 7): at most 0.1 s at 1 ms")  # controller cycles a message may be held (last usable values) before a fault
     supervisor_required: bool = spec()  # SUPERVISOR_REQ must stay fresh while armed (the stop button must reach us)
-    unknown_id_limit: float = spec("positive")  # leaky level of unknown-ID frames that is a fault (foreign/babbling node)
-    unknown_id_leak_per_s: float = spec("nonneg")  # the unknown-ID level leaks this much per second
+    unknown_id_limit: float = spec("positive", within=(1.0, 1e4), why="a level above 10^4 frames never trips on a babbling node within a shift")  # leaky level of unknown-ID frames that is a fault (foreign/babbling node)
+    unknown_id_leak_per_s: float = spec("nonneg", within=(0.0, 1e4), why="beyond the frame rate of a 1 Mbit/s bus (about 7400/s) the level could never rise")  # the unknown-ID level leaks this much per second
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
@@ -74,14 +74,14 @@ class RxCheckParams:
 class PlausibilityParams:
     """Physical plausibility of the sensor values (speeds vs. gear ratios, ranges)."""
 
-    lock_detect_rad_s: float = spec("positive")  # |w_ps - w_ck| below this: clutch k counts as locked
-    expect_locked_slip_rad_s: float = spec("positive")  # a clutch the phase says is closed may slip at most this
-    expect_locked_after_s: float = spec("nonneg")  # ... checked from this long after arming / entering the phase
-    ratio_tol_rad_s: float = spec("positive")  # |w_c1 - r1 rf1 w_c2 / (r2 rf2)| <= tol + rel |w_c1| with a clutch locked
+    lock_detect_rad_s: float = spec("positive", within=(0.0, 10.0), why="a locked clutch slips < 0.1 rad/s; 10 rad/s is a slipping clutch")  # |w_ps - w_ck| below this: clutch k counts as locked
+    expect_locked_slip_rad_s: float = spec("positive", within=(0.0, 10.0), why="a closed clutch slips < 0.1 rad/s; 10 rad/s is a slipping clutch")  # a clutch the phase says is closed may slip at most this
+    expect_locked_after_s: float = spec("nonneg", within=(0.0, 10.0), why="a clutch closes well within a second")  # ... checked from this long after arming / entering the phase
+    ratio_tol_rad_s: float = spec("positive", within=(0.0, 50.0), why="a tolerance above 50 rad/s accepts any speed pair")  # |w_c1 - r1 rf1 w_c2 / (r2 rf2)| <= tol + rel |w_c1| with a clutch locked
     ratio_tol_rel: float = spec("unit")
-    wheel_tol_rad_s: float = spec("positive")  # |w_c2 / (r2 rf2) - w_v|: drive-shaft twist rate bound
-    speed_skew_max_s: float = spec("positive")  # BENCH_SPEED may be this much older than BENCH_STATUS for the cross check
-    set_skew_max_frames: int = spec("nonneg")  # sensor-set counters may drift this far from their first alignment
+    wheel_tol_rad_s: float = spec("positive", within=(0.0, 50.0), why="a tolerance above 50 rad/s accepts any speed pair")  # |w_c2 / (r2 rf2) - w_v|: drive-shaft twist rate bound
+    speed_skew_max_s: float = spec("positive", within=(0.0, 1.0), why="BENCH_STATUS comes every 10 ms; above 1 s unrelated samples are compared")  # BENCH_SPEED may be this much older than BENCH_STATUS for the cross check
+    set_skew_max_frames: int = spec("nonneg", within=(0, 15), why="the 4-bit counter cannot tell a larger drift")  # sensor-set counters may drift this far from their first alignment
     ranges: dict[str, list[float]] = spec()  # "FRAME.Signal": [min, max] physical range (inside the DBC range)
     gradients: dict[str, float] = spec()  # "FRAME.Signal": largest change between consecutive frames
 
@@ -112,7 +112,7 @@ class StuckSignalParams:
     of exactly 0 clipped at the DBC minimum).
     """
 
-    frames: int = spec("positive")
+    frames: int = spec("positive", within=(2, 100000), why="stuck after 2..10^5 frames (100 s at 1 ms)")
     excite: str = spec()
     min_change: float = spec("nonneg")
     exempt_below: float = spec()
@@ -140,10 +140,10 @@ class StuckParams:
 class TieUpParams:
     """Tie-up guard: torque capacities estimated from the commanded forces (ball-ramp eq. 7/13/15)."""
 
-    mu: float = spec("positive")  # friction coefficient of the capacity estimate
-    single_capacity_nm: float = spec("nonneg")  # outside the torque phase the weaker clutch may hold at most this
-    tp_gain: float = spec("positive")  # torque phase: cap1 + cap2 <= tp_gain |T_ps| + tp_margin_nm
-    tp_margin_nm: float = spec("nonneg")
+    mu: float = spec("positive", within=(0.01, 1.0), why="a clutch friction coefficient")  # friction coefficient of the capacity estimate
+    single_capacity_nm: float = spec("nonneg", within=(0.0, 1000.0), why="a clutch torque capacity")  # outside the torque phase the weaker clutch may hold at most this
+    tp_gain: float = spec("positive", within=(0.0, 10.0), why="a multiple of the source torque")  # torque phase: cap1 + cap2 <= tp_gain |T_ps| + tp_margin_nm
+    tp_margin_nm: float = spec("nonneg", within=(0.0, 1000.0), why="a clutch torque")
 
 
 @dataclass(frozen=True)
@@ -155,9 +155,9 @@ class TxGateParams:
     t_ps_max_nm: float = spec()
     force_min_n: float = spec()
     force_max_n: float = spec()
-    t_ps_rate_nm_s: float = spec("positive")  # per cycle: t_ps_rate_nm_s * sample_time_s
-    force_rate_n_s: float = spec("positive")
-    rate_max_gap_cycles: int = spec("positive")  # a late cycle may move at most this many cycle steps
+    t_ps_rate_nm_s: float = spec("positive", within=(0.0, 6e5), why="the DBC span of PmsmTorqueCmd (600 N m) per 1 ms cycle: beyond it no limit at all")  # per cycle: t_ps_rate_nm_s * sample_time_s
+    force_rate_n_s: float = spec("positive", within=(0.0, 4e6), why="the DBC span of the force commands (4000 N) per 1 ms cycle: beyond it no limit at all")
+    rate_max_gap_cycles: int = spec("positive", within=(1, 100), why="a late cycle moves a bounded number of steps")  # a late cycle may move at most this many cycle steps
     tie_up: TieUpParams = spec()
 
     def check(self) -> list[tuple[str, str]]:
@@ -176,20 +176,20 @@ class SafeStateParams:
     """The safe state and the arming rules of the fault state machine."""
 
     safe_force_n: float = spec()  # actuator force of the safe state (open clutch)
-    torque_ramp_nm_s: float = spec("positive")  # PMSM torque to zero first, at this rate
-    force_ramp_n_s: float = spec("positive")  # then both actuators to safe_force_n at this rate
-    arm_fresh_s: float = spec("nonneg")  # initial arm: run requested and inputs fresh+plausible this long
-    rearm_fresh_s: float = spec("nonneg")  # reset accepted only after inputs fresh+plausible this long
+    torque_ramp_nm_s: float = spec("positive", within=(300.0, 6e5), why="the safe state takes the PMSM from its DBC limit 300 N m to zero within 1 s")  # PMSM torque to zero first, at this rate
+    force_ramp_n_s: float = spec("positive", within=(3000.0, 4e6), why="the safe state takes an actuator across its DBC span within about 1 s")  # then both actuators to safe_force_n at this rate
+    arm_fresh_s: float = spec("nonneg", within=(0.0, 60.0), why="fresh inputs for up to a minute")  # initial arm: run requested and inputs fresh+plausible this long
+    rearm_fresh_s: float = spec("nonneg", within=(0.0, 60.0), why="fresh inputs for up to a minute")  # reset accepted only after inputs fresh+plausible this long
 
 
 @dataclass(frozen=True)
 class BusErrorParams:
     """SocketCAN error frames and send failures."""
 
-    send_retries: int = spec("nonneg")  # immediate retries of a transient send failure (ENOBUFS, buffer full)
-    send_fail_limit: int = spec("positive")  # this many consecutive failed sends: comms fault (BUS_ERROR)
-    error_frame_limit: float = spec("positive")  # leaky level of error frames that is a fault (BUS_ERROR)
-    error_frame_leak_per_s: float = spec("nonneg")
+    send_retries: int = spec("nonneg", within=(0, 100), why="immediate retries within one cycle")  # immediate retries of a transient send failure (ENOBUFS, buffer full)
+    send_fail_limit: int = spec("positive", within=(1, 1000), why="failed sends before a comms fault: at most 1 s at 1 ms")  # this many consecutive failed sends: comms fault (BUS_ERROR)
+    error_frame_limit: float = spec("positive", within=(1.0, 1e4), why="a level above 10^4 error frames never trips within a shift")  # leaky level of error frames that is a fault (BUS_ERROR)
+    error_frame_leak_per_s: float = spec("nonneg", within=(0.0, 1e4), why="beyond the frame rate of the bus the level could never rise")
     fault_on_error_passive: bool = spec()  # error-passive (TX or RX) is a fault, not only a warning
 
 
