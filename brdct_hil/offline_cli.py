@@ -10,7 +10,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from brdct_hil.params import LAWS, ControllerConfig, load_controller
+from brdct_hil.outdir import prepare_out_dir
+from brdct_hil.params import LAWS, ControllerConfig, load_controller, with_overrides
 
 if TYPE_CHECKING:
     from brdct_hil.metrics import CheckBounds, MetricsParams
@@ -75,17 +76,17 @@ def _simulate(args: argparse.Namespace) -> int:
     from brdct_hil.simulate import run_offline
     from sim_ecu.plant_params import load_plant
 
-    cfg, plant, labels, params, bounds = scenario_setup(args, load_controller(args.controller_config), load_plant(args.plant_config))
+    plant = with_overrides(load_plant(args.plant_config), {"integration_step_s": args.step}, f"--step {args.step!r}")
+    cfg, plant, labels, params, bounds = scenario_setup(args, load_controller(args.controller_config), plant)
     law = args.law or cfg.law
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out_dir(args.out)
     tty = sys.stderr.isatty()
 
     def progress(k: int, n: int) -> None:
         if tty:
             print(f"\rsimulate: {100 * k / n:5.1f} %", end="", file=sys.stderr, flush=True)
 
-    trace = run_offline(cfg, plant, law=law, integration_step_s=args.step, progress=progress)
+    trace = run_offline(cfg, plant, law=law, progress=progress)
     if tty:
         print("\r", end="", file=sys.stderr)
     metrics = compute_metrics(trace.data, cfg, law, params=params, **labels)
@@ -124,9 +125,8 @@ def design_report(cfg_path: Path | None = None) -> dict[str, object]:
 def _design(args: argparse.Namespace) -> int:
     from brdct_hil.control.design import disturbance_sensitivity
 
+    out = prepare_out_dir(args.out)
     rep = design_report(args.controller_config)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     (out / "design.json").write_text(json.dumps(rep, indent=2) + "\n")
     cfg = load_controller(args.controller_config)
     w = np.logspace(-1, 3, 400)

@@ -74,6 +74,7 @@ from brdct_hil.bus.interfaces import (
 from brdct_hil.bus.runlog import RUNLOG_SUFFIX
 from brdct_hil.bus.timing import StopFlag, exit_status, stop_on_signals
 from brdct_hil.errors import UserError
+from brdct_hil.outdir import prepare_out_dir
 from brdct_hil.metrics import compute_metrics, format_metrics_table, write_trace_csv
 from brdct_hil.offline_cli import add_scenario_arguments
 from brdct_hil.params import LAWS, ControllerConfig, load_controller
@@ -394,8 +395,7 @@ def run_softhil(
     realtime (with ``mode="lockstep"`` it is an error).
     """
     t_wall = time.perf_counter()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out_dir(out_dir)
     node, labels = _with_scenario(node or load_node_config(), scenario, out)
     node, ctrl_cfg = _prepare(node, interface, mode, law)
     faults = None
@@ -547,7 +547,7 @@ def run_service(config: str | Path | None, out: str | Path | None, *, json_resul
     from brdct_hil.service import ControllerService
 
     node = load_node_config(config)
-    out_dir = Path(out) if out is not None else Path(node.out_dir)
+    out_dir = prepare_out_dir(out, "--out") if out is not None else prepare_out_dir(node.out_dir, f"{config}: out_dir")
     stop = StopFlag()
     with stop_on_signals(stop):  # until the results are written: a second signal only repeats the stop
         svc = ControllerService(node, None, out_dir, stop=stop)  # config, DBC, bus load checked before the bus opens
