@@ -1,0 +1,82 @@
+"""Damaged logs and configs through the CLI: no traceback may escape (a short run of ``benchmarks/fuzz.py``).
+
+Each input kind gets a few dozen cases with a fixed seed, made and run exactly as the
+benchmark does (:func:`run_cases`: valid seed files, then bit flips, truncation, splicing,
+extreme numbers, type swaps, nesting, aliases, duplicate and unknown keys, wrong suffixes;
+``brdct_hil.cli.main`` in-process, output to a temp folder). A case must end in exit 0 or in a
+clean error (exit 1/2 with a message); a traceback or a non-zero exit without a message fails.
+
+Kinds that still crash on this seed are marked ``xfail(strict=False)`` with the signatures
+seen; drop a mark once its crash is fixed (an unexpected pass is reported as XPASS). Any case
+is re-created with ``python benchmarks/fuzz.py --target T --kind K --case I --seed 20261215``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("brdct_fuzz_bench", ROOT / "benchmarks" / "fuzz.py")
+assert _spec is not None and _spec.loader is not None
+fuzz = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = fuzz  # dataclasses look their module up
+_spec.loader.exec_module(fuzz)
+
+SEED = 20261215
+LOG_CASES = 16
+CONFIG_CASES = 20
+TIME_LIMIT_S = 30.0  # generous: a loaded CI host; a hang is a failure of its own kind, not tested here
+
+#: (target, kind) -> crash signatures seen with SEED on the code before the fixes of issue 9
+_DEEP_YAML = "RecursionError @ brdct_hil/params.py:407 read_yaml (PyYAML scanner/composer on flow nesting 500+ deep)"
+KNOWN_CRASHES: dict[tuple[str, str], str] = {
+    ("configs", "safety"): _DEEP_YAML,
+    ("configs", "node"): _DEEP_YAML,
+}
+
+
+def _cases() -> list[Any]:
+    out = []
+    for target, kinds, n in (("logs", fuzz.LOG_KINDS, LOG_CASES), ("configs", fuzz.CONFIG_KINDS, CONFIG_CASES)):
+        for kind in kinds:
+            known = KNOWN_CRASHES.get((target, kind))
+            marks = [pytest.mark.xfail(strict=False, reason=f"crashes today: {known}")] if known else []
+            out.append(pytest.param(target, kind, n, marks=marks, id=f"{target}-{kind}"))
+    return out
+
+
+@pytest.fixture(scope="module")
+def seeds(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    with fuzz.bus_guard():
+        return fuzz.build_seeds(tmp_path_factory.mktemp("fuzz_seeds"))
+
+
+def test_seed_files_are_valid(seeds: Any) -> None:
+    """Every mutation starts from inputs that pass: the unmutated seeds give exit 0."""
+    assert all(len(raws) == 2 for raws in seeds.logs.values()), "soft-HIL run log and synthetic log per format"
+    for suffix, raws in seeds.logs.items():
+        path = seeds.work / f"check{suffix}"
+        path.write_bytes(raws[0])
+        o = fuzz.run_case(["replay", str(path), "--out", str(seeds.work / "check_out"), "--no-plots"], TIME_LIMIT_S)
+        assert o.result == "success", (suffix, o)
+
+
+@pytest.mark.parametrize(("target", "kind", "n"), _cases())
+def test_fuzz_cases_end_cleanly(seeds: Any, target: str, kind: str, n: int) -> None:
+    counts = fuzz.run_cases(target, [(kind, i) for i in range(n)], SEED, TIME_LIMIT_S, seeds=seeds)[kind]
+    assert counts["cases"] == n
+    assert counts["success"] + counts["clean_error"] + counts["timeout"] + counts["traceback"] + counts["silent_failure"] == n
+    assert counts["traceback"] == 0, json.dumps(counts["tracebacks"], indent=1)
+    assert counts["silent_failure"] == 0, counts.get("silent_failure_examples")
+
+
+def test_frames_target_still_clean() -> None:
+    doc = fuzz.run_frames(3000, seed=1)
+    assert doc["frames"] == 3000 and doc["exceptions"] == 0, doc["exception_examples"]
+    assert sum(doc["statuses"].values()) == 3000
