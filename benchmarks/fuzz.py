@@ -167,6 +167,77 @@ def bus_guard() -> Any:
         can.Bus = real  # type: ignore[misc]
 
 
+def _replace_everywhere(old: Any, new: Any) -> list[tuple[Any, str]]:
+    """Point every module attribute of the project that is ``old`` at ``new``; the undo list."""
+    done = []
+    for name, mod in list(sys.modules.items()):
+        if mod is None or not name.startswith(("brdct_hil", "sim_ecu")):
+            continue
+        for attr, value in list(vars(mod).items()):
+            if value is old:
+                setattr(mod, attr, new)
+                done.append((mod, attr))
+    return done
+
+
+@contextlib.contextmanager
+def memoised_pure_steps(size: int = 8) -> Any:
+    """Memoise three pure, deterministic and slow steps on identical inputs (the cases stay the same).
+
+    A log case re-runs the shipped controller on the shipped DBC: without this, most of its time
+    is the feedback design (Riccati equations, same config every time), the cantools DBC parse
+    and the YAML parse of the unchanged shipped files. Keys are the exact input (the config's
+    ``repr``, the file bytes); an input that raises is never cached, so every mutated file still
+    goes through the real code. ``--no-memo`` turns it off.
+    """
+    import importlib
+
+    import cantools
+
+    design_mod = importlib.import_module("brdct_hil.control.design")
+    params_mod = importlib.import_module("brdct_hil.params")
+    for m in ("brdct_hil.replay.rerun", "brdct_hil.service", "brdct_hil.control.controller", "brdct_hil.bus.interfaces",
+              "brdct_hil.bus.busload", "sim_ecu.inject", "sim_ecu.plant_params", "brdct_hil.safety.config"):
+        importlib.import_module(m)
+    real_design, real_read, real_load = design_mod.design_feedback, params_mod.read_yaml, cantools.database.load_file
+    caches: dict[str, dict[Any, Any]] = {"design": {}, "yaml": {}, "dbc": {}}
+
+    def remember(cache: dict[Any, Any], key: Any, make: Callable[[], Any]) -> Any:
+        if key in cache:
+            return cache[key]
+        value = make()
+        if len(cache) >= size:
+            cache.pop(next(iter(cache)))
+        cache[key] = value
+        return value
+
+    def design_feedback(cfg: Any) -> Any:
+        return remember(caches["design"], repr(cfg), lambda: real_design(cfg))
+
+    def read_yaml(path: Any, *args: Any, **kwargs: Any) -> Any:
+        try:
+            key = (str(path), Path(path).read_bytes(), repr(args), repr(sorted(kwargs.items())))
+        except OSError:
+            return real_read(path, *args, **kwargs)
+        return copy.deepcopy(remember(caches["yaml"], key, lambda: real_read(path, *args, **kwargs)))
+
+    def load_file(path: Any, *args: Any, **kwargs: Any) -> Any:
+        try:
+            key = (str(path), Path(path).read_bytes(), repr(args), repr(sorted(kwargs.items())))
+        except OSError:
+            return real_load(path, *args, **kwargs)
+        return remember(caches["dbc"], key, lambda: real_load(path, *args, **kwargs))
+
+    undo = _replace_everywhere(real_design, design_feedback) + _replace_everywhere(real_read, read_yaml)
+    cantools.database.load_file = load_file
+    try:
+        yield caches
+    finally:
+        cantools.database.load_file = real_load
+        for mod, attr in undo:
+            setattr(mod, attr, real_design if getattr(mod, attr) is design_feedback else real_read)
+
+
 # -- seeds (valid inputs) ------------------------------------------------------------------------------
 
 
@@ -801,22 +872,25 @@ def _add(counts: dict[str, Any], o: Outcome, mutation: str, where: dict[str, Any
 
 
 def run_file_cases(target: str, indices: list[int], n: int, seed: int, time_limit_s: float,
-                   keep: Path | None = None, seeds: Seeds | None = None) -> dict[str, dict[str, Any]]:
+                   keep: Path | None = None, seeds: Seeds | None = None, memo: bool = True) -> dict[str, dict[str, Any]]:
     """Counts per kind for the case ``indices`` (of ``n``, kinds from :func:`case_plan`) of ``target``."""
     plan = case_plan(target, n)
-    return run_cases(target, [(plan[i], i) for i in indices], seed, time_limit_s, keep, seeds, n=n)
+    return run_cases(target, [(plan[i], i) for i in indices], seed, time_limit_s, keep, seeds, n=n, memo=memo)
 
 
 def run_cases(target: str, cases: list[tuple[str, int]], seed: int, time_limit_s: float,
-              keep: Path | None = None, seeds: Seeds | None = None, *, n: int | None = None) -> dict[str, dict[str, Any]]:
+              keep: Path | None = None, seeds: Seeds | None = None, *, n: int | None = None,
+              memo: bool = True) -> dict[str, dict[str, Any]]:
     """Counts per kind for the ``(kind, index)`` cases of ``target`` (each re-creatable from its index)."""
     import logging
 
     logging.disable(logging.CRITICAL)  # the library's own diagnostics would flood stderr
     base = Path(tempfile.mkdtemp(prefix="brdct-fuzz-"))
     cwd = os.getcwd()
-    guard = bus_guard()
-    guard.__enter__()
+    stack = contextlib.ExitStack()
+    stack.enter_context(bus_guard())
+    if memo:
+        stack.enter_context(memoised_pure_steps())
     try:
         os.chdir(base)  # any default output folder (out/...) lands in the temp folder
         seeds = seeds or build_seeds(base / "seeds")
@@ -836,13 +910,15 @@ def run_cases(target: str, cases: list[tuple[str, int]], seed: int, time_limit_s
                     o.result == "timeout" or counts["tracebacks"][o.signature]["count"] == 1):
                 dest = keep / f"{target}-{kind}-{i}"
                 shutil.copytree(tmp, dest, dirs_exist_ok=True, ignore=shutil.ignore_patterns("out"))
+                again = f"python benchmarks/fuzz.py --target {target} --kind {kind} --case {i} --seed {seed}"
                 (dest / "case.json").write_text(json.dumps({**where, "mutation": mutation, "result": o.result,
+                                                            "reproduce": again,
                                                             "signature": o.signature, "message": o.message,
                                                             "argv": case if isinstance(case, list) else repr(case)},
                                                            indent=2))
     finally:
         os.chdir(cwd)
-        guard.__exit__(None, None, None)
+        stack.close()
         shutil.rmtree(base, ignore_errors=True)
         logging.disable(logging.NOTSET)
     return per_kind
@@ -872,10 +948,10 @@ def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     return a
 
 
-def _worker(args: tuple[str, list[int], int, int, float, str | None]) -> dict[str, dict[str, Any]]:
-    target, idx, n, seed, limit, keep = args
+def _worker(args: tuple[str, list[int], int, int, float, str | None, bool]) -> dict[str, dict[str, Any]]:
+    target, idx, n, seed, limit, keep, memo = args
     _limit_memory()
-    return run_file_cases(target, idx, n, seed, limit, Path(keep) if keep else None)
+    return run_file_cases(target, idx, n, seed, limit, Path(keep) if keep else None, memo=memo)
 
 
 def _limit_memory(gib: float = 6.0) -> None:
@@ -899,17 +975,19 @@ def summarise(per_kind: dict[str, dict[str, Any]]) -> dict[str, Any]:
     return {**total, "by_kind": per_kind}
 
 
-def run_file_target(target: str, n: int, seed: int, jobs: int, time_limit_s: float, keep: Path | None) -> dict[str, Any]:
+def run_file_target(target: str, n: int, seed: int, jobs: int, time_limit_s: float, keep: Path | None,
+                    memo: bool = True) -> dict[str, Any]:
     t0 = time.perf_counter()
     if keep is not None:
         keep.mkdir(parents=True, exist_ok=True)
     jobs = max(1, min(jobs, n))
     if jobs == 1:
         _limit_memory()
-        parts = [run_file_cases(target, list(range(n)), n, seed, time_limit_s, keep)]
+        parts = [run_file_cases(target, list(range(n)), n, seed, time_limit_s, keep, memo=memo)]
     else:
         ctx = multiprocessing.get_context("fork")
-        work = [(target, list(range(w, n, jobs)), n, seed, time_limit_s, str(keep) if keep else None) for w in range(jobs)]
+        work = [(target, list(range(w, n, jobs)), n, seed, time_limit_s, str(keep) if keep else None, memo)
+                for w in range(jobs)]
         with ctx.Pool(jobs) as pool:
             parts = pool.map(_worker, work)
     per_kind: dict[str, dict[str, Any]] = {}
@@ -975,6 +1053,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=1, help="worker processes for the file cases")
     ap.add_argument("--time-limit", type=float, default=5.0, metavar="S", help="per file case (default 5 s)")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the inputs of tracebacks and timeouts")
+    ap.add_argument("--no-memo", action="store_true", help="do not memoise the pure slow steps (memoised_pure_steps)")
     ap.add_argument("--merge", type=Path, nargs="+", default=None, metavar="JSON",
                     help="merge the JSON outputs of several runs (other seeds) into one document")
     ap.add_argument("--case", type=int, default=None, metavar="I",
@@ -995,7 +1074,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1 if doc["exceptions"] else 0
     n = args.cases if args.cases is not None else 100_000
     targets = ("logs", "configs") if args.target == "all" else (args.target,)
-    out: dict[str, Any] = {"seed": args.seed, "time_limit_s": args.time_limit, "targets": {}}
+    out: dict[str, Any] = {"seed": args.seed, "time_limit_s": args.time_limit, "memo": not args.no_memo, "targets": {}}
     try:
         import asammdf  # noqa: F401
         out["mf4"] = "asammdf installed but MF4 not fuzzed yet"
@@ -1008,7 +1087,7 @@ def main(argv: list[str] | None = None) -> int:
         bad += fr["exceptions"]
     for j, target in enumerate(targets):
         share = n // len(targets) + (1 if j < n % len(targets) else 0)
-        doc = run_file_target(target, share, args.seed, args.jobs, args.time_limit, args.keep)
+        doc = run_file_target(target, share, args.seed, args.jobs, args.time_limit, args.keep, memo=not args.no_memo)
         out["targets"][target] = doc
         bad += doc["traceback"]
     file_docs = [out["targets"][t] for t in targets]

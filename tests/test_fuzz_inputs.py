@@ -7,7 +7,9 @@ extreme numbers, type swaps, nesting, aliases, duplicate and unknown keys, wrong
 clean error (exit 1/2 with a message); a traceback or a non-zero exit without a message fails.
 
 Kinds that still crash on this seed are marked ``xfail(strict=False)`` with the signatures
-seen; drop a mark once its crash is fixed (an unexpected pass is reported as XPASS). Any case
+seen; the mark accepts only those signatures (:class:`KnownCrash`), so a new crash class fails
+even there. Drop an entry of :data:`KNOWN_CRASHES` once its crash is fixed (the case then
+reports XPASS). Any case
 is re-created with ``python benchmarks/fuzz.py --target T --kind K --case I --seed 20261215``.
 """
 
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -29,16 +32,27 @@ sys.modules[_spec.name] = fuzz  # dataclasses look their module up
 _spec.loader.exec_module(fuzz)
 
 SEED = 20261215
-LOG_CASES = 16
-CONFIG_CASES = 20
+LOG_CASES = 25
+CONFIG_CASES = 30
 TIME_LIMIT_S = 30.0  # generous: a loaded CI host; a hang is a failure of its own kind, not tested here
 
 #: (target, kind) -> crash signatures seen with SEED on the code before the fixes of issue 9
-_DEEP_YAML = "RecursionError @ brdct_hil/params.py:407 read_yaml (PyYAML scanner/composer on flow nesting 500+ deep)"
-KNOWN_CRASHES: dict[tuple[str, str], str] = {
-    ("configs", "safety"): _DEEP_YAML,
-    ("configs", "node"): _DEEP_YAML,
+_DEEP_YAML = "RecursionError @ brdct_hil/params.py read_yaml"  # PyYAML scanner/composer on flow nesting 500+ deep
+#: (target, kind) -> crash signatures (type @ file function, line numbers dropped) seen with SEED on today's code
+KNOWN_CRASHES: dict[tuple[str, str], tuple[str, ...]] = {
+    ("configs", "controller"): (_DEEP_YAML,),
+    ("configs", "plant"): (_DEEP_YAML,),
+    ("configs", "safety"): (_DEEP_YAML,),
+    ("configs", "node"): (_DEEP_YAML,),
 }
+
+
+class KnownCrash(AssertionError):
+    """Only crash signatures listed in :data:`KNOWN_CRASHES` were seen (the xfail marks accept only this)."""
+
+
+def _without_line(signature: str) -> str:
+    return re.sub(r":\d+ ", " ", signature)
 
 
 def _cases() -> list[Any]:
@@ -46,7 +60,7 @@ def _cases() -> list[Any]:
     for target, kinds, n in (("logs", fuzz.LOG_KINDS, LOG_CASES), ("configs", fuzz.CONFIG_KINDS, CONFIG_CASES)):
         for kind in kinds:
             known = KNOWN_CRASHES.get((target, kind))
-            marks = [pytest.mark.xfail(strict=False, reason=f"crashes today: {known}")] if known else []
+            marks = [pytest.mark.xfail(strict=False, raises=KnownCrash, reason=f"crashes today: {'; '.join(known)}")] if known else []
             out.append(pytest.param(target, kind, n, marks=marks, id=f"{target}-{kind}"))
     return out
 
@@ -72,8 +86,12 @@ def test_fuzz_cases_end_cleanly(seeds: Any, target: str, kind: str, n: int) -> N
     counts = fuzz.run_cases(target, [(kind, i) for i in range(n)], SEED, TIME_LIMIT_S, seeds=seeds)[kind]
     assert counts["cases"] == n
     assert counts["success"] + counts["clean_error"] + counts["timeout"] + counts["traceback"] + counts["silent_failure"] == n
-    assert counts["traceback"] == 0, json.dumps(counts["tracebacks"], indent=1)
     assert counts["silent_failure"] == 0, counts.get("silent_failure_examples")
+    known = KNOWN_CRASHES.get((target, kind), ())
+    new = {sig: t for sig, t in counts["tracebacks"].items() if _without_line(sig) not in known}
+    assert not new, "new crash signature(s): " + json.dumps(new, indent=1)  # a plain failure, even under xfail
+    if counts["traceback"]:
+        raise KnownCrash(json.dumps(counts["tracebacks"], indent=1))
 
 
 def test_frames_target_still_clean() -> None:
