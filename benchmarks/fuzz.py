@@ -30,7 +30,8 @@ bit flips, truncation, splicing, random bytes, non-UTF-8.
 
 Outcome of a file case: ``success`` (exit 0), ``clean_error`` (exit 1 or 2 with a message on
 stderr, or an argparse usage error), ``silent_failure`` (non-zero exit without a message),
-``timeout`` (longer than ``--time-limit``; e.g. a config that runs for ever) and ``traceback``
+``timeout`` (more than ``--time-limit`` CPU seconds or ten times that of wall time; e.g. a config that
+runs for ever) and ``traceback``
 (any other exception escaping ``main``), grouped by signature: exception type and the deepest
 project frame (``file:line function``). A bus other than python-can's ``virtual`` is never
 opened (:func:`bus_guard` refuses it: no test traffic leaves the process). The exit code is 1 when
@@ -775,12 +776,22 @@ class Outcome:
     stderr_chars: int = 0
 
 
+#: a case that waits (not computes) is stopped after this many times its CPU limit of wall time
+WALL_PER_CPU = 10.0
+
+
+def _set_timers(cpu_s: float) -> None:
+    signal.setitimer(signal.ITIMER_PROF, cpu_s)
+    signal.setitimer(signal.ITIMER_REAL, cpu_s * WALL_PER_CPU if cpu_s else 0.0)
+
+
 def run_case(case: list[str] | Callable[[], Any], time_limit_s: float) -> Outcome:
+    """Run one case; ``time_limit_s`` is CPU time (a loaded host does not turn slow cases into timeouts)."""
     from brdct_hil.errors import UserError
 
     out, err = io.StringIO(), io.StringIO()
-    old = signal.signal(signal.SIGALRM, _alarm)
-    signal.setitimer(signal.ITIMER_REAL, time_limit_s)
+    old = {sig: signal.signal(sig, _alarm) for sig in (signal.SIGALRM, signal.SIGPROF)}
+    _set_timers(time_limit_s)
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             if callable(case):
@@ -797,18 +808,19 @@ def run_case(case: list[str] | Callable[[], Any], time_limit_s: float) -> Outcom
                     code = main(case)
                 except SystemExit as exc:  # argparse usage error
                     code = exc.code
-        signal.setitimer(signal.ITIMER_REAL, 0)
+        _set_timers(0)
     except CaseTimeout:
         return Outcome("timeout")
     except BaseException as exc:  # noqa: BLE001 - a traceback is what the fuzzer looks for
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        if isinstance(exc, KeyboardInterrupt) and not isinstance(exc, CaseTimeout):
+        _set_timers(0)
+        if isinstance(exc, KeyboardInterrupt):
             raise
         typ, where, inner = _signature(exc)
         return Outcome("traceback", None, f"{typ} @ {where}", f"{typ}: {str(exc)[:200]}", inner)
     finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
+        _set_timers(0)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     text = err.getvalue()
     if code in (0, None):
         return Outcome("success", 0, stderr_chars=len(text))
@@ -1051,7 +1063,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=1_000_000, help="frames of the frames target (default 10^6)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--jobs", type=int, default=1, help="worker processes for the file cases")
-    ap.add_argument("--time-limit", type=float, default=5.0, metavar="S", help="per file case (default 5 s)")
+    ap.add_argument("--time-limit", type=float, default=5.0, metavar="S",
+                    help=f"CPU seconds per file case (default 5; wall limit {WALL_PER_CPU:g}x that)")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the inputs of tracebacks and timeouts")
     ap.add_argument("--no-memo", action="store_true", help="do not memoise the pure slow steps (memoised_pure_steps)")
     ap.add_argument("--merge", type=Path, nargs="+", default=None, metavar="JSON",
