@@ -200,7 +200,9 @@ def memoised_pure_steps(size: int = 8) -> Any:
     for m in ("brdct_hil.replay.rerun", "brdct_hil.service", "brdct_hil.control.controller", "brdct_hil.bus.interfaces",
               "brdct_hil.bus.busload", "sim_ecu.inject", "sim_ecu.plant_params", "brdct_hil.safety.config"):
         importlib.import_module(m)
-    real_design, real_read, real_load = design_mod.design_feedback, params_mod.read_yaml, cantools.database.load_file
+    real_design = getattr(design_mod, "design_feedback", None)  # absent after a refactoring: not memoised
+    real_read = getattr(params_mod, "read_yaml", None)
+    real_load = cantools.database.load_file
     caches: dict[str, dict[Any, Any]] = {"design": {}, "yaml": {}, "dbc": {}}
 
     def remember(cache: dict[Any, Any], key: Any, make: Callable[[], Any]) -> Any:
@@ -229,7 +231,8 @@ def memoised_pure_steps(size: int = 8) -> Any:
             return real_load(path, *args, **kwargs)
         return remember(caches["dbc"], key, lambda: real_load(path, *args, **kwargs))
 
-    undo = _replace_everywhere(real_design, design_feedback) + _replace_everywhere(real_read, read_yaml)
+    undo = (_replace_everywhere(real_design, design_feedback) if real_design else []) + (
+        _replace_everywhere(real_read, read_yaml) if real_read else [])
     cantools.database.load_file = load_file
     try:
         yield caches
