@@ -289,7 +289,7 @@ def build_seeds(work: Path) -> Seeds:
     s.fast_plant = work / "plant_fast.yaml"
     s.fast_plant.write_text(yaml.safe_dump(plant), encoding="utf-8")
     node = yaml.safe_load(s.configs["softhil.yaml"])
-    node.update(controller=str(CONFIG_DIR / "controller.yaml"), plant=str(s.fast_plant))
+    node.update(controller=str(CONFIG_DIR / "controller.yaml"), plant=str(s.fast_plant), safety=str(CONFIG_DIR / "safety.yaml"))
     node["timeouts"].update(start_s=0.05, idle_s=0.1, lockstep_reply_s=0.2)
     s.fast_node = work / "node_fast.yaml"
     s.fast_node.write_text(yaml.safe_dump(node), encoding="utf-8")
@@ -630,7 +630,7 @@ def _node_text(seeds: Seeds, rng: random.Random) -> str:
     if base == "softhil.yaml":
         return seeds.fast_node.read_text(encoding="utf-8")
     doc = yaml.safe_load(seeds.configs[base])
-    doc.update(controller=str(CONFIG_DIR / "controller.yaml"), plant=str(seeds.fast_plant))
+    doc.update(controller=str(CONFIG_DIR / "controller.yaml"), plant=str(seeds.fast_plant), safety=str(CONFIG_DIR / "safety.yaml"))
     return _dump(doc)
 
 
