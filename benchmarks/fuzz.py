@@ -296,7 +296,7 @@ def build_seeds(work: Path) -> Seeds:
     # a real soft-HIL run log, cut to its first 250 frames, and synthetic traffic with faults
     rc, _, err = _quiet_main(["softhil", "--config", str(s.fast_node), "--out", str(work / "seed_run"), "--no-plot"])
     run_msgs: list[can.Message] = []
-    if rc == 0:
+    if rc in (0, 1):  # 1: the 0.25 s run ends before the shift point (the run log is written either way)
         with can.LogReader(str(work / "seed_run" / "runlog.blf")) as reader:
             for msg in reader:
                 run_msgs.append(msg)
