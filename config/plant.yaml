@@ -75,8 +75,57 @@ road:
     - [10.0, 140.0]
 
 sensors:
+  set: realistic              # realistic | ideal | realistic_x3 (realistic with every noise figure x3)
   seed: 1
+  # -- ideal: Gaussian noise only (the first model of this bench; optimistic, kept by name) --
   speed_noise_rad_s: 0.005
   torque_noise_nm: 0.05
   angle_noise_rad: 2.0e-6
   force_noise_n: 0.1
+  # -- realistic: one hardware class per sensor; the bench ECU computes speeds at its 1 kHz cycle --
+  # Bench ECU: MCU with quadrature-encoder/capture units whose edge time stamps run at 1 MHz
+  # (1 us) and a 12-bit SAR ADC on +-10 V front ends (STM32/TI C2000 class); crystal +-50 ppm.
+  # Every value here is at least as coarse as the DBC scaling (tests/test_sensors.py checks it).
+  realistic:
+    ps_speed:                 # PMSM shaft: TTL incremental encoder, 4096 lines x4 quadrature
+      counts_per_rev: 16384   # (Kuebler Sendix 5020 / Heidenhain ERN 1000 class)
+      edge_error_counts: 0.05 # graduation + quadrature phase error: "position error within one signal
+                              # period" +-1..2 % of the line period = 4..8 % of a count; 1 sigma 5 %
+      method: period          # M/T: counts between the last edges of two cycles / time between them
+      timer_clock_hz: 1.0e+6  # 1 us capture: resolution w/(f_clk T) = 0.031 rad/s at 300 rpm
+      scale_error_ppm: 50.0   # ECU crystal tolerance
+      latency_samples: 0      # computed at the cycle (the M/T window itself lags ~T/2)
+    clutch_speed:             # input shafts 1 and 2: hollow-shaft TTL encoder, 2048 lines x4
+      counts_per_rev: 8192    # (Kuebler Sendix 5820 hollow-shaft class; a shaft in a gearbox
+      edge_error_counts: 0.05 #  takes no finer disk); edge error as for the PMSM encoder
+      method: period
+      timer_clock_hz: 1.0e+6
+      scale_error_ppm: 50.0
+      latency_samples: 0
+    wheel_speed:              # vehicle-module flywheel: 5000 lines x4 (Heidenhain ROD 426 class)
+      counts_per_rev: 20000
+      edge_error_counts: 0.05
+      method: period
+      timer_clock_hz: 1.0e+6  # 2e-3 rad/s resolution at the 2 rad/s wheel speed of the shift
+      scale_error_ppm: 50.0
+      latency_samples: 0
+    ps_torque:                # PMSM torque flange, HBM T40B 50 N m (accuracy class 0.1), voltage output
+      resolution: 0.0244      # 12-bit ADC over +-10 V = +-M_nom (2 x 50 N m / 4096), 1 N m-scale
+      noise: 0.03             # residual ripple ~40 mV p-p of 10 V: 0.067 % of M_nom 1 sigma
+      bias: 0.05              # zero-signal temperature effect 0.1 % of M_nom per 10 K (voltage output)
+      latency_samples: 1      # 1 kHz output filter group delay + digital transmission ~1 ms
+    drive_torque:             # drive-shaft torque flange, HBM T40B 500 N m (accuracy class 0.05)
+      resolution: 0.244       # 12-bit ADC over +-10 V = +-500 N m
+      noise: 0.3              # residual ripple as above: 0.06 % of M_nom 1 sigma
+      bias: 0.25              # zero-signal temperature effect 0.05 % of M_nom per 10 K
+      latency_samples: 1      # as the PMSM flange
+    actuator_force:           # actuator load cell 2 kN (HBM U9C class) + strain-gauge amplifier
+      resolution: 0.977       # 12-bit ADC over +-10 V = +-2 kN
+      noise: 0.5              # amplifier noise at the 1 kHz Bessel filter, 0.025 % of 2 kN, 1 sigma
+      bias: 2.0               # zero-point temperature effect 0.1 % of 2 kN per 10 K
+      latency_samples: 1      # amplifier filter group delay ~1 ms
+    actuator_angle:           # ramp angle: 18-bit absolute encoder (RLS AksIM-2 / Renishaw class)
+      resolution: 2.397e-5    # 2 pi / 2^18 rad
+      noise: 1.0e-5           # position noise ~0.4 LSB rms
+      bias: 1.0e-4            # zero (homing) reference error, 0.006 deg
+      latency_samples: 0      # BiSS/SSI read at the cycle start

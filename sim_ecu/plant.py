@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.sensors import SensorSet
 from sim_ecu.plant_params import PlantConfig
+from sim_ecu.sensors import sensor_model
 
 RPM = 2.0 * math.pi / 60.0
 
@@ -385,28 +386,5 @@ def _delayed(queue: deque, value):  # type: ignore[no-untyped-def]
     return queue.popleft()
 
 
-class SensorModel:
-    """Gaussian sensor noise with a fixed seed (deterministic runs)."""
-
-    def __init__(self, cfg: PlantConfig) -> None:
-        import random
-
-        self.s = cfg.sensors
-        self.rng = random.Random(cfg.sensors.seed)
-
-    def __call__(self, x: SensorSample) -> SensorSample:
-        g, s = self.rng.gauss, self.s
-        sp, tq, an, fo = s.speed_noise_rad_s, s.torque_noise_nm, s.angle_noise_rad, s.force_noise_n
-        return SensorSample(
-            t_s=x.t_s,
-            w_ps_rad_s=x.w_ps_rad_s + g(0.0, sp),
-            w_c1_rad_s=x.w_c1_rad_s + g(0.0, sp),
-            w_c2_rad_s=x.w_c2_rad_s + g(0.0, sp),
-            w_v_rad_s=x.w_v_rad_s + g(0.0, sp),
-            theta1_rad=x.theta1_rad + g(0.0, an),
-            force1_n=x.force1_n + g(0.0, fo),
-            theta2_rad=x.theta2_rad + g(0.0, an),
-            force2_n=x.force2_n + g(0.0, fo),
-            t_ps_nm=x.t_ps_nm + g(0.0, tq),
-            t_d_nm=x.t_d_nm + g(0.0, tq),
-        )
+#: The bench's sensor chain for a plant config (its ``sensors.set``): see :mod:`sim_ecu.sensors`.
+SensorModel = sensor_model

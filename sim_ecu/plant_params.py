@@ -92,14 +92,70 @@ class RoadLoadTruth:
 
 
 @dataclass(frozen=True)
+class EncoderParams:
+    """Incremental encoder on a shaft and the bench ECU's speed computation (sim_ecu.sensors.EncoderSpeed)."""
+
+    counts_per_rev: int = spec("positive")  # edges per revolution after quadrature / interpolation
+    edge_error_counts: float = spec("nonneg")  # 1 sigma position error of an edge (graduation + interpolation), in counts
+    method: str = spec()  # period (M/T: counts over the time between edges) | count_difference (counts per cycle)
+    timer_clock_hz: float = spec("positive")  # capture clock of the edge time stamps (period method)
+    scale_error_ppm: float = spec()  # the ECU crystal's frequency error: a speed scale error (bias)
+    latency_samples: int = spec("nonneg")  # cycles between measurement and publication
+
+    def check(self) -> list[tuple[str, str]]:
+        if self.method not in ENCODER_METHODS:
+            return [("method", f"must be one of {', '.join(ENCODER_METHODS)}")]
+        return []
+
+
+ENCODER_METHODS = ("period", "count_difference")
+
+
+@dataclass(frozen=True)
+class AnalogSensorParams:
+    """Torque flange, load cell or angle encoder: ``quantise(value + bias + noise)`` then a latency."""
+
+    resolution: float = spec("nonneg")  # converter step (SI unit of the value); 0 = none
+    noise: float = spec("nonneg")  # 1 sigma
+    bias: float = spec()  # offset (zero-point error)
+    latency_samples: int = spec("nonneg")  # cycles between measurement and publication
+
+
+@dataclass(frozen=True)
+class BenchSensorParams:
+    """The ``realistic`` set: one hardware class per sensor (values and sources in plant.yaml)."""
+
+    ps_speed: EncoderParams = spec()
+    clutch_speed: EncoderParams = spec()  # clutch 1 and clutch 2 shafts (same hardware)
+    wheel_speed: EncoderParams = spec()
+    ps_torque: AnalogSensorParams = spec()
+    drive_torque: AnalogSensorParams = spec()
+    actuator_force: AnalogSensorParams = spec()  # both actuators
+    actuator_angle: AnalogSensorParams = spec()  # both ramps
+
+
+@dataclass(frozen=True)
 class SensorTruth:
-    """Gaussian sensor noise (1 sigma) before the DBC quantisation."""
+    """The bench's sensors: the named set in use, the ``ideal`` Gaussian figures, the ``realistic`` chain.
+
+    ``ideal``: Gaussian noise (1 sigma) on every value, nothing else. ``realistic``: see
+    :mod:`sim_ecu.sensors`; ``realistic_x3`` is ``realistic`` with every noise figure tripled.
+    """
 
     seed: int = spec("nonneg")
-    speed_noise_rad_s: float = spec("nonneg")
-    torque_noise_nm: float = spec("nonneg")
-    angle_noise_rad: float = spec("nonneg")
-    force_noise_n: float = spec("nonneg")
+    speed_noise_rad_s: float = spec("nonneg")  # ideal set
+    torque_noise_nm: float = spec("nonneg")  # ideal set
+    angle_noise_rad: float = spec("nonneg")  # ideal set
+    force_noise_n: float = spec("nonneg")  # ideal set
+    realistic: BenchSensorParams = spec()
+    set: str = spec(default="realistic")  # realistic | ideal | realistic_x3
+
+    def check(self) -> list[tuple[str, str]]:
+        from sim_ecu.sensors import SENSOR_SETS
+
+        if self.set not in SENSOR_SETS:
+            return [("set", f"must be one of {', '.join(SENSOR_SETS)}")]
+        return []
 
 
 @dataclass(frozen=True)
