@@ -234,7 +234,7 @@ class ControllerConfig:
 
     sample_time_s: float = spec("positive")
     mu_nominal: float = spec("positive")
-    law: str = spec()  # proposed | conventional | none
+    law: str = spec()  # one of LAWS: proposed | matched | conventional | none
     powertrain: PowertrainParams = spec()
     ballramp: BallRampParams = spec()
     observer: ObserverParams = spec()
@@ -254,7 +254,16 @@ class ControllerConfig:
         return errors
 
 
-LAWS = ("proposed", "conventional", "none")
+#: The composite laws and the disturbance estimates each one reads (the one table of law names).
+#: ``proposed`` eq. 32; ``matched`` [28] read as a matched-disturbance law (compensates ``d`` only);
+#: ``conventional`` eq. 24-25 with the pseudo-inverse of ``b_u``; ``none`` feedback only, no estimate.
+LAW_ESTIMATES: dict[str, tuple[str, ...]] = {
+    "proposed": ("t_v", "d"),
+    "matched": ("d",),
+    "conventional": ("t_v", "d"),
+    "none": (),
+}
+LAWS = tuple(LAW_ESTIMATES)
 
 
 # ---------------------------------------------------------------------------------------

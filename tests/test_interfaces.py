@@ -68,7 +68,7 @@ def test_round_trip_of_the_resolved_mapping(tmp_path: Path) -> None:
         (lambda d: d["runlog"].update(format="pcap"), "runlog.format: must be one of blf, asc, log"),
         (lambda d: d["bus"].update(options=[1, 2]), "bus.options: expected a mapping"),
         (lambda d: d["bus"].update(options={"channel": "x"}), "bus.options.channel: set it as bus.channel"),
-        (lambda d: d.update(law="pid"), "law: must be proposed, conventional or none"),
+        (lambda d: d.update(law="pid"), "law: must be one of proposed, matched, conventional, none"),
         (lambda d: d["timeouts"].update(start_s=0), "timeouts.start_s: must be > 0"),
     ],
 )

@@ -33,7 +33,7 @@ from typing import Any
 import can
 
 from brdct_hil.errors import BusConfigError, ConfigError
-from brdct_hil.params import CONFIG_DIR, from_mapping, read_yaml
+from brdct_hil.params import CONFIG_DIR, LAWS, from_mapping, read_yaml
 
 __all__ = [
     "MODES",
@@ -185,8 +185,8 @@ class NodeConfig:
     source: str = "<mapping>"  # the file it came from (set by the loader, not a YAML key)
 
     def check(self) -> list[tuple[str, str]]:
-        if self.law is not None and self.law not in ("proposed", "conventional", "none"):
-            return [("law", f"must be proposed, conventional or none, got {self.law!r}")]
+        if self.law is not None and self.law not in LAWS:
+            return [("law", f"must be one of {', '.join(LAWS)}, got {self.law!r}")]
         return []
 
     def path(self, key: str) -> Path | None:

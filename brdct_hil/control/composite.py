@@ -7,6 +7,8 @@
 * ``conventional`` ([28], eq. 24-25): ``beta = -b_u^+ b_d`` (``b_u`` is 3x2, not invertible,
   so the pseudo-inverse stands for ``1/b_u``); it cancels ``b_d D`` in the least-squares sense
   over all three states;
+* ``matched`` ([28] read as a matched-disturbance law, eq. 20, 25): only ``d`` is compensated,
+  ``beta = [0, -b_u^+ b_d,d]``; its ``d`` column is ``b_u``'s force column, so ``beta_d = [0, -1]``;
 * ``none``: ``beta = 0`` (feedback only, the "no DOB" baseline).
 
 Both gains depend on the actuator state through ``f1(theta)`` (eq. 18) and are evaluated
@@ -18,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from brdct_hil.model.powertrain import LinearPowertrain
+from brdct_hil.params import LAW_ESTIMATES
 
 Mat2 = tuple[tuple[float, float], tuple[float, float]]
 
@@ -43,7 +46,7 @@ class CompensationGain:
     """
 
     def __init__(self, model: LinearPowertrain, law: str) -> None:
-        if law not in ("proposed", "conventional", "none"):
+        if law not in LAW_ESTIMATES:
             raise ValueError(f"unknown law {law!r}")
         self.law = law
         self._b1 = [float(v) for v in model.b[:, 0]]
@@ -70,6 +73,8 @@ class CompensationGain:
             gram = [[sum(bu[k][i] * bu[k][j] for k in range(3)) for j in range(2)] for i in range(2)]
             btd = [[sum(bu[k][i] * bd[k][j] for k in range(3)) for j in range(2)] for i in range(2)]
             m = _mul2(_inv2(gram), btd)
+        if "t_v" not in LAW_ESTIMATES[self.law]:
+            m = ((0.0, m[0][1]), (0.0, m[1][1]))  # matched: the T_v column is not compensated
         return ((-m[0][0], -m[0][1]), (-m[1][0], -m[1][1]))
 
     def __call__(self, f1: float) -> Mat2:

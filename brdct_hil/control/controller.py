@@ -9,6 +9,12 @@ this same object. Per sample (``dt``):
 4. in the IP the composite law ``u = alpha(x) + beta(x) D_hat`` (eq. 22, 32), with ``alpha`` the
    reference feed-forward plus the Glover-McFarlane loop-shaping controller (eq. 44-46);
 5. clutch torque -> actuator force through the ball-ramp kinematics (eq. 7, 13-15).
+
+A law reads only the estimates :data:`~brdct_hil.params.LAW_ESTIMATES` gives it (``none``:
+none at all, ``matched``: ``d`` only); the others are computed for the telemetry alone. The
+IP's drive-torque reference ends at the second-gear steady torque of the *current* load
+estimate (laws that read ``T_v``), so that lock-up meets the torque the shaft will carry; a
+law without a load estimate holds the drive torque measured at IP entry.
 """
 
 from __future__ import annotations
@@ -18,13 +24,13 @@ from dataclasses import dataclass
 
 from brdct_hil.control.composite import CompensationGain, reference_feedforward
 from brdct_hil.control.design import FeedbackDesign, design_feedback
-from brdct_hil.control.reference import QuinticTransition, SmoothTransition, TorqueCrossing
+from brdct_hil.control.reference import QuinticTransition, TorqueCrossing, quintic_blend
 from brdct_hil.control.shift import Phase, ShiftSequencer
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.powertrain import LinearPowertrain
 from brdct_hil.model.sensors import SensorSet
 from brdct_hil.observer import EHDOB
-from brdct_hil.params import ControllerConfig
+from brdct_hil.params import LAW_ESTIMATES, ControllerConfig
 
 
 #: One sensor set as decoded from the bench's frames (the record both bus sides share).
@@ -86,7 +92,9 @@ class ShiftController:
         self._slip_ref: QuinticTransition | None = None
         self._slip_hist: deque[float] = deque(maxlen=_SLIP_RATE_WINDOW + 1)
         self._wps_hist: deque[float] = deque(maxlen=_SLIP_RATE_WINDOW + 1)
-        self._td_ref: SmoothTransition | None = None
+        self._td_ref: tuple[float, float] | None = None  # (t0, T_d at IP entry)
+        uses = LAW_ESTIMATES[cfg.law]
+        self._use_tv, self._use_d = "t_v" in uses, "d" in uses
         self._lock_from: tuple[float, float] | None = None
         self._c1_released = False
         self._last: Command | None = None
@@ -112,10 +120,12 @@ class ShiftController:
         cfg, ramp = self.cfg, self.ramp
         x = self.state_vector(m)
         f1 = ramp.f1(m.theta2_rad)
-        tv_hat, d_hat = self._observe(m, x, f1)
+        tv_est, d_est = self._observe(m, x, f1)
         lim_d = cfg.limits.d_hat_limit_n
-        d_hat = _clamp(d_hat, -lim_d, lim_d)  # a diverging estimate must not drive the actuator
-        use_dob = cfg.law != "none"
+        d_est = _clamp(d_est, -lim_d, lim_d)  # a diverging estimate must not drive the actuator
+        # what the law may read (LAW_ESTIMATES); the rest is telemetry only
+        tv_hat = tv_est if self._use_tv else 0.0
+        d_hat = d_est if self._use_d else 0.0
         # eq. 14: friction coefficient of clutch 2 from its angle and (corrected) force
         if (
             self.seq.phase == Phase.INERTIA_PHASE
@@ -124,7 +134,7 @@ class ShiftController:
             and ramp.normal_force(m.theta2_rad) > _MU_MIN_NORMAL_N
             and abs(x[0]) > _MU_MIN_SLIP_RAD_S
         ):
-            mu_meas = ramp.friction_coefficient(m.theta2_rad, m.force2_n + (d_hat if use_dob else 0.0))
+            mu_meas = ramp.friction_coefficient(m.theta2_rad, m.force2_n + d_hat)
             if mu_meas is not None and 0.05 < mu_meas < 0.9:
                 self.mu_hat += self._mu_alpha * (mu_meas - self.mu_hat)
 
@@ -133,13 +143,13 @@ class ShiftController:
         prev = self.seq.phase
         phase = self.seq.advance(m.t_s, m.w_c1_rad_s, x[0])
         if phase != prev:
-            self._enter(phase, m, x, tv_hat)
+            self._enter(phase, m, x)
         cmd = self._phase_command(phase, m, x, f1, tv_hat, d_hat)
         lim = cfg.limits
         cmd.t_ps_nm = _clamp(cmd.t_ps_nm, lim.t_ps_min_nm, lim.t_ps_max_nm)
         cmd.force1_n = _clamp(cmd.force1_n, lim.force_min_n, lim.force_max_n)
         cmd.force2_n = _clamp(cmd.force2_n, lim.force_min_n, lim.force_max_n)
-        cmd.t_v_hat_nm, cmd.d_hat_n, cmd.mu_hat = tv_hat, d_hat, self.mu_hat
+        cmd.t_v_hat_nm, cmd.d_hat_n, cmd.mu_hat = tv_est, d_est, self.mu_hat
         self._last = cmd
         return cmd
 
@@ -180,7 +190,7 @@ class ShiftController:
         return obs.d_hat[0], obs.d_hat[1]
 
     # -- phases ------------------------------------------------------------------------------
-    def _enter(self, phase: Phase, m: Measurement, x: tuple[float, float, float], tv_hat: float) -> None:
+    def _enter(self, phase: Phase, m: Measurement, x: tuple[float, float, float]) -> None:
         shift = self.cfg.shift
         if phase == Phase.TORQUE_PHASE:
             # torque the locked clutch 1 carries now: engine-side balance of eq. 1 with T_c2 = 0,
@@ -194,11 +204,10 @@ class ShiftController:
             self._crossing = TorqueCrossing(m.t_s, shift.tp_duration_s, t_c1, shift.tp_capacity_margin)
             self.observer.reset_channel(1)  # clutch 2 starts to engage: d becomes observable
         elif phase == Phase.INERTIA_PHASE:
-            td_end = self.model.steady_drive_torque(shift.t_ps_nm, tv_hat, self._ratio2)
             hist = self._slip_hist
             rate = (hist[-1] - hist[0]) / ((len(hist) - 1) * self.dt) if len(hist) > 1 else 0.0
             self._slip_ref = QuinticTransition(m.t_s, shift.ip_duration_s, x[0], rate, 0.0)
-            self._td_ref = SmoothTransition(m.t_s, shift.ip_duration_s, x[2], td_end)
+            self._td_ref = (m.t_s, x[2])
             self.fb.reset()
         elif phase == Phase.LOCKUP:
             last = self._last
@@ -246,12 +255,29 @@ class ShiftController:
         # ABORTED: the safety layer owns the ramp-down; the core asks for torque off, clutches open
         return Command(0.0, shift.open_force_n, shift.open_force_n, phase)
 
+    def _drive_torque_reference(self, t_s: float, tv_hat: float) -> float:
+        """IP drive-torque reference: from the torque at IP entry to the second-gear steady torque.
+
+        ``T_d,ref = T_d0 + (T_d,end - T_d0) h(tau)`` (quintic blend), ``T_d,end`` re-evaluated every
+        sample from the current load estimate (the rigid-shaft steady torque in second gear), so
+        the reference meets the torque the shaft carries after lock-up even when the load moves
+        during the IP. Without a load estimate (``none``, ``matched``) ``T_d,end = T_d0``.
+        """
+        assert self._td_ref is not None
+        t0, td0 = self._td_ref
+        if not self._use_tv:
+            return td0
+        shift = self.cfg.shift
+        h, _, _ = quintic_blend((t_s - t0) / shift.ip_duration_s)
+        td_end = self.model.steady_drive_torque(shift.t_ps_nm, tv_hat, self._ratio2)
+        return td0 + (td_end - td0) * h
+
     def _inertia_phase(
         self, m: Measurement, x: tuple[float, float, float], f1: float, tv_hat: float, d_hat: float
     ) -> Command:
         assert self._slip_ref is not None and self._td_ref is not None
         s_ref, s_ref_dot = self._slip_ref(m.t_s)
-        td_ref, _ = self._td_ref(m.t_s)
+        td_ref = self._drive_torque_reference(m.t_s, tv_hat)
         # alpha(x): nominal inverse along the reference + loop-shaping feedback on y_ref - y
         v0 = s_ref_dot - self._a13 * td_ref
         v1 = -self._a33 * td_ref

@@ -50,6 +50,7 @@ from brdct_hil.bus.measure import (
     measurement_from_frames,
     sensor_set_time_s,
 )
+from brdct_hil.params import LAWS
 
 __all__ = ["command_signals", "measurement_from_frames", "register", "sensor_set_time_s"]
 
@@ -168,7 +169,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--config", metavar="FILE",
                    help="controller YAML for the re-run, or the node config of the run (its controller file and law "
                         "are used); default config/controller.yaml")
-    p.add_argument("--law", choices=("proposed", "conventional", "none"),
+    p.add_argument("--law", choices=LAWS,
                    help="composite law of the re-run (default: from --config), e.g. for a softhil --law run")
     p.add_argument("--out", metavar="DIR", help="write replay_summary.json, signals/, rerun.csv and plots here")
     p.add_argument("--filter", metavar="NAME", action="append",

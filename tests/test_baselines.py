@@ -1,0 +1,78 @@
+"""Baselines that mean what they say (issue 11 item 3): ``none`` reads no disturbance estimate
+anywhere, ``matched`` reads ``d`` only; the law names come from one table."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from brdct_hil.control import controller as controller_mod
+from brdct_hil.control.composite import CompensationGain
+from brdct_hil.model.powertrain import LinearPowertrain
+from brdct_hil.params import LAW_ESTIMATES, LAWS
+from brdct_hil.simulate import run_offline
+
+pytestmark = pytest.mark.slow
+
+_CMD = ("t_ps_cmd_nm", "force1_cmd_n", "force2_cmd_n", "t_d_ref_nm", "slip_ref_rad_s")
+
+
+def test_law_table():
+    assert LAWS == ("proposed", "matched", "conventional", "none")
+    assert LAW_ESTIMATES["none"] == () and LAW_ESTIMATES["matched"] == ("d",)
+
+
+@pytest.mark.parametrize("f1", [0.3, 0.43])
+def test_matched_beta_compensates_d_only(ctrl_cfg, f1):
+    model = LinearPowertrain.from_params(ctrl_cfg.powertrain)
+    beta = np.array(CompensationGain(model, "matched")(f1))
+    np.testing.assert_allclose(beta[:, 0], 0.0, atol=0)  # no T_v column
+    full = -np.linalg.pinv(model.b_u(f1)) @ model.b_d(f1)  # [28]: -b_u^+ b_d
+    np.testing.assert_allclose(beta[:, 1], full[:, 1], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(beta[:, 1], [0.0, -1.0], atol=1e-12)  # d is exactly matched
+
+
+def _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, law, poison):
+    real = controller_mod.ShiftController._observe
+
+    def observe(self, m, x, f1):
+        tv, d = real(self, m, x, f1)
+        return (poison[0] if poison[0] is not None else tv, poison[1] if poison[1] is not None else d)
+
+    with monkeypatch.context() as mp:
+        mp.setattr(controller_mod.ShiftController, "_observe", observe)
+        return run_offline(ctrl_cfg, plant_cfg, law=law, duration_s=2.2)
+
+
+@pytest.fixture(scope="module")
+def clean_runs(ctrl_cfg, plant_cfg):
+    return {law: run_offline(ctrl_cfg, plant_cfg, law=law, duration_s=2.2) for law in ("none", "matched", "proposed")}
+
+
+def _same(a, b, cols=_CMD):
+    for c in cols:
+        x, y = np.asarray(a[c]), np.asarray(b[c])
+        assert np.array_equal(x, y, equal_nan=True), c
+
+
+def test_none_never_reads_an_estimate(monkeypatch, ctrl_cfg, plant_cfg, clean_runs):
+    """Poisoned estimates (NaN and +-1e6) leave every command of ``none`` bit-identical."""
+    for poison in ((math.nan, math.nan), (1e6, -1e6)):
+        tr = _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, "none", poison)
+        _same(tr, clean_runs["none"])
+        assert max(tr["phase"]) >= 3  # the run went through the IP to lock-up
+
+
+def test_matched_reads_d_but_not_t_v(monkeypatch, ctrl_cfg, plant_cfg, clean_runs):
+    tr = _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, "matched", (1e6, None))
+    _same(tr, clean_runs["matched"])
+    tr = _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, "matched", (None, 40.0))
+    assert not np.array_equal(np.asarray(tr["force2_cmd_n"]), np.asarray(clean_runs["matched"]["force2_cmd_n"]))
+
+
+def test_proposed_does_read_both(monkeypatch, ctrl_cfg, plant_cfg, clean_runs):
+    """The poison test can fail: the proposed law's commands move with a poisoned T_v estimate."""
+    tr = _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, "proposed", (1e3, None))
+    assert not np.array_equal(np.asarray(tr["t_ps_cmd_nm"]), np.asarray(clean_runs["proposed"]["t_ps_cmd_nm"]))
