@@ -161,11 +161,54 @@ class BallRampParams:
 
 
 @dataclass(frozen=True)
+class KalmanParams:
+    """Steady-state Kalman filter with disturbance states (:mod:`brdct_hil.control.estimator`).
+
+    Its bandwidths follow from these densities (the DARE), not from a chosen pole: the
+    measurement noise of the bench's sensors and how fast the disturbances can change.
+    """
+
+    speed_noise_rad_s: list[float] = spec()  # [w_ps, w_c2, w_v]: 1 sigma per sample of the bench's speed estimates
+    t_d_noise_nm: float = spec("positive")  # 1 sigma per sample of the drive-torque flange
+    t_v_jerk_psd: float = spec("positive")  # white jerk density of the road load, (N m)^2/s^3
+    t_c2_jerk_psd: float = spec("positive")  # same for the clutch-2 torque error f1 d
+    model_psd: list[float] = spec()  # [slip, twist, T_d, w_v] white model-error densities (unit^2/s)
+    t_d_latency_samples: int = spec("nonneg", default=0)  # the drive-torque flange publishes this late
+    input_latency_samples: int = spec("nonneg", default=0)  # T_ps flange and load cell: 0 or 1 sample late
+
+    def check(self) -> list[tuple[str, str]]:
+        errors = []
+        if self.input_latency_samples > 1:
+            errors.append(("input_latency_samples", "must be 0 or 1"))
+        if self.t_d_latency_samples > 5:
+            errors.append(("t_d_latency_samples", "must be <= 5"))
+        if len(self.speed_noise_rad_s) != 3 or any(v <= 0 for v in self.speed_noise_rad_s):
+            errors.append(("speed_noise_rad_s", "needs 3 positive values [w_ps, w_c2, w_v]"))
+        if len(self.model_psd) != 4 or any(v < 0 for v in self.model_psd):
+            errors.append(("model_psd", "needs 4 non-negative values [slip, twist, T_d, w_v]"))
+        return errors
+
+
+#: Disturbance estimators: the paper's EH-DOB (eq. 48-55) and the Kalman filter with disturbance states.
+OBSERVER_KINDS = ("ehdob", "kalman")
+
+
+@dataclass(frozen=True)
 class ObserverParams:
-    """EH-DOB, paper eq. 48-55 (Table IV is not in the text: chosen values)."""
+    """Disturbance estimator: ``kind`` selects the EH-DOB (paper eq. 48-55; Table IV is not in the
+    text: chosen poles) or the Kalman filter with disturbance states (``kalman`` block)."""
 
     order_q: int = spec("nonneg")  # polynomial order of the disturbance model, eq. 50
     poles_rad_s: list[float] = spec()  # one real pole per channel [T_v, d], eq. 55 (all at -w)
+    kind: str = spec(default="ehdob")  # one of OBSERVER_KINDS
+    kalman: KalmanParams | None = spec(default=None)
+
+    def check(self) -> list[tuple[str, str]]:
+        if self.kind not in OBSERVER_KINDS:
+            return [("kind", f"must be one of {', '.join(OBSERVER_KINDS)}")]
+        if self.kind == "kalman" and self.kalman is None:
+            return [("kalman", "kind kalman needs the kalman block")]
+        return []
 
 
 @dataclass(frozen=True)

@@ -39,8 +39,25 @@ ballramp:                     # eq. 4-19, one clutch; both clutches are the same
   disk_k2_n_m2: 5.0e+8        # [C]
   theta_max_rad: 0.15         # [C] ramp end stop (DBC angle range 0..0.16 rad)
 
-observer:                     # EH-DOB eq. 48-55
-  order_q: 3                  # [P] "n and q are set to 3"
+observer:                     # disturbance estimator for D = [T_v, d]
+  kind: kalman                # ehdob (paper eq. 48-55, kept as written) | kalman (disturbance states, below)
+  kalman:                     # steady-state Kalman filter, brdct_hil/control/estimator.py; its poles follow
+                              # from these densities (DARE), see the README "estimator" section
+    # per-sample 1 sigma of the bench's speed estimates (config/plant.yaml realistic: M/T method,
+    # sqrt(2) edge error x count / T (+) clock term): PMSM 16384 counts 0.030, clutch 8192 counts
+    # 0.055, wheel 20000 counts 0.022 rad/s
+    speed_noise_rad_s: [0.030, 0.055, 0.022]
+    t_d_noise_nm: 0.31        # T40B 500 N m: 0.3 N m noise (+) 12-bit step 0.244/sqrt(12)
+    t_v_jerk_psd: 4.0e+5      # load module (electro-hydraulic brake): its torque rate changes by
+                              # ~200 N m/s within ~0.1 s -> jerk 2e3 N m/s^3 over 0.1 s: (2e3)^2 * 0.1
+    t_c2_jerk_psd: 1.0e+6     # clutch-2 torque error f1 d: Dahl friction reversals move d by ~20 N
+                              # (f1 d ~8 N m) over ~50 ms of force change: jerk ~1e4 N m/s^3 over 10 ms
+    model_psd: [0.16, 0.0144, 1.0, 1.0e-4]  # [slip, twist, T_d, w_v]: 10 % of each state's typical
+                              # rate (40 rad/s^2, 12 rad/s^2, 100 N m/s, 1 rad/s^2) as white noise over
+                              # a 10 ms correlation time (sigma^2 tau); biases go to the disturbances
+    t_d_latency_samples: 1    # T40B output filter + transmission: the flange's value is 1 ms old
+    input_latency_samples: 1  # T_ps flange and the load cell (amplifier filter): 1 ms old
+  order_q: 3                  # [P] EH-DOB: "n and q are set to 3"
   poles_rad_s: [10.0, 50.0]   # [T_v, d]: all q+1 poles of a channel at -w. d: 50 rad/s [D].
                               # T_v: 10 rad/s [C] instead of 50: the road load changes slowly
                               # (brake ramps over 0.7 s; a ramp is tracked without error by the

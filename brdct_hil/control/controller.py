@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 from brdct_hil.control.composite import CompensationGain, reference_feedforward
 from brdct_hil.control.design import FeedbackDesign, design_feedback
+from brdct_hil.control.estimator import DisturbanceKalman
 from brdct_hil.control.reference import QuinticTransition, TorqueCrossing, quintic_blend
 from brdct_hil.control.shift import Phase, ShiftSequencer
 from brdct_hil.model.ballramp import BallRamp
@@ -55,7 +56,9 @@ class Command:
 
 _MU_MIN_NORMAL_N = 150.0  # eq. 14 is ill-conditioned near the touch point
 _MU_MIN_SLIP_RAD_S = 1.0  # and says nothing about kinetic friction near lock-up
-_LOCKED_SLIP_RAD_S = 0.1  # clutch 1 counts as locked below this slip (speed noise ~0.01)
+_LOCKED_SLIP_RAD_S = 0.1  # clutch 1 counts as locked below this mean slip over _LOCK_WINDOW samples
+_LOCK_WINDOW = 10  # a bench's encoder speeds carry ~0.06 rad/s of per-sample noise on w_ps - w_c1; their
+# 10-sample mean (the speeds over a 10 ms window) is well below 0.1 rad/s while clutch 1 holds
 _BREAKAWAY_ROLLBACK_S = 0.02  # a break-away is seen ~10-20 ms late: restore the estimate from before
 _SLIP_RATE_WINDOW = 10  # samples for the slip rate at the start of the inertia phase
 
@@ -73,7 +76,12 @@ class ShiftController:
         self.model = LinearPowertrain.from_params(cfg.powertrain)
         self.ramp = BallRamp(cfg.ballramp)
         # mode 0: eq. 16 (inertia phase, clutch 1 open); mode 1: clutch 1 locked (first gear, TP)
-        self.observer = EHDOB(
+        # EH-DOB (eq. 48-55, x = eq. 17a) or the Kalman filter with disturbance states (x + w_v)
+        self._kalman = cfg.observer.kind == "kalman"
+        kp = cfg.observer.kalman
+        self._late_inputs = self._kalman and kp is not None and kp.input_latency_samples == 1
+        self._theta2_prev = 0.0
+        self.observer: EHDOB | DisturbanceKalman = (DisturbanceKalman if self._kalman else EHDOB)(
             [self.model, LinearPowertrain.clutch1_locked(cfg.powertrain)],
             self.ramp,
             cfg.observer,
@@ -92,6 +100,7 @@ class ShiftController:
         self._slip_ref: QuinticTransition | None = None
         self._slip_hist: deque[float] = deque(maxlen=_SLIP_RATE_WINDOW + 1)
         self._wps_hist: deque[float] = deque(maxlen=_SLIP_RATE_WINDOW + 1)
+        self._slip1_hist: deque[float] = deque(maxlen=_LOCK_WINDOW)
         self._td_ref: tuple[float, float] | None = None  # (t0, T_d at IP entry)
         uses = LAW_ESTIMATES[cfg.law]
         self._use_tv, self._use_d = "t_v" in uses, "d" in uses
@@ -166,28 +175,45 @@ class ShiftController:
             # eq. 16 assumes T_c1 = 0: wait until clutch 1 is open (plate off its touch point)
             return 0 if self.ramp.normal_force(m.theta1_rad) <= 0.0 else None
         if phase in (Phase.FIRST_GEAR, Phase.TORQUE_PHASE):
-            if self._c1_released or abs(m.w_ps_rad_s - m.w_c1_rad_s) >= _LOCKED_SLIP_RAD_S:
+            hist = self._slip1_hist
+            hist.append(m.w_ps_rad_s - m.w_c1_rad_s)
+            if self._c1_released or abs(sum(hist) / len(hist)) >= _LOCKED_SLIP_RAD_S:
                 self._c1_released = phase == Phase.TORQUE_PHASE
                 return None
             return 1
         return None
 
     def _observe(self, m: Measurement, x: tuple[float, float, float], f1: float) -> tuple[float, float]:
-        """EH-DOB sample (eq. 51-52) with the model that fits the clutch states."""
-        obs, ramp = self.observer, self.ramp
+        """Estimator sample (EH-DOB eq. 51-52, or the Kalman filter) with the model that fits the clutch states.
+
+        Inputs of the model (eq. 49a): ``T_ps`` measured and ``T_c2`` by eq. 15 from the measured
+        angle and force, held over a sample. With ``input_latency_samples = 1`` (torque flange and
+        load cell publish 1 ms late) the values that arrive at sample ``k`` are those that acted
+        over the elapsed sample ``k-1 -> k``: they are given to the filter before its update
+        (with the angle of ``k-1``); otherwise after it, for the coming sample.
+        """
+        obs = self.observer
         mode = self._observer_mode(m)
+        theta_prev, self._theta2_prev = self._theta2_prev, m.theta2_rad
         if mode is None:
             if obs.started and not obs.held:
                 obs.hold(rollback_samples=round(_BREAKAWAY_ROLLBACK_S / self.dt))
             return obs.d_hat[0], obs.d_hat[1]
+        xo = (*x, m.w_v_rad_s) if self._kalman else x
         if not obs.started:
-            obs.reset(x, f1, mode=mode)
+            obs.reset(xo, f1, mode=mode)
         else:
-            obs.update(x, f1, mode)
-        # inputs over the next sample as the model sees them (eq. 49a): T_c by eq. 15
-        t_c2 = ramp.clutch_torque(m.theta2_rad, m.force2_n) if ramp.normal_force(m.theta2_rad) > 0 else 0.0
-        obs.set_inputs(m.t_ps_nm, t_c2, 0.0)  # mode 0 runs with clutch 1 open; mode 1 has T_c1 internal
+            if self._late_inputs:
+                obs.set_inputs(m.t_ps_nm, self._clutch2_torque_model(theta_prev, m.force2_n), 0.0)
+            obs.update(xo, f1, mode)
+        if not self._late_inputs:  # mode 0 runs with clutch 1 open; mode 1 has T_c1 internal
+            obs.set_inputs(m.t_ps_nm, self._clutch2_torque_model(m.theta2_rad, m.force2_n), 0.0)
         return obs.d_hat[0], obs.d_hat[1]
+
+    def _clutch2_torque_model(self, theta_rad: float, force_n: float) -> float:
+        """``T_c2`` of eq. 15 at the measured angle and force (0 below the touch point)."""
+        ramp = self.ramp
+        return ramp.clutch_torque(theta_rad, force_n) if ramp.normal_force(theta_rad) > 0 else 0.0
 
     # -- phases ------------------------------------------------------------------------------
     def _enter(self, phase: Phase, m: Measurement, x: tuple[float, float, float]) -> None:

@@ -1,0 +1,253 @@
+"""Kalman filter with disturbance states for ``D = [T_v, d]`` (a successor of the EH-DOB).
+
+Why a second estimator: the EH-DOB (eq. 51-52) projects the state derivative on
+``F+ = pinv(b_d)``, and the two columns of eq. 16's ``b_d`` are nearly parallel (cosine -0.98):
+``T_v`` and ``d`` both act on ``T_d'`` and ``twist'``, so its ``T_v`` row leans on the slip
+channel, which ``T_v`` does not drive. Its estimate also feeds the measurement through with
+the gain ``Gamma_0 F+`` (relative degree 0 from the sensors to ``D_hat``): sensor noise passes at
+``(q + 1) w_o`` over the whole band. Here the wheel speed is a fourth measured state, and the
+vehicle equation (eq. 3, ``J_v w_v' = T_d - T_v``, ``T_d`` measured) separates ``T_v`` from
+``d``: ``w_v`` is driven by ``T_v`` alone.
+
+Model (continuous, per clutch state; ``model`` is the :class:`LinearPowertrain` of eq. 42-43 or
+its clutch-1-locked twin)::
+
+    s = [slip, twist, T_d, w_v, T_v, T_v', e_c, e_c']          e_c = f1(theta) d  [N m]
+    [slip, twist, T_d]' = A x + B_1 T_ps + B_2 (T_c2,model - e_c) + E T_v + B_c1 T_c1 + w_x
+    w_v' = (T_d - T_v) / J_v + w_w
+    T_v'' = w_v_jerk,   e_c'' = w_c_jerk                       (integrated random walks)
+    y = [slip, twist, T_d, w_v] = H s + v
+
+``T_c2 = f2 - f1 (F_a + d) = T_c2,model - f1 d`` (eq. 15, 18-19) with ``T_c2,model`` from the
+measured angle and force, so the filter is linear time-invariant and ``d_hat = e_c_hat / f1``.
+Both disturbances are double integrators: constant and ramp disturbances are estimated
+without steady-state error (the internal model of eq. 50 with ``q = 1``).
+
+Design (offline, scipy, once per model): zero-order-hold discretisation with Van Loan's method
+for the process noise, the steady-state gain from the discrete algebraic Riccati equation,
+measurement noise ``R = M diag(s_ps^2, s_c2^2, s_v^2, s_Td^2) M^T`` from the sensors
+(``M`` maps ``[w_ps, w_c2, w_v, T_d]`` noise onto ``y``; slip and twist share ``w_c2``, twist and
+``w_v`` share ``w_v``). The bandwidth is what the DARE makes of these densities: for the
+``T_v`` channel (a triple integrator seen through ``w_v``) the poles lie near a Butterworth
+pattern of radius ``(q_v / (J_v^2 s_v^2 dt))^(1/6)``.
+
+Per sample (no scipy, one 8x15 product): ``s_k = (I - K H) Phi s_k-1 + (I - K H) Gamma u_k-1 +
+K y_k``. Error dynamics ``e_k = (I - K H) Phi e_k-1``: its eigenvalues are
+:attr:`DisturbanceKalman.error_poles`.
+
+The API mirrors :class:`brdct_hil.observer.EHDOB` (reset, update, set_inputs, hold,
+reset_channel), with ``x`` extended by the wheel speed: ``[slip, twist, T_d, w_v]``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from brdct_hil.model.powertrain import LinearPowertrain
+from brdct_hil.params import KalmanParams, ObserverParams
+
+N_STATE = 8
+N_MEAS = 4
+N_IN = 3  # [T_ps, T_c2,model, T_c1]
+I_TV, I_EC = 4, 6
+
+
+@dataclass(frozen=True)
+class KalmanDesign:
+    """One model's discrete filter: ``Phi``, ``Gamma``, ``H``, gain ``K`` and the one-step matrix."""
+
+    phi: np.ndarray
+    gamma: np.ndarray
+    h: np.ndarray
+    gain: np.ndarray
+    step: np.ndarray  # [(I - K H) Phi | (I - K H) Gamma | K], n x (n + 7); n = 8 + T_d delay states
+    q_d: np.ndarray
+    r: np.ndarray
+
+    @property
+    def error_matrix(self) -> np.ndarray:
+        """``(I - K H) Phi``: the a-posteriori estimation error of one sample."""
+        n = self.phi.shape[0]
+        return self.step[:, :n]
+
+    @property
+    def error_poles(self) -> np.ndarray:
+        """Eigenvalues of the error dynamics (discrete, inside the unit circle)."""
+        return np.linalg.eigvals(self.error_matrix)
+
+
+def continuous_model(model: LinearPowertrain) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A_s, B_s, H)`` of the augmented model in the module doc."""
+    a = np.zeros((N_STATE, N_STATE))
+    a[:3, :3] = model.a
+    a[:3, I_TV] = model.e
+    a[:3, I_EC] = -model.b[:, 1]
+    j_v = model.params.j_v_kg_m2
+    a[3, 2], a[3, I_TV] = 1.0 / j_v, -1.0 / j_v
+    a[I_TV, I_TV + 1] = 1.0
+    a[I_EC, I_EC + 1] = 1.0
+    b = np.zeros((N_STATE, N_IN))
+    b[:3, 0], b[:3, 1], b[:3, 2] = model.b[:, 0], model.b[:, 1], model.b_c1
+    h = np.hstack([np.eye(N_MEAS), np.zeros((N_MEAS, N_STATE - N_MEAS))])
+    return a, b, h
+
+
+def measurement_noise(p: KalmanParams, ratio2: float) -> np.ndarray:
+    """``R`` of ``y = [slip, twist, T_d, w_v]`` from the sensors ``[w_ps, w_c2, w_v, T_d]``."""
+    m = np.array([[1.0, -1.0, 0.0, 0.0], [0.0, 1.0 / ratio2, -1.0, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 1.0, 0.0]])
+    s = np.diag([p.speed_noise_rad_s[0] ** 2, p.speed_noise_rad_s[1] ** 2, p.speed_noise_rad_s[2] ** 2, p.t_d_noise_nm**2])
+    return m @ s @ m.T
+
+
+def _delay_drive_torque(
+    phi: np.ndarray, gamma: np.ndarray, q_d: np.ndarray, h: np.ndarray, lag: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Append ``lag`` discrete delay states ``T_d,k-1 .. T_d,k-lag``; the flange measures the last."""
+    if lag == 0:
+        return phi, gamma, q_d, h
+    n0 = phi.shape[0]
+    n = n0 + lag
+    phi2 = np.zeros((n, n))
+    phi2[:n0, :n0] = phi
+    phi2[n0, 2] = 1.0
+    for i in range(1, lag):
+        phi2[n0 + i, n0 + i - 1] = 1.0
+    gamma2 = np.vstack([gamma, np.zeros((lag, gamma.shape[1]))])
+    q2 = np.zeros((n, n))
+    q2[:n0, :n0] = q_d
+    h2 = np.hstack([h, np.zeros((h.shape[0], lag))])
+    h2[2, 2], h2[2, n - 1] = 0.0, 1.0
+    return phi2, gamma2, q2, h2
+
+
+def design(model: LinearPowertrain, p: KalmanParams, dt: float) -> KalmanDesign:
+    """Discretise (ZOH, Van Loan) and solve the DARE for the steady-state gain (offline, scipy)."""
+    import scipy.linalg as la
+
+    a, b, h = continuous_model(model)
+    n = N_STATE
+    qc = np.diag([*p.model_psd, 0.0, p.t_v_jerk_psd, 0.0, p.t_c2_jerk_psd])
+    # Van Loan: expm([[-A, Qc], [0, A^T]] dt) -> Phi and Q_d
+    vl = la.expm(np.block([[-a, qc], [np.zeros((n, n)), a.T]]) * dt)
+    phi = vl[n:, n:].T
+    q_d = phi @ vl[:n, n:]
+    q_d = 0.5 * (q_d + q_d.T)
+    zoh = la.expm(np.block([[a, b], [np.zeros((N_IN, n + N_IN))]]) * dt)
+    gamma = zoh[:n, n:]
+    phi, gamma, q_d, h = _delay_drive_torque(phi, gamma, q_d, h, p.t_d_latency_samples)
+    n = phi.shape[0]
+    r = measurement_noise(p, model.params.ratio2)
+    prior = la.solve_discrete_are(phi.T, h.T, q_d, r)
+    gain = prior @ h.T @ np.linalg.inv(h @ prior @ h.T + r)
+    ikh = np.eye(n) - gain @ h
+    step = np.hstack([ikh @ phi, ikh @ gamma, gain])
+    return KalmanDesign(phi=phi, gamma=gamma, h=h, gain=gain, step=step, q_d=q_d, r=r)
+
+
+class DisturbanceKalman:
+    """Steady-state Kalman filter for ``[T_v, d]`` with one design per clutch state (``models``)."""
+
+    def __init__(
+        self,
+        model: LinearPowertrain | Sequence[LinearPowertrain],
+        ramp: object,
+        params: ObserverParams,
+        dt: float,
+        history_samples: int = 0,
+    ) -> None:
+        models = [model] if isinstance(model, LinearPowertrain) else list(model)
+        if params.kalman is None:
+            raise ValueError("observer.kalman parameters are required")
+        self.model = models[0]
+        self.dt = dt
+        self.designs = [design(m, params.kalman, dt) for m in models]
+        self._steps = [d.step for d in self.designs]
+        self.n = n = self.designs[0].phi.shape[0]
+        self._s = np.zeros(n)
+        self._v = np.zeros(n + N_IN + N_MEAS)
+        self._mode = 0
+        self._f1 = 1.0
+        self._started = False
+        self._held = False
+        self._inputs_set = False
+        self._history: deque[np.ndarray] = deque(maxlen=history_samples)
+        self.d_hat = [0.0, 0.0]
+
+    @property
+    def error_poles(self) -> np.ndarray:
+        return self.designs[0].error_poles
+
+    @property
+    def started(self) -> bool:
+        return self._started
+
+    @property
+    def held(self) -> bool:
+        return self._held
+
+    @property
+    def mode(self) -> int:
+        return self._mode
+
+    def _publish(self) -> tuple[float, float]:
+        s = self._s
+        self.d_hat = [float(s[I_TV]), float(s[I_EC]) / self._f1]
+        return self.d_hat[0], self.d_hat[1]
+
+    def reset(self, x: Sequence[float], f1: float, estimate: Sequence[float] = (0.0, 0.0), mode: int = 0) -> None:
+        """Start at the measurement ``x = [slip, twist, T_d, w_v]`` with ``D_hat = estimate``, rates 0."""
+        s = np.full(self.n, float(x[2]))  # T_d delay states at the measured torque
+        s[:N_STATE] = [*(float(v) for v in x[:N_MEAS]), estimate[0], 0.0, estimate[1] * f1, 0.0]
+        self._s = s
+        self._f1, self._mode = f1, mode
+        self._started, self._held, self._inputs_set = True, False, False
+        self._history.clear()
+        self._publish()
+
+    def reset_channel(self, channel: int, estimate: float = 0.0) -> None:
+        """Restart one disturbance (``0``: T_v, ``1``: d) at ``estimate`` with zero rate."""
+        i = I_TV if channel == 0 else I_EC
+        self._s[i] = estimate if channel == 0 else estimate * self._f1
+        self._s[i + 1] = 0.0
+        self._publish()
+
+    def hold(self, rollback_samples: int = 0) -> None:
+        """Freeze ``D_hat`` (no model fits); optionally restore the estimate of ``rollback_samples`` ago."""
+        if rollback_samples > 0 and not self._held and self._history:
+            k = min(rollback_samples, len(self._history))
+            self._s[N_MEAS:N_STATE] = self._history[-k]
+            self._publish()
+        self._history.clear()
+        self._held = True
+
+    def set_inputs(self, t_ps_nm: float, t_c2_model_nm: float, t_c1_nm: float) -> None:
+        """The inputs acting over the coming sample (zero-order hold)."""
+        v, n = self._v, self.n
+        v[n], v[n + 1], v[n + 2] = t_ps_nm, t_c2_model_nm, t_c1_nm
+        self._inputs_set = True
+
+    def update(self, x: Sequence[float], f1: float, mode: int = 0) -> tuple[float, float]:
+        """Advance one sample to ``x = [slip, twist, T_d, w_v]``; returns ``(T_v_hat, d_hat)``."""
+        if not self._started:
+            raise RuntimeError("DisturbanceKalman.update before reset")
+        if self._held:  # resume: physical states from the measurement, disturbances as frozen
+            self._s[:N_MEAS] = [float(v) for v in x[:N_MEAS]]
+            self._s[N_STATE:] = float(x[2])
+            self._held, self._inputs_set = False, False
+            self._f1, self._mode = f1, mode
+            return self._publish()
+        if not self._inputs_set:
+            raise RuntimeError("DisturbanceKalman.update without set_inputs for the elapsed sample")
+        v, n = self._v, self.n
+        v[:n] = self._s
+        v[n + N_IN :] = x[:N_MEAS]
+        self._s = self._steps[self._mode] @ v  # dynamics of the elapsed sample's model
+        self._f1, self._mode = f1, mode
+        self._inputs_set = False
+        if self._history.maxlen:
+            self._history.append(self._s[N_MEAS:N_STATE].copy())
+        return self._publish()
