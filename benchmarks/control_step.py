@@ -1,4 +1,4 @@
-"""Per-step time of the control core (EH-DOB update + composite law), printed as JSON.
+"""Per-step time of the control core (estimator update + composite law), printed as JSON.
 
 Runs the default offline up-shift once to record the measurements the controller sees, then
 replays the inertia-phase samples through a fresh controller, timing each ``step`` (observer +
@@ -50,8 +50,9 @@ def pct(values: list[float], q: float) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5, help="passes over the recorded shift")
+    ap.add_argument("--controller-config", default=None, help="controller YAML (e.g. observer.kind: ehdob)")
     args = ap.parse_args()
-    cfg, plant_cfg = load_controller(), load_plant()
+    cfg, plant_cfg = load_controller(args.controller_config), load_plant()
     samples = record_measurements(cfg, plant_cfg)
     full: list[float] = []
     obs_only: list[float] = []
@@ -70,11 +71,11 @@ def main() -> None:
             if cmd.phase == Phase.INERTIA_PHASE:
                 ip_full.append(dt_us)
         # observer update alone on the same data
-        x = ctrl.state_vector(samples[0][0])
+        x = ctrl.observer_state(samples[0][0])
         obs.reset(x, 0.43)
         for m, _ in samples:
             obs.set_inputs(m.t_ps_nm, 20.0, 0.0)
-            x = ctrl.state_vector(m)
+            x = ctrl.observer_state(m)
             t0 = clock()
             obs.update(x, 0.43, 0)
             obs_only.append((clock() - t0) / 1e3)
@@ -87,7 +88,8 @@ def main() -> None:
         "observer_update_us": {"p50": pct(obs_only, 0.5), "p99": pct(obs_only, 0.99)},
         "target_p99_us": 30.0,
         "meets_target": pct(ip_full, 0.99) <= 30.0,
-        "note": "step = EH-DOB + eq. 14 + phase logic + composite law + kinematics inversion (pure Python floats)",
+        "observer": cfg.observer.kind,
+        "note": "step = estimator (observer.kind) + eq. 14 + phase logic + composite law + kinematics inversion",
     }
     print(json.dumps(res, indent=2))
 

@@ -124,6 +124,11 @@ class ShiftController:
         """``x`` of eq. 17a from the sensors."""
         return (m.w_ps_rad_s - m.w_c2_rad_s, m.w_c2_rad_s / self._ratio2 - m.w_v_rad_s, m.t_d_nm)
 
+    def observer_state(self, m: Measurement, x: tuple[float, ...] | None = None) -> tuple[float, ...]:
+        """What the estimator measures: ``x`` of eq. 17a, plus the wheel speed for the Kalman filter."""
+        x = self.state_vector(m) if x is None else x
+        return (*x, m.w_v_rad_s) if self._kalman else x
+
     def step(self, m: Measurement) -> Command:
         """One controller sample."""
         cfg, ramp = self.cfg, self.ramp
@@ -199,7 +204,7 @@ class ShiftController:
             if obs.started and not obs.held:
                 obs.hold(rollback_samples=round(_BREAKAWAY_ROLLBACK_S / self.dt))
             return obs.d_hat[0], obs.d_hat[1]
-        xo = (*x, m.w_v_rad_s) if self._kalman else x
+        xo = self.observer_state(m, x)
         if not obs.started:
             obs.reset(xo, f1, mode=mode)
         else:

@@ -1,0 +1,191 @@
+"""Kalman filter with disturbance states (brdct_hil/control/estimator.py): error poles, the
+bandwidth's dependence on the sensor noise, zero steady-state error on constant and ramp
+disturbances, and the EH-DOB of the paper still selectable."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from brdct_hil.control.controller import ShiftController
+from brdct_hil.control.estimator import N_STATE, DisturbanceKalman, continuous_model, design
+from brdct_hil.errors import ConfigError
+from brdct_hil.model.ballramp import BallRamp
+from brdct_hil.model.powertrain import LinearPowertrain
+from brdct_hil.observer import EHDOB
+from brdct_hil.params import CONFIG_DIR, ControllerConfig, from_mapping
+
+DT = 1e-3
+
+
+@pytest.fixture(scope="module")
+def models(ctrl_cfg):
+    return LinearPowertrain.from_params(ctrl_cfg.powertrain), LinearPowertrain.clutch1_locked(ctrl_cfg.powertrain)
+
+
+@pytest.fixture(scope="module")
+def kp(ctrl_cfg):
+    return ctrl_cfg.observer.kalman
+
+
+@pytest.mark.parametrize("which", [0, 1])
+def test_error_poles_are_stable_and_are_the_filters_error_dynamics(models, kp, which):
+    """The eigenvalues of (I - K H) Phi are inside the unit circle, and the filter's estimation
+    error on noise-free data from its own model evolves exactly as e_k = ((I - K H) Phi)^k e_0."""
+    d = design(models[which], kp, DT)
+    assert np.max(np.abs(d.error_poles)) < 1.0
+    n = d.phi.shape[0]
+    rng = np.random.default_rng(4)
+    s_true = rng.normal(size=n) * [1, 0.1, 20, 1, 50, 10, 5, 1, 20][:n]
+    s_hat = s_true + rng.normal(size=n) * [0.1, 0.01, 1, 0.05, 30, 5, 3, 1, 1][:n]
+    e0 = s_hat - s_true
+    u = np.array([17.0, 20.0, 0.0])
+    for _ in range(25):
+        s_true = d.phi @ s_true + d.gamma @ u
+        s_hat = d.step @ np.concatenate([s_hat, u, d.h @ s_true])
+    e25 = np.linalg.matrix_power(d.error_matrix, 25) @ e0
+    np.testing.assert_allclose(s_hat - s_true, e25, rtol=1e-7, atol=1e-9)
+
+
+def _slow_poles(d, k=3):
+    z = d.error_poles
+    z = z[np.abs(z) > 1e-9]  # the T_d delay state's pole at z = 0
+    return np.sort(np.abs(np.log(z.astype(complex)) / DT))[:k]
+
+
+def test_load_channel_bandwidth_follows_from_the_noise_densities(models, kp, ctrl_cfg):
+    """T_v channel: the load jerk density q_v against the vehicle equation's model-error density
+    m_w (eq. 3 with J_v uncertain) sets the slowest pole pair at (q_v / (J_v^2 m_w))^(1/4); with
+    the realistic wheel encoder the sensor noise is not the limit (tripling it moves the pole < 5 %)."""
+    j_v = ctrl_cfg.powertrain.j_v_kg_m2
+    slow = _slow_poles(design(models[0], kp, DT))[0]
+    radius = (kp.t_v_jerk_psd / (j_v**2 * kp.model_psd[3])) ** 0.25
+    assert slow == pytest.approx(radius, rel=0.1)
+    m9 = dataclasses.replace(kp, model_psd=[*kp.model_psd[:3], 9 * kp.model_psd[3]])
+    assert _slow_poles(design(models[0], m9, DT))[0] == pytest.approx(radius / 9**0.25, rel=0.1)
+    w3 = dataclasses.replace(kp, speed_noise_rad_s=[*kp.speed_noise_rad_s[:2], 3 * kp.speed_noise_rad_s[2]])
+    assert _slow_poles(design(models[0], w3, DT))[0] == pytest.approx(slow, rel=0.05)
+
+
+def test_actuator_channel_bandwidth_falls_with_the_sensor_noise(models, kp):
+    """d channel (the fast poles): set by the slip encoders and the torque flange; noisier sensors
+    give a slower channel."""
+    fast = _slow_poles(design(models[0], kp, DT), 8)[3]
+    for noisy in (
+        dataclasses.replace(kp, t_d_noise_nm=3 * kp.t_d_noise_nm),
+        dataclasses.replace(kp, speed_noise_rad_s=[3 * kp.speed_noise_rad_s[0], *kp.speed_noise_rad_s[1:]]),
+    ):
+        assert _slow_poles(design(models[0], noisy, DT), 8)[3] < 0.9 * fast
+
+
+def _simulate(model, kp, tv, ec, n_steps, sub=10):
+    """Continuous plant (eq. 42-43 + eq. 3, RK4 at dt/sub) with T_v(t), e_c(t) = f1 d(t); the filter
+    runs at dt on its exact measurements. Returns the estimation errors (T_v, e_c) per sample."""
+    a, b, _ = continuous_model(model)
+    a_p = a[:4, :4]
+
+    def f(x, t, u):
+        dist = np.array([tv(t), ec(t)])
+        return a_p @ x + b[:4] @ u + a[:4, [4, 6]] @ dist
+
+    filt = DisturbanceKalman(model, None, dataclasses.replace(_observer_params(kp)), DT)
+    x = np.array([2.0, 0.0, 150.0, 2.0])
+    u = np.array([17.0, 15.0, 0.0])
+    filt.reset(x, 1.0)
+    h = DT / sub
+    errs = []
+    for k in range(n_steps):
+        filt.set_inputs(*u)
+        t = k * DT
+        for i in range(sub):
+            ti = t + i * h
+            k1 = f(x, ti, u)
+            k2 = f(x + 0.5 * h * k1, ti + 0.5 * h, u)
+            k3 = f(x + 0.5 * h * k2, ti + 0.5 * h, u)
+            k4 = f(x + h * k3, ti + h, u)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        tv_hat, d_hat = filt.update(x, 1.0)
+        errs.append((tv_hat - tv(t + DT), d_hat - ec(t + DT)))
+    return np.array(errs)
+
+
+def _observer_params(kp):
+    from brdct_hil.params import ObserverParams
+
+    return ObserverParams(order_q=3, poles_rad_s=[10.0, 50.0], kind="kalman", kalman=dataclasses.replace(kp, t_d_latency_samples=0))
+
+
+@pytest.mark.parametrize(
+    "name,tv,ec",
+    [
+        ("constant", lambda t: 120.0, lambda t: 6.0),
+        ("ramp", lambda t: 60.0 + 114.0 * t, lambda t: -3.0 + 20.0 * t),
+    ],
+)
+def test_zero_steady_state_error_on_constant_and_ramp_disturbances(models, kp, name, tv, ec):
+    err = _simulate(models[0], kp, tv, ec, 1500)
+    late = err[-300:]  # after 1.2 s; the slowest pole is ~20 rad/s
+    assert np.max(np.abs(late[:, 0])) < 1e-3, name  # T_v [N m]
+    assert np.max(np.abs(late[:, 1])) < 1e-4, name  # e_c = f1 d [N m]
+    assert np.max(np.abs(err[:50, 0])) > 1.0  # it did start from a wrong estimate
+
+
+def test_a_parabolic_load_leaves_a_constant_error(models, kp):
+    """The internal model is a double integrator: a constant load acceleration is not followed
+    without error (the test above can fail)."""
+    err = _simulate(models[0], kp, lambda t: 60.0 + 200.0 * t * t, lambda t: 0.0, 1500)
+    assert np.mean(np.abs(err[-300:, 0])) > 0.05
+
+
+def test_reset_channel_and_hold(models, kp):
+    filt = DisturbanceKalman(list(models), None, _observer_params(kp), DT, history_samples=20)
+    filt.reset((1.0, 0.0, 150.0, 2.0), 0.5, estimate=(100.0, 4.0))
+    assert filt.d_hat == pytest.approx([100.0, 4.0])
+    filt.reset_channel(1, 0.0)
+    assert filt.d_hat[1] == 0.0 and filt.d_hat[0] == pytest.approx(100.0)
+    for _ in range(5):
+        filt.set_inputs(17.0, 10.0, 0.0)
+        filt.update((1.0, 0.0, 150.0, 2.0), 0.5)
+    frozen = list(filt.d_hat)
+    filt.hold()
+    assert filt.held
+    tv, d = filt.update((3.0, 0.1, 140.0, 2.1), 0.5)  # resume: same estimate, states from the measurement
+    assert (tv, d) == pytest.approx(frozen)
+    with pytest.raises(RuntimeError):
+        filt.update((3.0, 0.1, 140.0, 2.1), 0.5)  # no inputs for the elapsed sample
+
+
+def test_kind_selects_the_estimator(ctrl_cfg):
+    assert ctrl_cfg.observer.kind == "kalman"
+    assert isinstance(ShiftController(ctrl_cfg).observer, DisturbanceKalman)
+    paper = dataclasses.replace(ctrl_cfg, observer=dataclasses.replace(ctrl_cfg.observer, kind="ehdob"))
+    ctrl = ShiftController(paper)
+    assert isinstance(ctrl.observer, EHDOB)
+    assert ctrl.observer.gains[0][0] == pytest.approx(4 * (1 - math.exp(-10.0 * DT)) / DT)  # eq. 55 binomial, q = 3
+
+
+@pytest.mark.parametrize(
+    "edit,match",
+    [
+        (lambda o: o.update(kind="luenberger"), r"observer\.kind: must be one of ehdob, kalman"),
+        (lambda o: o.pop("kalman"), r"observer\.kalman: kind kalman needs the kalman block"),
+        (lambda o: o["kalman"].update(speed_noise_rad_s=[0.03, 0.05]), r"speed_noise_rad_s: needs 3 positive"),
+        (lambda o: o["kalman"].update(input_latency_samples=2), r"input_latency_samples: must be 0 or 1"),
+    ],
+)
+def test_observer_config_errors(edit, match):
+    data = yaml.safe_load((CONFIG_DIR / "controller.yaml").read_text())
+    edit(data["observer"])
+    with pytest.raises(ConfigError, match=match):
+        from_mapping(ControllerConfig, data, "controller.yaml")
+
+
+def test_n_state_layout(models, kp):
+    d = design(models[0], kp, DT)
+    assert d.phi.shape[0] == N_STATE + kp.t_d_latency_samples
+    assert d.h[2, -1] == 1.0 if kp.t_d_latency_samples else d.h[2, 2] == 1.0  # the flange reads the delayed torque
+    assert BallRamp  # imported for the controller's kinematics
