@@ -86,7 +86,24 @@ def design_report(cfg_path: Path | None = None) -> dict[str, object]:
         "discrete_spectral_radius": float(np.max(np.abs(fb.closed_loop_poles_d))),
         "sample_time_s": cfg.sample_time_s,
         "max_sensitivity_db": {law: max_disturbance_sensitivity_db(cfg, law) for law in LAWS},
+        "estimator": estimator_report(cfg),
     }
+
+
+def estimator_report(cfg) -> dict[str, object]:  # type: ignore[no-untyped-def]
+    """The disturbance estimator's error poles in the inertia phase (continuous magnitudes, rad/s)."""
+    from brdct_hil.model.powertrain import LinearPowertrain
+
+    model = LinearPowertrain.from_params(cfg.powertrain)
+    if cfg.observer.kind == "kalman":
+        from brdct_hil.control.estimator import design
+
+        z = design(model, cfg.observer.kalman, cfg.sample_time_s).error_poles
+        z = z[np.abs(z) > 1e-12]  # the T_d delay states sit at z = 0
+        poles = sorted(float(abs(np.log(complex(p)) / cfg.sample_time_s)) for p in z)
+    else:
+        poles = [float(w) for w in cfg.observer.poles_rad_s]  # eq. 55: all q+1 poles of a channel at -w
+    return {"kind": cfg.observer.kind, "error_pole_magnitudes_rad_s": poles}
 
 
 def _design(args: argparse.Namespace) -> int:
@@ -112,5 +129,8 @@ def _design(args: argparse.Namespace) -> int:
         print(f"  {re:10.3f} {im:+10.3f}j")
     for law, db in rep["max_sensitivity_db"].items():  # type: ignore[union-attr]
         print(f"max |e/D| ({law}): {db:+.2f} dB")
+    est = rep["estimator"]
+    print(f"estimator {est['kind']}: error poles |s| = "  # type: ignore[index]
+          + ", ".join(f"{p:.1f}" for p in est["error_pole_magnitudes_rad_s"]) + " rad/s")  # type: ignore[index]
     print(f"wrote {out / 'design.json'}, {out / 'sensitivity.png'}")
     return 0

@@ -32,6 +32,8 @@ import random
 from collections import deque
 from collections.abc import Callable
 
+import numpy as np
+
 from brdct_hil.model.sensors import SensorSet
 
 TWO_PI = 2.0 * math.pi
@@ -120,7 +122,8 @@ class EncoderSpeed:
         self.n_rev = int(p.counts_per_rev)
         self.q = TWO_PI / self.n_rev
         sigma = p.edge_error_counts * noise_scale
-        self.edge_err = [rng.gauss(0.0, sigma) if sigma > 0.0 else 0.0 for _ in range(self.n_rev)]
+        table = np.random.default_rng(rng.getrandbits(64)).standard_normal(self.n_rev) * sigma  # one error per line
+        self.edge_err = table.tolist()
         self.phase = rng.random()  # where the disk's first line sits at t = 0 (counts)
         self.period = p.method == "period"
         self.clk = p.timer_clock_hz

@@ -92,7 +92,7 @@ def test_missing_file():
 
 def test_law_and_observer_rules(tmp_path, base):
     base["law"] = "magic"
-    assert "law: must be one of proposed, conventional, none" in _err(tmp_path, base)
+    assert "law: must be one of proposed, matched, conventional, none" in _err(tmp_path, base)
     base["law"] = "proposed"
     base["observer"]["poles_rad_s"] = [50.0]
     assert "observer.poles_rad_s" in _err(tmp_path, base)

@@ -48,12 +48,22 @@ def test_tv_estimation_error_after_convergence_near_10_percent_of_its_peak(runs)
     assert m["rms_tv_error_nm"] <= 0.12 * m["peak_abs_tv_nm"]
 
 
-def test_no_dob_baseline_tracks_slip_worse(runs):
-    """Without the DOB term the actuator friction and kinematic error go uncompensated: slip
-    error 1.7x. (Drive-torque RMS is similar for both laws: it is dominated by the TP->IP
-    hand-over transient, before the estimate is back; later in the IP the DOB halves it.)"""
-    p, n = runs["proposed"][1], runs["none"][1]
+@pytest.fixture(scope="module")
+def ideal_runs(ctrl_cfg, plant_cfg):
+    from sim_ecu.sensors import with_sensor_set
+
+    ideal = with_sensor_set(plant_cfg, "ideal")
+    return {law: compute_metrics(run_offline(ctrl_cfg, ideal, law=law).data, ctrl_cfg, law, max_sensitivity_db=0.0) for law in ("proposed", "none")}
+
+
+def test_no_dob_baseline_tracks_slip_worse(runs, ideal_runs):
+    """Without the DOB term the actuator friction and kinematic error go uncompensated: with the
+    ideal sensors slip error >= 1.5x (1.8x); with the realistic bench sensors (the default) the
+    proposed law is still better than ``none`` (0.14 vs 0.185 rad/s)."""
+    p, n = ideal_runs["proposed"], ideal_runs["none"]
     assert n["rms_slip_error_rad_s"] >= 1.5 * p["rms_slip_error_rad_s"]
+    p, n = runs["proposed"][1], runs["none"][1]
+    assert n["rms_slip_error_rad_s"] >= 1.2 * p["rms_slip_error_rad_s"]
 
 
 def test_conventional_law_equals_proposed_in_this_model(runs):
@@ -72,14 +82,18 @@ def test_trace_is_finite_and_shift_completes(runs):
     assert tr["locked2"][-1] == 1.0
 
 
-def test_integration_step_is_converged(ctrl_cfg, plant_cfg, runs):
-    """Halving the plant step (0.1 ms -> 0.05 ms) changes the metrics by < 1 %."""
+def test_integration_step_is_converged(ctrl_cfg, plant_cfg, ideal_runs):
+    """Halving the plant step (0.1 ms -> 0.05 ms) changes the metrics by < 1 %. Measured with the
+    ideal sensors: the realistic encoders' counts respond discontinuously to any change of the
+    trajectory (their M/T estimates move by a count), which is not the integration error."""
+    from sim_ecu.sensors import with_sensor_set
+
     fine = compute_metrics(
-        run_offline(ctrl_cfg, plant_cfg, integration_step_s=plant_cfg.integration_step_s / 2).data,
+        run_offline(ctrl_cfg, with_sensor_set(plant_cfg, "ideal"), integration_step_s=plant_cfg.integration_step_s / 2).data,
         ctrl_cfg,
         "proposed",
         max_sensitivity_db=0.0,
     )
-    base = runs["proposed"][1]
+    base = ideal_runs["proposed"]
     for key in ("rms_slip_error_rad_s", "rms_drive_torque_error_nm", "rms_d_error_n", "rms_tv_error_nm", "tp_duration_s", "ip_duration_s"):
         assert fine[key] == pytest.approx(base[key], rel=0.01), key

@@ -57,8 +57,9 @@ class Command:
 _MU_MIN_NORMAL_N = 150.0  # eq. 14 is ill-conditioned near the touch point
 _MU_MIN_SLIP_RAD_S = 1.0  # and says nothing about kinetic friction near lock-up
 _LOCKED_SLIP_RAD_S = 0.1  # clutch 1 counts as locked below this mean slip over _LOCK_WINDOW samples
-_LOCK_WINDOW = 10  # a bench's encoder speeds carry ~0.06 rad/s of per-sample noise on w_ps - w_c1; their
-# 10-sample mean (the speeds over a 10 ms window) is well below 0.1 rad/s while clutch 1 holds
+_LOCK_WINDOW = 10  # clutch-1 slip w_ps - (R1/R2) w_c2 from the two 1 ms speeds (w_c1 comes every 10 ms and
+# is carried forward with w_c2 on the bus): a bench's encoder speeds put ~0.1 rad/s of per-sample noise on
+# it; its 10-sample mean (the speeds over a 10 ms window) stays well below 0.1 rad/s while clutch 1 holds
 _BREAKAWAY_ROLLBACK_S = 0.02  # a break-away is seen ~10-20 ms late: restore the estimate from before
 _SLIP_RATE_WINDOW = 10  # samples for the slip rate at the start of the inertia phase
 
@@ -93,6 +94,7 @@ class ShiftController:
         self.fb = self.design.runtime()
         self._cbinv, self._a13, self._a33 = reference_feedforward(self.model)
         self._ratio2 = cfg.powertrain.ratio2
+        self._ratio12 = cfg.powertrain.ratio1 / cfg.powertrain.ratio2
         self.seq = ShiftSequencer(cfg.shift)
         self.mu_hat = cfg.mu_nominal
         self._mu_alpha = min(1.0, self.dt / cfg.shift.mu_estimate_tau_s)
@@ -181,7 +183,7 @@ class ShiftController:
             return 0 if self.ramp.normal_force(m.theta1_rad) <= 0.0 else None
         if phase in (Phase.FIRST_GEAR, Phase.TORQUE_PHASE):
             hist = self._slip1_hist
-            hist.append(m.w_ps_rad_s - m.w_c1_rad_s)
+            hist.append(m.w_ps_rad_s - self._ratio12 * m.w_c2_rad_s)
             if self._c1_released or abs(sum(hist) / len(hist)) >= _LOCKED_SLIP_RAD_S:
                 self._c1_released = phase == Phase.TORQUE_PHASE
                 return None
