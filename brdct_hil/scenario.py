@@ -36,6 +36,7 @@ from typing import Any
 from brdct_hil.metrics import CheckOverride
 from brdct_hil.params import ControllerConfig, from_mapping, load_yaml, spec
 from sim_ecu.plant_params import PlantConfig
+from sim_ecu.sensors import SENSOR_SETS as BENCH_SENSOR_SETS
 
 LOG = logging.getLogger(__name__)
 
@@ -43,14 +44,21 @@ __all__ = ["SENSOR_SETS", "Scenario", "apply_scenario", "load_scenario", "run_sc
 
 
 def _keep(plant: dict[str, Any]) -> None:
-    """The sensor noise of the plant config as it is (config/plant.yaml ``sensors``)."""
+    """The sensor set of the plant config as it is (config/plant.yaml ``sensors.set``)."""
+
+
+def _select(name: str) -> Callable[[dict[str, Any]], None]:
+    def edit(plant: dict[str, Any]) -> None:
+        plant["sensors"]["set"] = name
+
+    edit.__doc__ = f"Select the bench's {name!r} sensor set (sim_ecu.sensors)."
+    return edit
 
 
 #: Sensor sets a scenario may name -> an edit of the plant-truth mapping (``dataclasses.asdict``
-#: of :class:`~sim_ecu.plant_params.PlantConfig`) that selects the set. Hook: the named bench
-#: sensor models (``ideal``, ``realistic``, ``realistic_x3``) register here; until then only the
-#: plant config's own set exists.
-SENSOR_SETS: dict[str, Callable[[dict[str, Any]], None]] = {"default": _keep}
+#: of :class:`~sim_ecu.plant_params.PlantConfig`) that selects the set: the named bench sensor
+#: models of :data:`sim_ecu.sensors.SENSOR_SETS`, and ``default`` (the plant config's own set).
+SENSOR_SETS: dict[str, Callable[[dict[str, Any]], None]] = {"default": _keep, **{n: _select(n) for n in BENCH_SENSOR_SETS}}
 
 
 @dataclass(frozen=True)

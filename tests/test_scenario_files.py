@@ -100,7 +100,7 @@ def test_softhil_applies_the_scenario_to_both_nodes_and_checks(tmp_path: Path, c
     assert code == 1 and "check MISS rms_slip_error_rad_s" in text
     m = json.loads((out / "metrics.json").read_text())
     off = json.loads((out / "offline_metrics.json").read_text())
-    assert m["scenario"] == off["scenario"] == "tps_25" and m["sensor_set"] == "default"
+    assert m["scenario"] == off["scenario"] == "tps_25" and m["sensor_set"] == "realistic"  # the plant config's set
     assert m["shift_started"] and m["locked_up"] and not m["diverged"]
     assert m["lockup_time_s"] < 1.7 and m["lockup_time_s"] == pytest.approx(off["lockup_time_s"], abs=0.01)  # default: 1.81 s
     assert (out / "scenario_controller.yaml").is_file() and (out / "scenario_plant.yaml").is_file()
@@ -127,7 +127,7 @@ def test_sensor_set_label_from_the_scenario_else_the_plant_config_else_default(p
 
     from brdct_hil.scenario import sensor_set_name
 
-    assert sensor_set_name(plant_cfg) == "default"
+    assert sensor_set_name(plant_cfg) == plant_cfg.sensors.set == "realistic"
     assert sensor_set_name(SimpleNamespace(sensor_set="realistic")) == "realistic"
     assert sensor_set_name(SimpleNamespace(sensors=SimpleNamespace(name="ideal"))) == "ideal"
     assert sensor_set_name(SimpleNamespace(sensor_set="realistic"), Scenario(name="x", sensor_set="default")) == "default"
