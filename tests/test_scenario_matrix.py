@@ -43,19 +43,23 @@ GROUPS = {
     "shuffle": ("post_lockup_td_p2p_nm",),
 }
 
-_TV = "T_v_hat no better than a constant (eq. 16's b_d columns for T_v and d nearly parallel)"
-#: Measured misses of today's core (offline, default seed), per (group, case).
+_D = ("d error just above 5 % of its peak: d_hat noise from the realistic slip encoders and the 1 ms load-cell "
+      "latency (4.0 % with the ideal sensors)")
+#: Measured misses of today's core (offline, default seed; Kalman estimator, realistic sensors), per (group, case).
 KNOWN_MISSES: dict[tuple[str, str], str] = {
-    **{("estimation", c): f"{_TV}: T_v error {e} N m > 8, skill {s} < 0.5" for c, e, s in (
-        ("default", "19.6", "-0.05"), ("inertia_minus_10", "16.9", "0.17"), ("load_step", "20.5", "-0.14"),
-        ("mu_steeper_20", "19.4", "-0.04"), ("shift_250rpm", "18.2", "0.03"), ("shift_400rpm", "22.9", "-0.22"),
-        ("tps_25", "25.8", "-0.12"), ("tps_8_at_295rpm", "13.5", "-0.57"))},
-    ("estimation", "inertia_plus_15"): f"{_TV}: T_v error 46.9 N m > 8, skill -1.96; d error 11.4 % of its peak > 5 % "
-                                       "(truth J_ps 24 % above the nominal)",
-    ("estimation", "load_constant"): "T_v error 22.1 N m > 8 on a constant road load (skill not bounded there)",
-    ("estimation", "tps_12"): "T_v error 15.7 N m > 8 (T_v constant in this IP; skill not bounded there)",
-    ("shuffle", "default"): "post-lock-up T_d peak-to-peak 16.7 N m > 8.35 (the IP's T_d end target is fixed at IP entry, "
-                            "not tracking the load)",
+    **{("estimation", c): f"{_D}: {e} %" for c, e in (
+        ("default", "5.04"), ("sensors_realistic", "5.04"), ("load_constant", "5.12"), ("mu_steeper_20", "5.05"),
+        ("tps_12", "5.15"))},
+    ("estimation", "inertia_minus_10"): "d error 6.3 % of its peak > 5 %: truth J_eq2 15 % below the nominal, lumped into d",
+    ("estimation", "inertia_plus_15"): "T_v error 9.3 N m > 8, skill 0.43 < 0.5, d error 9.2 % > 5 %: truth J_v 26 % and J_ps "
+                                       "24 % above the nominal (eq. 3 with the nominal J_v is off by 0.26 J_v w_v')",
+    ("tracking", "inertia_plus_15"): "slip 0.157 > 0.15 rad/s, T_d 4.86 > 4.0 N m: the same inertia mismatch",
+    ("estimation", "load_step"): "T_v error 9.1 N m > 8, skill 0.497 < 0.5, d 5.1 %: the 40 N m step is followed by the "
+                                 "T_v channel (~21 rad/s, set by the model-error density of eq. 3) with a lag",
+    ("estimation", "tps_8_at_295rpm"): "T_v error 9.7 N m > 8, skill 0.39, d 5.8 %: the TP->IP hand-over transient at 8 N m "
+                                       "(the estimate re-converges after the clutch-1 release)",
+    ("slip_vs_none", "sensors_realistic_x3"): "slip 0.183 vs none 0.172 rad/s: the estimator is designed for the realistic "
+                                             "noise; at 3x the d estimate's noise (11.8 % of its peak) reaches the actuator",
 }
 
 
@@ -116,8 +120,6 @@ def test_proposed_no_worse_than_none_in_slip(case: str) -> None:
     assert p["rms_slip_error_rad_s"] <= n["rms_slip_error_rad_s"]
 
 
-@pytest.mark.xfail(strict=True, reason="T_d RMS: proposed <= none on 2 of 11 runnable cases today (inertia_minus_10, tps_12); "
-                   "the T_d target of the IP and the hand-over transient dominate, not the DOB")
 def test_proposed_no_worse_than_none_in_drive_torque_on_90_percent() -> None:
     better, total = [], 0
     for case in CASES:

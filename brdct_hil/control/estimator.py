@@ -31,7 +31,7 @@ measurement noise ``R = M diag(s_ps^2, s_c2^2, s_v^2, s_Td^2) M^T`` from the sen
 ``T_v`` channel (a triple integrator seen through ``w_v``) the poles lie near a Butterworth
 pattern of radius ``(q_v / (J_v^2 s_v^2 dt))^(1/6)``.
 
-Per sample (no scipy, one 8x15 product): ``s_k = (I - K H) Phi s_k-1 + (I - K H) Gamma u_k-1 +
+Per sample (no scipy, no numpy: one 9 x 16 product in plain floats, fixed order): ``s_k = (I - K H) Phi s_k-1 + (I - K H) Gamma u_k-1 +
 K y_k``. Error dynamics ``e_k = (I - K H) Phi e_k-1``: its eigenvalues are
 :attr:`DisturbanceKalman.error_poles`.
 
@@ -44,6 +44,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from operator import mul
 
 import numpy as np
 
@@ -165,10 +166,13 @@ class DisturbanceKalman:
         self.model = models[0]
         self.dt = dt
         self.designs = [design(m, params.kalman, dt) for m in models]
-        self._steps = [d.step for d in self.designs]
+        # rows of the one-step matrix as tuples: the product in plain floats, in a fixed order, is
+        # bit-reproducible (a BLAS product may sum in an order that depends on memory alignment,
+        # and the replay re-runs the controller bit for bit)
+        self._steps = [tuple(tuple(float(v) for v in row) for row in d.step) for d in self.designs]
         self.n = n = self.designs[0].phi.shape[0]
-        self._s = np.zeros(n)
-        self._v = np.zeros(n + N_IN + N_MEAS)
+        self._s = [0.0] * n
+        self._v = [0.0] * (n + N_IN + N_MEAS)
         self._mode = 0
         self._f1 = 1.0
         self._started = False
@@ -195,13 +199,13 @@ class DisturbanceKalman:
 
     def _publish(self) -> tuple[float, float]:
         s = self._s
-        self.d_hat = [float(s[I_TV]), float(s[I_EC]) / self._f1]
+        self.d_hat = [s[I_TV], s[I_EC] / self._f1]
         return self.d_hat[0], self.d_hat[1]
 
     def reset(self, x: Sequence[float], f1: float, estimate: Sequence[float] = (0.0, 0.0), mode: int = 0) -> None:
         """Start at the measurement ``x = [slip, twist, T_d, w_v]`` with ``D_hat = estimate``, rates 0."""
-        s = np.full(self.n, float(x[2]))  # T_d delay states at the measured torque
-        s[:N_STATE] = [*(float(v) for v in x[:N_MEAS]), estimate[0], 0.0, estimate[1] * f1, 0.0]
+        s = [float(x[2])] * self.n  # T_d delay states at the measured torque
+        s[:N_STATE] = [*(float(v) for v in x[:N_MEAS]), float(estimate[0]), 0.0, float(estimate[1]) * f1, 0.0]
         self._s = s
         self._f1, self._mode = f1, mode
         self._started, self._held, self._inputs_set = True, False, False
@@ -211,7 +215,7 @@ class DisturbanceKalman:
     def reset_channel(self, channel: int, estimate: float = 0.0) -> None:
         """Restart one disturbance (``0``: T_v, ``1``: d) at ``estimate`` with zero rate."""
         i = I_TV if channel == 0 else I_EC
-        self._s[i] = estimate if channel == 0 else estimate * self._f1
+        self._s[i] = float(estimate) if channel == 0 else float(estimate) * self._f1
         self._s[i + 1] = 0.0
         self._publish()
 
@@ -219,7 +223,7 @@ class DisturbanceKalman:
         """Freeze ``D_hat`` (no model fits); optionally restore the estimate of ``rollback_samples`` ago."""
         if rollback_samples > 0 and not self._held and self._history:
             k = min(rollback_samples, len(self._history))
-            self._s[N_MEAS:N_STATE] = self._history[-k]
+            self._s[N_MEAS:N_STATE] = list(self._history[-k])
             self._publish()
         self._history.clear()
         self._held = True
@@ -236,7 +240,7 @@ class DisturbanceKalman:
             raise RuntimeError("DisturbanceKalman.update before reset")
         if self._held:  # resume: physical states from the measurement, disturbances as frozen
             self._s[:N_MEAS] = [float(v) for v in x[:N_MEAS]]
-            self._s[N_STATE:] = float(x[2])
+            self._s[N_STATE:] = [float(x[2])] * (self.n - N_STATE)
             self._held, self._inputs_set = False, False
             self._f1, self._mode = f1, mode
             return self._publish()
@@ -244,10 +248,10 @@ class DisturbanceKalman:
             raise RuntimeError("DisturbanceKalman.update without set_inputs for the elapsed sample")
         v, n = self._v, self.n
         v[:n] = self._s
-        v[n + N_IN :] = x[:N_MEAS]
-        self._s = self._steps[self._mode] @ v  # dynamics of the elapsed sample's model
+        v[n + N_IN :] = [float(x[0]), float(x[1]), float(x[2]), float(x[3])]
+        self._s = [sum(map(mul, row, v)) for row in self._steps[self._mode]]  # the elapsed sample's model
         self._f1, self._mode = f1, mode
         self._inputs_set = False
         if self._history.maxlen:
-            self._history.append(self._s[N_MEAS:N_STATE].copy())
+            self._history.append(tuple(self._s[N_MEAS:N_STATE]))
         return self._publish()
