@@ -269,7 +269,7 @@ class ShiftParams:
     open_force_n: float = spec()  # force of an open clutch (retracted)
     mu_estimate_tau_s: float = spec("positive")  # low-pass of the eq. 14 friction estimate
     tp_force_compensation: bool = spec()  # correct the on-coming actuator by d_hat in the TP
-    ip_compensation_ramp_s: float = spec("nonneg", default=0.0)  # beta D_hat blended in over this time at IP start
+    ip_compensation_ramp_s: float = spec("nonneg", default=0.0)  # beta's d column blended in over this time at IP start
 
 
 @dataclass(frozen=True)

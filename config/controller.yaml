@@ -97,8 +97,10 @@ shift:                        # paper Sec. V
   tp_force_compensation: false # [C] paper: TP open loop. true adds -d_hat (matched column of
                               #     eq. 32) to the on-coming force in the TP; measured worse here
                               #     (the locked-clutch estimate lumps inertia error into d)
-  ip_compensation_ramp_s: 0.03 # [C] beta(x) D_hat blended in linearly over the first 30 ms of the IP:
-                              #     the estimate is held across the clutch-1 release and re-converges;
-                              #     30 ms ~ 5 time constants of the Kalman d channel (|p| ~175 rad/s,
-                              #     `brdct-hil design` prints the poles). Measured: slip RMS 0.111 ->
-                              #     0.064 rad/s, T_d 2.77 -> 1.95 N m on the default case (0 = off)
+  ip_compensation_ramp_s: 0.03 # [C] the d column of beta(x) D_hat blended in linearly over the first
+                              #     30 ms of the IP: the estimate is held across the clutch-1 release
+                              #     and d re-converges; 30 ms ~ 5 time constants of the Kalman d
+                              #     channel (|p| ~175 rad/s, `brdct-hil design` prints the poles). The
+                              #     T_v column (a steady operating-point term) is not ramped. Measured:
+                              #     slip RMS 0.111 -> 0.070 rad/s, T_d 2.77 -> 2.25 N m on the default
+                              #     case (0 = off)

@@ -323,12 +323,13 @@ class ShiftController:
         u_fb = self.fb.step((s_ref - x[0], td_ref - x[2]))
         t_ps_alpha = t_ps_ff + u_fb[0]
         t_c2_alpha = t_c2_ff + u_fb[1]
-        # beta(x) D_hat blended in over ip_compensation_ramp_s: across the clutch-1 release the
-        # estimate was held and re-converges (a few time constants of its d channel)
+        # the d column of beta(x) D_hat blended in over ip_compensation_ramp_s: across the clutch-1
+        # release the estimate was held and d re-converges (a few time constants of its channel);
+        # the load T_v, a steady operating-point term, is compensated from the first sample
         ramp_s = self.cfg.shift.ip_compensation_ramp_s
         g = 1.0 if ramp_s <= 0.0 else _clamp((m.t_s - self._td_ref[0]) / ramp_s, 0.0, 1.0)
-        t_ps = t_ps_alpha + g * (b[0][0] * tv_hat + b[0][1] * d_hat)
-        t_c2_req = t_c2_alpha - g * f1 * b[1][0] * tv_hat
+        t_ps = t_ps_alpha + b[0][0] * tv_hat + g * b[0][1] * d_hat
+        t_c2_req = t_c2_alpha - f1 * b[1][0] * tv_hat
         force2 = self.ramp.force_for_torque(t_c2_req, self.mu_hat) + g * b[1][1] * d_hat
         return Command(
             t_ps,

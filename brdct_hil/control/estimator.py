@@ -28,11 +28,13 @@ for the process noise, the steady-state gain from the discrete algebraic Riccati
 measurement noise ``R = M diag(s_ps^2, s_c2^2, s_v^2, s_Td^2) M^T`` from the sensors
 (``M`` maps ``[w_ps, w_c2, w_v, T_d]`` noise onto ``y``; slip and twist share ``w_c2``, twist and
 ``w_v`` share ``w_v``). The bandwidth is what the DARE makes of these densities: for the
-``T_v`` channel (a triple integrator seen through ``w_v``) the poles lie near a Butterworth
-pattern of radius ``(q_v / (J_v^2 s_v^2 dt))^(1/6)``.
+``T_v`` channel the load's jerk density ``q_v`` against the white model-error density ``m_w`` of
+eq. 3 (``J_v`` uncertain) puts a pole pair near ``(q_v / (J_v^2 m_w))^(1/4)``; the wheel
+encoder's noise ``s_v^2 dt`` would set ``(q_v / (J_v^2 s_v^2 dt))^(1/6)`` if it were the larger
+(with the realistic encoder it is not; ``tests/test_estimator.py``).
 
-Per sample (no scipy, no numpy: one 9 x 16 product in plain floats, fixed order): ``s_k = (I - K H) Phi s_k-1 + (I - K H) Gamma u_k-1 +
-K y_k``. Error dynamics ``e_k = (I - K H) Phi e_k-1``: its eigenvalues are
+Per sample (no scipy, no numpy: one 9 x 16 product in plain floats, in a fixed order):
+``s_k = (I - K H) Phi s_k-1 + (I - K H) Gamma u_k-1 + K y_k``. Error dynamics ``e_k = (I - K H) Phi e_k-1``: its eigenvalues are
 :attr:`DisturbanceKalman.error_poles`.
 
 The API mirrors :class:`brdct_hil.observer.EHDOB` (reset, update, set_inputs, hold,
@@ -149,6 +151,19 @@ def design(model: LinearPowertrain, p: KalmanParams, dt: float) -> KalmanDesign:
     return KalmanDesign(phi=phi, gamma=gamma, h=h, gain=gain, step=step, q_d=q_d, r=r)
 
 
+_DESIGNS: dict[tuple[object, ...], KalmanDesign] = {}
+
+
+def cached_design(model: LinearPowertrain, p: KalmanParams, dt: float) -> KalmanDesign:
+    """:func:`design`, computed once per model, parameters and sample time (a fresh controller
+    after a safety reset must not stall the service's cycle for the DARE)."""
+    key = (model.a.tobytes(), model.b.tobytes(), model.e.tobytes(), model.b_c1.tobytes(), repr(p), dt)
+    found = _DESIGNS.get(key)
+    if found is None:
+        found = _DESIGNS[key] = design(model, p, dt)
+    return found
+
+
 class DisturbanceKalman:
     """Steady-state Kalman filter for ``[T_v, d]`` with one design per clutch state (``models``)."""
 
@@ -165,7 +180,7 @@ class DisturbanceKalman:
             raise ValueError("observer.kalman parameters are required")
         self.model = models[0]
         self.dt = dt
-        self.designs = [design(m, params.kalman, dt) for m in models]
+        self.designs = [cached_design(m, params.kalman, dt) for m in models]
         # rows of the one-step matrix as tuples: the product in plain floats, in a fixed order, is
         # bit-reproducible (a BLAS product may sum in an order that depends on memory alignment,
         # and the replay re-runs the controller bit for bit)
