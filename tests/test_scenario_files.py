@@ -102,7 +102,10 @@ def test_softhil_applies_the_scenario_to_both_nodes_and_checks(tmp_path: Path, c
     off = json.loads((out / "offline_metrics.json").read_text())
     assert m["scenario"] == off["scenario"] == "tps_25" and m["sensor_set"] == "realistic"  # the plant config's set
     assert m["shift_started"] and m["locked_up"] and not m["diverged"]
-    assert m["lockup_time_s"] < 1.7 and m["lockup_time_s"] == pytest.approx(off["lockup_time_s"], abs=0.01)  # default: 1.81 s
+    # default: 1.81 s; both nodes run the scenario. Bus vs offline differ by up to ~40 ms with the realistic
+    # sensors (the 10 ms clutch-1 speed frame, carried forward with the noisy clutch-2 speed, moves the shift start)
+    assert m["lockup_time_s"] < 1.7 and off["lockup_time_s"] < 1.7
+    assert m["lockup_time_s"] == pytest.approx(off["lockup_time_s"], abs=0.05)
     assert (out / "scenario_controller.yaml").is_file() and (out / "scenario_plant.yaml").is_file()
     with open(out / "trace.csv", encoding="utf-8") as f:
         head = next(f).strip().split(",")
