@@ -15,6 +15,12 @@ outside the core's envelope, an EH-DOB that never ran before the torque phase, a
 estimate or command) is a *core fault*: the shift is aborted, :attr:`ShiftController.fault`
 holds the reason (the first one, latched) and every later step returns the aborted command.
 The caller (the service's safety layer, the replay) reports it; a fresh core clears it.
+
+A law reads only the estimates :data:`~brdct_hil.params.LAW_ESTIMATES` gives it (``none``:
+none at all, ``matched``: ``d`` only); the others are computed for the telemetry alone. The
+IP's drive-torque reference ends at the second-gear steady torque of the *current* load
+estimate (laws that read ``T_v``), so that lock-up meets the torque the shaft will carry; a
+law without a load estimate holds the drive torque measured at IP entry.
 """
 
 from __future__ import annotations
@@ -25,13 +31,14 @@ from dataclasses import dataclass
 
 from brdct_hil.control.composite import CompensationGain, reference_feedforward
 from brdct_hil.control.design import FeedbackDesign, design_feedback
-from brdct_hil.control.reference import QuinticTransition, SmoothTransition, TorqueCrossing
+from brdct_hil.control.estimator import DisturbanceKalman
+from brdct_hil.control.reference import QuinticTransition, TorqueCrossing, quintic_blend
 from brdct_hil.control.shift import Phase, ShiftSequencer
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.powertrain import LinearPowertrain
 from brdct_hil.model.sensors import SensorSet
 from brdct_hil.observer import EHDOB
-from brdct_hil.params import ControllerConfig
+from brdct_hil.params import LAW_ESTIMATES, ControllerConfig
 
 
 #: One sensor set as decoded from the bench's frames (the record both bus sides share).
@@ -56,7 +63,10 @@ class Command:
 
 _MU_MIN_NORMAL_N = 150.0  # eq. 14 is ill-conditioned near the touch point
 _MU_MIN_SLIP_RAD_S = 1.0  # and says nothing about kinetic friction near lock-up
-_LOCKED_SLIP_RAD_S = 0.1  # clutch 1 counts as locked below this slip (speed noise ~0.01)
+_LOCKED_SLIP_RAD_S = 0.1  # clutch 1 counts as locked below this mean slip over _LOCK_WINDOW samples
+_LOCK_WINDOW = 10  # clutch-1 slip w_ps - (R1/R2) w_c2 from the two 1 ms speeds (w_c1 comes every 10 ms and
+# is carried forward with w_c2 on the bus): a bench's encoder speeds put ~0.1 rad/s of per-sample noise on
+# it; its 10-sample mean (the speeds over a 10 ms window) stays well below 0.1 rad/s while clutch 1 holds
 _BREAKAWAY_ROLLBACK_S = 0.02  # a break-away is seen ~10-20 ms late: restore the estimate from before
 _SLIP_RATE_WINDOW = 10  # samples for the slip rate at the start of the inertia phase
 
@@ -86,7 +96,12 @@ class ShiftController:
         self.model = LinearPowertrain.from_params(cfg.powertrain)
         self.ramp = BallRamp(cfg.ballramp)
         # mode 0: eq. 16 (inertia phase, clutch 1 open); mode 1: clutch 1 locked (first gear, TP)
-        self.observer = EHDOB(
+        # EH-DOB (eq. 48-55, x = eq. 17a) or the Kalman filter with disturbance states (x + w_v)
+        self._kalman = cfg.observer.kind == "kalman"
+        kp = cfg.observer.kalman
+        self._late_inputs = self._kalman and kp is not None and kp.input_latency_samples == 1
+        self._theta2_prev = 0.0
+        self.observer: EHDOB | DisturbanceKalman = (DisturbanceKalman if self._kalman else EHDOB)(
             [self.model, LinearPowertrain.clutch1_locked(cfg.powertrain)],
             self.ramp,
             cfg.observer,
@@ -98,6 +113,7 @@ class ShiftController:
         self.fb = self.design.runtime()
         self._cbinv, self._a13, self._a33 = reference_feedforward(self.model)
         self._ratio2 = cfg.powertrain.ratio2
+        self._ratio12 = cfg.powertrain.ratio1 / cfg.powertrain.ratio2
         self.seq = ShiftSequencer(cfg.shift)
         self.mu_hat = cfg.mu_nominal
         self._mu_alpha = min(1.0, self.dt / cfg.shift.mu_estimate_tau_s)
@@ -105,7 +121,10 @@ class ShiftController:
         self._slip_ref: QuinticTransition | None = None
         self._slip_hist: deque[float] = deque(maxlen=_SLIP_RATE_WINDOW + 1)
         self._wps_hist: deque[float] = deque(maxlen=_SLIP_RATE_WINDOW + 1)
-        self._td_ref: SmoothTransition | None = None
+        self._slip1_hist: deque[float] = deque(maxlen=_LOCK_WINDOW)
+        self._td_ref: tuple[float, float] | None = None  # (t0, T_d at IP entry)
+        uses = LAW_ESTIMATES[cfg.law]
+        self._use_tv, self._use_d = "t_v" in uses, "d" in uses
         self._lock_from: tuple[float, float] | None = None
         self._c1_released = False
         self._last: Command | None = None
@@ -130,6 +149,11 @@ class ShiftController:
         """``x`` of eq. 17a from the sensors."""
         return (m.w_ps_rad_s - m.w_c2_rad_s, m.w_c2_rad_s / self._ratio2 - m.w_v_rad_s, m.t_d_nm)
 
+    def observer_state(self, m: Measurement, x: tuple[float, ...] | None = None) -> tuple[float, ...]:
+        """What the estimator measures: ``x`` of eq. 17a, plus the wheel speed for the Kalman filter."""
+        x = self.state_vector(m) if x is None else x
+        return (*x, m.w_v_rad_s) if self._kalman else x
+
     def step(self, m: Measurement) -> Command:
         """One controller sample; never raises (an impossible state is a core fault, see the module)."""
         if self.fault is None:
@@ -150,12 +174,14 @@ class ShiftController:
         f1 = ramp.f1(m.theta2_rad)
         if not (0.0 < f1 < math.inf):
             raise _CoreFault(f"ball-ramp f1({m.theta2_rad:.6g} rad) = {f1:.6g} m: eq. 18 is not invertible there")
-        tv_hat, d_hat = self._observe(m, x, f1)
-        if not (math.isfinite(tv_hat) and math.isfinite(d_hat)):
-            raise _CoreFault(f"EH-DOB estimate not finite: T_v_hat {tv_hat!r} N m, d_hat {d_hat!r} N")
+        tv_est, d_est = self._observe(m, x, f1)
+        if not (math.isfinite(tv_est) and math.isfinite(d_est)):
+            raise _CoreFault(f"disturbance estimate not finite: T_v_hat {tv_est!r} N m, d_hat {d_est!r} N")
         lim_d = cfg.limits.d_hat_limit_n
-        d_hat = _clamp(d_hat, -lim_d, lim_d)  # a diverging estimate must not drive the actuator
-        use_dob = cfg.law != "none"
+        d_est = _clamp(d_est, -lim_d, lim_d)  # a diverging estimate must not drive the actuator
+        # what the law may read (LAW_ESTIMATES); the rest is telemetry only
+        tv_hat = tv_est if self._use_tv else 0.0
+        d_hat = d_est if self._use_d else 0.0
         # eq. 14: friction coefficient of clutch 2 from its angle and (corrected) force
         if (
             self.seq.phase == Phase.INERTIA_PHASE
@@ -164,7 +190,7 @@ class ShiftController:
             and ramp.normal_force(m.theta2_rad) > _MU_MIN_NORMAL_N
             and abs(x[0]) > _MU_MIN_SLIP_RAD_S
         ):
-            mu_meas = ramp.friction_coefficient(m.theta2_rad, m.force2_n + (d_hat if use_dob else 0.0))
+            mu_meas = ramp.friction_coefficient(m.theta2_rad, m.force2_n + d_hat)
             if mu_meas is not None and 0.05 < mu_meas < 0.9:
                 self.mu_hat += self._mu_alpha * (mu_meas - self.mu_hat)
 
@@ -173,11 +199,11 @@ class ShiftController:
         prev = self.seq.phase
         phase = self.seq.advance(m.t_s, m.w_c1_rad_s, x[0])
         if phase != prev:
-            self._enter(phase, m, x, tv_hat)
+            self._enter(phase, m, x)
         cmd = self._limited(self._phase_command(phase, m, x, f1, tv_hat, d_hat))
         if not (math.isfinite(cmd.t_ps_nm) and math.isfinite(cmd.force1_n) and math.isfinite(cmd.force2_n)):
             raise _CoreFault(f"command not finite: T_ps {cmd.t_ps_nm!r} N m, F1 {cmd.force1_n!r} N, F2 {cmd.force2_n!r} N")
-        cmd.t_v_hat_nm, cmd.d_hat_n, cmd.mu_hat = tv_hat, d_hat, self.mu_hat
+        cmd.t_v_hat_nm, cmd.d_hat_n, cmd.mu_hat = tv_est, d_est, self.mu_hat
         self._last = cmd
         return cmd
 
@@ -230,37 +256,54 @@ class ShiftController:
             # eq. 16 assumes T_c1 = 0: wait until clutch 1 is open (plate off its touch point)
             return 0 if self.ramp.normal_force(m.theta1_rad) <= 0.0 else None
         if phase in (Phase.FIRST_GEAR, Phase.TORQUE_PHASE):
-            if self._c1_released or abs(m.w_ps_rad_s - m.w_c1_rad_s) >= _LOCKED_SLIP_RAD_S:
+            hist = self._slip1_hist
+            hist.append(m.w_ps_rad_s - self._ratio12 * m.w_c2_rad_s)
+            if self._c1_released or abs(sum(hist) / len(hist)) >= _LOCKED_SLIP_RAD_S:
                 self._c1_released = phase == Phase.TORQUE_PHASE
                 return None
             return 1
         return None
 
     def _observe(self, m: Measurement, x: tuple[float, float, float], f1: float) -> tuple[float, float]:
-        """EH-DOB sample (eq. 51-52) with the model that fits the clutch states."""
-        obs, ramp = self.observer, self.ramp
+        """Estimator sample (EH-DOB eq. 51-52, or the Kalman filter) with the model that fits the clutch states.
+
+        Inputs of the model (eq. 49a): ``T_ps`` measured and ``T_c2`` by eq. 15 from the measured
+        angle and force, held over a sample. With ``input_latency_samples = 1`` (torque flange and
+        load cell publish 1 ms late) the values that arrive at sample ``k`` are those that acted
+        over the elapsed sample ``k-1 -> k``: they are given to the filter before its update
+        (with the angle of ``k-1``); otherwise after it, for the coming sample.
+        """
+        obs = self.observer
         mode = self._observer_mode(m)
+        theta_prev, self._theta2_prev = self._theta2_prev, m.theta2_rad
         if mode is None:
             if obs.started and not obs.held:
                 obs.hold(rollback_samples=round(_BREAKAWAY_ROLLBACK_S / self.dt))
             return obs.d_hat[0], obs.d_hat[1]
+        xo = self.observer_state(m, x)
         if not obs.started:
-            obs.reset(x, f1, mode=mode)
+            obs.reset(xo, f1, mode=mode)
         else:
-            obs.update(x, f1, mode)
-        # inputs over the next sample as the model sees them (eq. 49a): T_c by eq. 15
-        t_c2 = ramp.clutch_torque(m.theta2_rad, m.force2_n) if ramp.normal_force(m.theta2_rad) > 0 else 0.0
-        obs.set_inputs(m.t_ps_nm, t_c2, 0.0)  # mode 0 runs with clutch 1 open; mode 1 has T_c1 internal
+            if self._late_inputs:
+                obs.set_inputs(m.t_ps_nm, self._clutch2_torque_model(theta_prev, m.force2_n), 0.0)
+            obs.update(xo, f1, mode)
+        if not self._late_inputs:  # mode 0 runs with clutch 1 open; mode 1 has T_c1 internal
+            obs.set_inputs(m.t_ps_nm, self._clutch2_torque_model(m.theta2_rad, m.force2_n), 0.0)
         return obs.d_hat[0], obs.d_hat[1]
 
+    def _clutch2_torque_model(self, theta_rad: float, force_n: float) -> float:
+        """``T_c2`` of eq. 15 at the measured angle and force (0 below the touch point)."""
+        ramp = self.ramp
+        return ramp.clutch_torque(theta_rad, force_n) if ramp.normal_force(theta_rad) > 0 else 0.0
+
     # -- phases ------------------------------------------------------------------------------
-    def _enter(self, phase: Phase, m: Measurement, x: tuple[float, float, float], tv_hat: float) -> None:
+    def _enter(self, phase: Phase, m: Measurement, x: tuple[float, float, float]) -> None:
         shift = self.cfg.shift
         if phase == Phase.TORQUE_PHASE:
             if not self.observer.started:  # T_v_hat (the IP's end torque, eq. 32) would start at the IP from 0
                 slip1 = m.w_ps_rad_s - m.w_c1_rad_s
                 raise _CoreFault(
-                    f"shift point reached but the EH-DOB never ran: clutch 1 was not seen locked in first gear "
+                    f"shift point reached but the disturbance estimator never ran: clutch 1 was not seen locked in first gear "
                     f"(|w_ps - w_c1| = {abs(slip1):.3g} rad/s, locked below {_LOCKED_SLIP_RAD_S:g})"
                 )
             # torque the locked clutch 1 carries now: engine-side balance of eq. 1 with T_c2 = 0,
@@ -274,11 +317,10 @@ class ShiftController:
             self._crossing = TorqueCrossing(m.t_s, shift.tp_duration_s, t_c1, shift.tp_capacity_margin)
             self.observer.reset_channel(1)  # clutch 2 starts to engage: d becomes observable
         elif phase == Phase.INERTIA_PHASE:
-            td_end = self.model.steady_drive_torque(shift.t_ps_nm, tv_hat, self._ratio2)
             hist = self._slip_hist
             rate = (hist[-1] - hist[0]) / ((len(hist) - 1) * self.dt) if len(hist) > 1 else 0.0
             self._slip_ref = QuinticTransition(m.t_s, shift.ip_duration_s, x[0], rate, 0.0)
-            self._td_ref = SmoothTransition(m.t_s, shift.ip_duration_s, x[2], td_end)
+            self._td_ref = (m.t_s, x[2])
             self.fb.reset()
         elif phase == Phase.LOCKUP:
             last = self._last
@@ -330,12 +372,29 @@ class ShiftController:
         shift = self.cfg.shift
         return Command(0.0, shift.open_force_n, shift.open_force_n, Phase.ABORTED)
 
+    def _drive_torque_reference(self, t_s: float, tv_hat: float) -> float:
+        """IP drive-torque reference: from the torque at IP entry to the second-gear steady torque.
+
+        ``T_d,ref = T_d0 + (T_d,end - T_d0) h(tau)`` (quintic blend), ``T_d,end`` re-evaluated every
+        sample from the current load estimate (the rigid-shaft steady torque in second gear), so
+        the reference meets the torque the shaft carries after lock-up even when the load moves
+        during the IP. Without a load estimate (``none``, ``matched``) ``T_d,end = T_d0``.
+        """
+        assert self._td_ref is not None
+        t0, td0 = self._td_ref
+        if not self._use_tv:
+            return td0
+        shift = self.cfg.shift
+        h, _, _ = quintic_blend((t_s - t0) / shift.ip_duration_s)
+        td_end = self.model.steady_drive_torque(shift.t_ps_nm, tv_hat, self._ratio2)
+        return td0 + (td_end - td0) * h
+
     def _inertia_phase(
         self, m: Measurement, x: tuple[float, float, float], f1: float, tv_hat: float, d_hat: float
     ) -> Command:
         assert self._slip_ref is not None and self._td_ref is not None
         s_ref, s_ref_dot = self._slip_ref(m.t_s)
-        td_ref, _ = self._td_ref(m.t_s)
+        td_ref = self._drive_torque_reference(m.t_s, tv_hat)
         # alpha(x): nominal inverse along the reference + loop-shaping feedback on y_ref - y
         v0 = s_ref_dot - self._a13 * td_ref
         v1 = -self._a33 * td_ref
@@ -348,9 +407,14 @@ class ShiftController:
         u_fb = self.fb.step((s_ref - x[0], td_ref - x[2]))
         t_ps_alpha = t_ps_ff + u_fb[0]
         t_c2_alpha = t_c2_ff + u_fb[1]
-        t_ps = t_ps_alpha + b[0][0] * tv_hat + b[0][1] * d_hat
+        # the d column of beta(x) D_hat blended in over ip_compensation_ramp_s: across the clutch-1
+        # release the estimate was held and d re-converges (a few time constants of its channel);
+        # the load T_v, a steady operating-point term, is compensated from the first sample
+        ramp_s = self.cfg.shift.ip_compensation_ramp_s
+        g = 1.0 if ramp_s <= 0.0 else _clamp((m.t_s - self._td_ref[0]) / ramp_s, 0.0, 1.0)
+        t_ps = t_ps_alpha + b[0][0] * tv_hat + g * b[0][1] * d_hat
         t_c2_req = t_c2_alpha - f1 * b[1][0] * tv_hat
-        force2 = self.ramp.force_for_torque(t_c2_req, self.mu_hat) + b[1][1] * d_hat
+        force2 = self.ramp.force_for_torque(t_c2_req, self.mu_hat) + g * b[1][1] * d_hat
         return Command(
             t_ps,
             self.cfg.shift.open_force_n,
