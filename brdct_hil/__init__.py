@@ -1,12 +1,19 @@
 """brdct-hil: CAN-bus HIL shift controller for a ball-ramp dual-clutch transmission.
 
-Layers (dependencies point down only):
+Layers (dependencies point down only; ``[tool.importlinter]`` in ``pyproject.toml`` holds
+them, checked by the test suite):
 
-1. numerical core, no I/O: :mod:`brdct_hil.model`, :mod:`brdct_hil.observer`,
-   :mod:`brdct_hil.control`;
-2. bus edge: :mod:`brdct_hil.bus` (DBC codec, E2E, freshness, python-can buses);
-3. service: :mod:`brdct_hil.service`;
-4. front: :mod:`brdct_hil.cli`, :mod:`brdct_hil.params`, plots, replay.
+1. config: :mod:`brdct_hil.errors`, :mod:`brdct_hil.resources`, :mod:`brdct_hil.params`;
+2. numerical core, no I/O: :mod:`brdct_hil.model` (with :mod:`brdct_hil.model.signals`, the
+   ``Measurement`` / ``Command`` / ``Phase`` types every layer passes),
+   :mod:`brdct_hil.observer`, :mod:`brdct_hil.control`; beside it, not importing it, the bus
+   edge :mod:`brdct_hil.bus` (DBC codec, E2E, freshness, python-can buses);
+3. :mod:`brdct_hil.safety`, :mod:`brdct_hil.nodes`;
+4. the two nodes, side by side: the controller :mod:`brdct_hil.service` and the bench
+   :mod:`sim_ecu` (which imports only the model, the bus edge and the config layer);
+5. compositions of plant and controller: :mod:`brdct_hil.simulate`, metrics, plots, scenarios;
+6. fronts: :mod:`brdct_hil.offline_cli`, :mod:`brdct_hil.replay`, :mod:`brdct_hil.campaign`,
+   :mod:`brdct_hil.softhil`, and :mod:`brdct_hil.cli` on top.
 """
 
 __version__ = "0.1.0"

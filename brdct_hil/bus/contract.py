@@ -18,6 +18,7 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING
 
 from brdct_hil.errors import DbcError
+from brdct_hil.model.signals import Phase
 
 if TYPE_CHECKING:
     from cantools.database.can import Database, Message, Signal
@@ -66,15 +67,8 @@ class BenchState(enum.IntEnum):
     INIT = 2
 
 
-class ShiftPhase(enum.IntEnum):
-    """CTRL_STATUS.ShiftPhase."""
-
-    IDLE = 0  # in first gear, no shift in progress
-    TORQUE_PHASE = 1
-    INERTIA_PHASE = 2
-    LOCKUP = 3
-    SECOND_GEAR = 4
-    ABORTED = 5
+#: CTRL_STATUS.ShiftPhase: the controller's own phase enum (one value table for core and bus).
+ShiftPhase = Phase
 
 
 class ShiftRequest(enum.IntEnum):

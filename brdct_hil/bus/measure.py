@@ -27,7 +27,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from brdct_hil.bus.contract import CtrlMode
-from brdct_hil.control.controller import Command, Measurement
+from brdct_hil.model.signals import Command, Measurement
 from brdct_hil.params import ControllerConfig
 
 __all__ = [

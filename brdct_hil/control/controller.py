@@ -21,37 +21,16 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 
 from brdct_hil.control.composite import CompensationGain, reference_feedforward
 from brdct_hil.control.design import FeedbackDesign, design_feedback
 from brdct_hil.control.reference import QuinticTransition, SmoothTransition, TorqueCrossing
-from brdct_hil.control.shift import Phase, ShiftSequencer
+from brdct_hil.control.shift import ShiftSequencer
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.powertrain import LinearPowertrain
-from brdct_hil.model.sensors import SensorSet
+from brdct_hil.model.signals import Command, Measurement, Phase
 from brdct_hil.observer import EHDOB
 from brdct_hil.params import ControllerConfig
-
-
-#: One sensor set as decoded from the bench's frames (the record both bus sides share).
-Measurement = SensorSet
-
-
-@dataclass(slots=True)
-class Command:
-    """Commands for one sample plus the controller's view (for logs and plots)."""
-
-    t_ps_nm: float
-    force1_n: float
-    force2_n: float
-    phase: Phase
-    slip_ref_rad_s: float = float("nan")
-    t_d_ref_nm: float = float("nan")
-    t_v_hat_nm: float = 0.0
-    d_hat_n: float = 0.0
-    mu_hat: float = float("nan")
-    t_c2_req_nm: float = float("nan")
 
 
 _MU_MIN_NORMAL_N = 150.0  # eq. 14 is ill-conditioned near the touch point

@@ -6,22 +6,12 @@ safe-state exit. Pure logic: times and speeds come in, the phase goes out.
 
 from __future__ import annotations
 
-from enum import IntEnum
-
+from brdct_hil.model.signals import Phase
 from brdct_hil.params import ShiftParams
 
+__all__ = ["RPM", "Phase", "ShiftSequencer"]
+
 RPM = 2.0 * 3.141592653589793 / 60.0  # rad/s per rpm
-
-
-class Phase(IntEnum):
-    """Shift phase; the values are the DBC's ``ShiftPhase`` value table."""
-
-    FIRST_GEAR = 0
-    TORQUE_PHASE = 1
-    INERTIA_PHASE = 2
-    LOCKUP = 3
-    SECOND_GEAR = 4
-    ABORTED = 5
 
 
 class ShiftSequencer:

@@ -18,7 +18,7 @@ import numpy as np
 
 from brdct_hil.replay.decode import DecodedChunk, FrameLayout
 from brdct_hil.replay.reader import FLAG_RX
-from brdct_hil.replay.rerun import Decimator
+from brdct_hil.replay.series import Decimator
 
 __all__ = ["PlotSeries", "SignalWriter", "make_plots"]
 

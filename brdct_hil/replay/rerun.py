@@ -49,11 +49,12 @@ import numpy as np
 from brdct_hil.bus.codec import BusCodec, DecodedFrame, FrameStatus
 from brdct_hil.bus.contract import SENSOR_SET, CtrlMode, ShiftRequest
 from brdct_hil.bus.freshness import RxMonitor
-from brdct_hil.control.controller import Command, Measurement, ShiftController
+from brdct_hil.control.controller import ShiftController
 from brdct_hil.control.design import FeedbackDesign, design_feedback
-from brdct_hil.control.shift import Phase
+from brdct_hil.model.signals import Command, Measurement, Phase
 from brdct_hil.params import ControllerConfig
 from brdct_hil.replay.decode import DecodedChunk
+from brdct_hil.replay.series import Decimator
 from brdct_hil.bus.measure import (
     COMMAND_FRAME,
     COMMAND_SIGNALS,
@@ -83,53 +84,6 @@ RERUN_COLUMNS: tuple[str, ...] = (
     "t_d_nm", "t_d_ref_nm", "t_ps_nm", "theta1_rad", "force1_n", "theta2_rad", "force2_n",
     "t_v_hat_nm", "d_hat_n", "mu_hat", "t_c2_req_nm",
 )
-
-
-class Decimator:
-    """Bounded-memory series for plots: keeps every ``stride``-th sample, doubling the stride
-    (and dropping every other kept sample) whenever ``capacity`` is reached."""
-
-    def __init__(self, columns: tuple[str, ...], capacity: int = 20000) -> None:
-        self.columns = columns
-        self.capacity = capacity
-        self.stride = 1
-        self.seen = 0
-        self.data: dict[str, list[float]] = {c: [] for c in columns}
-
-    def __len__(self) -> int:
-        return len(self.data[self.columns[0]])
-
-    def append(self, row: dict[str, float]) -> None:
-        if self.seen % self.stride == 0:
-            for c in self.columns:
-                self.data[c].append(row.get(c, math.nan))
-            if len(self) >= self.capacity:
-                for c in self.columns:
-                    self.data[c] = self.data[c][::2]
-                self.stride *= 2
-        self.seen += 1
-
-    def extend(self, cols: dict[str, np.ndarray]) -> None:
-        """Vectorised :meth:`append` of equal-length arrays (missing columns -> NaN)."""
-        n = len(next(iter(cols.values())))
-        start = 0
-        while start < n:
-            idx = np.arange(start + (-self.seen) % self.stride, n, self.stride)
-            take = idx[: self.capacity - len(self)]
-            for c in self.columns:
-                self.data[c].extend(cols[c][take].tolist() if c in cols else [math.nan] * take.size)
-            if take.size == idx.size:
-                self.seen += n - start
-                return
-            end = int(take[-1]) + 1 if take.size else start
-            self.seen += end - start
-            start = end
-            for c in self.columns:
-                self.data[c] = self.data[c][::2]
-            self.stride *= 2
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {c: np.asarray(v, dtype=float) for c, v in self.data.items()}
 
 
 class _Pending:

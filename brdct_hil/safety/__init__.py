@@ -45,9 +45,8 @@ import can
 
 from brdct_hil.bus.codec import BusCodec, DecodedFrame
 from brdct_hil.bus.contract import FaultBit
-from brdct_hil.control.controller import Command, Measurement
-from brdct_hil.control.shift import Phase
 from brdct_hil.model.ballramp import BallRamp
+from brdct_hil.model.signals import Command, Measurement, Phase
 from brdct_hil.params import ControllerConfig
 from brdct_hil.safety.buserrors import (
     BusCondition,

@@ -69,7 +69,7 @@ from brdct_hil.bus.codec import NOT_DATA_FRAME, BusCodec, DecodedFrame, FrameSta
 from brdct_hil.bus.contract import SENSOR_SET, BenchState, FaultBit
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.measure import MeasurementBuilder
-from brdct_hil.control.controller import Measurement
+from brdct_hil.model.signals import Measurement
 from brdct_hil.params import PowertrainParams
 from brdct_hil.safety.config import (
     COMMAND_REFERENCES,

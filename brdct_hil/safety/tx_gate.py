@@ -43,8 +43,8 @@ from typing import NamedTuple
 
 from brdct_hil.bus.codec import BusCodec, frame_key
 from brdct_hil.bus.contract import FaultBit
-from brdct_hil.control.shift import Phase
 from brdct_hil.model.ballramp import BallRamp
+from brdct_hil.model.signals import Phase
 from brdct_hil.safety.config import TieUpParams, TxGateParams
 
 __all__ = ["HARD_BITS", "CapacityEstimator", "GateResult", "TxGate"]
