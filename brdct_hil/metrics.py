@@ -56,6 +56,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import functools
+import logging
 import math
 import sys
 from collections.abc import Mapping, Sequence
@@ -68,6 +69,8 @@ import numpy as np
 from brdct_hil.control.shift import RPM, Phase
 from brdct_hil.errors import ConfigError
 from brdct_hil.params import CONFIG_DIR, load_yaml, spec
+
+LOG = logging.getLogger(__name__)
 
 __all__ = [
     "METRIC_KEYS",
@@ -602,7 +605,7 @@ def run_verdict(metrics: Mapping[str, Any], bounds: CheckBounds | None, command:
     """
     code = 0
     if not metrics.get("shift_started") and safe_state is not None:
-        print(f"brdct-hil {command}: note: no shift: the controller went to its safe state ({safe_state})", file=sys.stderr)
+        LOG.warning("%s: no shift: the controller went to its safe state (%s)", command, safe_state)
     elif not metrics.get("shift_started"):
         print(f"brdct-hil {command}: error: scenario {metrics.get('scenario')!r} cannot shift: {metrics.get('no_shift_reason')}", file=sys.stderr)
         code = 1

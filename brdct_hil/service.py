@@ -337,7 +337,7 @@ class ControllerService(BusNode):
         if self.core_fault is None:
             self.core_fault = reason
         self.core_raised = self.core_raised or raised
-        LOG.error("brdct-hil run: error: controller core %s at cycle %d: %s; the bench is taken to the safe state",
+        LOG.error("controller core %s at cycle %d: %s; the bench is taken to the safe state",
                   "raised" if raised else "fault", self.k, reason)
         self._abort_now(t_s, FaultBit.INTERNAL, f"controller core: {reason}")
 
@@ -433,7 +433,7 @@ class ControllerService(BusNode):
             self.events |= FaultBit.BUS_ERROR
             self.send_errors += 1
             if self.send_errors == 1:
-                print(f"brdct-hil run: warning: send failed on {bus_label(self.node.bus)}: {res.error}")
+                LOG.warning("send failed on %s: %s", bus_label(self.node.bus), res.error)
             return
         self.echo.sent(msg)
         self.frames_tx += 1

@@ -48,6 +48,7 @@ import bisect
 import csv
 import dataclasses
 import json
+import logging
 import os
 import random
 import signal
@@ -77,6 +78,8 @@ from brdct_hil.errors import UserError
 from brdct_hil.metrics import compute_metrics, format_metrics_table, write_trace_csv
 from brdct_hil.offline_cli import add_scenario_arguments
 from brdct_hil.params import LAWS, ControllerConfig, load_controller
+
+LOG = logging.getLogger(__name__)
 
 __all__ = ["SoftHilResult", "join_traces", "register", "run_service", "run_softhil"]
 
@@ -339,7 +342,7 @@ def _plot(trace: Any, path: Path, title: str) -> Path | None:
     try:
         from brdct_hil.plots import plot_shift
     except ImportError:  # matplotlib (extra "plot") not installed
-        print("softhil: note: matplotlib not installed, no plot (pip install 'brdct-hil[plot]')", file=sys.stderr)
+        LOG.warning("matplotlib not installed, no plot (pip install 'brdct-hil[plot]')")
         return None
     return plot_shift(trace.data, path, title)
 
@@ -407,7 +410,7 @@ def run_softhil(
         if breaking and node.timing.mode == "lockstep":
             if mode == "lockstep":
                 raise UserError(f"softhil: fault {breaking[0]!r} breaks lockstep sensor sets (the controller only runs on complete sets): use --mode realtime")
-            print(f"softhil: note: fault {breaking[0]!r} needs realtime timing: running --mode realtime", file=sys.stderr)
+            LOG.warning("fault %r needs realtime timing: running --mode realtime", breaking[0])
             node = replace(node, timing=replace(node.timing, mode="realtime"))
     if injector is not None and (interface != "virtual" or node.timing.mode != "lockstep"):
         raise UserError("softhil: frame injection needs --interface virtual in lockstep mode")

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -60,6 +61,8 @@ from brdct_hil.bus.measure import (
 )
 
 __all__ = ["command_signals", "measurement_from_frames", "register", "sensor_set_time_s"]
+
+LOG = logging.getLogger(__name__)
 
 _FORMATS = ("auto", "blf", "asc", "log", "candump", "trc", "csv", "mf4", "db")
 
@@ -117,18 +120,19 @@ def _print_report(summary: dict, out: Path | None) -> None:
 
 
 def _warn_problems(summary: dict) -> None:
+    """One warning (on stderr through logging) with the problem counts and the first five."""
     probs = summary["problems"]
     if not probs["counts"]:
         return
-    counts = ", ".join(f"{k} {v}" for k, v in sorted(probs["counts"].items()))
-    print(f"brdct-hil replay: warning: {counts}", file=sys.stderr)
+    lines = [", ".join(f"{k} {v}" for k, v in sorted(probs["counts"].items()))]
     for p in probs["first"][:5]:
         where = ", ".join(f"{k} {v}" for k, v in p.items() if k in ("line", "object", "record"))
         extra = " ".join(f"{k}={v}" for k, v in p.items() if k in ("frame", "id"))
-        print(f"  {p['reason']} at {where or '?'} {extra} {p.get('detail', '')}".rstrip(), file=sys.stderr)
+        lines.append(f"  {p['reason']} at {where or '?'} {extra} {p.get('detail', '')}".rstrip())
     more = sum(probs["counts"].values()) - min(5, len(probs["first"]))
     if more > 0:
-        print(f"  ... {more} more (see replay_summary.json)", file=sys.stderr)
+        lines.append(f"  ... {more} more (see replay_summary.json)")
+    LOG.warning("%s", "\n".join(lines))
 
 
 def _run(args: argparse.Namespace) -> int:

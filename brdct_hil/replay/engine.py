@@ -9,6 +9,7 @@ the re-run keeps only the latest frame of each kind.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import sys
@@ -25,6 +26,8 @@ from brdct_hil.replay.decode import VectorDecoder
 from brdct_hil.bus.measure import COMMAND_FRAME
 from brdct_hil.replay.reader import Problems, ReadFailure, Timeline, open_source
 from brdct_hil.replay.stats import StatsCollector
+
+LOG = logging.getLogger(__name__)
 
 __all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "EXIT_RERUN_FAILED", "EXIT_TRUNCATED", "ReplayOptions", "run_replay"]
 
@@ -182,6 +185,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
     decoder = VectorDecoder(codec)
     problems = Problems()
     source = open_source(opts.log, opts.fmt, problems)
+    LOG.info("%s: read as %s%s, DBC %s", opts.log, source.name, ".gz" if source.gz else "", opts.dbc or default_dbc_path())
     names, keys = _resolve_filters(opts.filters, decoder)
     if opts.onto_bus and names and COMMAND_FRAME in names and not opts.allow_commands:
         raise UserError(f"--filter {COMMAND_FRAME} replays controller commands onto the bus; add --allow-commands if that is really wanted")
