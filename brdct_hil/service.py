@@ -8,7 +8,7 @@ that shows the loop::
     rx-check  ->  state (Measurement)  ->  core (ShiftController.step)  ->  gate  ->  tx
 
 The rx-check and gate stages are the safety layer (:class:`brdct_hil.safety.SafetyLayer`,
-issue 5, ``config/safety.yaml``): RX checks (E2E, freshness, plausibility, stuck-at, hold-last-value
+``config/safety.yaml``): RX checks (E2E, freshness, plausibility, stuck-at, hold-last-value
 bound) and the fault state machine in :meth:`~ControllerService.rx_check`, the TX gate (limits,
 rates, tie-up guard) or the ordered safe ramp in :meth:`~ControllerService.gate`; every frame
 leaves through the safety layer's sender (TX allow-list, bounded retries, failures counted).

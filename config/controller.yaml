@@ -1,6 +1,6 @@
 # brdct-hil controller: NOMINAL model, observer, feedback law, limits and shift logic.
 # SI units throughout; every name carries its unit. Sources: [P] Kim & Choi (the paper),
-# [D] ../shared/DESIGN.md section 4, [C] chosen here (reason given).
+# [D] the bench's design defaults this project starts from, [C] chosen here (reason given).
 
 sample_time_s: 0.001          # [D] 1 ms controller period
 mu_nominal: 0.30              # [D] nominal clutch friction coefficient

@@ -1,5 +1,5 @@
 # How `simulate` and `softhil` measure a shift (brdct_hil/metrics.py) and the bounds `--check`
-# applies. Phases are measured on the plant truth (DESIGN 11). SI units.
+# applies. Phases are measured on the plant truth (what the bench did). SI units.
 
 converge_s: 0.1               # estimation errors over the IP after its first 0.1 s (observer convergence)
 tp_release_fraction: 0.05     # TP ends when |T_c1| falls to 5 % of the torque clutch 1 carried at the shift request
@@ -9,7 +9,7 @@ max_abs_slip_error_rad_s: 4.0 # diverged: |slip - slip_ref| anywhere in the IP a
                               #   ~16 rad/s slip at the IP start; the default run peaks at 0.5 rad/s)
 max_abs_drive_torque_error_nm: 60.0 # diverged: |T_d - T_d_ref| in the IP above 60 N m (~40 % of the IP drive
                               #   torque; the default run peaks at 10 N m)
-wheel_radius_m: 0.30          # DESIGN 4: J_v = 1500 kg x (0.30 m)^2; vehicle jerk in m/s^3 at this radius
+wheel_radius_m: 0.30          # J_v = 1500 kg x (0.30 m)^2 (controller.yaml); vehicle jerk in m/s^3 at this radius
 jerk_filter_s: 0.01           # 10 ms moving mean of the vehicle acceleration before differentiating
 post_lockup_window_s: 0.5     # drive-torque peak-to-peak over 0.5 s after clutch-2 lock-up (the 3-4 Hz shuffle)
 lockup_slope_window_s: 0.01   # slip acceleration at lock-up: mean slope over the last 10 ms of slip

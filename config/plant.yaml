@@ -1,7 +1,7 @@
 # Virtual bench (sim_ecu) PLANT TRUTH. Deliberately not the controller's nominal model:
 # the observer must estimate the difference. SI units; [N] = differs from the nominal set.
 
-integration_step_s: 0.0001    # 0.1 ms fixed step (DESIGN 4); halving it changes metrics < 1 %
+integration_step_s: 0.0001    # 0.1 ms fixed step; halving it changes metrics < 1 %
 initial_clutch1_rpm: 250.0    # start in first gear below the 300 rpm shift point
 duration_s: 2.6               # covers first gear, TP 0.5 s, IP 0.8 s, lock-up and second gear
 heartbeat_timeout_s: 0.05     # bench safe state when the controller heartbeat stops this long

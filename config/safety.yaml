@@ -1,4 +1,4 @@
-# brdct-hil SAFETY LAYER (issue 5, DESIGN section 7). SI units; every name carries its unit.
+# brdct-hil SAFETY LAYER (brdct_hil/safety: RX checks, TX gate, fault reactions). SI units; every name carries its unit.
 # Read by brdct_hil.safety.config.load_safety; an unknown, missing or out-of-range key is one
 # ConfigError naming this file and the dotted key, and nothing is half-applied.
 # Numbers marked [N] come from the nominal soft-HIL up-shift (brdct_hil.simulate.run_offline with

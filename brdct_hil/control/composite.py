@@ -35,11 +35,30 @@ def _mul2(a: Sequence[Sequence[float]], b: Sequence[Sequence[float]]) -> Mat2:
 
 
 class CompensationGain:
-    """``beta(theta)`` for one law, from the nominal :class:`LinearPowertrain`.
+    """``beta(theta)`` of eq. 22 for one law, from the nominal :class:`LinearPowertrain`.
 
     ``f1`` scales the second column of both ``b_u`` and ``b_d`` (eq. 17c-d): with
     ``S = diag(1, f1)``, ``b_u = b_u|_(f1=1) S`` and ``b_d = b_d|_(f1=1) S``, so for both laws
     ``beta(f1) = S^-1 beta(1) S``. ``beta(1)`` is computed once; a call only rescales.
+
+    Parameters
+    ----------
+    model : LinearPowertrain
+        Nominal powertrain (eq. 16-17): ``b`` (3x2, columns ``T_ps`` and the actuator's
+        torque path) and ``e`` (the ``T_v`` column).
+    law : {"proposed", "conventional", "none"}
+        ``proposed``: eq. 32, ``beta = -(C b_u)^-1 C b_d``; ``conventional``: eq. 24 with
+        the pseudo-inverse, ``beta = -(b_u^T b_u)^-1 b_u^T b_d``; ``none``: ``beta = 0``.
+
+    Raises
+    ------
+    ValueError
+        An unknown ``law``.
+
+    References
+    ----------
+    BR-DCT paper, eq. 17, 22, 24-25 (the law of [28]), 32 and 33-35 (why eq. 32 leaves
+    ``C x'`` free of the estimated disturbances).
     """
 
     def __init__(self, model: LinearPowertrain, law: str) -> None:
@@ -58,7 +77,23 @@ class CompensationGain:
         return bu, bd
 
     def evaluate(self, f1: float) -> Mat2:
-        """``beta`` computed from scratch (the definition; :meth:`__call__` is the fast form)."""
+        """``beta`` computed from scratch (the definition; :meth:`__call__` is the fast form).
+
+        Parameters
+        ----------
+        f1 : float
+            ``f1(theta)`` of eq. 18 in m (non-zero).
+
+        Returns
+        -------
+        tuple of tuple of float
+            ``beta`` (2x2, rows ``[T_ps, F_a]``, columns ``[T_v, d]``) by eq. 32 or eq. 24.
+
+        Raises
+        ------
+        ZeroDivisionError
+            A singular ``C b_u`` (``proposed``) or ``b_u^T b_u`` (``conventional``), e.g. ``f1 = 0``.
+        """
         if self.law == "none":
             return ((0.0, 0.0), (0.0, 0.0))
         bu, bd = self._columns(f1)
@@ -73,7 +108,24 @@ class CompensationGain:
         return ((-m[0][0], -m[0][1]), (-m[1][0], -m[1][1]))
 
     def __call__(self, f1: float) -> Mat2:
-        """``beta`` (2x2, rows ``[T_ps, F_a]``, columns ``[T_v, d]``) at ``f1(theta)``."""
+        """``beta`` at ``f1(theta)``: :meth:`evaluate` by the rescaling ``S^-1 beta(1) S``.
+
+        Parameters
+        ----------
+        f1 : float
+            ``f1(theta)`` of eq. 18 in m (non-zero).
+
+        Returns
+        -------
+        tuple of tuple of float
+            ``beta`` (2x2, rows ``[T_ps, F_a]``, columns ``[T_v, d]``); units N m/N m, N m/N
+            in the first row, N/N m and N/N in the second.
+
+        Raises
+        ------
+        ZeroDivisionError
+            ``f1 = 0`` (eq. 18 not invertible: the caller checks it first).
+        """
         u = self._unit
         return ((u[0][0], u[0][1] * f1), (u[1][0] / f1, u[1][1]))
 
@@ -85,7 +137,29 @@ def reference_feedforward(
 
     With the consistent reference state ``x_ref = [s_ref, T_d,ref'/k_d, T_d,ref]`` eq. 42
     gives ``C B u_ff = y_ref' - C A x_ref = [s_ref' - (R/J_eq2) T_d,ref, -A_33 T_d,ref]``.
-    Returns ``((C B)^-1, A_13, A_33)``.
+
+    Parameters
+    ----------
+    model : LinearPowertrain
+        Nominal powertrain of eq. 42-43 (``a``, ``b``).
+
+    Returns
+    -------
+    cb_inv : tuple of tuple of float
+        ``(C B)^-1`` (2x2), ``u_ff = (C B)^-1 [v0, v1]`` with ``u = [T_ps, T_c2]``.
+    a13 : float
+        ``A[0, 2]`` (slip row, ``T_d`` column of eq. 43's ``A``) in 1/(kg m^2).
+    a33 : float
+        ``A[2, 2]`` (``T_d`` row and column) in 1/s.
+
+    Raises
+    ------
+    ZeroDivisionError
+        A singular ``C B`` (no such powertrain has positive inertias).
+
+    References
+    ----------
+    BR-DCT paper, eq. 22 (``alpha``), 42-43.
     """
     cb = ((float(model.b[0, 0]), float(model.b[0, 1])), (float(model.b[2, 0]), float(model.b[2, 1])))
     return _inv2(cb), float(model.a[0, 2]), float(model.a[2, 2])

@@ -57,12 +57,52 @@ class FeedbackDesign:
 
 
 def powertrain_plant(model: LinearPowertrain) -> StateSpace:
-    """``G(s)``: ``[T_ps, T_c2] -> [slip, T_d]`` (eq. 42-43)."""
+    """``G(s)``: ``[T_ps, T_c2] -> [slip, T_d]`` (eq. 42-43).
+
+    Parameters
+    ----------
+    model : LinearPowertrain
+        Nominal powertrain (``a``, ``b``, ``c`` of eq. 42-43).
+
+    Returns
+    -------
+    StateSpace
+        Continuous, 3 states, 2 inputs (N m), 2 outputs (rad/s, N m), no feedthrough.
+    """
     return StateSpace(model.a, model.b, model.c, np.zeros((2, 2)))
 
 
 def design_feedback(cfg: ControllerConfig) -> FeedbackDesign:
-    """Synthesise and discretise ``alpha``'s feedback part for ``cfg``."""
+    """Synthesise and discretise ``alpha``'s feedback part for ``cfg``.
+
+    ``W1 = diag(k_i (s + z_i)/s) diag(input_scale)``, ``W2 = diag(output_scale)``,
+    ``K = W1 K_inf W2`` by :func:`~brdct_hil.control.loopshaping.loopshape`; the runtime
+    controller is ``K`` by Tustin at ``cfg.sample_time_s`` in modal form, checked against
+    the ZOH plant in a discrete closed loop.
+
+    Parameters
+    ----------
+    cfg : ControllerConfig
+        ``powertrain`` (the nominal model of eq. 42-43), ``loopshaping`` (``w1_gain``,
+        ``w1_zero_rad_s``, ``input_scale``, ``output_scale``, ``gamma_factor``) and
+        ``sample_time_s``.
+
+    Returns
+    -------
+    FeedbackDesign
+        Continuous design (``gamma_min``, ``gamma``, ``epsilon``), discrete plant and
+        controller, discrete closed-loop poles and their stability.
+
+    Raises
+    ------
+    ValueError
+        A shaped plant the synthesis cannot stabilise, or weights that do not fit it
+        (see :func:`~brdct_hil.control.loopshaping.ncfsyn`).
+
+    References
+    ----------
+    BR-DCT paper, eq. 42-46 (plant, shaping, ``gamma`` and ``epsilon``).
+    """
     ls = cfg.loopshaping
     model = LinearPowertrain.from_params(cfg.powertrain)
     plant = powertrain_plant(model)
@@ -97,11 +137,35 @@ def observer_filter(order_q: int, pole_rad_s: float, w: np.ndarray) -> np.ndarra
 
 
 def disturbance_sensitivity(cfg: ControllerConfig, law: str, w: np.ndarray) -> np.ndarray:
-    """``|e_i / D_j|(jw)`` of the linearised composite loop (paper Fig. 12), shape ``(2, 2, len(w))``.
+    """``|e_i / D_j|(jw)`` of the linearised composite loop (paper Fig. 12).
 
     ``e = -y`` (zero references), ``D = [T_v, d]``. With ``y = G u + G_d D``, ``u = -K y + beta_T Q D``
     (``beta_T`` is eq. 32 or 24 in torque coordinates, ``Q`` the ideal observer filter):
-    ``e = -(I + G K)^-1 (G beta_T Q + G_d) D``. Units: rad/s and N m per N m (T_v) or per N (d).
+    ``e = -(I + G K)^-1 (G beta_T Q + G_d) D``.
+
+    Parameters
+    ----------
+    cfg : ControllerConfig
+        Controller configuration (powertrain, loop shaping, observer poles and order).
+    law : {"proposed", "conventional", "none"}
+        Compensation gain (:class:`~brdct_hil.control.composite.CompensationGain`).
+    w : ndarray
+        Frequencies in rad/s.
+
+    Returns
+    -------
+    ndarray
+        Shape ``(2, 2, len(w))``: rows ``[slip, T_d]``, columns ``[T_v, d]``; rad/s and N m
+        per N m (``T_v``) or per N (``d``).
+
+    Raises
+    ------
+    ValueError
+        An unknown ``law``, or a design :func:`design_feedback` cannot make.
+
+    References
+    ----------
+    BR-DCT paper, eq. 24, 32 (``beta``), 42-46 (``G``, ``K``), 54-55 (``Q``), Fig. 12.
     """
     from brdct_hil.control.composite import CompensationGain
 

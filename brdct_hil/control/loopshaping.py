@@ -541,8 +541,10 @@ def ncfsyn(shaped: StateSpace, factor: float = 1.1) -> tuple[StateSpace, float, 
     """Robust stabilisation of the normalised left coprime factors of ``shaped``.
 
     Implements the Glover-McFarlane central controller for a shaped plant
-    ``Gs = [A, B; C, D]`` with arbitrary D ([SP05] 9.4.1 "the general case
-    D != 0"; [MG92]; identical to SLICOT SB10ID):
+    ``Gs = [A, B; C, D]`` with arbitrary D: the ``K_inf`` of the BR-DCT paper's
+    eq. 46, ``gamma = min || [I; K_inf] (I - Gs K_inf)^-1 [Gs I] ||_inf`` (written
+    there for positive feedback), as in [SP05] 9.4.1 "the general case D != 0",
+    [MG92] and SLICOT SB10ID:
 
     * ``S = I + D^T D``, ``R = I + D D^T``, ``A_r = A - B S^-1 D^T C``
     * X: ``A_r^T X + X A_r - X B S^-1 B^T X + C^T R^-1 C = 0``
@@ -557,11 +559,36 @@ def ncfsyn(shaped: StateSpace, factor: float = 1.1) -> tuple[StateSpace, float, 
     For ``factor == 1`` (optimal, ``L`` singular) the descriptor form
     ``L^T x' = ...`` is reduced to a regular state-space model of lower order.
 
-    Returns ``(K_inf, gamma_min, gamma)`` with ``gamma = factor * gamma_min``
-    and ``K_inf = -K_pos`` the controller for **negative feedback**
-    ``u = K_inf (r - y)``; it achieves
-    ``|| [I; K_inf](I + Gs K_inf)^-1 [I Gs] ||_inf <= gamma``, i.e. a
-    normalised coprime stability margin ``b(Gs, K_inf) >= 1/gamma``.
+    Parameters
+    ----------
+    shaped : StateSpace
+        Continuous shaped plant ``Gs = W2 G W1`` (paper eq. 44), stabilisable and
+        detectable; any feedthrough ``D``.
+    factor : float, optional
+        ``gamma / gamma_min >= 1`` (default 1.1: 10 % sub-optimal, the usual choice
+        that keeps the controller order equal to the plant's).
+
+    Returns
+    -------
+    K_inf : StateSpace
+        Controller for **negative feedback** ``u = K_inf (r - y)`` (``K_inf = -K_pos``);
+        it achieves ``|| [I; K_inf](I + Gs K_inf)^-1 [I Gs] ||_inf <= gamma``, i.e. a
+        normalised coprime stability margin ``b(Gs, K_inf) >= 1/gamma``.
+    gamma_min : float
+        Smallest achievable ``gamma`` (``(1 + rho(X Z))^(1/2)``).
+    gamma : float
+        ``factor * gamma_min``; ``epsilon = 1/gamma`` is the paper's margin of eq. 45.
+
+    Raises
+    ------
+    ValueError
+        ``factor`` below 1 or not finite; a discrete or state-less ``shaped``; a
+        Riccati equation without a stabilising solution (plant not
+        stabilisable/detectable).
+
+    References
+    ----------
+    BR-DCT paper, eq. 44-46; [GM89]; [MG92]; [SP05] 9.4.1.
     """
     if not (factor >= 1.0 and math.isfinite(factor)):
         raise ValueError(f"ncfsyn: factor must be >= 1, got {factor}")
@@ -634,11 +661,39 @@ def loopshape(
 ) -> LoopShapingDesign:
     """Glover-McFarlane loop-shaping design procedure ([SP05] 9.4.2, [MG92]).
 
-    1. shaped plant ``Gs = W2 G W1`` (W1: dynamic pre-compensator, e.g.
-       :func:`integral_weight`, including input scaling; W2: usually a
+    1. shaped plant ``Gs = W2 G W1`` (paper eq. 44; W1: dynamic pre-compensator,
+       e.g. :func:`integral_weight`, including input scaling; W2: usually a
        constant output scaling/weighting, diagonal vector or matrix);
-    2. ``K_inf, gamma_min, gamma = ncfsyn(Gs, factor)``;
+    2. ``K_inf, gamma_min, gamma = ncfsyn(Gs, factor)`` (eq. 45-46);
     3. final controller ``K = W1 K_inf W2`` (negative feedback, u = K e).
+
+    Parameters
+    ----------
+    plant : StateSpace
+        Continuous plant ``G`` (n_outputs x n_inputs).
+    w1 : StateSpace or array_like or float
+        Pre-compensator ``W1`` with ``n_inputs`` outputs; a matrix or a scalar is a
+        static gain.
+    factor : float, optional
+        ``gamma / gamma_min`` passed to :func:`ncfsyn` (default 1.1).
+    w2 : StateSpace or array_like or float, optional
+        Post-compensator ``W2`` with ``n_outputs`` inputs (default identity).
+
+    Returns
+    -------
+    LoopShapingDesign
+        Shaped plant, ``K_inf``, the final controller and ``gamma_min``, ``gamma``,
+        ``epsilon = 1/gamma``.
+
+    Raises
+    ------
+    ValueError
+        A discrete ``plant`` (design in continuous time, then :func:`discretize`);
+        ``w1``/``w2`` whose sizes do not fit the plant; any error of :func:`ncfsyn`.
+
+    References
+    ----------
+    BR-DCT paper, eq. 44-46; [MG92]; [SP05] 9.4.2.
     """
     if plant.dt is not None:
         raise ValueError("loopshape: design is done in continuous time; discretise afterwards")
@@ -674,6 +729,29 @@ def integral_weight(
     Gives integral action in every channel with ``z_i > 0``; a channel with
     ``z_i == 0`` is a pure gain ``k_i`` (no integrator state).  Realisation:
     ``x_i' = u_i``, ``y_i = k_i z_i x_i + k_i u_i``.
+
+    Parameters
+    ----------
+    n : int
+        Number of channels (>= 1).
+    gain : float or sequence of float
+        ``k_i`` (non-zero), one for all channels or one per channel.
+    zero_rad_s : float or sequence of float
+        ``z_i >= 0`` in rad/s, one for all channels or one per channel.
+
+    Returns
+    -------
+    StateSpace
+        ``W1`` with one integrator state per channel with ``z_i > 0``.
+
+    Raises
+    ------
+    ValueError
+        ``n < 1``, a negative or non-finite zero, a zero or non-finite gain.
+
+    References
+    ----------
+    The pre-compensator ``W(s)`` of the BR-DCT paper's eq. 44; [SP05] 9.4.2.
     """
     if n < 1:
         raise ValueError("integral_weight: n must be >= 1")
@@ -702,11 +780,37 @@ def discretize(
 ) -> StateSpace:
     """Discretise a continuous system with ``scipy.signal.cont2discrete``.
 
-    ``method``: ``"tustin"``/``"bilinear"``, ``"zoh"``, ``"foh"``, ``"euler"``,
-    ``"backward_diff"``, ``"impulse"``.  For Tustin, ``prewarp_rad_s = w0``
-    makes the discrete response match the continuous one exactly at ``w0``:
-    ``s = w0 / tan(w0 dt / 2) * (z - 1)/(z + 1)``, realised as plain Tustin
-    with the effective step ``2 tan(w0 dt/2) / w0``.
+    For Tustin, ``prewarp_rad_s = w0`` makes the discrete response match the
+    continuous one exactly at ``w0``: ``s = w0 / tan(w0 dt / 2) * (z - 1)/(z + 1)``,
+    realised as plain Tustin with the effective step ``2 tan(w0 dt/2) / w0``.
+
+    Parameters
+    ----------
+    sys : StateSpace
+        Continuous system (``sys.dt is None``).
+    dt : float
+        Sample time in s (> 0).
+    method : str, optional
+        ``"tustin"``/``"bilinear"`` (default), ``"zoh"``, ``"foh"``, ``"euler"``,
+        ``"backward_diff"``, ``"impulse"``.
+    prewarp_rad_s : float, optional
+        Tustin pre-warping frequency ``w0`` in rad/s, ``0 < w0 dt < pi``.
+
+    Returns
+    -------
+    StateSpace
+        Discrete system with sample time ``dt`` (a static system stays static).
+
+    Raises
+    ------
+    ValueError
+        ``sys`` already discrete; ``dt`` not positive and finite; pre-warping with a
+        method other than Tustin or at or above the Nyquist frequency.
+
+    References
+    ----------
+    [SP05] (bilinear transformation); the BR-DCT paper runs the loop-shaping
+    controller of eq. 46 at the controller's sample time.
     """
     if sys.dt is not None:
         raise ValueError("discretize: system is already discrete")

@@ -16,8 +16,8 @@ A SCHED_FIFO loop must never starve the machine. Three guards, from the outside 
 3. :meth:`RealtimeSession.end_cycle`: a cycle whose work exceeded ``runaway_ms`` drops the process
    to SCHED_OTHER and records the fault; the node reports it and goes to its safe state.
 
-The loop never busy-waits: it sleeps until its deadline (DESIGN section 12: a spin for the last
-200 us measured worse here). The garbage collector: ``freeze`` moves everything allocated at
+The loop never busy-waits: it sleeps until its deadline (a spin for the last 200 us
+measured worse on these machines). The garbage collector: ``freeze`` moves everything allocated at
 start-up out of the collector's reach (``gc.freeze``) and disables automatic collection inside the
 loop; :meth:`RealtimeSession.safe_point` collects the youngest generation when a cycle has slack.
 """

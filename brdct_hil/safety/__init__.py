@@ -1,4 +1,4 @@
-"""Safety layer of the controller (issue 5, DESIGN section 7): pure, I/O-free, clock-free.
+"""Safety layer of the controller: pure, I/O-free, clock-free.
 
 Modules, one job each:
 
