@@ -113,18 +113,18 @@ class CompensationGain:
         Parameters
         ----------
         f1 : float
-            ``f1(theta)`` of eq. 18 in m (non-zero).
+            As for :meth:`evaluate`.
 
         Returns
         -------
         tuple of tuple of float
-            ``beta`` (2x2, rows ``[T_ps, F_a]``, columns ``[T_v, d]``); units N m/N m, N m/N
-            in the first row, N/N m and N/N in the second.
+            :meth:`evaluate` of ``f1`` up to rounding; units N m/N m and N m/N in the
+            ``T_ps`` row, N/N m and N/N in the ``F_a`` row.
 
         Raises
         ------
         ZeroDivisionError
-            ``f1 = 0`` (eq. 18 not invertible: the caller checks it first).
+            ``f1 = 0`` (eq. 18 not invertible there: the caller checks it first).
         """
         u = self._unit
         return ((u[0][0], u[0][1] * f1), (u[1][0] / f1, u[1][1]))
