@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from brdct_hil.bus import contract  # noqa: E402
 from brdct_hil.bus.codec import BusCodec  # noqa: E402
+from brdct_hil.bus.e2e import counter_of  # noqa: E402
 from brdct_hil.bus.freshness import RxMonitor  # noqa: E402
 from brdct_hil.bus.runlog import read_frames  # noqa: E402
 from brdct_hil.bus.timing import percentiles  # noqa: E402
@@ -75,7 +76,7 @@ def bench_cycle(log: Path) -> dict[str, object]:
                             act["Act1Angle"], act["Act1Force"], act["Act2Angle"], act["Act2Force"], tq["PsTorque"], tq["DriveTorque"])
             cmd = ctrl.step(m)
             codec.encode("CTRL_CMD", {"PmsmTorqueCmd": cmd.t_ps_nm, "Act1ForceCmd": cmd.force1_n,
-                                      "Act2ForceCmd": cmd.force2_n, "CtrlMode": 2}, k % 16)
+                                      "Act2ForceCmd": cmd.force2_n, "CtrlMode": 2}, counter_of(k))
             samples.append(clock() - t0)
             t0 = None
             k += 1

@@ -117,7 +117,7 @@ def design_report(cfg_path: Path | None = None) -> dict[str, object]:
         "discrete_closed_loop_stable": fb.stable_d,
         "discrete_spectral_radius": float(np.max(np.abs(fb.closed_loop_poles_d))),
         "sample_time_s": cfg.sample_time_s,
-        "max_sensitivity_db": {law: max_disturbance_sensitivity_db(cfg, law) for law in ("proposed", "conventional", "none")},
+        "max_sensitivity_db": {law: max_disturbance_sensitivity_db(cfg, law) for law in LAWS},
     }
 
 

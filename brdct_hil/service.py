@@ -54,6 +54,7 @@ import can
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import BusCodec, FrameStatus
 from brdct_hil.bus.contract import CtrlMode, FaultBit, ModeRequest, ShiftRequest
+from brdct_hil.bus.e2e import counter_of, next_counter
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_own_frames
 from brdct_hil.bus.node import BusNode
@@ -357,7 +358,7 @@ class ControllerService(BusNode):
         if k % self.status_every == 0:
             self._send_status(k)
         mode = (CtrlMode.LOCKSTEP if self.lockstep else CtrlMode.ARMED) if self._live else CtrlMode.SAFE
-        counter = k % 16 if self.lockstep else self._next_counter("CTRL_CMD")
+        counter = counter_of(k) if self.lockstep else self._next_counter("CTRL_CMD")
         self._send(
             "CTRL_CMD",
             {"PmsmTorqueCmd": cmd.t_ps_nm, "Act1ForceCmd": cmd.force1_n, "Act2ForceCmd": cmd.force2_n, "CtrlMode": int(mode)},
@@ -421,7 +422,7 @@ class ControllerService(BusNode):
 
     def _next_counter(self, name: str) -> int:
         c = self._tx_counter[name]
-        self._tx_counter[name] = (c + 1) % 16
+        self._tx_counter[name] = next_counter(c)
         return c
 
     def _send(self, name: str, signals: dict[str, float], counter: int) -> None:
@@ -453,7 +454,7 @@ class ControllerService(BusNode):
         cmd = self.safe_command()
         self.phase = cmd.phase
         self._send_status(self.k)
-        counter = (self.k + 1) % 16 if self.lockstep else self._next_counter("CTRL_CMD")
+        counter = counter_of(self.k + 1) if self.lockstep else self._next_counter("CTRL_CMD")
         self._send(
             "CTRL_CMD",
             {"PmsmTorqueCmd": 0.0, "Act1ForceCmd": cmd.force1_n, "Act2ForceCmd": cmd.force2_n, "CtrlMode": int(CtrlMode.SAFE)},

@@ -65,6 +65,7 @@ import can
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import NOT_DATA_FRAME, BusCodec
 from brdct_hil.bus.contract import BenchState, CtrlMode, ModeRequest, ShiftRequest
+from brdct_hil.bus.e2e import counter_of, next_counter
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_own_frames
 from brdct_hil.bus.node import BusNode
@@ -256,7 +257,7 @@ class BenchEcu(BusNode):
         elif dec.name == "CTRL_CMD":
             if self.cmd_rx.update(dec, t_s):
                 self._latest_cmd = (dec.counter, dec.signals)  # type: ignore[assignment]
-                if self.lockstep and self._phase == "await" and dec.counter == self.k % 16:
+                if self.lockstep and self._phase == "await" and dec.counter == counter_of(self.k):
                     self._reply = dec.signals
         elif dec.status in NOT_DATA_FRAME:
             self.cmd_rx.update(dec, t_s)  # counted: unknown ID, or not a data frame (remote, CAN FD, error)
@@ -279,7 +280,7 @@ class BenchEcu(BusNode):
     def _send(self, name: str, signals: dict[str, float], counter: int | None = None) -> None:
         if counter is None:
             counter = self._counters[name]
-            self._counters[name] = (counter + 1) % 16
+            self._counters[name] = next_counter(counter)
         data = self.codec.encode(name, signals, counter)
         fmt = self._format[name]
         if self.injector is None:
@@ -340,7 +341,7 @@ class BenchEcu(BusNode):
                 "Clutch1Speed": s.w_c1_rad_s, "BenchState": int(self.state), "CtrlHeartbeatLost": int(self.heartbeat_lost),
                 "Clutch1Temp": c1.temp_c + 273.15, "Clutch2Temp": c2.temp_c + 273.15,
             }))  # fmt: skip
-        tag = k % 16 if self.lockstep else None
+        tag = counter_of(k) if self.lockstep else None
         self._send("BENCH_SPEED", self._clipped("BENCH_SPEED", {
             "PsSpeed": s.w_ps_rad_s, "Clutch2Speed": s.w_c2_rad_s, "WheelSpeed": s.w_v_rad_s}), tag)  # fmt: skip
         self._send("BENCH_ACTUATOR", self._clipped("BENCH_ACTUATOR", {

@@ -32,6 +32,8 @@ from collections.abc import Iterable
 
 __all__ = [
     "COUNTER_MODULO",
+    "counter_delta",
+    "counter_of",
     "CRC8_INIT",
     "CRC8_POLY",
     "CRC8_TABLE",
@@ -94,6 +96,16 @@ def e2e_crc(data_id: int, payload: bytes | bytearray | memoryview | Iterable[int
 def next_counter(counter: int) -> int:
     """The counter value that follows ``counter`` (15 wraps to 0)."""
     return (counter + 1) % COUNTER_MODULO
+
+
+def counter_of(k: int) -> int:
+    """The counter a frame of lockstep cycle ``k`` carries: ``k mod 16`` (the lockstep tag)."""
+    return k % COUNTER_MODULO
+
+
+def counter_delta(counter: int, previous: int) -> int:
+    """Steps from ``previous`` to ``counter`` on the wrapping counter, 0..15 (0: the same value)."""
+    return (counter - previous) % COUNTER_MODULO
 
 
 class CounterResult(enum.Enum):

@@ -54,6 +54,8 @@ import logging
 import sys
 from pathlib import Path
 
+from brdct_hil.params import LAWS
+from brdct_hil.replay.reader import FORMATS
 from brdct_hil.bus.measure import (
     command_signals,
     measurement_from_frames,
@@ -64,7 +66,7 @@ __all__ = ["command_signals", "measurement_from_frames", "register", "sensor_set
 
 LOG = logging.getLogger(__name__)
 
-_FORMATS = ("auto", "blf", "asc", "log", "candump", "trc", "csv", "mf4", "db")
+_FORMATS = ("auto", *FORMATS)  # --format choices: the reader's one table
 
 
 def _speed(text: str) -> float:
@@ -191,7 +193,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--config", metavar="FILE",
                    help="controller YAML for the re-run, or the node config of the run (its controller file and law "
                         "are used); default config/controller.yaml")
-    p.add_argument("--law", choices=("proposed", "conventional", "none"),
+    p.add_argument("--law", choices=LAWS,
                    help="composite law of the re-run (default: from --config), e.g. for a softhil --law run")
     p.add_argument("--out", metavar="DIR", help="write replay_summary.json, signals/, rerun.csv and plots here")
     p.add_argument("--filter", metavar="NAME", action="append",

@@ -48,6 +48,7 @@ import numpy as np
 
 from brdct_hil.bus.codec import BusCodec, DecodedFrame, FrameStatus
 from brdct_hil.bus.contract import SENSOR_SET, CtrlMode, ShiftRequest
+from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.control.controller import ShiftController
 from brdct_hil.control.design import FeedbackDesign, design_feedback
@@ -222,7 +223,7 @@ class RerunEngine:
             self._k = c
             self._t_first_set = t_log
         else:
-            self._k += (c - self._last_c) % 16 or 16
+            self._k += counter_delta(c, self._last_c) or COUNTER_MODULO
         self._last_c = c
         if self.time_base == "cycle":
             t_ctrl = sensor_set_time_s(self._k, self.dt)

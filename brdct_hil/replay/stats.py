@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from brdct_hil.bus.codec import id_text
+from brdct_hil.bus.e2e import COUNTER_MODULO
 from brdct_hil.replay.decode import (
     BAD_CRC,
     BAD_DLC,
@@ -156,7 +157,7 @@ class MessageStatistics:
         else:
             r = rec
         self.last_counter = int(counter[-1])
-        delta = np.diff(c) % 16
+        delta = np.diff(c) % COUNTER_MODULO
         bad = delta != 1
         if bad.any():
             self.counter_failures += int(bad.sum())

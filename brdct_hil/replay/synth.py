@@ -17,6 +17,7 @@ from pathlib import Path
 import can
 
 from brdct_hil.bus.codec import BusCodec
+from brdct_hil.bus.e2e import counter_of, next_counter
 
 __all__ = ["synthetic_messages", "write_log"]
 
@@ -66,8 +67,8 @@ def synthetic_messages(
                     vals[sig] = lo if v < lo else min(v, hi)
                 elif rng.random() < 0.01:
                     vals[sig] = float(rng.randint(int(lo), int(hi)))
-            counter = k % 16 if name in _CYCLE else counters[name]
-            counters[name] = (counters[name] + 1) % 16
+            counter = counter_of(k) if name in _CYCLE else counters[name]
+            counters[name] = next_counter(counters[name])
             data = bytearray(codec.encode(name, vals, counter))
             arb, extended = codec.frame_id(name), codec.is_extended(name)
             r = rng.random()

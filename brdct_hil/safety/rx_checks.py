@@ -67,6 +67,7 @@ from typing import Any
 
 from brdct_hil.bus.codec import NOT_DATA_FRAME, BusCodec, DecodedFrame, FrameStatus
 from brdct_hil.bus.contract import SENSOR_SET, BenchState, FaultBit
+from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.measure import MeasurementBuilder
 from brdct_hil.model.signals import Measurement
@@ -354,7 +355,7 @@ class RxChecks:
                 break
         prev, counter = st.prev, decoded.counter
         if prev is not None and st.gradients and t_s - st.prev_t <= st.timeout_s:
-            steps = 1 if counter is None or st.prev_counter is None else ((counter - st.prev_counter) % 16 or 1)
+            steps = 1 if counter is None or st.prev_counter is None else (counter_delta(counter, st.prev_counter) or 1)
             for signal, max_step in st.gradients:
                 change = abs(sig[signal] - prev[signal])
                 if change > max_step * steps and reason is None:
@@ -517,18 +518,18 @@ class RxChecks:
         if self._set_offsets is None:
             if all(mon.valid(n, t_s) for n in names) and all(c is not None for c in counters):
                 c0 = counters[0]
-                self._set_offsets = tuple((c - c0) % 16 for c in counters)  # type: ignore[operator]
+                self._set_offsets = tuple(counter_delta(c, c0) for c in counters)  # type: ignore[operator]
             return 0
         recent = [
-            (c - off) % 16
+            counter_delta(c, off)
             for n, c, off in zip(names, counters, self._set_offsets)
             if c is not None and mon.age_s(n, t_s) <= 1.5 * self.codec.cycle_time_s(n)
         ]
         worst = 0
         for a in recent:
             for b in recent:
-                d = (a - b) % 16
-                worst = max(worst, min(d, 16 - d))
+                d = counter_delta(a, b)
+                worst = max(worst, min(d, COUNTER_MODULO - d))
         if worst <= self._set_max:
             return 0
         self._count("set_skew")
