@@ -175,6 +175,71 @@ def _no_frame_reason(source: Any, problems: Problems) -> str:
             f"{source.unit}s): is it really in {kind} format? (the format comes from the suffix; see --format)")
 
 
+def _sinks(opts: ReplayOptions, codec: BusCodec, decoder: VectorDecoder, names: set[str] | None,
+           keys: Any, notes: list[str]) -> tuple[Any, Any, Any, Any]:
+    """What each chunk feeds: the controller re-run, the signal writer, the plot series, the bus."""
+    out = opts.out
+    rerun = None
+    do_rerun = opts.rerun and not opts.onto_bus
+    if opts.rerun and opts.onto_bus:
+        notes.append("re-run skipped: --onto-bus replays frames only (run again without --onto-bus to re-run)")
+    if do_rerun:
+        from brdct_hil.replay.rerun import RerunEngine
+
+        cfg = load_rerun_config(opts.config, opts.law)
+        rerun = RerunEngine(codec, cfg, time_base=opts.time_base, csv_path=out / "rerun.csv" if out else None)
+
+    writer = plots = None
+    if out is not None:
+        from brdct_hil.replay.outputs import PlotSeries, SignalWriter
+
+        writer = SignalWriter(out / "signals", decoder.layouts, names, parquet=opts.parquet)
+        if opts.plots:
+            plots = PlotSeries()
+
+    replayer = None
+    if opts.onto_bus:
+        from brdct_hil.replay.onto_bus import BusReplayer, open_bus
+
+        replayer = BusReplayer(
+            open_bus(opts.onto_bus), speed=opts.speed, allowed=keys,
+            command_key=decoder.layouts[COMMAND_FRAME].key if COMMAND_FRAME in decoder.layouts else None,
+            allow_commands=opts.allow_commands,
+        )
+    return rerun, writer, plots, replayer
+
+
+def _close_outputs(opts: ReplayOptions, rerun: Any, writer: Any, plots: Any, notes: list[str]) -> dict[str, Any]:
+    """Finish the re-run, close the signal files, draw the plots; the files written (notes appended)."""
+    out = opts.out
+    files: dict[str, Any] = {}
+    if rerun is not None:
+        rerun.finish()
+        if rerun.controller_error:
+            notes.append(f"re-run stopped: controller raised at {rerun.controller_error} (counted as divergence)")
+        if rerun.controller_fault:
+            notes.append(f"re-run: controller core fault at {rerun.controller_fault}")
+        if rerun.steps == 0:
+            notes.append("re-run: no complete sensor set (BENCH_SPEED + BENCH_ACTUATOR + BENCH_TORQUE with one counter, after a BENCH_STATUS)")
+        if out is not None:
+            files["rerun_csv"] = str(out / "rerun.csv")
+    if writer is not None:
+        files["signals"] = writer.close()
+        if writer.parquet_note:
+            notes.append(writer.parquet_note)
+    if plots is not None and out is not None:
+        from brdct_hil.replay.outputs import make_plots
+
+        try:
+            pfiles, note = make_plots(out, plots, rerun.series if rerun is not None else None, opts.log.name)
+        except Exception as exc:  # noqa: BLE001 - a plotting problem must not lose the summary
+            pfiles, note = [], f"plots failed: {type(exc).__name__}: {exc}"
+        files["plots"] = pfiles
+        if note:
+            notes.append(note)
+    return files
+
+
 def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
     """Replay ``opts.log``; returns (summary, exit code). UserError for bad options/inputs."""
     if opts.chunk_size < 1:
@@ -204,33 +269,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
         except OSError as exc:
             raise UserError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
 
-    rerun = None
-    do_rerun = opts.rerun and not opts.onto_bus
-    if opts.rerun and opts.onto_bus:
-        notes.append("re-run skipped: --onto-bus replays frames only (run again without --onto-bus to re-run)")
-    if do_rerun:
-        from brdct_hil.replay.rerun import RerunEngine
-
-        cfg = load_rerun_config(opts.config, opts.law)
-        rerun = RerunEngine(codec, cfg, time_base=opts.time_base, csv_path=out / "rerun.csv" if out else None)
-
-    writer = plots = None
-    if out is not None:
-        from brdct_hil.replay.outputs import PlotSeries, SignalWriter
-
-        writer = SignalWriter(out / "signals", decoder.layouts, names, parquet=opts.parquet)
-        if opts.plots:
-            plots = PlotSeries()
-
-    replayer = None
-    if opts.onto_bus:
-        from brdct_hil.replay.onto_bus import BusReplayer, open_bus
-
-        replayer = BusReplayer(
-            open_bus(opts.onto_bus), speed=opts.speed, allowed=keys,
-            command_key=decoder.layouts[COMMAND_FRAME].key if COMMAND_FRAME in decoder.layouts else None,
-            allow_commands=opts.allow_commands,
-        )
+    rerun, writer, plots, replayer = _sinks(opts, codec, decoder, names, keys, notes)
 
     progress = _Progress(source.size, sys.stderr.isatty() if opts.progress is None else opts.progress)
     fatal: str | None = None
@@ -274,31 +313,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
         fatal, truncated = f"truncated: {source.truncated}", True
     if stats.frames == 0 and not interrupted and (fatal is None or truncated):
         fatal, truncated = _no_frame_reason(source, problems), False
-    files: dict[str, Any] = {}
-    if rerun is not None:
-        rerun.finish()
-        if rerun.controller_error:
-            notes.append(f"re-run stopped: controller raised at {rerun.controller_error} (counted as divergence)")
-        if rerun.controller_fault:
-            notes.append(f"re-run: controller core fault at {rerun.controller_fault}")
-        if rerun.steps == 0:
-            notes.append("re-run: no complete sensor set (BENCH_SPEED + BENCH_ACTUATOR + BENCH_TORQUE with one counter, after a BENCH_STATUS)")
-        if out is not None:
-            files["rerun_csv"] = str(out / "rerun.csv")
-    if writer is not None:
-        files["signals"] = writer.close()
-        if writer.parquet_note:
-            notes.append(writer.parquet_note)
-    if plots is not None and out is not None:
-        from brdct_hil.replay.outputs import make_plots
-
-        try:
-            pfiles, note = make_plots(out, plots, rerun.series if rerun is not None else None, opts.log.name)
-        except Exception as exc:  # noqa: BLE001 - a plotting problem must not lose the summary
-            pfiles, note = [], f"plots failed: {type(exc).__name__}: {exc}"
-        files["plots"] = pfiles
-        if note:
-            notes.append(note)
+    files = _close_outputs(opts, rerun, writer, plots, notes)
 
     garbled = problems.counts.get("garbled", 0)
     rejected = dict(stats.rejected)
