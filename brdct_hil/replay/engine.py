@@ -9,6 +9,7 @@ the re-run keeps only the latest frame of each kind.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import sys
@@ -26,6 +27,8 @@ from brdct_hil.replay.decode import VectorDecoder
 from brdct_hil.bus.measure import COMMAND_FRAME
 from brdct_hil.replay.reader import Problems, ReadFailure, Timeline, open_source
 from brdct_hil.replay.stats import StatsCollector
+
+LOG = logging.getLogger(__name__)
 
 __all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "EXIT_RERUN_FAILED", "EXIT_TRUNCATED", "ReplayOptions", "run_replay"]
 
@@ -173,27 +176,9 @@ def _no_frame_reason(source: Any, problems: Problems) -> str:
             f"{source.unit}s): is it really in {kind} format? (the format comes from the suffix; see --format)")
 
 
-def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
-    """Replay ``opts.log``; returns (summary, exit code). UserError for bad options/inputs."""
-    if opts.chunk_size < 1:
-        raise UserError("chunk size must be >= 1")
-    if not (opts.speed >= 0 and math.isfinite(opts.speed)):
-        raise UserError(f"--speed {opts.speed}: must be a finite number >= 0 (0 = as fast as possible)")
-    codec = BusCodec(opts.dbc) if opts.dbc is not None else BusCodec(default_dbc_path())
-    decoder = VectorDecoder(codec)
-    problems = Problems()
-    source = open_source(opts.log, opts.fmt, problems)
-    names, keys = _resolve_filters(opts.filters, decoder)
-    if opts.onto_bus and names and COMMAND_FRAME in names and not opts.allow_commands:
-        raise UserError(f"--filter {COMMAND_FRAME} replays controller commands onto the bus; add --allow-commands if that is really wanted")
-    notes: list[str] = []
-    cycle = {}
-    for name in decoder.layouts:
-        ms = codec.message(name).cycle_time
-        cycle[name] = ms / 1000.0 if ms else None
-    stats = StatsCollector(decoder.layouts, cycle, source.unit, problems)
-    timeline = Timeline(problems, source.unit)
-
+def _sinks(opts: ReplayOptions, codec: BusCodec, decoder: VectorDecoder, names: set[str] | None,
+           keys: Any, notes: list[str]) -> tuple[Any, Any, Any, Any]:
+    """What each chunk feeds: the controller re-run, the signal writer, the plot series, the bus."""
     out = opts.out
     if out is not None:
         prepare_out_dir(out)
@@ -225,6 +210,70 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
             command_key=decoder.layouts[COMMAND_FRAME].key if COMMAND_FRAME in decoder.layouts else None,
             allow_commands=opts.allow_commands,
         )
+    return rerun, writer, plots, replayer
+
+
+def _close_outputs(opts: ReplayOptions, rerun: Any, writer: Any, plots: Any, notes: list[str]) -> dict[str, Any]:
+    """Finish the re-run, close the signal files, draw the plots; the files written (notes appended)."""
+    out = opts.out
+    files: dict[str, Any] = {}
+    if rerun is not None:
+        rerun.finish()
+        if rerun.controller_error:
+            notes.append(f"re-run stopped: controller raised at {rerun.controller_error} (counted as divergence)")
+        if rerun.controller_fault:
+            notes.append(f"re-run: controller core fault at {rerun.controller_fault}")
+        if rerun.steps == 0:
+            notes.append("re-run: no complete sensor set (BENCH_SPEED + BENCH_ACTUATOR + BENCH_TORQUE with one counter, after a BENCH_STATUS)")
+        if out is not None:
+            files["rerun_csv"] = str(out / "rerun.csv")
+    if writer is not None:
+        files["signals"] = writer.close()
+        if writer.parquet_note:
+            notes.append(writer.parquet_note)
+    if plots is not None and out is not None:
+        from brdct_hil.replay.outputs import make_plots
+
+        try:
+            pfiles, note = make_plots(out, plots, rerun.series if rerun is not None else None, opts.log.name)
+        except Exception as exc:  # noqa: BLE001 - a plotting problem must not lose the summary
+            pfiles, note = [], f"plots failed: {type(exc).__name__}: {exc}"
+        files["plots"] = pfiles
+        if note:
+            notes.append(note)
+    return files
+
+
+def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
+    """Replay ``opts.log``; returns (summary, exit code). UserError for bad options/inputs."""
+    if opts.chunk_size < 1:
+        raise UserError("chunk size must be >= 1")
+    if not (opts.speed >= 0 and math.isfinite(opts.speed)):
+        raise UserError(f"--speed {opts.speed}: must be a finite number >= 0 (0 = as fast as possible)")
+    codec = BusCodec(opts.dbc) if opts.dbc is not None else BusCodec(default_dbc_path())
+    decoder = VectorDecoder(codec)
+    problems = Problems()
+    source = open_source(opts.log, opts.fmt, problems)
+    LOG.info("%s: read as %s%s, DBC %s", opts.log, source.name, ".gz" if source.gz else "", opts.dbc or default_dbc_path())
+    names, keys = _resolve_filters(opts.filters, decoder)
+    if opts.onto_bus and names and COMMAND_FRAME in names and not opts.allow_commands:
+        raise UserError(f"--filter {COMMAND_FRAME} replays controller commands onto the bus; add --allow-commands if that is really wanted")
+    notes: list[str] = []
+    cycle = {}
+    for name in decoder.layouts:
+        ms = codec.message(name).cycle_time
+        cycle[name] = ms / 1000.0 if ms else None
+    stats = StatsCollector(decoder.layouts, cycle, source.unit, problems)
+    timeline = Timeline(problems, source.unit)
+
+    out = opts.out
+    if out is not None:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
+
+    rerun, writer, plots, replayer = _sinks(opts, codec, decoder, names, keys, notes)
 
     progress = _Progress(source.size, sys.stderr.isatty() if opts.progress is None else opts.progress)
     fatal: str | None = None
@@ -268,31 +317,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
         fatal, truncated = f"truncated: {source.truncated}", True
     if stats.frames == 0 and not interrupted and (fatal is None or truncated):
         fatal, truncated = _no_frame_reason(source, problems), False
-    files: dict[str, Any] = {}
-    if rerun is not None:
-        rerun.finish()
-        if rerun.controller_error:
-            notes.append(f"re-run stopped: controller raised at {rerun.controller_error} (counted as divergence)")
-        if rerun.controller_fault:
-            notes.append(f"re-run: controller core fault at {rerun.controller_fault}")
-        if rerun.steps == 0:
-            notes.append("re-run: no complete sensor set (BENCH_SPEED + BENCH_ACTUATOR + BENCH_TORQUE with one counter, after a BENCH_STATUS)")
-        if out is not None:
-            files["rerun_csv"] = str(out / "rerun.csv")
-    if writer is not None:
-        files["signals"] = writer.close()
-        if writer.parquet_note:
-            notes.append(writer.parquet_note)
-    if plots is not None and out is not None:
-        from brdct_hil.replay.outputs import make_plots
-
-        try:
-            pfiles, note = make_plots(out, plots, rerun.series if rerun is not None else None, opts.log.name)
-        except Exception as exc:  # noqa: BLE001 - a plotting problem must not lose the summary
-            pfiles, note = [], f"plots failed: {type(exc).__name__}: {exc}"
-        files["plots"] = pfiles
-        if note:
-            notes.append(note)
+    files = _close_outputs(opts, rerun, writer, plots, notes)
 
     garbled = problems.counts.get("garbled", 0)
     rejected = dict(stats.rejected)

@@ -1,4 +1,4 @@
-"""Safety layer of the controller (issue 5, DESIGN section 7): pure, I/O-free, clock-free.
+"""Safety layer of the controller: pure, I/O-free, clock-free.
 
 Modules, one job each:
 
@@ -45,9 +45,8 @@ import can
 
 from brdct_hil.bus.codec import BusCodec, DecodedFrame
 from brdct_hil.bus.contract import FaultBit
-from brdct_hil.control.controller import Command, Measurement
-from brdct_hil.control.shift import Phase
 from brdct_hil.model.ballramp import BallRamp
+from brdct_hil.model.signals import Command, Measurement, Phase
 from brdct_hil.params import ControllerConfig
 from brdct_hil.safety.buserrors import (
     BusCondition,
