@@ -20,9 +20,9 @@ its torque ``T_k`` acts as ``-T_k`` on the source and ``+R_k T_k`` on the output
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
+from sim_ecu import plant_kernel as K
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.sensors import SensorSet
 from sim_ecu.plant_params import PlantConfig
@@ -60,329 +60,217 @@ class Truth:
 
 
 class ClutchTruth:
-    """One clutch with its ball-ramp actuator (truth kinematics)."""
+    """One clutch with its ball-ramp actuator: a view of its part of the plant state.
 
-    def __init__(self, ramp: BallRamp, cfg: PlantConfig) -> None:
-        self.ramp = ramp
-        self.fr = cfg.friction
-        self.act = cfg.actuator
-        self.th = cfg.thermal
-        self.force_sensor_n = 0.0
-        self.theta = 0.0
-        self.theta_rate = 0.0
-        self.d_n = 0.0
-        self.temp_c = cfg.thermal.initial_temp_c
-        self.locked = False
-        self.torque_nm = 0.0
+    The physics lives in :mod:`sim_ecu.plant_kernel` (ramp balance of eq. 4-5 without plate
+    inertia, Dahl friction between force sensor and ramp, heating); this object reads it.
+    """
 
-    def mu(self, slip_rad_s: float) -> float:
-        fr = self.fr
-        base = fr.mu_base + fr.mu_slip_gain * math.tanh(abs(slip_rad_s) / fr.mu_slip_ref_rad_s)
-        return base * (1.0 + fr.temp_coeff_per_k * (self.temp_c - fr.temp_ref_c))
+    def __init__(self, plant: BrdctPlant, k: int) -> None:
+        self._plant = plant
+        self._b = K.C0 if k == 0 else K.C1
+        self.ramp = plant.ramp
 
-    def mu_static(self) -> float:
-        return self.mu(0.0) * self.fr.static_ratio
+    def _get(self, i: int) -> float:
+        return float(self._plant.x[self._b + i])
 
-    def update_force(self, command_n: float, dt: float) -> None:
-        """Force loop lag and the sensor-to-ramp friction ``d`` (Dahl hysteresis).
+    @property
+    def force_sensor_n(self) -> float:
+        return self._get(K.FS)
 
-        The parts between sensor and ramp slide when the applied force changes (the
-        quasi-static plate follows the force). Their friction ``d`` follows a Dahl model in
-        the force domain: with sliding level ``F_c = F_c0 + k |F|`` and presliding ratio
-        ``kappa`` (0 < kappa < 1), ``dd/dF = -kappa (1 + d sgn(F') / F_c) / 2 * 2 sgn(F')``, i.e. right
-        after a reversal a force change ``dF`` moves ``d`` by ``-kappa dF`` and the friction
-        then saturates exponentially at ``-F_c sgn(F')``. ``kappa < 1`` keeps it passive: the
-        force reaching the ramp never falls while the applied force rises (``kappa = 1`` is
-        pure stick). Using the force state (not the angle, which itself depends on ``d``)
-        avoids an algebraic loop.
-        """
-        a = self.act
-        step = (command_n - self.force_sensor_n) * (1.0 - math.exp(-dt / a.force_lag_s))
-        self.force_sensor_n += step
-        f_c = a.sensor_friction_n + a.sensor_friction_rel * abs(self.force_sensor_n)
-        if step != 0.0 and f_c > 0.0:
-            target = -f_c if step > 0.0 else f_c
-            frac = 1.0 - math.exp(-abs(step) * a.friction_presliding_ratio / (2.0 * f_c))
-            self.d_n += (target - self.d_n) * frac
+    @property
+    def theta(self) -> float:
+        return self._get(K.TH)
+
+    @property
+    def theta_rate(self) -> float:
+        return self._get(K.THR)
+
+    @property
+    def d_n(self) -> float:
+        return self._get(K.DN)
+
+    @property
+    def temp_c(self) -> float:
+        return self._get(K.TEMP)
+
+    @property
+    def locked(self) -> bool:
+        return self._get(K.LOCK) != 0.0
+
+    @property
+    def torque_nm(self) -> float:
+        return self._get(K.TQ)
 
     @property
     def ramp_force_n(self) -> float:
         return self.force_sensor_n + self.d_n
 
-    def _residual(self, theta: float, force: float, torque_per_surface: float | None, s_mu: float) -> float:
-        """Static balance of eq. 4-5 (inertia dropped), per interface.
+    def mu(self, slip_rad_s: float) -> float:
+        return K.mu_of(self._plant._snapshot(), self._b, slip_rad_s, self._plant._params)
 
-        ``F (L R_a + R_b tan a) - F_s g_s - N R_b tan a + T/n``, where ``T/n = s mu R_c N`` when
-        slipping (``s`` the slip sign) or the transmitted torque when locked.
-        """
-        r = self.ramp
-        n = r.normal_force(theta)
-        t = s_mu * r.r_c * n if torque_per_surface is None else torque_per_surface
-        return force * r.g_force(theta) - r.spring_force(theta) * r.g_spring(theta) - n * r.rbt + t
-
-    def solve_angle(self, force: float, torque_per_surface: float | None, s_mu: float) -> float:
-        """Ramp angle of the static balance: safeguarded Newton from the previous angle."""
-        r = self.ramp
-        lo, hi = 0.0, r.theta_max
-        f_lo = self._residual(lo, force, torque_per_surface, s_mu)
-        if f_lo <= 0.0:
-            return 0.0  # actuator cannot overcome the return spring preload: end stop
-        if self._residual(hi, force, torque_per_surface, s_mu) >= 0.0:
-            return hi  # against the end stop (a commanded force the disk cannot take)
-        x = min(max(self.theta, lo), hi)
-        h = 1e-7
-        for _ in range(60):
-            fx = self._residual(x, force, torque_per_surface, s_mu)
-            if abs(fx) < 1e-9:
-                return x
-            if fx > 0.0:
-                lo = x
-            else:
-                hi = x
-            dfx = (self._residual(x + h, force, torque_per_surface, s_mu) - fx) / h
-            xn = x - fx / dfx if dfx < 0.0 else 0.5 * (lo + hi)
-            if not lo < xn < hi:
-                xn = 0.5 * (lo + hi)
-            if hi - lo < 1e-12:
-                return xn
-            x = xn
-        return x
-
-    def set_angle(self, theta: float, dt: float) -> None:
-        self.theta_rate = (theta - self.theta) / dt
-        self.theta = theta
-
-    def slipping_torque(self, slip_rad_s: float, dt: float) -> float:
-        """Solve the ramp and return the kinetic friction torque (sign of the slip)."""
-        s = 1.0 if slip_rad_s >= 0.0 else -1.0
-        mu = self.mu(slip_rad_s)
-        theta = self.solve_angle(self.ramp_force_n, None, s * mu)
-        self.set_angle(theta, dt)
-        return s * self.ramp.torque_capacity(theta, mu)
-
-    def locked_angle(self, torque_nm: float, dt: float) -> float:
-        """Ramp angle while locked and transmitting ``torque_nm``; returns the static capacity."""
-        theta = self.solve_angle(self.ramp_force_n, torque_nm / self.ramp.n, 0.0)
-        self.set_angle(theta, dt)
-        return self.ramp.torque_capacity(theta, self.mu_static())
-
-    def heat(self, slip_rad_s: float, dt: float) -> None:
-        th = self.th
-        power = abs(self.torque_nm * slip_rad_s)
-        self.temp_c += dt * (power - (self.temp_c - th.ambient_c) / th.thermal_resistance_k_w) / th.heat_capacity_j_k
+    def mu_static(self) -> float:
+        return self.mu(0.0) * self._plant.cfg.friction.static_ratio
 
 
 class BrdctPlant:
-    """The bench powertrain; ``step()`` advances one integration step."""
+    """The bench powertrain; ``step()`` advances one integration step.
 
-    def __init__(self, cfg: PlantConfig) -> None:
+    ``compiled``: run the integration through numba (same source, :mod:`sim_ecu.plant_kernel`);
+    ``None`` = when numba is installed and ``BRDCT_HIL_JIT`` is not 0, ``False`` = the reference path.
+    """
+
+    def __init__(self, cfg: PlantConfig, *, compiled: bool | None = None) -> None:
         self.cfg = cfg
-        p = cfg.powertrain
-        self.dt = cfg.integration_step_s
-        self.j_ps, self.j_out, self.j_v = p.j_ps_kg_m2, p.j_eq2_kg_m2, p.j_v_kg_m2
-        self.r = (p.ratio1, p.ratio2)
-        self.k_d, self.c_d = p.k_d_nm_rad, p.c_d_nm_s_rad
-        self.clutch = (ClutchTruth(BallRamp(cfg.ballramp), cfg), ClutchTruth(BallRamp(cfg.ballramp), cfg))
-        self.t = 0.0
-        self.t_ps = 0.0
-        self.cmd = PlantCommand(0.0, 0.0, 0.0)
-        n_force = max(0, round(cfg.actuator.command_delay_s / self.dt))
-        n_tps = max(0, round(cfg.pmsm.command_delay_s / self.dt))
-        self._force_queue: deque[tuple[float, float]] = deque([(0.0, 0.0)] * n_force)
-        self._tps_queue: deque[float] = deque([0.0] * n_tps)
-        self._brake = [(float(a), float(b)) for a, b in cfg.road.brake_profile]
+        pw, fr, act, th, road = cfg.powertrain, cfg.friction, cfg.actuator, cfg.thermal, cfg.road
+        self.r = (pw.ratio1, pw.ratio2)
+        self.k_d = pw.k_d_nm_rad
+        params = {
+            K.J_PS: pw.j_ps_kg_m2, K.J_OUT: pw.j_eq2_kg_m2, K.J_V: pw.j_v_kg_m2, K.R1: pw.ratio1, K.R2: pw.ratio2,
+            K.K_D: pw.k_d_nm_rad, K.C_D: pw.c_d_nm_s_rad, K.PMSM_LAG: cfg.pmsm.torque_lag_s,
+            K.FORCE_LAG: act.force_lag_s, K.SF_N: act.sensor_friction_n, K.SF_REL: act.sensor_friction_rel,
+            K.PRESLIDE: act.friction_presliding_ratio, K.MU_BASE: fr.mu_base, K.MU_GAIN: fr.mu_slip_gain,
+            K.MU_REF: fr.mu_slip_ref_rad_s, K.STATIC_RATIO: fr.static_ratio, K.TEMP_COEFF: fr.temp_coeff_per_k,
+            K.TEMP_REF: fr.temp_ref_c, K.HEAT_CAP: th.heat_capacity_j_k, K.THERM_R: th.thermal_resistance_k_w,
+            K.AMBIENT: th.ambient_c, K.ROLLING: road.rolling_nm, K.AERO: road.aero_nm_s2_rad2,
+        }  # fmt: skip
+        self.ramp = BallRamp(cfg.ballramp)
+        x = [0.0] * K.N_STATE
+        x[K.DT] = cfg.integration_step_s
         # first gear, clutch 1 locked, steady state at the initial speed
         w_ps = cfg.initial_clutch1_rpm * RPM
-        self.w_ps = w_ps
-        self.w_out = w_ps / self.r[0]
-        self.w_v = self.w_out
-        self.twist = 0.0
-        self.clutch[0].locked = True
-        self._last_tc = [0.0, 0.0]
+        x[K.WPS] = w_ps
+        x[K.WOUT] = w_ps / self.r[0]
+        x[K.WV] = x[K.WOUT]
+        for b in (K.C0, K.C1):
+            x[b + K.TEMP] = th.initial_temp_c
+        x[K.C0 + K.LOCK] = 1.0
+        dt = cfg.integration_step_s
+        n_force = max(0, round(act.command_delay_s / dt))
+        n_tps = max(0, round(cfg.pmsm.command_delay_s / dt))
+        brake = [(float(a), float(b)) for a, b in road.brake_profile]
+        self._kernel = K.compiled() if compiled is not False else None
+        if compiled and self._kernel is None:
+            raise RuntimeError("the compiled plant needs numba (pip install brdct-hil[fast]) and BRDCT_HIL_JIT not 0")
+        seq = _array if self._kernel is not None else list
+        self.x = seq(x)
+        self._params = [float(params[i]) for i in range(K.N_PARAM)]  # Python floats for the outputs
+        self._brake_t, self._brake_nm = [a for a, _ in brake], [b for _, b in brake]
+        self.p = seq(self._params)
+        self.c = seq(self.ramp.c)
+        self._qt, self._qf1, self._qf2 = seq([0.0] * n_tps), seq([0.0] * n_force), seq([0.0] * n_force)
+        self._bt, self._bb = seq([a for a, _ in brake]), seq([b for _, b in brake])
+        self._advance = self._kernel["advance"] if self._kernel is not None else K.advance
+        self._torques = self._kernel["clutch_torques"] if self._kernel is not None else K.clutch_torques
+        self.clutch = (ClutchTruth(self, 0), ClutchTruth(self, 1))
+        self.cmd = PlantCommand(0.0, 0.0, 0.0)
+
+    @property
+    def compiled(self) -> bool:
+        return self._kernel is not None
+
+    # -- state ----------------------------------------------------------------------------------
+    def _get(self, i: int) -> float:
+        return float(self.x[i])
+
+    dt = property(lambda self: self._get(K.DT), lambda self, v: self.x.__setitem__(K.DT, float(v)), doc="integration step [s]")
+    t = property(lambda self: self._get(K.T), doc="plant time [s]")
+    t_ps = property(lambda self: self._get(K.TPS), doc="power-source torque [N m]")
+    w_ps = property(lambda self: self._get(K.WPS), doc="power-source speed [rad/s]")
+    w_out = property(lambda self: self._get(K.WOUT), doc="output-shaft speed [rad/s]")
+    w_v = property(lambda self: self._get(K.WV), doc="vehicle (wheel) speed [rad/s]")
+    twist = property(lambda self: self._get(K.TWIST), doc="drive-shaft twist [rad]")
 
     # -- inputs ---------------------------------------------------------------------------------
     def set_command(self, cmd: PlantCommand) -> None:
         """Latch new actuator commands (zero-order hold); delays are applied per step."""
         self.cmd = cmd
+        x = self.x
+        x[K.CMD_TPS], x[K.CMD_F1], x[K.CMD_F2] = cmd.t_ps_nm, cmd.force1_n, cmd.force2_n
 
     def preload(self, cmd: PlantCommand) -> None:
         """Start with the actuators settled at ``cmd`` (no lag transient at t = 0)."""
-        self.cmd = cmd
-        self.t_ps = cmd.t_ps_nm
-        self._tps_queue = deque([cmd.t_ps_nm] * len(self._tps_queue))
-        self._force_queue = deque([(cmd.force1_n, cmd.force2_n)] * len(self._force_queue))
-        for c, f in zip(self.clutch, (cmd.force1_n, cmd.force2_n)):
-            c.force_sensor_n = f
+        self.set_command(cmd)
+        x = self.x
+        x[K.TPS] = cmd.t_ps_nm
+        for i in range(len(self._qt)):
+            self._qt[i] = cmd.t_ps_nm
+        for i in range(len(self._qf1)):
+            self._qf1[i], self._qf2[i] = cmd.force1_n, cmd.force2_n
+        x[K.C0 + K.FS], x[K.C1 + K.FS] = cmd.force1_n, cmd.force2_n
         # settle the twist to carry the first-gear drive torque
         tv = self.road_load(0.0, self.w_v)
         td = self._steady_td(cmd.t_ps_nm, tv, self.r[0])
-        self.twist = td / self.k_d
+        x[K.TWIST] = td / self.k_d
         for _ in range(3):
-            self._clutch_torques(tv)
+            self._torques(x, tv, self.p, self.c)
 
     def _steady_td(self, t_ps: float, t_v: float, ratio: float) -> float:
-        j_tot = self.j_v + self.j_out + self.j_ps * ratio * ratio
-        return t_v + self.j_v * (ratio * t_ps - t_v) / j_tot
+        pw = self.cfg.powertrain
+        j_tot = pw.j_v_kg_m2 + pw.j_eq2_kg_m2 + pw.j_ps_kg_m2 * ratio * ratio
+        return t_v + pw.j_v_kg_m2 * (ratio * t_ps - t_v) / j_tot
 
     def road_load(self, t: float, w_v: float) -> float:
         """``T_v(t)`` [N m]: rolling resistance + aero + brake profile."""
-        pts = self._brake
-        if t <= pts[0][0]:
-            brake = pts[0][1]
-        elif t >= pts[-1][0]:
-            brake = pts[-1][1]
-        else:
-            brake = pts[-1][1]
-            for (t0, b0), (t1, b1) in zip(pts, pts[1:]):
-                if t0 <= t <= t1:
-                    brake = b0 + (b1 - b0) * (t - t0) / (t1 - t0)
-                    break
-        sign = 1.0 if w_v > 0.0 else 0.0
-        road = self.cfg.road
-        return sign * (road.rolling_nm + brake + road.aero_nm_s2_rad2 * w_v * w_v)
+        return K.road_load(t, w_v, self._brake_t, self._brake_nm, self._params)
 
     # -- dynamics -------------------------------------------------------------------------------
     def drive_torque(self, twist: float, w_out: float, w_v: float) -> float:
-        return self.k_d * twist + self.c_d * (w_out - w_v)
-
-    def _accel(self, w_ps: float, w_out: float, w_v: float, twist: float, tc: list[float], t_v: float, locked: int) -> tuple[float, float, float, float, float]:
-        """Derivatives ``(w_ps', w_out', w_v', twist')`` and the locked clutch's torque."""
-        t_d = self.drive_torque(twist, w_out, w_v)
-        r1, r2 = self.r
-        t_lock = 0.0
-        if locked < 0:
-            dw_ps = (self.t_ps - tc[0] - tc[1]) / self.j_ps
-            dw_out = (r1 * tc[0] + r2 * tc[1] - t_d) / self.j_out
-        else:
-            rk = self.r[locked]
-            j = 1 - locked
-            rj, tj = self.r[j], tc[j]
-            dw_out = (rk * self.t_ps - rk * tj + rj * tj - t_d) / (self.j_ps * rk * rk + self.j_out)
-            dw_ps = rk * dw_out
-            t_lock = self.t_ps - tj - self.j_ps * dw_ps
-        dw_v = (t_d - t_v) / self.j_v
-        return dw_ps, dw_out, dw_v, w_out - w_v, t_lock
-
-    def _locked_index(self) -> int:
-        for k in (0, 1):
-            if self.clutch[k].locked:
-                return k
-        return -1
-
-    def _clutch_torques(self, t_v: float) -> tuple[list[float], int]:
-        """Clutch torques for this step: slipping ones from the ramp, a locked one from dynamics."""
-        dt = self.dt
-        tc = [0.0, 0.0]
-        locked = self._locked_index()
-        for k in (0, 1):
-            c = self.clutch[k]
-            if not c.locked:
-                slip = self.w_ps - self.r[k] * self.w_out
-                tc[k] = c.slipping_torque(slip, dt)
-        if locked >= 0:
-            c = self.clutch[locked]
-            *_, t_lock = self._accel(self.w_ps, self.w_out, self.w_v, self.twist, tc, t_v, locked)
-            cap = c.locked_angle(t_lock, dt)
-            if abs(t_lock) > cap:
-                c.locked = False  # break-away: slips from the next step on
-                slip = self.w_ps - self.r[locked] * self.w_out
-                tc[locked] = math.copysign(c.ramp.torque_capacity(c.theta, c.mu(0.0)), t_lock if slip == 0.0 else slip)
-                locked = -1
-            else:
-                tc[locked] = t_lock
-        for k in (0, 1):
-            self.clutch[k].torque_nm = tc[k]
-        return tc, locked
+        return K.drive_torque(twist, w_out, w_v, self._params)
 
     def step(self) -> None:
         """Advance one integration step ``dt``."""
-        dt = self.dt
-        cmd = self.cmd
-        tps_cmd = _delayed(self._tps_queue, cmd.t_ps_nm)
-        f_cmd = _delayed(self._force_queue, (cmd.force1_n, cmd.force2_n))
-        lag = self.cfg.pmsm.torque_lag_s
-        self.t_ps += (tps_cmd - self.t_ps) * (1.0 - math.exp(-dt / lag))
-        for c, f in zip(self.clutch, f_cmd):
-            c.update_force(f, dt)
-        t_v = self.road_load(self.t, self.w_v)
-        tc, locked = self._clutch_torques(t_v)
-        s0 = (self.w_ps, self.w_out, self.w_v, self.twist)
-        k1 = self._accel(*s0, tc, t_v, locked)
-        s1 = tuple(v + dt * d for v, d in zip(s0, k1[:4]))
-        k2 = self._accel(*s1, tc, t_v, locked)
-        new = [v + 0.5 * dt * (a + b) for v, a, b in zip(s0, k1[:4], k2[:4])]
-        if locked >= 0:
-            new[0] = self.r[locked] * new[1]
-        slips_before = [s0[0] - self.r[k] * s0[1] for k in (0, 1)]
-        self.w_ps, self.w_out, self.w_v, self.twist = new
-        for k in (0, 1):
-            c = self.clutch[k]
-            c.heat(slips_before[k], dt)
-            if c.locked or locked >= 0:
-                continue
-            slip_after = self.w_ps - self.r[k] * self.w_out
-            if slips_before[k] == 0.0 or slip_after * slips_before[k] <= 0.0:
-                self._try_lock(k, t_v)
-        self.t += dt
+        self._advance(self.x, self.p, self.c, self._qt, self._qf1, self._qf2, self._bt, self._bb, 1)
 
-    def _try_lock(self, k: int, t_v: float) -> None:
-        """Slip crossed zero: lock if the static capacity holds the torque lock-up needs."""
-        rk = self.r[k]
-        # momentum-conserving merge of the source and output inertias
-        h = self.j_ps * self.w_ps * rk + self.j_out * self.w_out
-        w_out = h / (self.j_ps * rk * rk + self.j_out)
-        tc = [self.clutch[0].torque_nm, self.clutch[1].torque_nm]
-        tc[k] = 0.0
-        *_, t_lock = self._accel(rk * w_out, w_out, self.w_v, self.twist, tc, t_v, k)
-        c = self.clutch[k]
-        cap = c.ramp.torque_capacity(c.theta, c.mu_static())
-        if abs(t_lock) <= cap:
-            c.locked = True
-            self.w_out = w_out
-            self.w_ps = rk * w_out
+    def advance(self, n: int) -> None:
+        """Advance ``n`` integration steps under the latched command (one call into the kernel)."""
+        self._advance(self.x, self.p, self.c, self._qt, self._qf1, self._qf2, self._bt, self._bb, n)
 
     # -- outputs --------------------------------------------------------------------------------
+    def _snapshot(self) -> list[float]:
+        """The state as Python floats (one conversion instead of one per field)."""
+        return self.x.tolist() if self._kernel is not None else self.x
+
     def sensors(self) -> SensorSample:
         """Noise-free sensor readings (noise is added by the bench's sensor model)."""
+        x = self._snapshot()
         r1, r2 = self.r
-        c1, c2 = self.clutch
+        w_out = x[K.WOUT]
         return SensorSample(
-            t_s=self.t,
-            w_ps_rad_s=self.w_ps,
-            w_c1_rad_s=r1 * self.w_out,
-            w_c2_rad_s=r2 * self.w_out,
-            w_v_rad_s=self.w_v,
-            theta1_rad=c1.theta,
-            force1_n=c1.force_sensor_n,
-            theta2_rad=c2.theta,
-            force2_n=c2.force_sensor_n,
-            t_ps_nm=self.t_ps,
-            t_d_nm=self.drive_torque(self.twist, self.w_out, self.w_v),
+            t_s=x[K.T],
+            w_ps_rad_s=x[K.WPS],
+            w_c1_rad_s=r1 * w_out,
+            w_c2_rad_s=r2 * w_out,
+            w_v_rad_s=x[K.WV],
+            theta1_rad=x[K.C0 + K.TH],
+            force1_n=x[K.C0 + K.FS],
+            theta2_rad=x[K.C1 + K.TH],
+            force2_n=x[K.C1 + K.FS],
+            t_ps_nm=x[K.TPS],
+            t_d_nm=K.drive_torque(x[K.TWIST], w_out, x[K.WV], self._params),
         )
 
     def truth(self) -> Truth:
-        c1, c2 = self.clutch
-        slip2 = self.w_ps - self.r[1] * self.w_out
+        x = self._snapshot()
+        slip2 = x[K.WPS] - self.r[1] * x[K.WOUT]
         return Truth(
-            t_s=self.t,
-            t_v_nm=self.road_load(self.t, self.w_v),
-            t_c1_nm=c1.torque_nm,
-            t_c2_nm=c2.torque_nm,
-            d1_n=c1.d_n,
-            d2_n=c2.d_n,
-            mu2=c2.mu(slip2),
-            temp2_c=c2.temp_c,
-            locked1=c1.locked,
-            locked2=c2.locked,
+            t_s=x[K.T],
+            t_v_nm=K.road_load(x[K.T], x[K.WV], self._brake_t, self._brake_nm, self._params),
+            t_c1_nm=x[K.C0 + K.TQ],
+            t_c2_nm=x[K.C1 + K.TQ],
+            d1_n=x[K.C0 + K.DN],
+            d2_n=x[K.C1 + K.DN],
+            mu2=K.mu_of(x, K.C1, slip2, self._params),
+            temp2_c=x[K.C1 + K.TEMP],
+            locked1=x[K.C0 + K.LOCK] != 0.0,
+            locked2=x[K.C1 + K.LOCK] != 0.0,
         )
 
 
-def _delayed(queue: deque, value):  # type: ignore[no-untyped-def]
-    """Transport delay of ``len(queue)`` steps (none for an empty queue)."""
-    if not queue:
-        return value
-    queue.append(value)
-    return queue.popleft()
+def _array(values: list[float]):  # type: ignore[no-untyped-def]
+    import numpy as np
+
+    return np.array(values, dtype=np.float64)
 
 
 class SensorModel:

@@ -24,6 +24,47 @@ import math
 
 from brdct_hil.params import BallRampParams
 
+#: Indices into :attr:`BallRamp.c`, the constants the plant's compiled step reads too.
+RBT, TOUCH, K1, K2, A0, A_SLOPE, MU_L, AF, B, BF, R_A, R_S, FS0, KS, BETA0, KBETA, THETA_MAX, N, R_C = range(19)
+
+
+# The ramp relations used inside the plant's integration step, written once as plain functions
+# of ``(theta, c)`` so that :mod:`sim_ecu.plant_kernel` can compile the very same source
+# (``c`` = the constants tuple of :class:`BallRamp`, or its float64 array).
+def lever_ratio_of(theta: float, c) -> float:  # type: ignore[no-untyped-def]
+    """``L(theta)`` of eq. 11 (lever arm ``a = a0 + a_slope theta``)."""
+    a, mu = c[A0] + c[A_SLOPE] * theta, c[MU_L]
+    return (mu * mu * c[AF] + a + mu * (c[B] - c[BF])) / (mu * mu * c[BF] + c[B] + mu * (c[AF] - a))
+
+
+def spring_force_of(theta: float, c) -> float:  # type: ignore[no-untyped-def]
+    """Return spring force ``F_s(theta)`` [N]."""
+    return c[FS0] + c[KS] * theta
+
+
+def normal_force_of(theta: float, c) -> float:  # type: ignore[no-untyped-def]
+    """Disk normal force ``N(theta)`` [N]: 0 before the touch point."""
+    delta = c[RBT] * (theta - c[TOUCH])
+    if delta <= 0.0:
+        return 0.0
+    return delta * (c[K1] + c[K2] * delta)
+
+
+def g_force_of(theta: float, c) -> float:  # type: ignore[no-untyped-def]
+    """``L R_a + R_b tan(alpha)`` [m]: the actuator-force lever of eq. 15."""
+    return lever_ratio_of(theta, c) * c[R_A] + c[RBT]
+
+
+def g_spring_of(theta: float, c) -> float:  # type: ignore[no-untyped-def]
+    """``R_s sin(beta) + R_b cos(beta) tan(alpha)`` [m], ``beta = beta0 + k_beta theta``."""
+    beta = c[BETA0] + c[KBETA] * theta
+    return c[R_S] * math.sin(beta) + c[RBT] * math.cos(beta)
+
+
+def torque_capacity_of(theta: float, mu: float, c) -> float:  # type: ignore[no-untyped-def]
+    """Slipping clutch torque ``surfaces mu R_c N(theta)`` (eq. 7) [N m]."""
+    return c[N] * mu * c[R_C] * normal_force_of(theta, c)
+
 
 class BallRamp:
     """Kinematics of one clutch actuator (eq. 6-19) with precomputed constants."""
@@ -49,6 +90,7 @@ class BallRamp:
         "theta_max",
         "k1",
         "k2",
+        "c",
     )
 
     def __init__(self, p: BallRampParams) -> None:
@@ -72,6 +114,11 @@ class BallRamp:
         self.theta_max = p.theta_max_rad
         self.k1 = p.disk_k1_n_m
         self.k2 = p.disk_k2_n_m2
+        consts = {RBT: self.rbt, TOUCH: self.theta_touch, K1: self.k1, K2: self.k2, A0: self.a0,
+                  A_SLOPE: self.a_slope, MU_L: self.mu_l, AF: self.af, B: self.b, BF: self.bf,
+                  R_A: self.r_a, R_S: self.r_s, FS0: self.fs0, KS: self.ks, BETA0: self.beta0,
+                  KBETA: self.kbeta, THETA_MAX: self.theta_max, N: self.n, R_C: self.r_c}  # fmt: skip
+        self.c = tuple(float(consts[i]) for i in range(len(consts)))
 
     # -- lever (eq. 10-11) ----------------------------------------------------------------
     def lever_arm_a(self, theta: float) -> float:
@@ -80,10 +127,7 @@ class BallRamp:
 
     def lever_ratio(self, theta: float) -> float:
         """``L(theta)``: actuator rotational force per actuator force, eq. 11."""
-        a, mu = self.lever_arm_a(theta), self.mu_l
-        return (mu * mu * self.af + a + mu * (self.b - self.bf)) / (
-            mu * mu * self.bf + self.b + mu * (self.af - a)
-        )
+        return lever_ratio_of(theta, self.c)
 
     def release_bearing_ratio(self, theta: float) -> float:
         """``T_r^a(theta) = F_a / F_r``, eq. 10."""
@@ -93,7 +137,7 @@ class BallRamp:
     # -- return spring and disk compression (pre-defined kinematics) ---------------------
     def spring_force(self, theta: float) -> float:
         """Return spring force ``F_s(theta)`` [N]."""
-        return self.fs0 + self.ks * theta
+        return spring_force_of(theta, self.c)
 
     def spring_angle(self, theta: float) -> float:
         """Return spring angle ``beta(theta)`` [rad]."""
@@ -105,10 +149,7 @@ class BallRamp:
 
     def normal_force(self, theta: float) -> float:
         """Disk normal force ``N(theta)`` [N]: 0 before the touch point."""
-        delta = self.rbt * (theta - self.theta_touch)
-        if delta <= 0.0:
-            return 0.0
-        return delta * (self.k1 + self.k2 * delta)
+        return normal_force_of(theta, self.c)
 
     def normal_force_slope(self, theta: float) -> float:
         """``dN/dtheta`` [N/rad]."""
@@ -132,12 +173,11 @@ class BallRamp:
     # -- torque relations (eq. 15, 18, 19) -------------------------------------------------
     def g_force(self, theta: float) -> float:
         """``L R_a + R_b tan(alpha)`` [m]: the actuator-force lever of eq. 15."""
-        return self.lever_ratio(theta) * self.r_a + self.rbt
+        return g_force_of(theta, self.c)
 
     def g_spring(self, theta: float) -> float:
         """``R_s sin(beta) + R_b cos(beta) tan(alpha)`` [m]: the spring lever of eq. 15."""
-        beta = self.spring_angle(theta)
-        return self.r_s * math.sin(beta) + self.rbt * math.cos(beta)
+        return g_spring_of(theta, self.c)
 
     def f1(self, theta: float) -> float:
         """``f1(theta)`` of eq. 18 [m] (generalised to ``surfaces`` interfaces)."""
@@ -189,7 +229,7 @@ class BallRamp:
 
     def torque_capacity(self, theta: float, mu: float) -> float:
         """Slipping clutch torque ``surfaces mu R_c N(theta)`` (eq. 7) [N m]."""
-        return self.n * mu * self.r_c * self.normal_force(theta)
+        return torque_capacity_of(theta, mu, self.c)
 
     def self_energising_margin(self, mu: float) -> float:
         """``R_b tan(a) - mu R_c`` [m]; must stay > 0 or the ramp self-locks."""
