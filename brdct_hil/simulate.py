@@ -69,6 +69,11 @@ class Trace:
         for c in self.columns:
             self.data[c].append(row[c])
 
+    def extend_rows(self, rows: list[tuple[float, ...]]) -> None:
+        """Append rows given as tuples in :attr:`columns` order."""
+        for c, values in zip(self.columns, zip(*rows)):
+            self.data[c].extend(values)
+
     def __len__(self) -> int:
         return len(self.data[self.columns[0]])
 
@@ -85,6 +90,50 @@ def effective_d(nominal: BallRamp, theta2_rad: float, force2_n: float, t_c2_nm: 
     return (nominal.f2(theta2_rad) - t_c2_nm) / nominal.f1(theta2_rad) - force2_n
 
 
+def trace_values(
+    nominal: BallRamp,
+    true_s: SensorSample,
+    truth: Truth,
+    cmd_phase: int,
+    cmd: object,
+) -> tuple[float, ...]:
+    """One trace row (in :data:`TRACE_COLUMNS` order) from the plant's truth and the controller's
+    command/telemetry."""
+    engaged = nominal.normal_force(true_s.theta2_rad) > 0.0 and not truth.locked2
+    return (
+        true_s.t_s,
+        float(cmd_phase),
+        true_s.w_ps_rad_s,
+        true_s.w_c1_rad_s,
+        true_s.w_c2_rad_s,
+        true_s.w_v_rad_s,
+        true_s.w_ps_rad_s - true_s.w_c2_rad_s,
+        cmd.slip_ref_rad_s,  # type: ignore[attr-defined]
+        true_s.t_d_nm,
+        cmd.t_d_ref_nm,  # type: ignore[attr-defined]
+        cmd.t_ps_nm,  # type: ignore[attr-defined]
+        true_s.t_ps_nm,
+        cmd.force1_n,  # type: ignore[attr-defined]
+        true_s.force1_n,
+        cmd.force2_n,  # type: ignore[attr-defined]
+        true_s.force2_n,
+        true_s.theta1_rad,
+        true_s.theta2_rad,
+        truth.t_c1_nm,
+        truth.t_c2_nm,
+        cmd.t_c2_req_nm,  # type: ignore[attr-defined]
+        truth.t_v_nm,
+        cmd.t_v_hat_nm,  # type: ignore[attr-defined]
+        effective_d(nominal, true_s.theta2_rad, true_s.force2_n, truth.t_c2_nm) if engaged else float("nan"),
+        cmd.d_hat_n,  # type: ignore[attr-defined]
+        truth.d2_n,
+        truth.mu2,
+        cmd.mu_hat,  # type: ignore[attr-defined]
+        truth.temp2_c,
+        1.0 if truth.locked2 else 0.0,
+    )
+
+
 def trace_row(
     nominal: BallRamp,
     true_s: SensorSample,
@@ -92,40 +141,8 @@ def trace_row(
     cmd_phase: int,
     cmd: object,
 ) -> dict[str, float]:
-    """One trace row from the plant's truth and the controller's command/telemetry."""
-    engaged = nominal.normal_force(true_s.theta2_rad) > 0.0 and not truth.locked2
-    return {
-        "t_s": true_s.t_s,
-        "phase": float(cmd_phase),
-        "w_ps_rad_s": true_s.w_ps_rad_s,
-        "w_c1_rad_s": true_s.w_c1_rad_s,
-        "w_c2_rad_s": true_s.w_c2_rad_s,
-        "w_v_rad_s": true_s.w_v_rad_s,
-        "slip_rad_s": true_s.w_ps_rad_s - true_s.w_c2_rad_s,
-        "slip_ref_rad_s": cmd.slip_ref_rad_s,  # type: ignore[attr-defined]
-        "t_d_nm": true_s.t_d_nm,
-        "t_d_ref_nm": cmd.t_d_ref_nm,  # type: ignore[attr-defined]
-        "t_ps_cmd_nm": cmd.t_ps_nm,  # type: ignore[attr-defined]
-        "t_ps_nm": true_s.t_ps_nm,
-        "force1_cmd_n": cmd.force1_n,  # type: ignore[attr-defined]
-        "force1_n": true_s.force1_n,
-        "force2_cmd_n": cmd.force2_n,  # type: ignore[attr-defined]
-        "force2_n": true_s.force2_n,
-        "theta1_rad": true_s.theta1_rad,
-        "theta2_rad": true_s.theta2_rad,
-        "t_c1_nm": truth.t_c1_nm,
-        "t_c2_nm": truth.t_c2_nm,
-        "t_c2_req_nm": cmd.t_c2_req_nm,  # type: ignore[attr-defined]
-        "t_v_nm": truth.t_v_nm,
-        "t_v_hat_nm": cmd.t_v_hat_nm,  # type: ignore[attr-defined]
-        "d_n": effective_d(nominal, true_s.theta2_rad, true_s.force2_n, truth.t_c2_nm) if engaged else float("nan"),
-        "d_hat_n": cmd.d_hat_n,  # type: ignore[attr-defined]
-        "d_sensor_friction_n": truth.d2_n,
-        "mu2": truth.mu2,
-        "mu_hat": cmd.mu_hat,  # type: ignore[attr-defined]
-        "temp2_c": truth.temp2_c,
-        "locked2": 1.0 if truth.locked2 else 0.0,
-    }
+    """One trace row as a mapping column -> value (see :func:`trace_values`)."""
+    return dict(zip(TRACE_COLUMNS, trace_values(nominal, true_s, truth, cmd_phase, cmd)))
 
 
 _DESIGNS: dict[str, FeedbackDesign] = {}
@@ -156,14 +173,19 @@ def run_offline(
     duration_s: float | None = None,
     integration_step_s: float | None = None,
     progress: object = None,
+    compiled: bool | None = None,
 ) -> Trace:
-    """Run the default up-shift offline and return its trace (one row per controller sample)."""
+    """Run the default up-shift offline and return its trace (one row per controller sample).
+
+    ``compiled``: the plant's integration compiled by numba (``None``: when installed, see
+    :class:`~sim_ecu.plant.BrdctPlant`); the trace is the same either way.
+    """
     if law is not None:
         ctrl_cfg = replace(ctrl_cfg, law=law)
     if integration_step_s is not None:
         plant_cfg = replace(plant_cfg, integration_step_s=integration_step_s)
     ctrl = ShiftController(ctrl_cfg, feedback or _feedback_design(ctrl_cfg))
-    plant = BrdctPlant(plant_cfg)
+    plant = BrdctPlant(plant_cfg, compiled=compiled)
     sensors = SensorModel(plant_cfg)
     nominal = BallRamp(ctrl_cfg.ballramp)
     shift = ctrl_cfg.shift
@@ -173,18 +195,28 @@ def run_offline(
     n_sub = max(1, round(dt / plant_cfg.integration_step_s))
     plant.dt = dt / n_sub
     steps = int(round((duration_s or plant_cfg.duration_s) / dt))
-    trace = Trace()
+    trace, rows = Trace(), []
+    try:
+        _loop(ctrl, plant, sensors, nominal, rows, steps, n_sub, progress)
+    finally:
+        trace.extend_rows(rows)
+    return trace
+
+
+def _loop(ctrl: ShiftController, plant: BrdctPlant, sensors: SensorModel, nominal: BallRamp,
+          rows: list[tuple[float, ...]], steps: int, n_sub: int, progress: object) -> None:  # fmt: skip
+    """The closed loop: sample, control, record a row, hold the command over ``n_sub`` plant steps."""
+    isfinite = math.isfinite
     for k in range(steps):
         true_s = plant.sensors()
         cmd = ctrl.step(sensors(true_s))
-        trace.append(trace_row(nominal, true_s, plant.truth(), int(cmd.phase), cmd))
-        if not all(math.isfinite(v) for v in (cmd.t_ps_nm, cmd.force1_n, cmd.force2_n, true_s.w_ps_rad_s)):
+        rows.append(trace_values(nominal, true_s, plant.truth(), int(cmd.phase), cmd))
+        if not (isfinite(cmd.t_ps_nm) and isfinite(cmd.force1_n) and isfinite(cmd.force2_n) and isfinite(true_s.w_ps_rad_s)):
             break
         plant.set_command(PlantCommand(cmd.t_ps_nm, cmd.force1_n, cmd.force2_n))
         plant.advance(n_sub)
         if progress is not None and k % 200 == 0:
             progress(k, steps)  # type: ignore[operator]
-    return trace
 
 
 def phase_times(trace: Trace) -> dict[Phase, float]:

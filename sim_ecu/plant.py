@@ -116,11 +116,13 @@ class ClutchTruth:
 class BrdctPlant:
     """The bench powertrain; ``step()`` advances one integration step.
 
-    ``compiled``: run the integration through numba (same source, :mod:`sim_ecu.plant_kernel`);
-    ``None`` = when numba is installed and ``BRDCT_HIL_JIT`` is not 0, ``False`` = the reference path.
+    ``compiled``: ``True`` runs the integration compiled by numba (the same source,
+    :mod:`sim_ecu.plant_kernel`), ``None`` does so when numba is installed and ``BRDCT_HIL_JIT``
+    is not 0, ``False`` (default: the bench node, whose first compile must not delay a real-time
+    start) runs the reference path. Both give the same trajectory.
     """
 
-    def __init__(self, cfg: PlantConfig, *, compiled: bool | None = None) -> None:
+    def __init__(self, cfg: PlantConfig, *, compiled: bool | None = False) -> None:
         self.cfg = cfg
         pw, fr, act, th, road = cfg.powertrain, cfg.friction, cfg.actuator, cfg.thermal, cfg.road
         self.r = (pw.ratio1, pw.ratio2)
@@ -163,6 +165,7 @@ class BrdctPlant:
         self._advance = self._kernel["advance"] if self._kernel is not None else K.advance
         self._torques = self._kernel["clutch_torques"] if self._kernel is not None else K.clutch_torques
         self.clutch = (ClutchTruth(self, 0), ClutchTruth(self, 1))
+        self._snap: list[float] | None = None
         self.cmd = PlantCommand(0.0, 0.0, 0.0)
 
     @property
@@ -173,7 +176,15 @@ class BrdctPlant:
     def _get(self, i: int) -> float:
         return float(self.x[i])
 
-    dt = property(lambda self: self._get(K.DT), lambda self, v: self.x.__setitem__(K.DT, float(v)), doc="integration step [s]")
+    @property
+    def dt(self) -> float:
+        """Integration step [s]."""
+        return self._get(K.DT)
+
+    @dt.setter
+    def dt(self, value: float) -> None:
+        self.x[K.DT] = float(value)
+        self._snap = None
     t = property(lambda self: self._get(K.T), doc="plant time [s]")
     t_ps = property(lambda self: self._get(K.TPS), doc="power-source torque [N m]")
     w_ps = property(lambda self: self._get(K.WPS), doc="power-source speed [rad/s]")
@@ -185,6 +196,7 @@ class BrdctPlant:
     def set_command(self, cmd: PlantCommand) -> None:
         """Latch new actuator commands (zero-order hold); delays are applied per step."""
         self.cmd = cmd
+        self._snap = None
         x = self.x
         x[K.CMD_TPS], x[K.CMD_F1], x[K.CMD_F2] = cmd.t_ps_nm, cmd.force1_n, cmd.force2_n
 
@@ -204,6 +216,7 @@ class BrdctPlant:
         x[K.TWIST] = td / self.k_d
         for _ in range(3):
             self._torques(x, tv, self.p, self.c)
+        self._snap = None
 
     def _steady_td(self, t_ps: float, t_v: float, ratio: float) -> float:
         pw = self.cfg.powertrain
@@ -220,16 +233,21 @@ class BrdctPlant:
 
     def step(self) -> None:
         """Advance one integration step ``dt``."""
-        self._advance(self.x, self.p, self.c, self._qt, self._qf1, self._qf2, self._bt, self._bb, 1)
+        self.advance(1)
 
     def advance(self, n: int) -> None:
         """Advance ``n`` integration steps under the latched command (one call into the kernel)."""
         self._advance(self.x, self.p, self.c, self._qt, self._qf1, self._qf2, self._bt, self._bb, n)
+        self._snap = self.x.tolist() if self._kernel is not None else self.x  # outputs are fresh
 
     # -- outputs --------------------------------------------------------------------------------
     def _snapshot(self) -> list[float]:
-        """The state as Python floats (one conversion instead of one per field)."""
-        return self.x.tolist() if self._kernel is not None else self.x
+        """The state and its outputs as Python floats (one conversion per step, not per field)."""
+        snap = self._snap
+        if snap is None:
+            K.outputs(self.x, self.p, self._bt, self._bb)
+            snap = self._snap = self.x.tolist() if self._kernel is not None else self.x
+        return snap
 
     def sensors(self) -> SensorSample:
         """Noise-free sensor readings (noise is added by the bench's sensor model)."""
@@ -247,20 +265,19 @@ class BrdctPlant:
             theta2_rad=x[K.C1 + K.TH],
             force2_n=x[K.C1 + K.FS],
             t_ps_nm=x[K.TPS],
-            t_d_nm=K.drive_torque(x[K.TWIST], w_out, x[K.WV], self._params),
+            t_d_nm=x[K.OUT_TD],
         )
 
     def truth(self) -> Truth:
         x = self._snapshot()
-        slip2 = x[K.WPS] - self.r[1] * x[K.WOUT]
         return Truth(
             t_s=x[K.T],
-            t_v_nm=K.road_load(x[K.T], x[K.WV], self._brake_t, self._brake_nm, self._params),
+            t_v_nm=x[K.OUT_TV],
             t_c1_nm=x[K.C0 + K.TQ],
             t_c2_nm=x[K.C1 + K.TQ],
             d1_n=x[K.C0 + K.DN],
             d2_n=x[K.C1 + K.DN],
-            mu2=K.mu_of(x, K.C1, slip2, self._params),
+            mu2=x[K.OUT_MU2],
             temp2_c=x[K.C1 + K.TEMP],
             locked1=x[K.C0 + K.LOCK] != 0.0,
             locked2=x[K.C1 + K.LOCK] != 0.0,

@@ -41,7 +41,9 @@ T, TPS, WPS, WOUT, WV, TWIST, CMD_TPS, CMD_F1, CMD_F2, HEAD_T, HEAD_F, DT = rang
 #: per clutch, offset from its base C[k]
 FS, TH, THR, DN, TEMP, LOCK, TQ = range(7)
 C0, C1 = 12, 19
-N_STATE = 26
+#: outputs of the current state (for the sensors and the truth record): T_v, T_d, mu of clutch 2
+OUT_TV, OUT_TD, OUT_MU2 = 26, 27, 28
+N_STATE = 29
 
 # -- parameters p -------------------------------------------------------------------------------
 (J_PS, J_OUT, J_V, R1, R2, K_D, C_D, PMSM_LAG, FORCE_LAG, SF_N, SF_REL, PRESLIDE, MU_BASE, MU_GAIN,
@@ -275,10 +277,19 @@ def step(x: Any, p: Any, c: Any, qt: Any, qf1: Any, qf2: Any, bt: Any, bb: Any) 
     x[T] += dt
 
 
+def outputs(x: Any, p: Any, bt: Any, bb: Any) -> None:
+    """Road load, drive torque and clutch 2's friction coefficient of the current state."""
+    x[OUT_TV] = road_load(x[T], x[WV], bt, bb, p)
+    x[OUT_TD] = drive_torque(x[TWIST], x[WOUT], x[WV], p)
+    x[OUT_MU2] = mu_of(x, C1, x[WPS] - p[R2] * x[WOUT], p)
+
+
 def advance(x: Any, p: Any, c: Any, qt: Any, qf1: Any, qf2: Any, bt: Any, bb: Any, n: int) -> None:
-    """``n`` integration steps (one controller period of the zero-order-held command)."""
+    """``n`` integration steps (one controller period of the zero-order-held command), then
+    the :func:`outputs` of the new state."""
     for _ in range(n):
         step(x, p, c, qt, qf1, qf2, bt, bb)
+    outputs(x, p, bt, bb)
 
 
 # -- compiled path --------------------------------------------------------------------------------
@@ -286,7 +297,7 @@ def advance(x: Any, p: Any, c: Any, qt: Any, qf1: Any, qf2: Any, bt: Any, bb: An
 _JITABLE = (
     _br.lever_ratio_of, spring_force_of, normal_force_of, g_force_of, g_spring_of, torque_capacity_of,
     road_load, mu_of, update_force, residual, solve_angle, set_angle, slipping_torque, locked_angle, heat,
-    drive_torque, accel, locked_index, clutch_torques, try_lock, delayed, step,
+    drive_torque, accel, locked_index, clutch_torques, try_lock, delayed, step, outputs,
 )  # fmt: skip
 _compiled: dict[str, Any] | None = None
 
