@@ -13,7 +13,8 @@ Measures, in one process on one core and interleaved so that all three share the
 
 Keys: ``shifts_per_s_per_core`` (1 / fast s per shift), ``speedup`` (baseline / fast),
 ``speedup_vs_reference``, ``realtime_factor`` (simulated s per wall s), ``s_per_shift`` (median
-of each), ``metrics_max_rel_diff`` (fast vs baseline, over the default metrics), ``loadavg``.
+of each), ``metrics_s_per_run`` (``compute_metrics`` of a campaign row after the first),
+``metrics_max_rel_diff`` (fast vs baseline, over the default metrics), ``loadavg``.
 """
 
 from __future__ import annotations
@@ -89,12 +90,14 @@ def main(argv: list[str] | None = None) -> int:
                 fast.append(dt)
                 fast_m = fast_m or compute_metrics(tr.data, ctrl, law)
     s_fast, s_ref, s_base = (statistics.median(v) for v in (fast, ref, base))
+    metrics_s = statistics.median(_timed(lambda: compute_metrics(tr.data, ctrl, law))[0] for _ in range(3))
     out = {
         "shifts_per_s_per_core": round(1.0 / s_fast, 2),
         "speedup": round(s_base / s_fast, 2),
         "speedup_vs_reference": round(s_ref / s_fast, 2),
         "realtime_factor": round(plant.duration_s / s_fast, 1),
         "s_per_shift": {"fast": round(s_fast, 4), "reference": round(s_ref, 4), "baseline": round(s_base, 4)},
+        "metrics_s_per_run": round(metrics_s, 4),
         "shifts_timed": {"fast": len(fast), "reference": len(ref), "baseline": len(base)},
         "compiled": compiled,
         "jit_load_s": round(jit_load_s, 2),

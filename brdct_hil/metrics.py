@@ -267,7 +267,21 @@ def _finite_or_none(v: float | None) -> float | None:
     return v if v is not None and math.isfinite(v) else None
 
 
+_SENSITIVITY: dict[tuple[str, str], float | None] = {}
+
+
 def _sensitivity(cfg: Any, law: str) -> float | None:
+    """``max_sensitivity_db``: a function of the controller configuration and law only (kept per
+    process, so the runs of a campaign over plant samples compute it once)."""
+    key = (repr(cfg), law)
+    if key not in _SENSITIVITY:
+        if len(_SENSITIVITY) >= 64:
+            _SENSITIVITY.clear()
+        _SENSITIVITY[key] = _sensitivity_uncached(cfg, law)
+    return _SENSITIVITY[key]
+
+
+def _sensitivity_uncached(cfg: Any, law: str) -> float | None:
     try:
         from brdct_hil.control import design
     except ImportError:  # pragma: no cover

@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 from brdct_hil.control.controller import ShiftController
-from brdct_hil.control.design import FeedbackDesign, design_feedback
+from brdct_hil.control.design import FeedbackDesign, cached_design_feedback
 from brdct_hil.control.shift import Phase
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.params import ControllerConfig
@@ -145,25 +145,6 @@ def trace_row(
     return dict(zip(TRACE_COLUMNS, trace_values(nominal, true_s, truth, cmd_phase, cmd)))
 
 
-_DESIGNS: dict[str, FeedbackDesign] = {}
-
-
-def _feedback_design(cfg: ControllerConfig) -> FeedbackDesign:
-    """``design_feedback(cfg)``, synthesised once per controller configuration in a process.
-
-    The H-infinity loop-shaping synthesis costs about as much as a whole shift; the design is a
-    frozen result of the configuration (keyed by its full ``repr``), so runs that differ only in
-    the plant (a Monte-Carlo campaign) share it.
-    """
-    key = repr(cfg)
-    design = _DESIGNS.get(key)
-    if design is None:
-        if len(_DESIGNS) >= 64:
-            _DESIGNS.clear()
-        design = _DESIGNS[key] = design_feedback(cfg)
-    return design
-
-
 def run_offline(
     ctrl_cfg: ControllerConfig,
     plant_cfg: PlantConfig,
@@ -184,7 +165,7 @@ def run_offline(
         ctrl_cfg = replace(ctrl_cfg, law=law)
     if integration_step_s is not None:
         plant_cfg = replace(plant_cfg, integration_step_s=integration_step_s)
-    ctrl = ShiftController(ctrl_cfg, feedback or _feedback_design(ctrl_cfg))
+    ctrl = ShiftController(ctrl_cfg, feedback or cached_design_feedback(ctrl_cfg))
     plant = BrdctPlant(plant_cfg, compiled=compiled)
     sensors = SensorModel(plant_cfg)
     nominal = BallRamp(ctrl_cfg.ballramp)

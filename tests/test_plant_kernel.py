@@ -16,7 +16,8 @@ import pytest
 
 from brdct_hil.metrics import compute_metrics
 from brdct_hil.params import load_controller
-from brdct_hil.simulate import _feedback_design, run_offline
+from brdct_hil.control.design import cached_design_feedback as _feedback_design
+from brdct_hil.simulate import run_offline
 from sim_ecu import plant_kernel
 from sim_ecu.plant import BrdctPlant, PlantCommand
 from sim_ecu.plant_params import load_plant
@@ -121,3 +122,13 @@ def test_issue12_feedback_design_is_shared_only_by_equal_configs() -> None:
     assert d1 is d2
     assert d3 is not d1 and d3.gamma != d1.gamma
 
+
+
+def test_issue12_sensitivity_metric_is_kept_per_config_and_law() -> None:
+    from brdct_hil.control.design import max_disturbance_sensitivity_db
+    from brdct_hil.metrics import _sensitivity
+
+    ctrl = load_controller()
+    assert _sensitivity(ctrl, "proposed") == pytest.approx(max_disturbance_sensitivity_db(ctrl, "proposed"))
+    assert _sensitivity(ctrl, "none") == pytest.approx(max_disturbance_sensitivity_db(ctrl, "none"))
+    assert _sensitivity(ctrl, "none") > 0.0 > _sensitivity(ctrl, "proposed")  # README: +5.5 / -12.5 dB

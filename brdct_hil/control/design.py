@@ -61,6 +61,25 @@ def powertrain_plant(model: LinearPowertrain) -> StateSpace:
     return StateSpace(model.a, model.b, model.c, np.zeros((2, 2)))
 
 
+_DESIGNS: dict[str, FeedbackDesign] = {}
+
+
+def cached_design_feedback(cfg: ControllerConfig) -> FeedbackDesign:
+    """:func:`design_feedback` synthesised once per controller configuration in a process.
+
+    The loop-shaping synthesis costs about as much as a whole offline shift; the design is a
+    pure function of the configuration (keyed by its full ``repr``), so the runs of a campaign
+    that differ only in the plant share it. Its runtime state comes from ``runtime()`` per use.
+    """
+    key = repr(cfg)
+    design = _DESIGNS.get(key)
+    if design is None:
+        if len(_DESIGNS) >= 64:
+            _DESIGNS.clear()
+        design = _DESIGNS[key] = design_feedback(cfg)
+    return design
+
+
 def design_feedback(cfg: ControllerConfig) -> FeedbackDesign:
     """Synthesise and discretise ``alpha``'s feedback part for ``cfg``."""
     ls = cfg.loopshaping
@@ -110,7 +129,7 @@ def disturbance_sensitivity(cfg: ControllerConfig, law: str, w: np.ndarray) -> n
     beta = np.array(CompensationGain(model, law)(f1))
     beta_t = np.vstack([beta[0], -f1 * beta[1]])  # T_c2 = f2 - f1 F_a: force row -> torque row
     g_dist = model.b_d(f1)
-    design = design_feedback(cfg).design
+    design = cached_design_feedback(cfg).design
     g = design.plant.freqresp(w)  # (2, 2, n)
     k = design.controller.freqresp(w)
     qs = [observer_filter(cfg.observer.order_q, p, w) for p in cfg.observer.poles_rad_s]
