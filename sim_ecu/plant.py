@@ -11,7 +11,9 @@ Richer than the controller's model (paper eq. 1-3 plus what a bench has):
 * road load ``T_v(t)``: rolling + aero + a brake profile (the bench's load module).
 
 Integration: fixed step (default 0.1 ms), Heun's method for the shaft/speeds with the clutch
-torques and the lock state frozen over a step, the ramp angles solved each step.
+torques and the lock state frozen over a step, the ramp angles solved each step. The step is
+written once, in :mod:`sim_ecu.plant_kernel` (flat state); it runs as plain Python or, with the
+extra ``[fast]``, compiled by numba from the same source (offline runs and campaigns).
 
 Sign conventions: clutch ``k`` (ratio ``R_k``) couples ``w_ps`` with ``w_ck = R_k w_out``;
 its torque ``T_k`` acts as ``-T_k`` on the source and ``+R_k T_k`` on the output shaft.

@@ -75,7 +75,16 @@ def mu_of(x: Any, b: int, slip_rad_s: float, p: Any) -> float:
 
 
 def update_force(x: Any, b: int, command_n: float, dt: float, p: Any) -> None:
-    """Force loop lag and the Dahl sensor-to-ramp friction (see ``ClutchTruth.update_force``)."""
+    """Force loop lag and the sensor-to-ramp friction ``d`` (Dahl hysteresis) of clutch ``b``.
+
+    The parts between sensor and ramp slide when the applied force changes (the quasi-static
+    plate follows the force). Their friction ``d`` follows a Dahl model in the force domain:
+    with sliding level ``F_c = F_c0 + k |F|`` and presliding ratio ``kappa`` (0 < kappa < 1),
+    right after a reversal a force change ``dF`` moves ``d`` by ``-kappa dF`` and the friction
+    then saturates exponentially at ``-F_c sgn(F')``. ``kappa < 1`` keeps it passive: the force
+    reaching the ramp never falls while the applied force rises (``kappa = 1`` is pure stick).
+    Using the force state (not the angle, which itself depends on ``d``) avoids an algebraic loop.
+    """
     step = (command_n - x[b + FS]) * (1.0 - math.exp(-dt / p[FORCE_LAG]))
     x[b + FS] += step
     f_c = p[SF_N] + p[SF_REL] * abs(x[b + FS])

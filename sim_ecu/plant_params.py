@@ -53,7 +53,7 @@ class ActuatorTruth:
 
     The force reaching the ramp is the sensor force plus ``d``: friction between the parts
     between sensor and ramp (paper Sec. II-B), a Dahl hysteresis of height ``F_c + k |F|``
-    that opposes the force's motion (see :meth:`sim_ecu.plant.ClutchTruth.update_force`).
+    that opposes the force's motion (see :func:`sim_ecu.plant_kernel.update_force`).
     """
 
     force_lag_s: float = spec("positive")
