@@ -11,9 +11,10 @@ Measures, in one process on one core and interleaved so that all three share the
 * ``baseline``: the frozen copy of the shift before these changes (``benchmarks/frozen_shift.py``:
   the Python plant step, one dict row per sample, the design synthesised every shift).
 
-Keys: ``shifts_per_s_per_core`` (1 / fast s per shift), ``speedup`` (baseline / fast),
-``speedup_vs_reference``, ``realtime_factor`` (simulated s per wall s), ``s_per_shift`` (median
-of each), ``metrics_s_per_run`` (``compute_metrics`` of a campaign row after the first),
+Times are the process's CPU seconds (what one core spends, robust to a loaded machine; the wall
+times are given too). Keys: ``shifts_per_s_per_core`` (1 / fast CPU s per shift), ``speedup``
+(baseline / fast), ``speedup_vs_reference``, ``speedup_wall``, ``realtime_factor`` (simulated s
+per CPU s), ``cpu_s_per_shift`` / ``wall_s_per_shift`` (median of each), ``metrics_s_per_run`` (``compute_metrics`` of a campaign row after the first),
 ``metrics_max_rel_diff`` (fast vs baseline, over the default metrics), ``loadavg``.
 """
 
@@ -42,9 +43,10 @@ import frozen_shift  # noqa: E402
 
 
 def _timed(fn):  # type: ignore[no-untyped-def]
-    t0 = time.perf_counter()
+    """``((cpu_s, wall_s), result)``: CPU time of this process (what one dedicated core spends)."""
+    c0, t0 = time.process_time(), time.perf_counter()
     out = fn()
-    return time.perf_counter() - t0, out
+    return (time.process_time() - c0, time.perf_counter() - t0), out
 
 
 def max_rel_diff(a: dict, b: dict) -> float:  # type: ignore[type-arg]
@@ -69,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     ctrl, plant = load_controller(), load_plant()
     law = ctrl.law
-    jit_load_s, _ = _timed(plant_kernel.compiled)
+    (_, jit_load_s), _ = _timed(plant_kernel.compiled)
     compiled = plant_kernel.compiled() is not None
     run_offline(ctrl, plant, duration_s=0.01)  # warm-up: first dispatch, design memo, imports
     fast: list[float] = []
@@ -89,14 +91,17 @@ def main(argv: list[str] | None = None) -> int:
                 dt, tr = _timed(lambda: run_offline(ctrl, plant))
                 fast.append(dt)
                 fast_m = fast_m or compute_metrics(tr.data, ctrl, law)
-    s_fast, s_ref, s_base = (statistics.median(v) for v in (fast, ref, base))
-    metrics_s = statistics.median(_timed(lambda: compute_metrics(tr.data, ctrl, law))[0] for _ in range(3))
+    s_fast, s_ref, s_base = (statistics.median(c for c, _ in v) for v in (fast, ref, base))
+    w_fast, w_ref, w_base = (statistics.median(w for _, w in v) for v in (fast, ref, base))
+    metrics_s = statistics.median(_timed(lambda: compute_metrics(tr.data, ctrl, law))[0][0] for _ in range(3))
     out = {
         "shifts_per_s_per_core": round(1.0 / s_fast, 2),
         "speedup": round(s_base / s_fast, 2),
         "speedup_vs_reference": round(s_ref / s_fast, 2),
         "realtime_factor": round(plant.duration_s / s_fast, 1),
-        "s_per_shift": {"fast": round(s_fast, 4), "reference": round(s_ref, 4), "baseline": round(s_base, 4)},
+        "cpu_s_per_shift": {"fast": round(s_fast, 4), "reference": round(s_ref, 4), "baseline": round(s_base, 4)},
+        "wall_s_per_shift": {"fast": round(w_fast, 4), "reference": round(w_ref, 4), "baseline": round(w_base, 4)},
+        "speedup_wall": round(w_base / w_fast, 2),
         "metrics_s_per_run": round(metrics_s, 4),
         "shifts_timed": {"fast": len(fast), "reference": len(ref), "baseline": len(base)},
         "compiled": compiled,
