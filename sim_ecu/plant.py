@@ -234,8 +234,12 @@ class BrdctPlant:
         return K.drive_torque(twist, w_out, w_v, self._params)
 
     def step(self) -> None:
-        """Advance one integration step ``dt``."""
-        self.advance(1)
+        """Advance one integration step ``dt`` (the outputs follow when they are read)."""
+        if self._kernel is None:
+            K.step(self.x, self.p, self.c, self._qt, self._qf1, self._qf2, self._bt, self._bb)
+            self._snap = None
+        else:
+            self.advance(1)
 
     def advance(self, n: int) -> None:
         """Advance ``n`` integration steps under the latched command (one call into the kernel)."""
