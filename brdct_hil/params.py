@@ -275,7 +275,7 @@ class ShiftParams:
     open_force_n: float = spec(within=(-1e5, 1e5), why="an actuator force")  # force of an open clutch (retracted)
     mu_estimate_tau_s: float = spec("positive", within=(1e-4, 10.0), why="a low-pass time constant")  # low-pass of the eq. 14 friction estimate
     tp_force_compensation: bool = spec()  # correct the on-coming actuator by d_hat in the TP
-    ip_compensation_ramp_s: float = spec("nonneg", default=0.0)  # beta's d column blended in over this time at IP start
+    ip_compensation_ramp_s: float = spec("nonneg", default=0.0, within=(0.0, 10.0), why="a blend-in time within the inertia phase")  # beta's d column blended in over this time at IP start
 
 
 @dataclass(frozen=True)

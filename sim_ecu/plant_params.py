@@ -96,10 +96,10 @@ class EncoderParams:
     """Incremental encoder on a shaft and the bench ECU's speed computation (sim_ecu.sensors.EncoderSpeed)."""
 
     counts_per_rev: int = spec("positive")  # edges per revolution after quadrature / interpolation
-    edge_error_counts: float = spec("nonneg")  # 1 sigma position error of an edge (graduation + interpolation), in counts
+    edge_error_counts: float = spec("nonneg", within=(0.0, 100.0), why="an edge error is a fraction of a count")  # 1 sigma position error of an edge (graduation + interpolation), in counts
     method: str = spec()  # period (M/T: counts over the time between edges) | count_difference (counts per cycle)
-    timer_clock_hz: float = spec("positive")  # capture clock of the edge time stamps (period method)
-    scale_error_ppm: float = spec()  # the ECU crystal's frequency error: a speed scale error (bias)
+    timer_clock_hz: float = spec("positive", within=(1e3, 1e10), why="an ECU capture timer runs at kHz to GHz")  # capture clock of the edge time stamps (period method)
+    scale_error_ppm: float = spec(within=(-1e4, 1e4), why="a crystal is off by tens of ppm, never 1 %")  # the ECU crystal's frequency error: a speed scale error (bias)
     latency_samples: int = spec("nonneg")  # cycles between measurement and publication
 
     def check(self) -> list[tuple[str, str]]:
@@ -115,9 +115,9 @@ ENCODER_METHODS = ("period", "count_difference")
 class AnalogSensorParams:
     """Torque flange, load cell or angle encoder: ``quantise(value + bias + noise)`` then a latency."""
 
-    resolution: float = spec("nonneg")  # converter step (SI unit of the value); 0 = none
-    noise: float = spec("nonneg")  # 1 sigma
-    bias: float = spec()  # offset (zero-point error)
+    resolution: float = spec("nonneg", within=(0.0, 1e3), why="a converter step in N m, N or rad")  # converter step (SI unit of the value); 0 = none
+    noise: float = spec("nonneg", within=(0.0, 1e4), why="a sensor noise in N m, N or rad")  # 1 sigma
+    bias: float = spec(within=(-1e4, 1e4), why="a zero-point error in N m, N or rad")  # offset (zero-point error)
     latency_samples: int = spec("nonneg")  # cycles between measurement and publication
 
 

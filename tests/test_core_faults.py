@@ -98,7 +98,7 @@ def _offline_with_ps_offset(monkeypatch, ctrl_cfg, plant_cfg, feedback, offset_r
 @pytest.mark.parametrize("offset_rad_s", [0.3, 0.5])
 def test_issue9_1_ps_speed_offset_is_a_core_fault_not_a_crash(monkeypatch, ctrl_cfg, plant_cfg, feedback, offset_rad_s) -> None:  # type: ignore[no-untyped-def]
     ctrl, trace = _offline_with_ps_offset(monkeypatch, ctrl_cfg, plant_cfg, feedback, offset_rad_s)
-    assert ctrl.fault is not None and "EH-DOB never ran" in ctrl.fault and "clutch 1" in ctrl.fault
+    assert ctrl.fault is not None and "estimator never ran" in ctrl.fault and "clutch 1" in ctrl.fault
     assert ctrl.phase == Phase.ABORTED and len(trace) == 700
     phases = trace["phase"]
     first = next(i for i, p in enumerate(phases) if p != Phase.FIRST_GEAR)
@@ -274,9 +274,9 @@ def test_service_core_fault_goes_safe_with_the_reason(rig) -> None:  # type: ign
     assert svc.fault & FaultBit.INTERNAL and svc.ctrl.phase == Phase.ABORTED
     assert svc.safety.state is SafetyState.SAFE and int(cmds[-1]["CtrlMode"]) == CtrlMode.SAFE
     assert (cmds[-1]["PmsmTorqueCmd"], cmds[-1]["Act1ForceCmd"], cmds[-1]["Act2ForceCmd"]) == (0.0, 0.0, 0.0)
-    assert any(r.startswith("controller core: ") and "EH-DOB never ran" in r for r in _reasons(svc))
+    assert any(r.startswith("controller core: ") and "estimator never ran" in r for r in _reasons(svc))
     res = svc.result()
-    assert res.core_fault is not None and "EH-DOB never ran" in res.core_fault and not res.core_raised
+    assert res.core_fault is not None and "estimator never ran" in res.core_fault and not res.core_raised
     assert not svc.done  # a core fault is latched like any fault: a supervisor reset may re-arm a fresh core
 
 
@@ -340,9 +340,9 @@ def test_run_exits_non_zero_after_a_core_fault(tmp_path: Path, capsys) -> None: 
         bus.shutdown()
     err = capsys.readouterr().err
     assert code == 1, err
-    assert "controller core fault" in err and "EH-DOB never ran" in err and "Traceback" not in err
+    assert "controller core fault" in err and "estimator never ran" in err and "Traceback" not in err
     stats = json.loads((tmp_path / "run" / "rx_stats.json").read_text())
-    assert any("EH-DOB never ran" in tr["reason"] for tr in stats["safety"]["transitions"])
+    assert any("estimator never ran" in tr["reason"] for tr in stats["safety"]["transitions"])
     assert stats["safety"]["fault_bits"] & FaultBit.INTERNAL
     assert int(cmds[-1]["CtrlMode"]) == CtrlMode.SAFE and cmds[-1]["PmsmTorqueCmd"] == 0.0
 
@@ -354,7 +354,7 @@ def test_run_exits_non_zero_after_a_core_fault(tmp_path: Path, capsys) -> None: 
 def shift_point_msgs(ctrl_cfg, plant_cfg) -> list[can.Message]:  # type: ignore[no-untyped-def]
     from test_replay import lockstep_messages
 
-    return lockstep_messages(BusCodec.default(), ctrl_cfg, plant_cfg, 0.7)  # the shift point is at 0.507 s
+    return lockstep_messages(BusCodec.default(), ctrl_cfg, plant_cfg, 0.7)  # the shift point is at about 0.5 s
 
 
 def _with_ps_offset(msgs: list[can.Message], offset: float) -> list[can.Message]:
@@ -378,10 +378,11 @@ def test_replay_of_the_offset_log_diverges_at_the_core_fault(tmp_path: Path, cap
     log = write(tmp_path / "offset.blf", _with_ps_offset(shift_point_msgs, 0.3))
     code, out, _ = replay(capsys, log, "--out", tmp_path / "o", "--no-plots")
     rr = summary(tmp_path / "o")["rerun"]
-    assert rr["controller_error"] is None and "EH-DOB never ran" in rr["controller_fault"]
+    assert rr["controller_error"] is None and "estimator never ran" in rr["controller_fault"]
     assert rr["diverged"] > 0 and rr["first_divergence"]["phase"] == "aborted"
     assert rr["controller_fault"].startswith(f"cycle {rr['first_divergence']['cycle']}: ")  # diverges where it faulted
-    assert 0.5 <= rr["first_divergence"]["t_ctrl_s"] <= 0.52  # the shift point
+    # the shift point: 0.507 s with the ideal sensors, 0.481 s with the realistic default set
+    assert 0.47 <= rr["first_divergence"]["t_ctrl_s"] <= 0.52
     assert "controller core fault" in out and code == 0  # compared like any command: the log itself is fine
 
 

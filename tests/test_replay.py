@@ -1013,9 +1013,18 @@ def test_issue9_onto_bus_withholds_ctrl_cmd_and_frames_with_its_id_number(tmp_pa
     assert code == 0 and [_key(m) for m in got] == [_key(m) for m in msgs]
 
 
-def test_issue9_onto_bus_withholds_a_29bit_ctrl_cmd_of_the_dbc(tmp_path, capsys, short_msgs, codec) -> None:
-    """Where the DBC gives CTRL_CMD a 29-bit ID, its 29-bit frames are the commands (and the 11-bit one an alias)."""
+def test_issue9_onto_bus_withholds_a_29bit_ctrl_cmd_of_the_dbc(tmp_path, capsys, short_msgs, codec, monkeypatch) -> None:
+    """Where the DBC gives CTRL_CMD a 29-bit ID, its 29-bit frames are the commands (and the 11-bit one an alias).
+
+    The shipped contract fixes CTRL_CMD at 11-bit 0x100; this test runs under a contract that
+    moves it to 29-bit (a bench with other IDs ships its own contract)."""
+    import dataclasses
     import re
+
+    from brdct_hil.bus import contract
+
+    ext_contract = dict(contract.REQUIRED, CTRL_CMD=dataclasses.replace(contract.REQUIRED["CTRL_CMD"], extended=True))
+    monkeypatch.setattr(contract, "REQUIRED", ext_contract)
 
     dbc = tmp_path / "ext.dbc"
     dbc.write_text(re.sub(r"\b(BO_|SG_|VAL_) 256\b", r"\1 2147483904", codec.path.read_text(encoding="utf-8")), encoding="utf-8")

@@ -227,16 +227,20 @@ def test_injected_bad_frames_are_counted_logged_and_harmless(lockstep: dict, tmp
 
 
 @pytest.mark.slow
-def test_issue9_every_node_sends_the_id_format_the_dbc_gives(lockstep: dict, tmp_path: Path) -> None:
+def test_issue9_every_node_sends_the_id_format_the_dbc_gives(lockstep: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """With every DBC frame made 29-bit, controller and bench still meet (each sends and accepts only the
-    DBC's format) and the shift is the same bit for bit."""
+    DBC's format) and the shift is the same bit for bit. (The shipped contract fixes 11-bit IDs; this
+    runs under a contract with the same numbers as 29-bit IDs.)"""
     import re
     from dataclasses import replace
+
+    from brdct_hil.bus import contract
 
     from brdct_hil.bus.interfaces import load_node_config
 
     dbc = tmp_path / "ext.dbc"
     text = BusCodec.default().path.read_text(encoding="utf-8")
+    monkeypatch.setattr(contract, "REQUIRED", {k: replace(v, extended=True) for k, v in contract.REQUIRED.items()})
     dbc.write_text(re.sub(r"\b(BO_|SG_|VAL_) (\d+)\b", lambda m: f"{m[1]} {int(m[2]) | 0x80000000}", text), encoding="utf-8")
     assert all(m.is_extended_frame for m in BusCodec(dbc).database.messages)
     node = load_node_config()

@@ -359,17 +359,17 @@ def _enc(f: _Field) -> tuple:  # type: ignore[type-arg]
 
 
 class BusCodec:
-    """Encode/decode every frame of one DBC that meets the bus contract ``require``."""
+    """Encode/decode every frame of one DBC that meets the bus contract ``require`` (default :data:`contract.REQUIRED`)."""
 
     def __init__(
         self,
         dbc_path: str | Path,
         *,
-        require: Mapping[str, contract.FrameSpec] = contract.REQUIRED,
+        require: Mapping[str, contract.FrameSpec] | None = None,
     ) -> None:
         self.path = Path(dbc_path)
         self.database: Database = load_database(self.path)
-        contract.check_database(self.database, self.path, require)
+        contract.check_database(self.database, self.path, contract.REQUIRED if require is None else require)
         self._by_name: dict[str, _FrameCodec] = {}
         self._by_key: dict[int, _FrameCodec] = {}
         for message in self.database.messages:

@@ -154,13 +154,15 @@ class ShiftController:
         if not (0.0 < f1 < math.inf):
             raise _CoreFault(f"ball-ramp f1({m.theta2_rad:.6g} rad) = {f1:.6g} m: eq. 18 is not invertible there")
         tv_est, d_est = self._observe(m, x, f1)
-        if not (math.isfinite(tv_est) and math.isfinite(d_est)):
-            raise _CoreFault(f"disturbance estimate not finite: T_v_hat {tv_est!r} N m, d_hat {d_est!r} N")
-        lim_d = cfg.limits.d_hat_limit_n
-        d_est = _clamp(d_est, -lim_d, lim_d)  # a diverging estimate must not drive the actuator
         # what the law may read (LAW_ESTIMATES); the rest is telemetry only
         tv_hat = tv_est if self._use_tv else 0.0
         d_hat = d_est if self._use_d else 0.0
+        if not (math.isfinite(tv_hat) and math.isfinite(d_hat)):  # an estimate the law reads is not finite
+            raise _CoreFault(f"disturbance estimate not finite: T_v_hat {tv_est!r} N m, d_hat {d_est!r} N")
+        lim_d = cfg.limits.d_hat_limit_n
+        d_hat = _clamp(d_hat, -lim_d, lim_d)  # a diverging estimate must not drive the actuator
+        if math.isfinite(d_est):
+            d_est = _clamp(d_est, -lim_d, lim_d)
         # eq. 14: friction coefficient of clutch 2 from its angle and (corrected) force
         if (
             self.seq.phase == Phase.INERTIA_PHASE
