@@ -523,12 +523,21 @@ class ControllerService(BusNode):
                 if msg is not None:
                     self.receive(msg, clock() - t0)
             n = ticker.tick()
-            self.cycle(n * self.dt, n, clock() - t0)
+            wake = clock()
+            self.cycle(n * self.dt, n, wake - t0)
             ticker.end_cycle()
+            self._realtime_check(clock() - wake, ticker.remaining(), n)
             if max_d is not None and n * self.dt >= max_d:
                 self._end("max_duration_s reached")
             if n % 100 == 0:
                 self._check_peer()
+
+    def _realtime_check(self, work_s: float, slack_s: float, n: int) -> None:
+        """A runaway cycle (realtime self-check) is a fault: the shift aborts, the bench goes safe, the reason is kept."""
+        reason = self.realtime_check(work_s, slack_s, n)
+        if reason is not None:
+            LOG.error("brdct-hil run: error: realtime self-check at cycle %d: %s; the bench is taken to the safe state", n, reason)
+            self._abort_now(n * self.dt, FaultBit.DEADLINE_OVERRUN, f"realtime: {reason}")
 
     # -- results ----------------------------------------------------------------------------
 
@@ -539,9 +548,16 @@ class ControllerService(BusNode):
         doc["echoes_dropped"] = self.echo.echoes
         doc["send_failures"] = self.send_errors
         doc["safety"] = self.safety.stats()
+        doc["realtime"] = self._realtime_stats()
         if self.runlog is not None:
             doc["runlog"] = self.runlog.summary()
         return doc
+
+    def _realtime_stats(self) -> dict[str, Any] | None:
+        rt = self.rt
+        if rt is None:
+            return None
+        return {**rt.report.as_dict(), "runaway": self.realtime_fault, "gc_collections": rt.gc_collections}
 
     def _write_rx_stats(self) -> None:
         (self.out_dir / "rx_stats.json").write_text(json.dumps(self.rx_stats(), indent=2) + "\n", encoding="utf-8")

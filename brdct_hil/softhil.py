@@ -75,6 +75,7 @@ from brdct_hil.bus.runlog import RUNLOG_SUFFIX
 from brdct_hil.bus.timing import StopFlag, exit_status, stop_on_signals
 from brdct_hil.errors import UserError
 from brdct_hil.metrics import compute_metrics, format_metrics_table, write_trace_csv
+from brdct_hil.nodes.realtime import apply_realtime
 from brdct_hil.offline_cli import add_scenario_arguments
 from brdct_hil.params import LAWS, ControllerConfig, load_controller
 
@@ -150,7 +151,9 @@ def _run_virtual(node: NodeConfig, ctrl_cfg: ControllerConfig, out: Path, stop: 
             if node.timing.mode == "lockstep":
                 _cooperative_lockstep(svc, ecu, stop, ecu_stop, buses[2] if injector else None, injector)
             else:
-                _threaded_realtime(svc, ecu, stop, ecu_stop)
+                with apply_realtime(node.realtime) as svc.rt:  # both nodes' threads share this process's set-up
+                    ecu.rt = svc.rt
+                    _threaded_realtime(svc, ecu, stop, ecu_stop)
             ctrl_res, ecu_res = svc.result(), ecu.result()
         timing = {"controller": ctrl_res.timing, "ecu": ecu_res.timing}
         return dataclasses.asdict(ctrl_res), dataclasses.asdict(ecu_res), timing
@@ -551,12 +554,13 @@ def run_service(config: str | Path | None, out: str | Path | None, *, json_resul
     stop = StopFlag()
     with stop_on_signals(stop):  # until the results are written: a second signal only repeats the stop
         svc = ControllerService(node, None, out_dir, stop=stop)  # config, DBC, bus load checked before the bus opens
-        svc.bus = open_bus(node.bus)
-        try:
-            with svc:
-                svc.run()
-        finally:
-            svc.bus.shutdown()
+        with apply_realtime(node.realtime) as svc.rt:  # not permitted: one line (exit 2 when required), before any frame
+            svc.bus = open_bus(node.bus)
+            try:
+                with svc:
+                    svc.run()
+            finally:
+                svc.bus.shutdown()
         res = svc.result()
         if json_result is not None:
             Path(json_result).write_text(json.dumps(dataclasses.asdict(res), indent=2) + "\n", encoding="utf-8")

@@ -47,3 +47,13 @@ service:
 
 ecu:                          # (sim-ecu only)
   supervisor: false
+
+realtime:                     # process set-up at start (brdct_hil/nodes/realtime.py), DESIGN section 12
+  enabled: true
+  policy: fifo                # SCHED_FIFO: measured here p99 wake lateness 40 us vs 236 us under SCHED_OTHER
+  priority: 80                # above the kernel's threaded IRQs (50), below the watchdogs (99)
+  cpus: [1]                   # pin to one CPU (keep it free of other load: isolcpus or a cpuset on the bench PC)
+  mlockall: true              # no page faults in the loop
+  gc: freeze                  # start-up objects frozen, no automatic collection in the loop; safe points collect
+  required: false             # true: a refused part (no CAP_SYS_NICE, no CPU 1) is an error, exit 2
+  runaway_ms: 50.0            # a cycle (or a run without blocking) longer than this: SCHED_OTHER + DEADLINE_OVERRUN fault

@@ -56,3 +56,13 @@ ecu:                          # virtual bench ECU
   preload_t_ps_nm: 17.0       # operating point before the controller takes over: first gear, clutch 1 clamped;
   preload_force1_n: 250.0     #   equal to the controller's first-gear command (controller.yaml shift.t_ps_nm,
   preload_force2_n: 0.0       #   clamp_force_n, open_force_n); softhil sets them from the controller config
+
+realtime:                     # process set-up at start of `run` / `sim-ecu` / realtime softhil (brdct_hil/nodes/realtime.py)
+  enabled: false              # off for the shared-desktop default; config/bench.yaml turns it on
+  policy: fifo                # fifo | rr | other
+  priority: 80                # 1..99 (fifo/rr)
+  cpus: []                    # CPU affinity, e.g. [1]; [] = leave as is
+  mlockall: true              # lock current and future pages
+  gc: freeze                  # normal | freeze | disable
+  required: false             # true: a part that cannot be applied is an error (exit 2)
+  runaway_ms: 50.0            # a cycle longer than this drops to SCHED_OTHER with a DEADLINE_OVERRUN fault

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from brdct_hil.bus.interfaces import load_node_config, open_bus
 from brdct_hil.bus.timing import StopFlag, exit_status, stop_on_signals
+from brdct_hil.nodes.realtime import apply_realtime
 
 
 def run_ecu(config: str | Path | None, out: str | Path | None, *, json_result: str | Path | None = None,
@@ -24,12 +25,13 @@ def run_ecu(config: str | Path | None, out: str | Path | None, *, json_result: s
     stop = StopFlag()
     with stop_on_signals(stop):  # until the results are written: a second signal only repeats the stop
         ecu = BenchEcu(node, None, out_dir, stop=stop, codec=codec, injector=faults)  # type: ignore[arg-type]  # configs checked before the bus opens
-        ecu.bus = open_bus(node.bus)
-        try:
-            with ecu:
-                ecu.run()
-        finally:
-            ecu.bus.shutdown()
+        with apply_realtime(node.realtime) as ecu.rt:  # not permitted: one line (exit 2 when required), before any frame
+            ecu.bus = open_bus(node.bus)
+            try:
+                with ecu:
+                    ecu.run()
+            finally:
+                ecu.bus.shutdown()
         res = ecu.result()
         if json_result is not None:
             Path(json_result).write_text(json.dumps(dataclasses.asdict(res), indent=2) + "\n", encoding="utf-8")

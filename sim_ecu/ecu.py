@@ -461,8 +461,9 @@ class BenchEcu(BusNode):
                 msg = recv(left)
                 if msg is not None:
                     self.receive(msg, clock() - t0)
-            ticker.tick()
-            now_s = clock() - t0
+            n = ticker.tick()
+            wake = clock()
+            now_s = wake - t0
             if self.stop and not self.finished:
                 self.finished = True
                 self.end_reason = f"stopped by {self.stop.reason}"
@@ -490,6 +491,9 @@ class BenchEcu(BusNode):
                 else:
                     after += 1
             ticker.end_cycle()
+            runaway = self.realtime_check(clock() - wake, ticker.remaining(), n)
+            if runaway is not None:  # the self-check dropped the process to SCHED_OTHER: the bench goes safe
+                self.enter_safe(f"realtime: {runaway}")
             if self.finished and (after >= grace or self.state == BenchState.INIT):
                 break
         self.done = True

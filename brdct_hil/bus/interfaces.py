@@ -35,6 +35,7 @@ from typing import Any
 import can
 
 from brdct_hil.errors import BusConfigError, ConfigError
+from brdct_hil.nodes.realtime import RealtimeConfig
 from brdct_hil.params import CONFIG_DIR, from_mapping, read_yaml
 
 __all__ = [
@@ -171,7 +172,7 @@ class EcuOptions:
 
 @dataclass(frozen=True)
 class NodeConfig:
-    """A bus node: bus, timing, contract, core configs, run log, timeouts."""
+    """A bus node: bus, timing, contract, core configs, run log, timeouts, realtime set-up."""
 
     bus: BusConfig
     timing: TimingConfig
@@ -186,6 +187,7 @@ class NodeConfig:
     rx: RxOptions = field(default_factory=RxOptions)
     service: ServiceOptions = field(default_factory=ServiceOptions)
     ecu: EcuOptions = field(default_factory=EcuOptions)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)  # process set-up (scheduling, CPUs, mlockall, GC)
     source: str = "<mapping>"  # the file it came from (set by the loader, not a YAML key)
 
     def check(self) -> list[tuple[str, str]]:

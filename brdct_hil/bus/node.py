@@ -40,3 +40,23 @@ class BusNode:
         self.busload: BusLoadReport = check_bus_load(
             self.codec, node.bus.bitrate, limit_percent=node.timing.busload_limit_percent
         )
+        self.rt: Any = None  # the process's RealtimeSession (brdct_hil.nodes.realtime), set by the front
+        self.realtime_fault: str | None = None  # why the realtime self-check dropped the loop to SCHED_OTHER
+
+    def realtime_check(self, work_s: float, slack_s: float, n: int) -> str | None:
+        """Per-cycle realtime self-check: the reason once a cycle ran away (reported once), else None.
+
+        A cycle whose work exceeded ``realtime.runaway_ms`` (or a SIGXCPU from ``RLIMIT_RTTIME``)
+        has dropped the process to SCHED_OTHER; the node turns it into a fault. Every 10th cycle
+        with slack is a garbage-collector safe point.
+        """
+        rt = self.rt
+        if rt is None:
+            return None
+        rt.end_cycle(work_s)
+        if rt.runaway is not None and self.realtime_fault is None:
+            self.realtime_fault = rt.runaway
+            return rt.runaway
+        if n % 10 == 0:
+            rt.safe_point(slack_s)
+        return None

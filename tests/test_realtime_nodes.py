@@ -1,0 +1,99 @@
+"""The realtime set-up wired into the nodes: the ``realtime:`` section of a node config, applied by
+``brdct-hil run`` / ``sim-ecu`` at start (one line when refused, exit 2 when required), and the
+per-cycle runaway self-check reported as a fault (the bench taken to its safe state, with a reason).
+
+Nothing here raises the priority: refusals are provoked with a CPU that does not exist.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import uuid
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import yaml
+
+from brdct_hil.bus.contract import FaultBit
+from brdct_hil.bus.interfaces import load_node_config, node_config_to_mapping, open_bus
+from brdct_hil.errors import ConfigError
+from brdct_hil.nodes.realtime import RealtimeConfig, apply_realtime
+from brdct_hil.params import CONFIG_DIR
+from brdct_hil.service import ControllerService
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_issue13_node_config_has_a_realtime_section() -> None:
+    bench = load_node_config(CONFIG_DIR / "bench.yaml").realtime
+    assert bench.enabled and bench.policy == "fifo" and bench.priority == 80 and len(bench.cpus) == 1
+    assert bench.mlockall and bench.gc == "freeze" and not bench.required
+    assert not load_node_config().realtime.enabled  # softhil.yaml: off by default
+
+
+def test_issue13_bad_realtime_key_names_the_file_and_key(tmp_path: Path) -> None:
+    data = yaml.safe_load((CONFIG_DIR / "softhil.yaml").read_text(encoding="utf-8"))
+    data["realtime"]["priority"] = 120
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(yaml.safe_dump(data), encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"bad\.yaml.*realtime\.priority"):
+        load_node_config(cfg)
+
+
+def _config(tmp_path: Path, **realtime: object) -> Path:
+    node = load_node_config()
+    node = replace(node, bus=replace(node.bus, channel=f"rt-{uuid.uuid4()}"), timeouts=replace(node.timeouts, start_s=0.3),
+                   realtime=replace(RealtimeConfig(), **realtime))  # fmt: skip
+    path = tmp_path / "node.yaml"
+    path.write_text(yaml.safe_dump(node_config_to_mapping(node), sort_keys=False), encoding="utf-8")
+    return path
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.run([sys.executable, "-m", "brdct_hil", *args], env=env, capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("command", ["run", "sim-ecu"])
+def test_issue13_required_realtime_refused_is_exit_2_before_any_frame(tmp_path: Path, command: str) -> None:
+    cfg = _config(tmp_path, enabled=True, policy="other", cpus=[4096], mlockall=False, required=True)
+    res = _cli(command, "--config", str(cfg), "--out", str(tmp_path / "out"))
+    assert res.returncode == 2, res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "realtime (required): CPU [4096] not available" in lines[0], res.stderr
+    assert "Traceback" not in res.stderr
+    assert not (tmp_path / "out" / "runlog.blf").exists()  # the bus was never opened, nothing logged
+
+
+def test_issue13_refused_realtime_not_required_is_one_line_and_the_node_goes_on(tmp_path: Path) -> None:
+    cfg = _config(tmp_path, enabled=True, policy="other", cpus=[4096], mlockall=False, required=False)
+    res = _cli("run", "--config", str(cfg), "--out", str(tmp_path / "out"))
+    # no bench on this bus: the service ran and ended on its start time-out (exit 2), after the one realtime line
+    assert res.returncode == 2 and "no frames from the bench within 0.3 s" in res.stderr, res.stderr
+    rt_lines = [ln for ln in res.stderr.splitlines() if "realtime" in ln]
+    assert rt_lines == [f"realtime: CPU [4096] not available (this process may use {sorted(os.sched_getaffinity(0))}); continuing without it"]
+
+
+def test_issue13_runaway_cycle_is_a_deadline_fault_with_its_reason(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    node = load_node_config()
+    node = replace(node, bus=replace(node.bus, channel=f"rt-{uuid.uuid4()}"), timing=replace(node.timing, mode="realtime"))
+    bus = open_bus(node.bus)
+    try:
+        with apply_realtime(RealtimeConfig(enabled=True, policy="other", mlockall=False, gc="normal", runaway_ms=20)) as rt:
+            with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg) as svc:
+                svc.rt = rt
+                svc.k = 7
+                svc._realtime_check(0.005, 0.0, 7)
+                assert svc.fault == 0 and svc.realtime_fault is None
+                svc._realtime_check(0.030, 0.0, 8)
+                assert svc.fault & FaultBit.DEADLINE_OVERRUN
+                assert svc.realtime_fault == "cycle work 30.0 ms > runaway_ms 20 ms"
+                trips = [t for t in svc.safety.stats()["transitions"] if "realtime" in t["reason"]]
+                assert trips and "cycle work 30.0 ms" in trips[0]["reason"]
+                stats = svc.rx_stats()["realtime"]
+                assert stats["runaway"] == svc.realtime_fault
+    finally:
+        bus.shutdown()
