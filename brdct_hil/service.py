@@ -59,6 +59,7 @@ from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_o
 from brdct_hil.bus.node import BusNode
 from brdct_hil.bus.runlog import RunLog
 from brdct_hil.bus.timing import CycleCount, DeadlineTicker, LockstepSet, StopFlag, TickStats
+from brdct_hil.bus.writer import BackgroundWriter
 from brdct_hil.control.controller import Command, Measurement, ShiftController
 from brdct_hil.control.design import FeedbackDesign, design_feedback
 from brdct_hil.control.shift import Phase
@@ -105,6 +106,7 @@ class ServiceResult:
     failure: str | None = None  # why the shift did not succeed (exit code 1), None when it did
     core_fault: str | None = None  # the controller core's first fault (or exception), None when there was none
     core_raised: bool = False  # the core raised: the service took the bench to the safe state and ended
+    writer_drops: int = 0  # run-log frames and trace rows the writer could not keep (queue full); reported, never silent
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -179,6 +181,7 @@ class ControllerService(BusNode):
         self._last_idle_hb: float | None = None
         self.ticker: DeadlineTicker | None = None
         self.runlog: RunLog | None = None
+        self.writer = BackgroundWriter("controller", inline=True)  # replaced at open(): a writer thread in realtime
         self._trace_file: Any = None
         self._trace: Any = None
         self._open = False
@@ -198,6 +201,8 @@ class ControllerService(BusNode):
         self._open = True
         self.out_dir.mkdir(parents=True, exist_ok=True)
         rl = self.node.runlog
+        # run log, decoded CSV and trace: off the hot path in realtime (writer thread), in order and at once in lockstep
+        self.writer = BackgroundWriter("controller", capacity=rl.writer_queue, inline=self.lockstep)
         if rl.enabled:
             self.runlog = RunLog(self.out_dir, self.codec, name=rl.name, fmt=rl.format, decoded_csv=rl.decoded_csv, channel=str(self.node.bus.channel))
         if self.node.service.trace:
@@ -208,6 +213,10 @@ class ControllerService(BusNode):
         self._started_mono = self._t0
 
     def flush(self) -> None:
+        """Hand the trace and the run log to the OS (queued behind every record before it)."""
+        self.writer.put(self._flush_files)
+
+    def _flush_files(self) -> None:
         if self._trace_file is not None:
             self._trace_file.flush()
         if self.runlog is not None:
@@ -223,6 +232,7 @@ class ControllerService(BusNode):
                 self._abort_now(self.k * self.dt if self.k >= 0 else 0.0, FaultBit.SUPERVISOR_STOP, "service closed")
             self._send_safe_final()
         finally:
+            self.writer.close()  # every queued frame and trace row written before the files close
             try:
                 self._write_rx_stats()
             finally:
@@ -240,7 +250,7 @@ class ControllerService(BusNode):
         dec = self.codec.decode_message(msg)  # keyed by (ID, ID format); remote/CAN FD/error frames told apart
         self.frames_rx += 1
         if self.runlog is not None:
-            self.runlog.rx(msg, dec)
+            self.writer.put(self.runlog.rx, msg, dec)
         if dec.status is FrameStatus.ERROR_FRAME:  # SocketCAN error frame: bus health (bus-off, error passive)
             self.safety.receive_error_frame(error_frame_of(msg), t_s)  # type: ignore[arg-type]
             return
@@ -380,6 +390,9 @@ class ControllerService(BusNode):
         else:
             row.extend((m.w_ps_rad_s, m.w_c1_rad_s, m.w_c2_rad_s, m.w_v_rad_s, m.theta1_rad, m.force1_n,
                         m.theta2_rad, m.force2_n, m.t_ps_nm, m.t_d_nm))  # fmt: skip
+        self.writer.put(self._write_trace_row, row)
+
+    def _write_trace_row(self, row: list[Any]) -> None:
         self._trace.writerow([repr(v) if type(v) is float else v for v in row])
 
     # -- state helpers ----------------------------------------------------------------------
@@ -401,6 +414,7 @@ class ControllerService(BusNode):
     def _abort(self, t_s: float) -> None:
         if self.ctrl.phase != Phase.ABORTED:
             self.ctrl.abort(t_s)
+            self.flush()  # a fault: what led to it reaches the OS now
 
     def _abort_now(self, t_s: float, bits: int, reason: str) -> None:
         """A fault outside a cycle (stop between lockstep sets, shutdown): latch it and abort the shift."""
@@ -438,7 +452,7 @@ class ControllerService(BusNode):
         self.echo.sent(msg)
         self.frames_tx += 1
         if self.runlog is not None:
-            self.runlog.tx(msg)
+            self.writer.put(self.runlog.tx, msg)
 
     def _send_status(self, k: int) -> None:
         self._send(
@@ -551,6 +565,7 @@ class ControllerService(BusNode):
         doc["realtime"] = self._realtime_stats()
         if self.runlog is not None:
             doc["runlog"] = self.runlog.summary()
+        doc["writer"] = self.writer.stats()
         return doc
 
     def _realtime_stats(self) -> dict[str, Any] | None:
@@ -589,4 +604,5 @@ class ControllerService(BusNode):
             failure=self.failure(),
             core_fault=self.core_fault,
             core_raised=self.core_raised,
+            writer_drops=self.writer.drops,
         )

@@ -70,6 +70,7 @@ from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_o
 from brdct_hil.bus.node import BusNode
 from brdct_hil.bus.runlog import RunLog
 from brdct_hil.bus.timing import DeadlineTicker, StopFlag
+from brdct_hil.bus.writer import BackgroundWriter
 from brdct_hil.errors import UserError
 from sim_ecu.inject import Injector
 from sim_ecu.plant import BrdctPlant, PlantCommand, SensorModel, SensorSample, Truth
@@ -196,6 +197,7 @@ class BenchEcu(BusNode):
         self.frames_tx = 0
         self.ticker: DeadlineTicker | None = None
         self.runlog: RunLog | None = None
+        self.writer = BackgroundWriter("bench", inline=True)  # replaced at open(): a writer thread in realtime
         self._truth_file: Any = None
         self._truth: Any = None
         self._open = False
@@ -218,6 +220,7 @@ class BenchEcu(BusNode):
         self._open = True
         self.out_dir.mkdir(parents=True, exist_ok=True)
         rl = self.node.runlog
+        self.writer = BackgroundWriter("bench", capacity=rl.writer_queue, inline=self.lockstep)  # truth rows, run log
         if rl.enabled and self.node.ecu.runlog:
             self.runlog = RunLog(self.out_dir, self.codec, name=f"ecu_{rl.name}", fmt=rl.format,
                                  decoded_csv=rl.decoded_csv, channel=str(self.node.bus.channel))
@@ -230,6 +233,7 @@ class BenchEcu(BusNode):
         if not self._open:
             return
         self._open = False
+        self.writer.close()  # every queued truth row and frame written before the files close
         try:
             (self.out_dir / "ecu_rx_stats.json").write_text(json.dumps(self.rx_stats(), indent=2) + "\n", encoding="utf-8")
         finally:
@@ -249,7 +253,7 @@ class BenchEcu(BusNode):
             return
         self.frames_rx += 1
         if self.runlog is not None:
-            self.runlog.rx(msg, dec)
+            self.writer.put(self.runlog.rx, msg, dec)
         if dec.name == "CTRL_STATUS":
             if self.hb.update(dec, t_s):
                 self._hb_seen = True
@@ -315,7 +319,7 @@ class BenchEcu(BusNode):
         self.echo.sent(msg)
         self.frames_tx += 1
         if self.runlog is not None:
-            self.runlog.tx(msg)
+            self.writer.put(self.runlog.tx, msg)
 
     def _clipped(self, name: str, values: dict[str, float]) -> dict[str, float]:
         rng = self._clip[name]
@@ -356,6 +360,9 @@ class BenchEcu(BusNode):
                           cmd.t_ps_nm, cmd.force1_n, cmd.force2_n, temp1_c]
         row.extend(getattr(true_s, f) for f in _SENSOR_FIELDS)
         row.extend(getattr(truth, f) for f in _TRUTH_FIELDS)
+        self.writer.put(self._write_truth_row, row)
+
+    def _write_truth_row(self, row: list[Any]) -> None:
         self._truth.writerow([repr(float(v)) if isinstance(v, (float, bool)) else v for v in row])
 
     def integrate(self, cmd: PlantCommand) -> None:
@@ -524,6 +531,7 @@ class BenchEcu(BusNode):
             doc["inject"] = inject
         if self.runlog is not None:
             doc["runlog"] = self.runlog.summary()
+        doc["writer"] = self.writer.stats()
         return doc
 
     def result(self) -> EcuResult:

@@ -250,6 +250,9 @@ def test_realtime_virtual_completes(tmp_path: Path) -> None:
         assert set(t["jitter_us"]) == {"p50", "p99", "max"} and t["jitter_us"]["p50"] is not None
     assert res.ecu["cycles"] == 2600 and res.ecu["end_reason"] == "scenario complete"
     assert res.controller["end_reason"] == "supervisor stop"
+    # issue 13: run log, decoded CSV and traces went through the writer threads, and nothing was dropped
+    assert res.controller["writer_drops"] == 0 and res.controller["rx_stats"]["writer"]["mode"] == "thread"
+    assert res.ecu["rx_stats"]["writer"]["writer_drops"] == 0
     assert tuple(res.metrics) == METRIC_KEYS and len(res.trace) == 2600
     assert all(math.isfinite(v) for v in res.trace["w_ps_rad_s"])
 

@@ -104,9 +104,12 @@ class RunLogConfig:
     format: str = "blf"  # blf (can.BLFWriter) | asc (can.ASCWriter) | log (candump -L, can.CanutilsLogWriter)
     decoded_csv: bool = True  # one row per frame: time, direction, frame, signals
     name: str = "runlog"  # file stem inside the output folder
+    writer_queue: int = 32768  # realtime: records (frames, trace rows) waiting for the writer thread; beyond: dropped, counted
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
+        if not 64 <= self.writer_queue <= 4_000_000:
+            errors.append(("writer_queue", "must be within 64..4000000 records"))
         if self.format not in RUNLOG_FORMATS:
             errors.append(("format", f"must be one of {', '.join(RUNLOG_FORMATS)}, got {self.format!r}"))
         if not self.name or "/" in self.name:

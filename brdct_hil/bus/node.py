@@ -51,7 +51,7 @@ class BusNode:
         with slack is a garbage-collector safe point.
         """
         rt = self.rt
-        if rt is None:
+        if rt is None or not rt.cfg.enabled:
             return None
         rt.end_cycle(work_s)
         if rt.runaway is not None and self.realtime_fault is None:
