@@ -58,7 +58,7 @@ from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_own_frames
 from brdct_hil.bus.node import BusNode
 from brdct_hil.bus.runlog import RunLog
-from brdct_hil.bus.timing import CycleCount, DeadlineTicker, LockstepSet, StopFlag, TickStats
+from brdct_hil.bus.timing import TAIL_QS, CycleCount, DeadlineTicker, LockstepSet, StopFlag, TickStats, percentiles
 from brdct_hil.bus.writer import BackgroundWriter
 from brdct_hil.control.controller import Command, Measurement, ShiftController
 from brdct_hil.control.design import FeedbackDesign, design_feedback
@@ -180,6 +180,14 @@ class ControllerService(BusNode):
         self._last_bench_mono: float | None = None
         self._last_idle_hb: float | None = None
         self.ticker: DeadlineTicker | None = None
+        # realtime: the sensor-set frames accepted (with a new counter) since the last cycle, and when the set completed
+        self._fresh: set[str] = set()
+        self._set_mono: float | None = None  # monotonic time the last frame of the set was received
+        self._set_stamp: float | None = None  # its receive timestamp (SocketCAN / udp: the kernel's, wall clock)
+        self._rx_tx: list[float] = []  # last set frame received -> CTRL_CMD handed to the socket [s]
+        self._rx_tx_kernel: list[float] = []  # the same from the kernel's receive timestamp [s]
+        self._cmd_mono = self._cmd_wall = 0.0  # when the last frame was handed to the socket
+        self.fallbacks = 0  # event-triggered realtime: cycles run on the deadline (set incomplete, last values held)
         self.runlog: RunLog | None = None
         self.writer = BackgroundWriter("controller", inline=True)  # replaced at open(): a writer thread in realtime
         self._trace_file: Any = None
@@ -261,6 +269,11 @@ class ControllerService(BusNode):
         name = dec.name
         if name == "SUPERVISOR_REQ":
             self._supervisor(dec.signals)
+        elif not self.lockstep:
+            if name in self.sensor_set.names:
+                self._fresh.add(name)  # type: ignore[arg-type]
+                if len(self._fresh) == len(self.sensor_set.names) and self._set_mono is None:
+                    self._set_mono, self._set_stamp = self.clock(), msg.timestamp
         elif self.lockstep and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
             k = self.cycles.advance(dec.counter)  # type: ignore[arg-type]
             self.cycle(k * self.dt, k)
@@ -300,6 +313,18 @@ class ControllerService(BusNode):
         self.transmit(k, cmd)  # 5 CTRL_STATUS every 10 ms, CTRL_CMD
         self.record(k, t_s, m, cmd)
         return cmd
+
+    def _latency(self) -> None:
+        """Realtime, after a cycle: rx -> tx (the last frame of its sensor set received -> CTRL_CMD handed to
+        the socket), and the next cycle's set starts empty (frames with new counters from now on)."""
+        self._fresh.clear()
+        if self._set_mono is None:
+            return
+        if len(self._rx_tx) < 1_000_000:
+            self._rx_tx.append(self._cmd_mono - self._set_mono)  # type: ignore[operator]
+            if self._set_stamp:
+                self._rx_tx_kernel.append(self._cmd_wall - self._set_stamp)
+        self._set_mono = self._set_stamp = None
 
     def rx_check(self, t_s: float) -> CyclePlan:
         """The safety layer's verdict at ``t_s``: usable inputs, faults, arming, reset (see :mod:`brdct_hil.safety`)."""
@@ -443,6 +468,7 @@ class ControllerService(BusNode):
         fid, extended, fd = self._tx_format[name]
         msg = can.Message(arbitration_id=fid, data=data, is_extended_id=extended, is_fd=fd, timestamp=time.time())
         res = self.sender.send(msg)  # allow-list, bounded retries of ENOBUFS; never raises
+        self._cmd_mono, self._cmd_wall = self.clock(), time.time()
         if not res.ok:  # a comms fault for the bus health (consecutive failures fault), the frame is lost
             self.events |= FaultBit.BUS_ERROR
             self.send_errors += 1
@@ -525,20 +551,28 @@ class ControllerService(BusNode):
                 self._check_peer()
 
     def _run_realtime(self) -> None:
+        """Absolute-deadline ticks; with ``timing.trigger: sensor_set`` a cycle starts as soon as the sensor set
+        is complete with new counters, and on the (re-anchored) deadline only when it is not (last values held)."""
         gc.collect()
         gc.freeze()  # set-up objects out of the collector's way: shorter pauses in the loop
         ticker = self.ticker = DeadlineTicker(self.dt, clock=self.clock)
+        event, slack = self.node.timing.trigger == "sensor_set", self.node.timing.fallback_s
         ticker.start()
         t0 = self._t0 = ticker.t0
         recv, clock, max_d = self.bus.recv, self.clock, self.node.service.max_duration_s
         while not self.done and not self.stop:
-            while (left := ticker.remaining()) > 0:
+            while (left := ticker.remaining()) > 0 and not (event and self._set_mono is not None):
                 msg = recv(left)
                 if msg is not None:
                     self.receive(msg, clock() - t0)
-            n = ticker.tick()
+            if event and self._set_mono is not None:
+                n = ticker.trigger(self._set_mono, slack)
+            else:
+                n = ticker.tick()
+                self.fallbacks += event and self.k >= 0
             wake = clock()
             self.cycle(n * self.dt, n, wake - t0)
+            self._latency()
             ticker.end_cycle()
             self._realtime_check(clock() - wake, ticker.remaining(), n)
             if max_d is not None and n * self.dt >= max_d:
@@ -580,6 +614,15 @@ class ControllerService(BusNode):
     def timing_stats(self) -> TickStats | None:
         return None if self.ticker is None else self.ticker.stats()
 
+    def timing(self) -> dict[str, Any] | None:
+        """Ticker statistics plus the trigger, deadline fallbacks and rx -> tx latency (us)."""
+        ts = self.timing_stats()
+        if ts is None:
+            return None
+        return {**ts.as_dict(), "trigger": self.node.timing.trigger, "fallbacks": self.fallbacks,
+                "rx_tx_us": percentiles([v * 1e6 for v in self._rx_tx], TAIL_QS),
+                "rx_tx_kernel_us": percentiles([v * 1e6 for v in self._rx_tx_kernel], TAIL_QS)}  # fmt: skip
+
     def failure(self) -> str | None:
         """Why the run did not succeed, or None: a fault bit latched (a supervisor stop only counts
         once the shift reached second gear: the scenario's end), or the shift aborted."""
@@ -590,7 +633,6 @@ class ControllerService(BusNode):
         return "shift aborted" if self.ctrl.phase == Phase.ABORTED and not done else None
 
     def result(self) -> ServiceResult:
-        ts = self.timing_stats()
         return ServiceResult(
             cycles=self.k + 1,
             armed_cycles=self.armed_cycles,
@@ -600,7 +642,7 @@ class ControllerService(BusNode):
             frames_rx=self.frames_rx,
             frames_tx=self.frames_tx,
             rx_stats=self.rx_stats(),
-            timing=None if ts is None else ts.as_dict(),
+            timing=self.timing(),
             failure=self.failure(),
             core_fault=self.core_fault,
             core_raised=self.core_raised,

@@ -463,11 +463,16 @@ def _format_timing(name: str, t: dict[str, Any] | None) -> str | None:
     def f(v: Any) -> str:
         return "-" if v is None else f"{v:.0f}"
 
-    return (
+    line = (
         f"{name}: {t['ticks']} ticks at {1e3 * t['period_s']:g} ms, overruns {t['overruns']}, skipped {t['skipped']}, "
         f"period jitter p50/p99/max {f(j['p50'])}/{f(j['p99'])}/{f(j['max'])} us, "
         f"wake lateness p50/p99 {f(lat['p50'])}/{f(lat['p99'])} us"
     )
+    if t.get("rx_tx_us"):  # the controller: trigger, deadline fallbacks, cycle work and rx -> tx latency
+        w, rt = t["work_us"], t["rx_tx_us"]
+        line += (f"; trigger {t['trigger']} ({t['triggered']} by the set, {t['fallbacks']} deadline fallbacks), "
+                 f"cycle work p50/p99 {f(w['p50'])}/{f(w['p99'])} us, rx->tx p50/p99 {f(rt['p50'])}/{f(rt['p99'])} us")
+    return line
 
 
 # -- CLI ----------------------------------------------------------------------------------

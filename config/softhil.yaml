@@ -14,6 +14,9 @@ bus:                          # python-can: can.Bus(interface=, channel=, bitrat
 timing:
   mode: lockstep              # lockstep (deterministic, as fast as the round trip allows) | realtime (1 ms deadlines)
   busload_limit_percent: 60.0 # refuse to start when the DBC's cyclic load exceeds this at bus.bitrate
+  trigger: sensor_set         # realtime controller: a cycle when the sensor set is complete with new counters
+                              # (lowest rx->tx latency) | deadline (a cycle per tick of its own 1 ms grid)
+  fallback_s: 0.0005          # set not complete 1 period + 0.5 ms after the last cycle: run on the deadline, last values held
 
 dbc: null                     # null = the shipped dbc/brdct_bench.dbc
 controller: controller.yaml   # controller nominal config

@@ -486,7 +486,8 @@ class BenchEcu(BusNode):
             if self.state == BenchState.INIT:
                 self.publish(0, 0.0, record=False)  # hold the operating point, plant frozen
             else:
-                if self.state == BenchState.NORMAL and not self.hb.valid("CTRL_STATUS", now_s):
+                # after the supervisor's stop (scenario end) the controller ends: its silence is no fault then
+                if self.state == BenchState.NORMAL and not self.finished and not self.hb.valid("CTRL_STATUS", now_s):
                     self.enter_safe("controller heartbeat lost", heartbeat=True)
                 self.publish(self.k, self.k * self.period, record=not self.finished)
                 self.integrate(cmd)

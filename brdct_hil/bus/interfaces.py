@@ -40,6 +40,7 @@ from brdct_hil.params import CONFIG_DIR, from_mapping, read_yaml
 
 __all__ = [
     "MODES",
+    "TRIGGERS",
     "RUNLOG_FORMATS",
     "BusConfig",
     "EchoFilter",
@@ -58,6 +59,7 @@ __all__ = [
 ]
 
 MODES = ("realtime", "lockstep")
+TRIGGERS = ("deadline", "sensor_set")
 RUNLOG_FORMATS = ("blf", "asc", "log")
 _RESERVED_OPTIONS = frozenset({"interface", "bustype", "channel", "bitrate", "receive_own_messages"})
 
@@ -88,11 +90,20 @@ class TimingConfig:
 
     mode: str
     busload_limit_percent: float = 60.0  # start-up check of the DBC's cyclic load at bus.bitrate
+    # realtime controller: ``deadline`` = a cycle per tick of its own 1 ms grid; ``sensor_set`` = a cycle as soon as
+    # every sensor-set frame arrived with a new counter (lowest rx->tx latency), a deadline cycle (last values held,
+    # bounded by the safety layer) when the set is not complete ``fallback_s`` after one period
+    trigger: str = "deadline"
+    fallback_s: float = 0.0005
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
         if self.mode not in MODES:
             errors.append(("mode", f"must be one of {', '.join(MODES)}, got {self.mode!r}"))
+        if self.trigger not in TRIGGERS:
+            errors.append(("trigger", f"must be one of {', '.join(TRIGGERS)}, got {self.trigger!r}"))
+        if not 0.0 <= self.fallback_s <= 0.1:
+            errors.append(("fallback_s", "must be within 0..0.1 s"))
         if not 0.0 < self.busload_limit_percent <= 100.0:
             errors.append(("busload_limit_percent", "must be within (0, 100]"))
         return errors

@@ -64,6 +64,9 @@ class TickStats:
     skipped: int  # deadlines that passed entirely while the loop was busy
     lateness_us: dict[str, float | None]  # wake-up time - deadline
     jitter_us: dict[str, float | None]  # |actual period - nominal period|
+    triggered: int = 0  # cycles started by an event (the sensor set complete), not by a deadline
+    wake_lateness_us: dict[str, float | None] | None = None  # as lateness_us, with p99.9
+    work_us: dict[str, float | None] | None = None  # cycle start -> end_cycle (the cycle's work), with p99.9
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -73,7 +76,14 @@ class TickStats:
             "skipped": self.skipped,
             "lateness_us": self.lateness_us,
             "jitter_us": self.jitter_us,
+            "triggered": self.triggered,
+            "wake_lateness_us": self.wake_lateness_us,
+            "work_us": self.work_us,
         }
+
+
+#: Percentiles of the realtime statistics (p50, p99, p99.9 and max).
+TAIL_QS = (50.0, 99.0, 99.9)
 
 
 class DeadlineTicker:
@@ -100,9 +110,12 @@ class DeadlineTicker:
         self.ticks = 0
         self.overruns = 0
         self.skipped = 0
+        self.triggered = 0
         self._keep = keep_samples
         self._late: list[float] = []
         self._wakes: list[float] = []
+        self._work: list[float] = []
+        self._wake = 0.0
 
     def start(self, t0: float | None = None) -> None:
         """First deadline at ``t0`` (default now)."""
@@ -131,9 +144,25 @@ class DeadlineTicker:
             self.skipped += missed
             self.n += missed
             late = now - self.deadline
+        return self._start(now, late)
+
+    def trigger(self, t_event: float, slack_s: float) -> int:
+        """Start cycle ``n`` on an event at ``t_event`` (the sensor set arrived): lateness is now - ``t_event``.
+
+        The grid is re-anchored on the event: the next deadline (the fallback, should the next event
+        not come) is ``t_event + period + slack_s``.
+        """
+        now = self.clock()
+        self.triggered += 1
+        n = self._start(now, now - t_event)
+        self.t0 = t_event + self.period_s + slack_s - self.n * self.period_s
+        return n
+
+    def _start(self, now: float, late: float) -> int:
         n = self.n
         self.n += 1
         self.ticks += 1
+        self._wake = now
         if len(self._late) < self._keep:
             self._late.append(late)
             self._wakes.append(now)
@@ -141,20 +170,27 @@ class DeadlineTicker:
 
     def end_cycle(self) -> bool:
         """Call after the cycle's work; True (and counted) when it overran the next deadline."""
-        if self.clock() > self.deadline:
+        now = self.clock()
+        if len(self._work) < self._keep:
+            self._work.append(now - self._wake)
+        if now > self.deadline:
             self.overruns += 1
             return True
         return False
 
     def stats(self) -> TickStats:
         periods = [abs(b - a - self.period_s) * 1e6 for a, b in zip(self._wakes, self._wakes[1:])]
+        late_us = [v * 1e6 for v in self._late]
         return TickStats(
             self.period_s,
             self.ticks,
             self.overruns,
             self.skipped,
-            percentiles([v * 1e6 for v in self._late]),
+            percentiles(late_us),
             percentiles(periods),
+            self.triggered,
+            percentiles(late_us, TAIL_QS),
+            percentiles([v * 1e6 for v in self._work], TAIL_QS),
         )
 
 

@@ -22,6 +22,7 @@ the threaded ones.
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import threading
 import time
@@ -105,6 +106,7 @@ class BackgroundWriter:
         return n
 
     def _run(self) -> None:
+        _background_priority()
         while True:
             waiting = len(self._q)
             if waiting > self.high_water:
@@ -170,3 +172,17 @@ class BackgroundWriter:
             _SWITCH_USERS[0] -= 1
             if _SWITCH_USERS[0] == 0:
                 sys.setswitchinterval(float(_SWITCH_USERS[1]))
+
+
+def _background_priority() -> None:
+    """The writer thread never competes with a realtime loop: SCHED_OTHER, and free to run on any CPU.
+
+    (A thread inherits its creator's policy and affinity: a writer started by a SCHED_FIFO loop pinned
+    to one CPU would otherwise share that CPU at the loop's priority.)
+    """
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    except OSError as exc:
+        LOG.debug("writer thread: scheduling left as inherited (%s)", exc)
