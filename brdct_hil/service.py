@@ -184,6 +184,7 @@ class ControllerService(BusNode):
         self._fresh: set[str] = set()
         self._set_mono: float | None = None  # monotonic time the last frame of the set was received
         self._set_stamp: float | None = None  # its receive timestamp (SocketCAN / udp: the kernel's, wall clock)
+        self._set_arrival = 0.0  # that timestamp on the monotonic clock: the event a triggered cycle is late against
         self._rx_tx: list[float] = []  # last set frame received -> CTRL_CMD handed to the socket [s]
         self._rx_tx_kernel: list[float] = []  # the same from the kernel's receive timestamp [s]
         self._cmd_mono = self._cmd_wall = 0.0  # when the last frame was handed to the socket
@@ -273,7 +274,7 @@ class ControllerService(BusNode):
             if name in self.sensor_set.names:
                 self._fresh.add(name)  # type: ignore[arg-type]
                 if len(self._fresh) == len(self.sensor_set.names) and self._set_mono is None:
-                    self._set_mono, self._set_stamp = self.clock(), msg.timestamp
+                    self._set_complete(msg.timestamp)
         elif self.lockstep and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
             k = self.cycles.advance(dec.counter)  # type: ignore[arg-type]
             self.cycle(k * self.dt, k)
@@ -314,12 +315,20 @@ class ControllerService(BusNode):
         self.record(k, t_s, m, cmd)
         return cmd
 
+    def _set_complete(self, stamp: float) -> None:
+        """The sensor set is complete: note when (monotonic), and when its last frame reached the host
+        (the receive timestamp, wall clock, mapped onto the monotonic clock; never later than now)."""
+        now, wall = self.clock(), time.time()
+        self._set_mono, self._set_stamp = now, stamp
+        self._set_arrival = now - min(max(wall - stamp, 0.0), 1.0) if stamp else now
+
     def _latency(self) -> None:
         """Realtime, after a cycle: rx -> tx (the last frame of its sensor set received -> CTRL_CMD handed to
-        the socket), and the next cycle's set starts empty (frames with new counters from now on)."""
-        self._fresh.clear()
+        the socket); then the next set starts empty (frames with new counters from now on). A set not
+        complete at a deadline fallback stays open: its remaining frames still trigger a cycle."""
         if self._set_mono is None:
             return
+        self._fresh.clear()
         if len(self._rx_tx) < 1_000_000:
             self._rx_tx.append(self._cmd_mono - self._set_mono)  # type: ignore[operator]
             if self._set_stamp:
@@ -560,13 +569,20 @@ class ControllerService(BusNode):
         ticker.start()
         t0 = self._t0 = ticker.t0
         recv, clock, max_d = self.bus.recv, self.clock, self.node.service.max_duration_s
+        wall0 = time.time()
+        while (msg := recv(0.0)) is not None:  # frames queued before the loop: checked and logged, no cycle on them
+            self.receive(msg, clock() - t0)
+            if msg.timestamp >= wall0 or clock() - t0 > 0.05:  # caught up (or a bounded catch-up): the loop starts
+                break
+        self._fresh.clear()
+        self._set_mono = None
         while not self.done and not self.stop:
             while (left := ticker.remaining()) > 0 and not (event and self._set_mono is not None):
                 msg = recv(left)
                 if msg is not None:
                     self.receive(msg, clock() - t0)
             if event and self._set_mono is not None:
-                n = ticker.trigger(self._set_mono, slack)
+                n = ticker.trigger(self._set_arrival, slack)
             else:
                 n = ticker.tick()
                 self.fallbacks += event and self.k >= 0

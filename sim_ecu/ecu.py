@@ -26,7 +26,9 @@ Timing:
   (counter ``k mod 16``, state at ``t_k = k * period``), wait for CTRL_CMD with counter
   ``k mod 16``, apply it, integrate one period. Freshness is judged in simulated time.
 * ``realtime``: absolute-deadline ticks at the sensor period (the DBC cycle of BENCH_SPEED);
-  each tick publishes the set of ``t_k``, then integrates one period with the latest command.
+  each tick first integrates the period since the last publish with the latest command (the
+  controller's answer to that set, when it came in time: the timing of lockstep), then publishes
+  the set of ``t_k``.
 
 Supervisor role: with ``ecu.supervisor`` (the soft-HIL default) this node also plays the test
 supervisor (its frames carry SUPERVISOR_REQ, as an operator console would): ``mode run`` from
@@ -463,6 +465,7 @@ class BenchEcu(BusNode):
         recv, clock = self.bus.recv, self.clock
         grace = max(1, round(self.node.timeouts.end_grace_s / self.period))
         after = 0
+        published = False
         while True:
             while (left := ticker.remaining()) > 0:
                 msg = recv(left)
@@ -486,18 +489,20 @@ class BenchEcu(BusNode):
             if self.state == BenchState.INIT:
                 self.publish(0, 0.0, record=False)  # hold the operating point, plant frozen
             else:
+                if published:  # the period since the last publish, with the command that answered it (as lockstep)
+                    self.integrate(cmd)
+                    if not self.finished:
+                        self.k += 1
+                        if self.k >= self.steps:
+                            self.finished = True
+                            self.end_reason = "scenario complete"
+                    else:
+                        after += 1
                 # after the supervisor's stop (scenario end) the controller ends: its silence is no fault then
                 if self.state == BenchState.NORMAL and not self.finished and not self.hb.valid("CTRL_STATUS", now_s):
                     self.enter_safe("controller heartbeat lost", heartbeat=True)
                 self.publish(self.k, self.k * self.period, record=not self.finished)
-                self.integrate(cmd)
-                if not self.finished:
-                    self.k += 1
-                    if self.k >= self.steps:
-                        self.finished = True
-                        self.end_reason = "scenario complete"
-                else:
-                    after += 1
+                published = True
             ticker.end_cycle()
             runaway = self.realtime_check(clock() - wake, ticker.remaining(), n)
             if runaway is not None:  # the self-check dropped the process to SCHED_OTHER: the bench goes safe

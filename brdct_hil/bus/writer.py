@@ -50,6 +50,7 @@ class BackgroundWriter:
         self.inline = inline
         self.batch = batch
         self.idle_s = idle_s
+        self.yield_s = 2e-5
         self.drops = 0
         self.written = 0
         self.high_water = 0  # most records ever waiting
@@ -113,7 +114,7 @@ class BackgroundWriter:
                 self.high_water = waiting
             if self._drain(self.batch):
                 self._report()
-                time.sleep(0)  # let the loop thread have the GIL between batches
+                time.sleep(self.yield_s)  # a real sleep between batches: the GIL free, RLIMIT_RTTIME reset
             elif self._closing.is_set():
                 break
             else:
@@ -175,14 +176,17 @@ class BackgroundWriter:
 
 
 def _background_priority() -> None:
-    """The writer thread never competes with a realtime loop: SCHED_OTHER, and free to run on any CPU.
+    """The writer thread never delays a realtime loop for long.
 
-    (A thread inherits its creator's policy and affinity: a writer started by a SCHED_FIFO loop pinned
-    to one CPU would otherwise share that CPU at the loop's priority.)
+    A thread inherits its creator's policy and CPU. Under a SCHED_FIFO loop the writer stays on the
+    loop's CPU at SCHED_FIFO priority 1: below the loop (which preempts it at once), above every
+    ordinary task (so when the loop waits for the GIL the writer holding it runs at once and hands
+    it over within the switch interval; a writer at SCHED_OTHER could be descheduled by other
+    load while holding the GIL -- a priority inversion of whole milliseconds). It sleeps between
+    batches, so RLIMIT_RTTIME never fires for it. Otherwise it is left as inherited.
     """
     try:
-        if os.sched_getscheduler(0) != os.SCHED_OTHER:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
     except OSError as exc:
         LOG.debug("writer thread: scheduling left as inherited (%s)", exc)

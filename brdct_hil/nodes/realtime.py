@@ -185,6 +185,20 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
                 report.applied.append(f"affinity {cfg.cpus}")
             except OSError as exc:
                 _problem(report, cfg, f"CPU affinity {cfg.cpus} refused: {exc.strerror}")
+    # the slow parts first (locking every page, a full collection: up to 100s of ms of CPU), then the
+    # priority: at SCHED_FIFO they would count against RLIMIT_RTTIME (SIGXCPU, SIGKILL at 4x)
+    if cfg.mlockall:
+        try:
+            _mlockall()
+            report.applied.append("mlockall")
+        except OSError as exc:
+            _problem(report, cfg, f"mlockall refused: {exc.strerror or exc} (needs CAP_IPC_LOCK or a higher RLIMIT_MEMLOCK)")
+    gc_was_enabled = gc.isenabled()
+    if cfg.gc != "normal":
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        report.applied.append(f"gc {cfg.gc}")
     rt_active = False
     if cfg.policy != "other":
         limit_us = int(cfg.runaway_ms * 1e3)
@@ -204,18 +218,6 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
                 _problem(report, cfg, f"SCHED_{cfg.policy.upper()} {cfg.priority} not permitted (needs root or CAP_SYS_NICE)")
             except OSError as exc:
                 _problem(report, cfg, f"SCHED_{cfg.policy.upper()} {cfg.priority} refused: {exc.strerror}")
-    if cfg.mlockall:
-        try:
-            _mlockall()
-            report.applied.append("mlockall")
-        except OSError as exc:
-            _problem(report, cfg, f"mlockall refused: {exc.strerror or exc} (needs CAP_IPC_LOCK or a higher RLIMIT_MEMLOCK)")
-    gc_was_enabled = gc.isenabled()
-    if cfg.gc != "normal":
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        report.applied.append(f"gc {cfg.gc}")
     session = RealtimeSession(cfg, report, rt_active=rt_active)
     session._gc_was_enabled = gc_was_enabled
     _SESSIONS.add(session)
