@@ -58,6 +58,7 @@ from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_own_frames
 from brdct_hil.bus.node import BusNode
 from brdct_hil.bus.runlog import RunLog
+from brdct_hil.bus.rxqueue import RxQueue, bus_socket
 from brdct_hil.bus.timing import TAIL_QS, CycleCount, DeadlineTicker, LockstepSet, StopFlag, TickStats, percentiles
 from brdct_hil.bus.writer import BackgroundWriter
 from brdct_hil.control.controller import Command, Measurement, ShiftController
@@ -190,6 +191,9 @@ class ControllerService(BusNode):
         self._cmd_mono = self._cmd_wall = 0.0  # when the last frame was handed to the socket
         self.fallbacks = 0  # event-triggered realtime: cycles run on the deadline (set incomplete, last values held)
         self.runlog: RunLog | None = None
+        self.rxq = RxQueue(None)  # the receive socket's buffer and kernel drop count (set at open)
+        self.lost_frame: str | None = None  # lockstep: the lost frame and its cause, once detected
+        self._set_progress: float | None = None  # lockstep: wall time a frame of the pending set last came
         self.writer = BackgroundWriter("controller", inline=True)  # replaced at open(): a writer thread in realtime
         self._trace_file: Any = None
         self._trace: Any = None
@@ -218,8 +222,14 @@ class ControllerService(BusNode):
             self._trace_file = open(self.out_dir / "ctrl_trace.csv", "w", newline="", encoding="utf-8")  # noqa: SIM115
             self._trace = csv.writer(self._trace_file, lineterminator="\n")
             self._trace.writerow(CTRL_TRACE_COLUMNS)
+        self.rxq = RxQueue(bus_socket(self.bus), self.node.bus.receive_buffer_bytes)
         self._t0 = self.clock()
         self._started_mono = self._t0
+
+    def reads(self) -> list[tuple[int, bool]]:
+        """(ID, extended) of every frame this node reads: the kernel filter on SocketCAN."""
+        c = self.codec
+        return [(c.frame_id(n), c.is_extended(n)) for n in (*REQUIRED_INPUTS, "SUPERVISOR_REQ")]
 
     def flush(self) -> None:
         """Hand the trace and the run log to the OS (queued behind every record before it)."""
@@ -275,11 +285,15 @@ class ControllerService(BusNode):
                 self._fresh.add(name)  # type: ignore[arg-type]
                 if len(self._fresh) == len(self.sensor_set.names) and self._set_mono is None:
                     self._set_complete(msg.timestamp)
-        elif self.lockstep and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
+        elif self.lockstep and (name in self.sensor_set.names) and self._note_set_frame() and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
             k = self.cycles.advance(dec.counter)  # type: ignore[arg-type]
             self.cycle(k * self.dt, k)
             if self.node.service.max_duration_s is not None and k * self.dt >= self.node.service.max_duration_s:
                 self._end("max_duration_s reached")
+
+    def _note_set_frame(self) -> bool:
+        self._set_progress = self.clock()
+        return True
 
     def _supervisor(self, sig: Any) -> None:
         shift = int(sig["ShiftRequest"])
@@ -521,11 +535,40 @@ class ControllerService(BusNode):
     def _check_peer(self) -> None:
         now = self.clock()
         to = self.node.timeouts
+        dropped = self.rxq.poll()
+        if dropped:  # the kernel's receive queue overflowed: frames lost before we could read them
+            self.events |= FaultBit.BUS_ERROR
+            LOG.warning("brdct-hil run: warning: receive queue overflow on %s: %d frames dropped by the kernel (buffer %s bytes)",
+                        bus_label(self.node.bus), dropped, self.rxq.buffer_bytes)
+        if self.lockstep and self._lost_set_frame(now):
+            return
         if self._last_bench_mono is None:
             if now - self._t0 > to.start_s:
                 raise ServiceError(f"no frames from the bench within {to.start_s:g} s on {bus_label(self.node.bus)}")
         elif now - self._last_bench_mono > to.idle_s:
             raise ServiceError(f"the bench went silent for {to.idle_s:g} s on {bus_label(self.node.bus)} (last cycle {self.k})")
+
+    def _lost_set_frame(self, now: float) -> bool:
+        """Lockstep: the pending sensor set stayed incomplete for ``timeouts.lockstep_reply_s``: a frame was lost.
+
+        Reported with its cause (a receive-queue overflow the kernel counted, else not received at all), the
+        shift aborted (RX_TIMEOUT), the service ended -- never a silent wait (the bench stops too: no reply).
+        """
+        pending = self.sensor_set.have
+        if not pending or self._set_progress is None or now - self._set_progress <= self.node.timeouts.lockstep_reply_s:
+            return False
+        missing = sorted(self.sensor_set.names - pending)
+        k = self.cycles.next
+        cause = (f"the receive queue overflowed ({self.rxq.drops} frames dropped by the kernel)" if self.rxq.drops
+                 else "never received (lost on the bus or not sent)")  # fmt: skip
+        reason = (f"lockstep: sensor set of cycle {k} incomplete for {now - self._set_progress:.2f} s: "
+                  f"{', '.join(missing)} lost; cause: {cause}")  # fmt: skip
+        LOG.error("brdct-hil run: error: %s", reason)
+        self.lost_frame = reason
+        self._abort_now(max(k, 0) * self.dt, FaultBit.RX_TIMEOUT, reason)
+        self._end(reason)
+        self._set_progress = None
+        return True
 
     def poll(self) -> int:
         """Lockstep, cooperative: handle every pending frame (cycles run as sets complete); cycles run."""
@@ -616,6 +659,7 @@ class ControllerService(BusNode):
         if self.runlog is not None:
             doc["runlog"] = self.runlog.summary()
         doc["writer"] = self.writer.stats()
+        doc["rx_queue"] = {**self.rxq.stats(), "lost_frame": self.lost_frame}
         return doc
 
     def _realtime_stats(self) -> dict[str, Any] | None:

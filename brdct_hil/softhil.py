@@ -560,7 +560,7 @@ def run_service(config: str | Path | None, out: str | Path | None, *, json_resul
     with stop_on_signals(stop):  # until the results are written: a second signal only repeats the stop
         svc = ControllerService(node, None, out_dir, stop=stop)  # config, DBC, bus load checked before the bus opens
         with apply_realtime(node.realtime) as svc.rt:  # not permitted: one line (exit 2 when required), before any frame
-            svc.bus = open_bus(node.bus)
+            svc.bus = open_bus(node.bus, svc.reads())  # SocketCAN: kernel filters to the frames the controller reads
             try:
                 with svc:
                     svc.run()

@@ -11,6 +11,9 @@ bus:
   bitrate: 1000000            # must match the bus; the start-up bus-load check uses it
   receive_own_messages: false
   options: {}                 # e.g. {fd: false, ignore_rx_error_frames: false}
+  receive_buffer_bytes: 4194304 # socket receive buffer (socketcan, udp_multicast): 4 MiB rides out a descheduled
+                              # process; the kernel's drop count (queue overflow) is reported in rx_stats.json rx_queue
+  kernel_filters: true        # socketcan: the kernel passes only the frames this node reads (python-can can_filters)
 
 timing:
   mode: realtime

@@ -10,6 +10,9 @@ bus:                          # python-can: can.Bus(interface=, channel=, bitrat
   bitrate: 1000000            # bit/s; also the bus-load check at start-up (ignored by virtual/udp_multicast drivers)
   receive_own_messages: false
   options: {}                 # any further python-can keyword arguments, e.g. {port: 43113} for udp_multicast
+  receive_buffer_bytes: 4194304 # socket receive buffer (socketcan, udp_multicast): 4 MiB rides out a descheduled
+                              # process; the kernel's drop count (queue overflow) is reported in rx_stats.json rx_queue
+  kernel_filters: true        # socketcan: the kernel passes only the frames this node reads (python-can can_filters)
 
 timing:
   mode: lockstep              # lockstep (deterministic, as fast as the round trip allows) | realtime (1 ms deadlines)

@@ -17,6 +17,9 @@ bus:
   bitrate: 1000000            # vcan has no bitrate; used by the start-up bus-load check only
   receive_own_messages: false
   options: {}
+  receive_buffer_bytes: 4194304 # 4 MiB socket receive buffer; a queue overflow is reported (rx_stats.json rx_queue)
+  kernel_filters: false       # the vcan stage floods foreign IDs to test the nodes' own screening: let them through
+                              # (bench.yaml: true, the kernel passes only the frames a node reads)
 
 timing:
   mode: lockstep

@@ -26,7 +26,7 @@ def run_ecu(config: str | Path | None, out: str | Path | None, *, json_result: s
     with stop_on_signals(stop):  # until the results are written: a second signal only repeats the stop
         ecu = BenchEcu(node, None, out_dir, stop=stop, codec=codec, injector=faults)  # type: ignore[arg-type]  # configs checked before the bus opens
         with apply_realtime(node.realtime) as ecu.rt:  # not permitted: one line (exit 2 when required), before any frame
-            ecu.bus = open_bus(node.bus)
+            ecu.bus = open_bus(node.bus, [(codec.frame_id(n), codec.is_extended(n)) for n in ("CTRL_CMD", "CTRL_STATUS")])
             try:
                 with ecu:
                     ecu.run()

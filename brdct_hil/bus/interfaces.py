@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -61,7 +61,7 @@ __all__ = [
 MODES = ("realtime", "lockstep")
 TRIGGERS = ("deadline", "sensor_set")
 RUNLOG_FORMATS = ("blf", "asc", "log")
-_RESERVED_OPTIONS = frozenset({"interface", "bustype", "channel", "bitrate", "receive_own_messages"})
+_RESERVED_OPTIONS = frozenset({"interface", "bustype", "channel", "bitrate", "receive_own_messages", "receive_buffer_bytes", "kernel_filters"})
 
 
 @dataclass(frozen=True)
@@ -73,6 +73,8 @@ class BusConfig:
     bitrate: int = 1_000_000
     receive_own_messages: bool = False
     options: Mapping[str, Any] = field(default_factory=dict)  # filled by load_node_config
+    receive_buffer_bytes: int = 4 * 1024 * 1024  # socket receive buffer (socketcan, udp_multicast); overflow is reported
+    kernel_filters: bool = True  # socketcan: the kernel passes only the frames this node reads (can_filters)
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
@@ -80,6 +82,8 @@ class BusConfig:
             errors.append(("bitrate", f"must be > 0 bit/s, got {self.bitrate}"))
         if not self.channel:
             errors.append(("channel", "must not be empty"))
+        if not 0 <= self.receive_buffer_bytes <= 1 << 30:
+            errors.append(("receive_buffer_bytes", "must be within 0..1 GiB (0: the kernel default)"))
         return errors
 
 
@@ -293,8 +297,12 @@ def echoes_own_frames(bus_cfg: BusConfig) -> bool:
     return bus_cfg.interface == "udp_multicast" or bus_cfg.receive_own_messages
 
 
-def open_bus(bus_cfg: BusConfig) -> can.BusABC:
-    """``can.Bus`` from config; any failure -> one-line :class:`BusConfigError`."""
+def open_bus(bus_cfg: BusConfig, reads: Iterable[tuple[int, bool]] | None = None) -> can.BusABC:
+    """``can.Bus`` from config; any failure -> one-line :class:`BusConfigError`.
+
+    ``reads``: the (ID, extended) frames the node reads; on ``socketcan`` with ``kernel_filters`` the
+    kernel passes only those (error frames still come: python-can's error filter is separate).
+    """
     from can.interfaces import VALID_INTERFACES
 
     iface = bus_cfg.interface
@@ -307,6 +315,10 @@ def open_bus(bus_cfg: BusConfig) -> can.BusABC:
         kwargs.setdefault("fd", False)  # classic CAN, like the DBC
     if bus_cfg.receive_own_messages:
         kwargs["receive_own_messages"] = True
+    if iface == "socketcan" and bus_cfg.kernel_filters and reads is not None and "can_filters" not in kwargs:
+        from brdct_hil.bus.rxqueue import kernel_filters
+
+        kwargs["can_filters"] = kernel_filters(reads)
     try:
         return make_bus(iface, bus_cfg.channel, bitrate=bus_cfg.bitrate, **kwargs)
     except Exception as exc:  # python-can drivers raise CanError, OSError, ImportError, ValueError, ...

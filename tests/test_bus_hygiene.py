@@ -1,0 +1,108 @@
+"""Receive-side hygiene: kernel filters to the node's own frames (SocketCAN), a large receive buffer
+and the kernel's drop count (queue overflow) reported; a flood of foreign IDs that fits beside the
+node's own frames does not abort a shift; in lockstep a lost frame is reported with its cause."""
+
+from __future__ import annotations
+
+import hashlib
+import socket
+import time
+import uuid
+from dataclasses import replace
+from pathlib import Path
+
+import can
+import pytest
+
+from brdct_hil.bus import interfaces
+from brdct_hil.bus.codec import BusCodec
+from brdct_hil.bus.contract import FaultBit
+from brdct_hil.bus.interfaces import load_node_config, open_bus
+from brdct_hil.bus.rxqueue import RxQueue, bus_socket, kernel_filters
+from brdct_hil.service import ControllerService
+from brdct_hil.softhil import run_softhil
+from tests.test_service import SAFETY, Bench
+
+
+def test_issue13_kernel_filters_pass_exactly_the_frames_read(monkeypatch, tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    assert kernel_filters([(0x110, False), (0x80, True), (0x110, False)]) == [
+        {"can_id": 0x80, "can_mask": 0x1FFFFFFF, "extended": True}, {"can_id": 0x110, "can_mask": 0x7FF, "extended": False}]
+    seen: dict = {}
+    monkeypatch.setattr(interfaces, "make_bus", lambda iface, channel, **kw: seen.update(kw) or object())
+    node = load_node_config()
+    svc = ControllerService(node, None, tmp_path, ctrl_cfg=ctrl_cfg)  # type: ignore[arg-type]
+    open_bus(replace(node.bus, interface="socketcan", channel="can0"), svc.reads())
+    codec = BusCodec.default()
+    want = {codec.frame_id(n) for n in ("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE", "BENCH_STATUS", "SUPERVISOR_REQ")}
+    assert {f["can_id"] for f in seen["can_filters"]} == want and not any(f["extended"] for f in seen["can_filters"])
+    seen.clear()
+    open_bus(replace(node.bus, interface="socketcan", channel="can0", kernel_filters=False), svc.reads())
+    assert "can_filters" not in seen
+
+
+def test_issue13_receive_buffer_set_and_overflow_counted() -> None:
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        rx.bind(("127.0.0.1", 0))
+        big = RxQueue(rx, 4 * 1024 * 1024)
+        assert big.buffer_bytes is not None and big.buffer_bytes >= 4 * 1024 * 1024  # granted (Linux doubles it)
+        small = RxQueue(rx, 4096)
+        assert small.stats()["detect"] and small.poll() == 0
+        for _ in range(2000):  # never read: the queue overflows
+            tx.sendto(b"x" * 64, rx.getsockname())
+        time.sleep(0.05)
+        dropped = small.poll()
+        assert dropped > 0 and small.drops == dropped and small.poll() == 0
+    finally:
+        rx.close()
+        tx.close()
+    assert RxQueue(None).poll() == 0 and bus_socket(object()) is None
+
+
+def _sha(p: Path) -> str:
+    return hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+@pytest.mark.slow
+def test_issue13_flood_of_foreign_ids_that_fits_does_not_abort_the_shift(tmp_path: Path) -> None:
+    """A third node floods two foreign IDs every cycle (2 kHz: 270 kbit/s beside our 556 kbit/s, fits a
+    1 Mbit/s bus): counted and reported, never a fault; the shift is the clean run bit for bit."""
+    clean = run_softhil(out_dir=tmp_path / "clean", plot=False)
+
+    def flood(bus: can.BusABC, k: int) -> None:
+        for fid in (0x333, 0x7E0):
+            bus.send(can.Message(arbitration_id=fid, data=bytes(8), is_extended_id=False))
+
+    res = run_softhil(out_dir=tmp_path / "flood", plot=False, injector=flood)
+    stats = res.controller["rx_stats"]
+    assert sum(stats["unknown_ids"].values()) >= 2 * 2600 and set(stats["unknown_ids"]) == {"0x333", "0x7E0"}
+    assert res.controller["fault_bits"] & ~FaultBit.SUPERVISOR_STOP == 0 and res.controller["failure"] is None
+    assert _sha(res.files["trace"]) == _sha(clean.files["trace"])
+
+
+def test_issue13_lockstep_lost_frame_is_reported_with_its_cause(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    codec = BusCodec.default()
+    node = load_node_config()
+    node = replace(node, bus=replace(node.bus, channel=f"lost-{uuid.uuid4()}"),
+                   timeouts=replace(node.timeouts, lockstep_reply_s=0.2, idle_s=5.0))  # fmt: skip
+    bus, peer = open_bus(node.bus), open_bus(node.bus)
+    bench = Bench(codec, peer)
+    try:
+        with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
+            for k in range(5):
+                bench.cycle(k)
+            bench.status()
+            bench.send("BENCH_SPEED", {"PsSpeed": bench.w, "Clutch2Speed": bench.w * 8.34 / 15.4, "WheelSpeed": bench.w / 15.4}, 5)
+            bench.send("BENCH_ACTUATOR", {"Act1Angle": 0.05, "Act2Angle": 0.0, "Act1Force": 250.0, "Act2Force": 0.0}, 5)
+            t = time.monotonic()
+            res = svc.run()  # BENCH_TORQUE of cycle 5 never comes
+            waited = time.monotonic() - t
+    finally:
+        bus.shutdown()
+        peer.shutdown()
+    assert res.cycles == 5 and waited < 2.0  # detected after lockstep_reply_s, long before idle_s
+    assert "sensor set of cycle 5 incomplete" in res.end_reason and "BENCH_TORQUE lost" in res.end_reason
+    assert "cause: never received" in res.end_reason
+    assert res.fault_bits & FaultBit.RX_TIMEOUT
+    assert res.rx_stats["rx_queue"]["lost_frame"] == res.end_reason
