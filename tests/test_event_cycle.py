@@ -33,8 +33,12 @@ def test_issue13_trigger_reanchors_the_fallback_deadline() -> None:
     assert tk.trigger(100.0014, 0.0005) == 1 and tk.deadline == pytest.approx(100.0029, abs=1e-12)
     clk.t = 100.0029  # no set this time: the deadline fallback
     assert tk.tick() == 2
+    clk.t = 100.5  # a set that waited 0.5 s in the socket (a backlog): the fallback is not in the past
+    assert tk.trigger(100.0, 0.0005) == 3 and tk.deadline == pytest.approx(100.5005, abs=1e-12)
+    clk.t = 100.5001
+    assert tk.end_cycle() is False and tk.tick() == 4 and tk.skipped == 0  # no bogus "skipped" deadlines
     st = tk.stats()
-    assert st.triggered == 2 and st.ticks == 3 and st.skipped == 0
+    assert st.triggered == 3 and st.ticks == 5 and st.skipped == 0
     assert st.wake_lateness_us["p50"] == pytest.approx(20.0) and set(st.wake_lateness_us) == {"p50", "p99", "p99.9", "max"}
     assert st.work_us["max"] == pytest.approx(180.0)
 

@@ -150,12 +150,13 @@ class DeadlineTicker:
         """Start cycle ``n`` on an event at ``t_event`` (the sensor set arrived): lateness is now - ``t_event``.
 
         The grid is re-anchored on the event: the next deadline (the fallback, should the next event
-        not come) is ``t_event + period + slack_s``.
+        not come) is ``t_event + period + slack_s``, or ``slack_s`` from now when the event is older
+        than a period (a backlog: the next set is most likely queued already; never a deadline in the past).
         """
         now = self.clock()
         self.triggered += 1
         n = self._start(now, now - t_event)
-        self.t0 = t_event + self.period_s + slack_s - self.n * self.period_s
+        self.t0 = max(t_event, now - self.period_s) + self.period_s + slack_s - self.n * self.period_s
         return n
 
     def _start(self, now: float, late: float) -> int:
