@@ -657,6 +657,7 @@ class ControllerService(BusNode):
         doc["safety"] = self.safety.stats()
         doc["realtime"] = self._realtime_stats()
         if self.runlog is not None:
+            self.writer.sync()  # every frame handed to the writer counted before the summary
             doc["runlog"] = self.runlog.summary()
         doc["writer"] = self.writer.stats()
         doc["rx_queue"] = {**self.rxq.stats(), "lost_frame": self.lost_frame}

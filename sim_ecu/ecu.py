@@ -536,6 +536,7 @@ class BenchEcu(BusNode):
         if inject is not None:
             doc["inject"] = inject
         if self.runlog is not None:
+            self.writer.sync()  # every frame handed to the writer counted before the summary
             doc["runlog"] = self.runlog.summary()
         doc["writer"] = self.writer.stats()
         return doc

@@ -129,3 +129,18 @@ def test_issue13_sigterm_to_realtime_pair_flushes_everything_zero_drops(tmp_path
         assert sum(1 for _ in csv.reader(f)) - 1 == res["frames_rx"] + res["frames_tx"]
     ecu = json.loads((tmp_path / "sim-ecu.json").read_text(encoding="utf-8"))
     assert ecu["rx_stats"]["writer"]["writer_drops"] == 0
+
+
+def test_issue13_sync_waits_for_every_queued_record() -> None:
+    """Statistics read after sync() (run-log counts in rx_stats.json, before close) are complete."""
+    got: list[int] = []
+
+    def slow(i: int) -> None:
+        time.sleep(0.001)
+        got.append(i)
+
+    w = BackgroundWriter("t")
+    for i in range(50):
+        w.put(slow, i)
+    assert w.sync(10.0) and got == list(range(50))
+    w.close()

@@ -147,6 +147,15 @@ class BackgroundWriter:
         if self.drops:
             LOG.warning("writer %s: %d records dropped in all (writer_drops)", self.name, self.drops)
 
+    def sync(self, timeout_s: float = 10.0) -> bool:
+        """Wait until every record queued so far is written (statistics read after it are complete)."""
+        if self.inline or self._closed or self._thread is None:
+            return True
+        done = threading.Event()
+        if not self.put(done.set):
+            return False
+        return done.wait(timeout_s)
+
     @property
     def pending(self) -> int:
         return len(self._q)
