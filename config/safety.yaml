@@ -16,12 +16,12 @@ rx:                               # receive stage: freshness + E2E (RxMonitor) +
                                   # values for at most 3 controller cycles, the 4th is a fault (HOLD_LIMIT + reason).
                                   # Silence of a 1 ms frame: fault <= 3 ms + 4 cycles + 1 cycle = 8 ms after its last frame
   supervisor_required: true       # armed needs a fresh SUPERVISOR_REQ: a stop request must be able to reach us
-  unknown_id_limit: 25.0          # unknown-ID frames: +1 each, leaking 3000/s; level 25 = a babbling node. The leak is the
-  unknown_id_leak_per_s: 3000.0   # bus capacity our frames leave free (1 Mbit/s - 55.6 % = 444 kbit/s = 3300 frames of
-                                  # 135 bits a second), judged on the monotonic clock (realtime) or per cycle (lockstep,
-                                  # 3 frames a cycle): foreign traffic that still fits beside ours (own frames on time)
-                                  # is counted and reported, never a fault; a 5 kHz babble (more than fits) trips in
-                                  # ~12 ms; a stray frame never does. SocketCAN filters foreign IDs in the kernel anyway.
+  unknown_id_limit: 15.0          # unknown-ID frames: +1 each, leaking 2000/s; level 15 = a babbling node. The leak is
+  unknown_id_leak_per_s: 2000.0   # foreign traffic that still fits beside our 556 kbit/s on 1 Mbit/s (2000 frames of
+                                  # 135 bits a second = 270 kbit/s), judged on the monotonic clock (realtime) or per
+                                  # cycle (lockstep: 2 frames a cycle): such a flood (own frames on time) is counted
+                                  # and reported, never a fault; a 5 kHz babble trips in ~11 ms; a stray frame never.
+                                  # On SocketCAN the kernel filters foreign IDs out anyway (bus.kernel_filters).
 
 plausibility:
   lock_detect_rad_s: 0.2          # |w_ps - w_ck| < 0.2 rad/s: clutch k locked (noise 0.005 rad/s, 1 ms skew < 0.1 rad/s [N])
