@@ -59,7 +59,9 @@ from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_own_frames
 from brdct_hil.bus.node import BusNode
 from brdct_hil.bus.runlog import RunLog
-from brdct_hil.bus.timing import CycleCount, DeadlineTicker, LockstepSet, StopFlag, TickStats
+from brdct_hil.bus.rxqueue import RxQueue, bus_socket
+from brdct_hil.bus.timing import TAIL_QS, CycleCount, DeadlineTicker, LockstepSet, StopFlag, TickStats, percentiles
+from brdct_hil.bus.writer import BackgroundWriter
 from brdct_hil.control.controller import Command, Measurement, ShiftController
 from brdct_hil.control.design import FeedbackDesign, design_feedback
 from brdct_hil.control.shift import Phase
@@ -106,6 +108,7 @@ class ServiceResult:
     failure: str | None = None  # why the shift did not succeed (exit code 1), None when it did
     core_fault: str | None = None  # the controller core's first fault (or exception), None when there was none
     core_raised: bool = False  # the core raised: the service took the bench to the safe state and ended
+    writer_drops: int = 0  # run-log frames and trace rows the writer could not keep (queue full); reported, never silent
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -179,7 +182,20 @@ class ControllerService(BusNode):
         self._last_bench_mono: float | None = None
         self._last_idle_hb: float | None = None
         self.ticker: DeadlineTicker | None = None
+        # realtime: the sensor-set frames accepted (with a new counter) since the last cycle, and when the set completed
+        self._fresh: set[str] = set()
+        self._set_mono: float | None = None  # monotonic time the last frame of the set was received
+        self._set_stamp: float | None = None  # its receive timestamp (SocketCAN / udp: the kernel's, wall clock)
+        self._set_arrival = 0.0  # that timestamp on the monotonic clock: the event a triggered cycle is late against
+        self._rx_tx: list[float] = []  # last set frame received -> CTRL_CMD handed to the socket [s]
+        self._rx_tx_kernel: list[float] = []  # the same from the kernel's receive timestamp [s]
+        self._cmd_mono = self._cmd_wall = 0.0  # when the last frame was handed to the socket
+        self.fallbacks = 0  # event-triggered realtime: cycles run on the deadline (set incomplete, last values held)
         self.runlog: RunLog | None = None
+        self.rxq = RxQueue(None)  # the receive socket's buffer and kernel drop count (set at open)
+        self.lost_frame: str | None = None  # lockstep: the lost frame and its cause, once detected
+        self._set_progress: float | None = None  # lockstep: wall time a frame of the pending set last came
+        self.writer = BackgroundWriter("controller", inline=True)  # replaced at open(): a writer thread in realtime
         self._trace_file: Any = None
         self._trace: Any = None
         self._open = False
@@ -199,16 +215,28 @@ class ControllerService(BusNode):
         self._open = True
         self.out_dir.mkdir(parents=True, exist_ok=True)
         rl = self.node.runlog
+        # run log, decoded CSV and trace: off the hot path in realtime (writer thread), in order and at once in lockstep
+        self.writer = BackgroundWriter("controller", capacity=rl.writer_queue, inline=self.lockstep)
         if rl.enabled:
             self.runlog = RunLog(self.out_dir, self.codec, name=rl.name, fmt=rl.format, decoded_csv=rl.decoded_csv, channel=str(self.node.bus.channel))
         if self.node.service.trace:
             self._trace_file = open(self.out_dir / "ctrl_trace.csv", "w", newline="", encoding="utf-8")  # noqa: SIM115
             self._trace = csv.writer(self._trace_file, lineterminator="\n")
             self._trace.writerow(CTRL_TRACE_COLUMNS)
+        self.rxq = RxQueue(bus_socket(self.bus), self.node.bus.receive_buffer_bytes)
         self._t0 = self.clock()
         self._started_mono = self._t0
 
+    def reads(self) -> list[tuple[int, bool]]:
+        """(ID, extended) of every frame this node reads: the kernel filter on SocketCAN."""
+        c = self.codec
+        return [(c.frame_id(n), c.is_extended(n)) for n in (*REQUIRED_INPUTS, "SUPERVISOR_REQ")]
+
     def flush(self) -> None:
+        """Hand the trace and the run log to the OS (queued behind every record before it)."""
+        self.writer.put(self._flush_files)
+
+    def _flush_files(self) -> None:
         if self._trace_file is not None:
             self._trace_file.flush()
         if self.runlog is not None:
@@ -224,6 +252,7 @@ class ControllerService(BusNode):
                 self._abort_now(self.k * self.dt if self.k >= 0 else 0.0, FaultBit.SUPERVISOR_STOP, "service closed")
             self._send_safe_final()
         finally:
+            self.writer.close()  # every queued frame and trace row written before the files close
             try:
                 self._write_rx_stats()
             finally:
@@ -241,7 +270,7 @@ class ControllerService(BusNode):
         dec = self.codec.decode_message(msg)  # keyed by (ID, ID format); remote/CAN FD/error frames told apart
         self.frames_rx += 1
         if self.runlog is not None:
-            self.runlog.rx(msg, dec)
+            self.writer.put(self.runlog.rx, msg, dec)
         if dec.status is FrameStatus.ERROR_FRAME:  # SocketCAN error frame: bus health (bus-off, error passive)
             self.safety.receive_error_frame(error_frame_of(msg), t_s)  # type: ignore[arg-type]
             return
@@ -252,11 +281,20 @@ class ControllerService(BusNode):
         name = dec.name
         if name == "SUPERVISOR_REQ":
             self._supervisor(dec.signals)
-        elif self.lockstep and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
+        elif not self.lockstep:
+            if name in self.sensor_set.names:
+                self._fresh.add(name)  # type: ignore[arg-type]
+                if len(self._fresh) == len(self.sensor_set.names) and self._set_mono is None:
+                    self._set_complete(msg.timestamp)
+        elif self.lockstep and (name in self.sensor_set.names) and self._note_set_frame() and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
             k = self.cycles.advance(dec.counter)  # type: ignore[arg-type]
             self.cycle(k * self.dt, k)
             if self.node.service.max_duration_s is not None and k * self.dt >= self.node.service.max_duration_s:
                 self._end("max_duration_s reached")
+
+    def _note_set_frame(self) -> bool:
+        self._set_progress = self.clock()
+        return True
 
     def _supervisor(self, sig: Any) -> None:
         shift = int(sig["ShiftRequest"])
@@ -291,6 +329,26 @@ class ControllerService(BusNode):
         self.transmit(k, cmd)  # 5 CTRL_STATUS every 10 ms, CTRL_CMD
         self.record(k, t_s, m, cmd)
         return cmd
+
+    def _set_complete(self, stamp: float) -> None:
+        """The sensor set is complete: note when (monotonic), and when its last frame reached the host
+        (the receive timestamp, wall clock, mapped onto the monotonic clock; never later than now)."""
+        now, wall = self.clock(), time.time()
+        self._set_mono, self._set_stamp = now, stamp
+        self._set_arrival = now - min(max(wall - stamp, 0.0), 1.0) if stamp else now
+
+    def _latency(self) -> None:
+        """Realtime, after a cycle: rx -> tx (the last frame of its sensor set received -> CTRL_CMD handed to
+        the socket); then the next set starts empty (frames with new counters from now on). A set not
+        complete at a deadline fallback stays open: its remaining frames still trigger a cycle."""
+        if self._set_mono is None:
+            return
+        self._fresh.clear()
+        if len(self._rx_tx) < 1_000_000:
+            self._rx_tx.append(self._cmd_mono - self._set_mono)  # type: ignore[operator]
+            if self._set_stamp:
+                self._rx_tx_kernel.append(self._cmd_wall - self._set_stamp)
+        self._set_mono = self._set_stamp = None
 
     def rx_check(self, t_s: float) -> CyclePlan:
         """The safety layer's verdict at ``t_s``: usable inputs, faults, arming, reset (see :mod:`brdct_hil.safety`)."""
@@ -381,6 +439,9 @@ class ControllerService(BusNode):
         else:
             row.extend((m.w_ps_rad_s, m.w_c1_rad_s, m.w_c2_rad_s, m.w_v_rad_s, m.theta1_rad, m.force1_n,
                         m.theta2_rad, m.force2_n, m.t_ps_nm, m.t_d_nm))  # fmt: skip
+        self.writer.put(self._write_trace_row, row)
+
+    def _write_trace_row(self, row: list[Any]) -> None:
         self._trace.writerow([repr(v) if type(v) is float else v for v in row])
 
     # -- state helpers ----------------------------------------------------------------------
@@ -402,6 +463,7 @@ class ControllerService(BusNode):
     def _abort(self, t_s: float) -> None:
         if self.ctrl.phase != Phase.ABORTED:
             self.ctrl.abort(t_s)
+            self.flush()  # a fault: what led to it reaches the OS now
 
     def _abort_now(self, t_s: float, bits: int, reason: str) -> None:
         """A fault outside a cycle (stop between lockstep sets, shutdown): latch it and abort the shift."""
@@ -430,6 +492,7 @@ class ControllerService(BusNode):
         fid, extended, fd = self._tx_format[name]
         msg = can.Message(arbitration_id=fid, data=data, is_extended_id=extended, is_fd=fd, timestamp=time.time())
         res = self.sender.send(msg)  # allow-list, bounded retries of ENOBUFS; never raises
+        self._cmd_mono, self._cmd_wall = self.clock(), time.time()
         if not res.ok:  # a comms fault for the bus health (consecutive failures fault), the frame is lost
             self.events |= FaultBit.BUS_ERROR
             self.send_errors += 1
@@ -439,7 +502,7 @@ class ControllerService(BusNode):
         self.echo.sent(msg)
         self.frames_tx += 1
         if self.runlog is not None:
-            self.runlog.tx(msg)
+            self.writer.put(self.runlog.tx, msg)
 
     def _send_status(self, k: int) -> None:
         self._send(
@@ -473,11 +536,40 @@ class ControllerService(BusNode):
     def _check_peer(self) -> None:
         now = self.clock()
         to = self.node.timeouts
+        dropped = self.rxq.poll()
+        if dropped:  # the kernel's receive queue overflowed: frames lost before we could read them
+            self.events |= FaultBit.BUS_ERROR
+            LOG.warning("brdct-hil run: warning: receive queue overflow on %s: %d frames dropped by the kernel (buffer %s bytes)",
+                        bus_label(self.node.bus), dropped, self.rxq.buffer_bytes)
+        if self.lockstep and self._lost_set_frame(now):
+            return
         if self._last_bench_mono is None:
             if now - self._t0 > to.start_s:
                 raise ServiceError(f"no frames from the bench within {to.start_s:g} s on {bus_label(self.node.bus)}")
         elif now - self._last_bench_mono > to.idle_s:
             raise ServiceError(f"the bench went silent for {to.idle_s:g} s on {bus_label(self.node.bus)} (last cycle {self.k})")
+
+    def _lost_set_frame(self, now: float) -> bool:
+        """Lockstep: the pending sensor set stayed incomplete for ``timeouts.lockstep_reply_s``: a frame was lost.
+
+        Reported with its cause (a receive-queue overflow the kernel counted, else not received at all), the
+        shift aborted (RX_TIMEOUT), the service ended -- never a silent wait (the bench stops too: no reply).
+        """
+        pending = self.sensor_set.have
+        if not pending or self._set_progress is None or now - self._set_progress <= self.node.timeouts.lockstep_reply_s:
+            return False
+        missing = sorted(self.sensor_set.names - pending)
+        k = self.cycles.next
+        cause = (f"the receive queue overflowed ({self.rxq.drops} frames dropped by the kernel)" if self.rxq.drops
+                 else "never received (lost on the bus or not sent)")  # fmt: skip
+        reason = (f"lockstep: sensor set of cycle {k} incomplete for {now - self._set_progress:.2f} s: "
+                  f"{', '.join(missing)} lost; cause: {cause}")  # fmt: skip
+        LOG.error("brdct-hil run: error: %s", reason)
+        self.lost_frame = reason
+        self._abort_now(max(k, 0) * self.dt, FaultBit.RX_TIMEOUT, reason)
+        self._end(reason)
+        self._set_progress = None
+        return True
 
     def poll(self) -> int:
         """Lockstep, cooperative: handle every pending frame (cycles run as sets complete); cycles run."""
@@ -512,24 +604,48 @@ class ControllerService(BusNode):
                 self._check_peer()
 
     def _run_realtime(self) -> None:
+        """Absolute-deadline ticks; with ``timing.trigger: sensor_set`` a cycle starts as soon as the sensor set
+        is complete with new counters, and on the (re-anchored) deadline only when it is not (last values held)."""
         gc.collect()
         gc.freeze()  # set-up objects out of the collector's way: shorter pauses in the loop
         ticker = self.ticker = DeadlineTicker(self.dt, clock=self.clock)
+        event, slack = self.node.timing.trigger == "sensor_set", self.node.timing.fallback_s
         ticker.start()
         t0 = self._t0 = ticker.t0
         recv, clock, max_d = self.bus.recv, self.clock, self.node.service.max_duration_s
+        wall0 = time.time()
+        while (msg := recv(0.0)) is not None:  # frames queued before the loop: checked and logged, no cycle on them
+            self.receive(msg, clock() - t0)
+            if msg.timestamp >= wall0 or clock() - t0 > 0.05:  # caught up (or a bounded catch-up): the loop starts
+                break
+        self._fresh.clear()
+        self._set_mono = None
         while not self.done and not self.stop:
-            while (left := ticker.remaining()) > 0:
+            while (left := ticker.remaining()) > 0 and not (event and self._set_mono is not None):
                 msg = recv(left)
                 if msg is not None:
                     self.receive(msg, clock() - t0)
-            n = ticker.tick()
-            self.cycle(n * self.dt, n, clock() - t0)
+            if event and self._set_mono is not None:
+                n = ticker.trigger(self._set_arrival, slack)
+            else:
+                n = ticker.tick()
+                self.fallbacks += event and self.k >= 0
+            wake = clock()
+            self.cycle(n * self.dt, n, wake - t0)
+            self._latency()
             ticker.end_cycle()
+            self._realtime_check(clock() - wake, ticker.remaining(), n)
             if max_d is not None and n * self.dt >= max_d:
                 self._end("max_duration_s reached")
             if n % 100 == 0:
                 self._check_peer()
+
+    def _realtime_check(self, work_s: float, slack_s: float, n: int) -> None:
+        """A runaway cycle (realtime self-check) is a fault: the shift aborts, the bench goes safe, the reason is kept."""
+        reason = self.realtime_check(work_s, slack_s, n)
+        if reason is not None:
+            LOG.error("brdct-hil run: error: realtime self-check at cycle %d: %s; the bench is taken to the safe state", n, reason)
+            self._abort_now(n * self.dt, FaultBit.DEADLINE_OVERRUN, f"realtime: {reason}")
 
     # -- results ----------------------------------------------------------------------------
 
@@ -540,15 +656,34 @@ class ControllerService(BusNode):
         doc["echoes_dropped"] = self.echo.echoes
         doc["send_failures"] = self.send_errors
         doc["safety"] = self.safety.stats()
+        doc["realtime"] = self._realtime_stats()
         if self.runlog is not None:
+            self.writer.sync()  # every frame handed to the writer counted before the summary
             doc["runlog"] = self.runlog.summary()
+        doc["writer"] = self.writer.stats()
+        doc["rx_queue"] = {**self.rxq.stats(), "lost_frame": self.lost_frame}
         return doc
+
+    def _realtime_stats(self) -> dict[str, Any] | None:
+        rt = self.rt
+        if rt is None:
+            return None
+        return {**rt.report.as_dict(), "runaway": self.realtime_fault, "gc_collections": rt.gc_collections}
 
     def _write_rx_stats(self) -> None:
         (self.out_dir / "rx_stats.json").write_text(json.dumps(self.rx_stats(), indent=2) + "\n", encoding="utf-8")
 
     def timing_stats(self) -> TickStats | None:
         return None if self.ticker is None else self.ticker.stats()
+
+    def timing(self) -> dict[str, Any] | None:
+        """Ticker statistics plus the trigger, deadline fallbacks and rx -> tx latency (us)."""
+        ts = self.timing_stats()
+        if ts is None:
+            return None
+        return {**ts.as_dict(), "trigger": self.node.timing.trigger, "fallbacks": self.fallbacks,
+                "rx_tx_us": percentiles([v * 1e6 for v in self._rx_tx], TAIL_QS),
+                "rx_tx_kernel_us": percentiles([v * 1e6 for v in self._rx_tx_kernel], TAIL_QS)}  # fmt: skip
 
     def failure(self) -> str | None:
         """Why the run did not succeed, or None: a fault bit latched (a supervisor stop only counts
@@ -560,7 +695,6 @@ class ControllerService(BusNode):
         return "shift aborted" if self.ctrl.phase == Phase.ABORTED and not done else None
 
     def result(self) -> ServiceResult:
-        ts = self.timing_stats()
         return ServiceResult(
             cycles=self.k + 1,
             armed_cycles=self.armed_cycles,
@@ -570,8 +704,9 @@ class ControllerService(BusNode):
             frames_rx=self.frames_rx,
             frames_tx=self.frames_tx,
             rx_stats=self.rx_stats(),
-            timing=None if ts is None else ts.as_dict(),
+            timing=self.timing(),
             failure=self.failure(),
             core_fault=self.core_fault,
             core_raised=self.core_raised,
+            writer_drops=self.writer.drops,
         )

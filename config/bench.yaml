@@ -11,10 +11,16 @@ bus:
   bitrate: 1000000            # must match the bus; the start-up bus-load check uses it
   receive_own_messages: false
   options: {}                 # e.g. {fd: false, ignore_rx_error_frames: false}
+  receive_buffer_bytes: 4194304 # socket receive buffer (socketcan, udp_multicast): 4 MiB rides out a descheduled
+                              # process; the kernel's drop count (queue overflow) is reported in rx_stats.json rx_queue
+  kernel_filters: true        # socketcan: the kernel passes only the frames this node reads (python-can can_filters)
 
 timing:
   mode: realtime
   busload_limit_percent: 60.0
+  trigger: sensor_set         # realtime controller: a cycle when the sensor set is complete with new counters
+                              # (lowest rx->tx latency) | deadline (a cycle per tick of its own 1 ms grid)
+  fallback_s: 0.0005          # set not complete 1 period + 0.5 ms after the last cycle: run on the deadline, last values held
 
 dbc: null                     # the shipped dbc/brdct_bench.dbc (the bench's contract)
 controller: controller.yaml
@@ -47,3 +53,13 @@ service:
 
 ecu:                          # (sim-ecu only)
   supervisor: false
+
+realtime:                     # process set-up at start (brdct_hil/nodes/realtime.py), DESIGN section 12
+  enabled: true
+  policy: fifo                # SCHED_FIFO: measured here p99 wake lateness 40 us vs 236 us under SCHED_OTHER
+  priority: 80                # above the kernel's threaded IRQs (50), below the watchdogs (99)
+  cpus: [1]                   # pin to one CPU (keep it free of other load: isolcpus or a cpuset on the bench PC)
+  mlockall: true              # no page faults in the loop
+  gc: freeze                  # start-up objects frozen, no automatic collection in the loop; safe points collect
+  required: false             # true: a refused part (no CAP_SYS_NICE, no CPU 1) is an error, exit 2
+  runaway_ms: 50.0            # a cycle (or a run without blocking) longer than this: SCHED_OTHER + DEADLINE_OVERRUN fault

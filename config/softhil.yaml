@@ -10,10 +10,16 @@ bus:                          # python-can: can.Bus(interface=, channel=, bitrat
   bitrate: 1000000            # bit/s; also the bus-load check at start-up (ignored by virtual/udp_multicast drivers)
   receive_own_messages: false
   options: {}                 # any further python-can keyword arguments, e.g. {port: 43113} for udp_multicast
+  receive_buffer_bytes: 4194304 # socket receive buffer (socketcan, udp_multicast): 4 MiB rides out a descheduled
+                              # process; the kernel's drop count (queue overflow) is reported in rx_stats.json rx_queue
+  kernel_filters: true        # socketcan: the kernel passes only the frames this node reads (python-can can_filters)
 
 timing:
   mode: lockstep              # lockstep (deterministic, as fast as the round trip allows) | realtime (1 ms deadlines)
   busload_limit_percent: 60.0 # refuse to start when the DBC's cyclic load exceeds this at bus.bitrate
+  trigger: sensor_set         # realtime controller: a cycle when the sensor set is complete with new counters
+                              # (lowest rx->tx latency) | deadline (a cycle per tick of its own 1 ms grid)
+  fallback_s: 0.0005          # set not complete 1 period + 0.5 ms after the last cycle: run on the deadline, last values held
 
 dbc: null                     # null = the shipped dbc/brdct_bench.dbc
 controller: controller.yaml   # controller nominal config
@@ -56,3 +62,13 @@ ecu:                          # virtual bench ECU
   preload_t_ps_nm: 17.0       # operating point before the controller takes over: first gear, clutch 1 clamped;
   preload_force1_n: 250.0     #   equal to the controller's first-gear command (controller.yaml shift.t_ps_nm,
   preload_force2_n: 0.0       #   clamp_force_n, open_force_n); softhil sets them from the controller config
+
+realtime:                     # process set-up at start of `run` / `sim-ecu` / realtime softhil (brdct_hil/nodes/realtime.py)
+  enabled: false              # off for the shared-desktop default; config/bench.yaml turns it on
+  policy: fifo                # fifo | rr | other
+  priority: 80                # 1..99 (fifo/rr)
+  cpus: []                    # CPU affinity, e.g. [1]; [] = leave as is
+  mlockall: true              # lock current and future pages
+  gc: freeze                  # normal | freeze | disable
+  required: false             # true: a part that cannot be applied is an error (exit 2)
+  runaway_ms: 50.0            # a cycle longer than this drops to SCHED_OTHER with a DEADLINE_OVERRUN fault

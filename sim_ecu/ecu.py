@@ -26,7 +26,9 @@ Timing:
   (counter ``k mod 16``, state at ``t_k = k * period``), wait for CTRL_CMD with counter
   ``k mod 16``, apply it, integrate one period. Freshness is judged in simulated time.
 * ``realtime``: absolute-deadline ticks at the sensor period (the DBC cycle of BENCH_SPEED);
-  each tick publishes the set of ``t_k``, then integrates one period with the latest command.
+  each tick first integrates the period since the last publish with the latest command (the
+  controller's answer to that set, when it came in time: the timing of lockstep), then publishes
+  the set of ``t_k``.
 
 Supervisor role: with ``ecu.supervisor`` (the soft-HIL default) this node also plays the test
 supervisor (its frames carry SUPERVISOR_REQ, as an operator console would): ``mode run`` from
@@ -71,6 +73,7 @@ from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_o
 from brdct_hil.bus.node import BusNode
 from brdct_hil.bus.runlog import RunLog
 from brdct_hil.bus.timing import DeadlineTicker, StopFlag
+from brdct_hil.bus.writer import BackgroundWriter
 from brdct_hil.errors import UserError
 from sim_ecu.inject import Injector
 from sim_ecu.plant import BrdctPlant, PlantCommand, SensorModel, SensorSample, Truth
@@ -197,6 +200,7 @@ class BenchEcu(BusNode):
         self.frames_tx = 0
         self.ticker: DeadlineTicker | None = None
         self.runlog: RunLog | None = None
+        self.writer = BackgroundWriter("bench", inline=True)  # replaced at open(): a writer thread in realtime
         self._truth_file: Any = None
         self._truth: Any = None
         self._open = False
@@ -219,6 +223,7 @@ class BenchEcu(BusNode):
         self._open = True
         self.out_dir.mkdir(parents=True, exist_ok=True)
         rl = self.node.runlog
+        self.writer = BackgroundWriter("bench", capacity=rl.writer_queue, inline=self.lockstep)  # truth rows, run log
         if rl.enabled and self.node.ecu.runlog:
             self.runlog = RunLog(self.out_dir, self.codec, name=f"ecu_{rl.name}", fmt=rl.format,
                                  decoded_csv=rl.decoded_csv, channel=str(self.node.bus.channel))
@@ -231,6 +236,7 @@ class BenchEcu(BusNode):
         if not self._open:
             return
         self._open = False
+        self.writer.close()  # every queued truth row and frame written before the files close
         try:
             (self.out_dir / "ecu_rx_stats.json").write_text(json.dumps(self.rx_stats(), indent=2) + "\n", encoding="utf-8")
         finally:
@@ -250,7 +256,7 @@ class BenchEcu(BusNode):
             return
         self.frames_rx += 1
         if self.runlog is not None:
-            self.runlog.rx(msg, dec)
+            self.writer.put(self.runlog.rx, msg, dec)
         if dec.name == "CTRL_STATUS":
             if self.hb.update(dec, t_s):
                 self._hb_seen = True
@@ -316,7 +322,7 @@ class BenchEcu(BusNode):
         self.echo.sent(msg)
         self.frames_tx += 1
         if self.runlog is not None:
-            self.runlog.tx(msg)
+            self.writer.put(self.runlog.tx, msg)
 
     def _clipped(self, name: str, values: dict[str, float]) -> dict[str, float]:
         rng = self._clip[name]
@@ -357,6 +363,9 @@ class BenchEcu(BusNode):
                           cmd.t_ps_nm, cmd.force1_n, cmd.force2_n, temp1_c]
         row.extend(getattr(true_s, f) for f in _SENSOR_FIELDS)
         row.extend(getattr(truth, f) for f in _TRUTH_FIELDS)
+        self.writer.put(self._write_truth_row, row)
+
+    def _write_truth_row(self, row: list[Any]) -> None:
         self._truth.writerow([repr(float(v)) if isinstance(v, (float, bool)) else v for v in row])
 
     def integrate(self, cmd: PlantCommand) -> None:
@@ -457,13 +466,15 @@ class BenchEcu(BusNode):
         recv, clock = self.bus.recv, self.clock
         grace = max(1, round(self.node.timeouts.end_grace_s / self.period))
         after = 0
+        published = False
         while True:
             while (left := ticker.remaining()) > 0:
                 msg = recv(left)
                 if msg is not None:
                     self.receive(msg, clock() - t0)
-            ticker.tick()
-            now_s = clock() - t0
+            n = ticker.tick()
+            wake = clock()
+            now_s = wake - t0
             if self.stop and not self.finished:
                 self.finished = True
                 self.end_reason = f"stopped by {self.stop.reason}"
@@ -479,18 +490,24 @@ class BenchEcu(BusNode):
             if self.state == BenchState.INIT:
                 self.publish(0, 0.0, record=False)  # hold the operating point, plant frozen
             else:
-                if self.state == BenchState.NORMAL and not self.hb.valid("CTRL_STATUS", now_s):
+                if published:  # the period since the last publish, with the command that answered it (as lockstep)
+                    self.integrate(cmd)
+                    if not self.finished:
+                        self.k += 1
+                        if self.k >= self.steps:
+                            self.finished = True
+                            self.end_reason = "scenario complete"
+                    else:
+                        after += 1
+                # after the supervisor's stop (scenario end) the controller ends: its silence is no fault then
+                if self.state == BenchState.NORMAL and not self.finished and not self.hb.valid("CTRL_STATUS", now_s):
                     self.enter_safe("controller heartbeat lost", heartbeat=True)
                 self.publish(self.k, self.k * self.period, record=not self.finished)
-                self.integrate(cmd)
-                if not self.finished:
-                    self.k += 1
-                    if self.k >= self.steps:
-                        self.finished = True
-                        self.end_reason = "scenario complete"
-                else:
-                    after += 1
+                published = True
             ticker.end_cycle()
+            runaway = self.realtime_check(clock() - wake, ticker.remaining(), n)
+            if runaway is not None:  # the self-check dropped the process to SCHED_OTHER: the bench goes safe
+                self.enter_safe(f"realtime: {runaway}")
             if self.finished and (after >= grace or self.state == BenchState.INIT):
                 break
         self.done = True
@@ -520,7 +537,9 @@ class BenchEcu(BusNode):
         if inject is not None:
             doc["inject"] = inject
         if self.runlog is not None:
+            self.writer.sync()  # every frame handed to the writer counted before the summary
             doc["runlog"] = self.runlog.summary()
+        doc["writer"] = self.writer.stats()
         return doc
 
     def result(self) -> EcuResult:

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -35,10 +35,12 @@ from typing import Any
 import can
 
 from brdct_hil.errors import BusConfigError, ConfigError, shown
+from brdct_hil.bus.realtime_config import RealtimeConfig
 from brdct_hil.params import CONFIG_DIR, LAWS, from_mapping, read_yaml, spec
 
 __all__ = [
     "MODES",
+    "TRIGGERS",
     "RUNLOG_FORMATS",
     "BusConfig",
     "EchoFilter",
@@ -57,8 +59,9 @@ __all__ = [
 ]
 
 MODES = ("realtime", "lockstep")
+TRIGGERS = ("deadline", "sensor_set")
 RUNLOG_FORMATS = ("blf", "asc", "log")
-_RESERVED_OPTIONS = frozenset({"interface", "bustype", "channel", "bitrate", "receive_own_messages"})
+_RESERVED_OPTIONS = frozenset({"interface", "bustype", "channel", "bitrate", "receive_own_messages", "receive_buffer_bytes", "kernel_filters"})
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,8 @@ class BusConfig:
     bitrate: int = 1_000_000
     receive_own_messages: bool = False
     options: Mapping[str, Any] = field(default_factory=dict)  # filled by load_node_config
+    receive_buffer_bytes: int = 4 * 1024 * 1024  # socket receive buffer (socketcan, udp_multicast); overflow is reported
+    kernel_filters: bool = True  # socketcan: the kernel passes only the frames this node reads (can_filters)
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
@@ -77,6 +82,8 @@ class BusConfig:
             errors.append(("bitrate", f"must be > 0 bit/s, got {self.bitrate}"))
         if not self.channel:
             errors.append(("channel", "must not be empty"))
+        if not 0 <= self.receive_buffer_bytes <= 1 << 30:
+            errors.append(("receive_buffer_bytes", "must be within 0..1 GiB (0: the kernel default)"))
         return errors
 
 
@@ -87,11 +94,20 @@ class TimingConfig:
 
     mode: str
     busload_limit_percent: float = 60.0  # start-up check of the DBC's cyclic load at bus.bitrate
+    # realtime controller: ``deadline`` = a cycle per tick of its own 1 ms grid; ``sensor_set`` = a cycle as soon as
+    # every sensor-set frame arrived with a new counter (lowest rx->tx latency), a deadline cycle (last values held,
+    # bounded by the safety layer) when the set is not complete ``fallback_s`` after one period
+    trigger: str = "deadline"
+    fallback_s: float = 0.0005
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
         if self.mode not in MODES:
             errors.append(("mode", f"must be one of {', '.join(MODES)}, got {shown(self.mode)}"))
+        if self.trigger not in TRIGGERS:
+            errors.append(("trigger", f"must be one of {', '.join(TRIGGERS)}, got {shown(self.trigger)}"))
+        if not 0.0 <= self.fallback_s <= 0.1:
+            errors.append(("fallback_s", "must be within 0..0.1 s"))
         if not 0.0 < self.busload_limit_percent <= 100.0:
             errors.append(("busload_limit_percent", "must be within (0, 100]"))
         return errors
@@ -103,9 +119,12 @@ class RunLogConfig:
     format: str = "blf"  # blf (can.BLFWriter) | asc (can.ASCWriter) | log (candump -L, can.CanutilsLogWriter)
     decoded_csv: bool = True  # one row per frame: time, direction, frame, signals
     name: str = "runlog"  # file stem inside the output folder
+    writer_queue: int = 32768  # realtime: records (frames, trace rows) waiting for the writer thread; beyond: dropped, counted
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
+        if not 64 <= self.writer_queue <= 4_000_000:
+            errors.append(("writer_queue", "must be within 64..4000000 records"))
         if self.format not in RUNLOG_FORMATS:
             errors.append(("format", f"must be one of {', '.join(RUNLOG_FORMATS)}, got {shown(self.format)}"))
         if not self.name or "/" in self.name:
@@ -171,7 +190,7 @@ class EcuOptions:
 
 @dataclass(frozen=True)
 class NodeConfig:
-    """A bus node: bus, timing, contract, core configs, run log, timeouts."""
+    """A bus node: bus, timing, contract, core configs, run log, timeouts, realtime set-up."""
 
     bus: BusConfig
     timing: TimingConfig
@@ -186,6 +205,7 @@ class NodeConfig:
     rx: RxOptions = field(default_factory=RxOptions)
     service: ServiceOptions = field(default_factory=ServiceOptions)
     ecu: EcuOptions = field(default_factory=EcuOptions)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)  # process set-up (scheduling, CPUs, mlockall, GC)
     source: str = "<mapping>"  # the file it came from (set by the loader, not a YAML key)
 
     def check(self) -> list[tuple[str, str]]:
@@ -277,8 +297,12 @@ def echoes_own_frames(bus_cfg: BusConfig) -> bool:
     return bus_cfg.interface == "udp_multicast" or bus_cfg.receive_own_messages
 
 
-def open_bus(bus_cfg: BusConfig) -> can.BusABC:
-    """``can.Bus`` from config; any failure -> one-line :class:`BusConfigError`."""
+def open_bus(bus_cfg: BusConfig, reads: Iterable[tuple[int, bool]] | None = None) -> can.BusABC:
+    """``can.Bus`` from config; any failure -> one-line :class:`BusConfigError`.
+
+    ``reads``: the (ID, extended) frames the node reads; on ``socketcan`` with ``kernel_filters`` the
+    kernel passes only those (error frames still come: python-can's error filter is separate).
+    """
     from can.interfaces import VALID_INTERFACES
 
     iface = bus_cfg.interface
@@ -291,6 +315,10 @@ def open_bus(bus_cfg: BusConfig) -> can.BusABC:
         kwargs.setdefault("fd", False)  # classic CAN, like the DBC
     if bus_cfg.receive_own_messages:
         kwargs["receive_own_messages"] = True
+    if iface == "socketcan" and bus_cfg.kernel_filters and reads is not None and "can_filters" not in kwargs:
+        from brdct_hil.bus.rxqueue import kernel_filters
+
+        kwargs["can_filters"] = kernel_filters(reads)
     try:
         return make_bus(iface, bus_cfg.channel, bitrate=bus_cfg.bitrate, **kwargs)
     except Exception as exc:  # python-can drivers raise CanError, OSError, ImportError, ValueError, ...

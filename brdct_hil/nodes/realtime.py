@@ -37,38 +37,9 @@ from brdct_hil.errors import UserError
 
 LOG = logging.getLogger(__name__)
 
-#: Scheduling policies by config name.
-POLICIES = {"other": os.SCHED_OTHER, "fifo": os.SCHED_FIFO, "rr": os.SCHED_RR}
-#: Garbage-collector modes.
-GC_MODES = ("normal", "freeze", "disable")
+from brdct_hil.bus.realtime_config import GC_MODES, POLICIES, RealtimeConfig  # noqa: E402 (the node config's section)
 
-
-@dataclass(frozen=True)
-class RealtimeConfig:
-    """The ``realtime:`` section of a node config."""
-
-    enabled: bool = False  # apply the set-up at start (false: leave the process as it is)
-    policy: str = "fifo"  # fifo | rr | other
-    priority: int = 80  # 1..99 for fifo/rr (ignored for other)
-    cpus: list[int] = field(default_factory=list)  # CPU affinity; [] = leave as is
-    mlockall: bool = True  # lock current and future pages (no page faults in the loop)
-    gc: str = "freeze"  # normal | freeze (gc.freeze + no automatic collection) | disable
-    required: bool = False  # true: a part that cannot be applied is an error (exit 2)
-    runaway_ms: float = 50.0  # a cycle (or RT run without blocking) longer than this -> SCHED_OTHER + fault
-
-    def check(self) -> list[tuple[str, str]]:
-        errors = []
-        if self.policy not in POLICIES:
-            errors.append(("policy", f"must be one of {', '.join(POLICIES)}, got {self.policy!r}"))
-        elif self.policy != "other" and not 1 <= self.priority <= 99:
-            errors.append(("priority", f"must be within 1..99 for {self.policy}, got {self.priority}"))
-        if self.gc not in GC_MODES:
-            errors.append(("gc", f"must be one of {', '.join(GC_MODES)}, got {self.gc!r}"))
-        if any(not isinstance(c, int) or isinstance(c, bool) or c < 0 for c in self.cpus):
-            errors.append(("cpus", "must be a list of CPU numbers >= 0"))
-        if not 1.0 <= self.runaway_ms <= 10_000.0:
-            errors.append(("runaway_ms", "must be within 1..10000 ms"))
-        return errors
+__all__ = ["GC_MODES", "POLICIES", "RealtimeConfig", "RealtimeReport", "RealtimeSession", "apply_realtime"]
 
 
 @dataclass
@@ -185,6 +156,20 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
                 report.applied.append(f"affinity {cfg.cpus}")
             except OSError as exc:
                 _problem(report, cfg, f"CPU affinity {cfg.cpus} refused: {exc.strerror}")
+    # the slow parts first (locking every page, a full collection: up to 100s of ms of CPU), then the
+    # priority: at SCHED_FIFO they would count against RLIMIT_RTTIME (SIGXCPU, SIGKILL at 4x)
+    if cfg.mlockall:
+        try:
+            _mlockall()
+            report.applied.append("mlockall")
+        except OSError as exc:
+            _problem(report, cfg, f"mlockall refused: {exc.strerror or exc} (needs CAP_IPC_LOCK or a higher RLIMIT_MEMLOCK)")
+    gc_was_enabled = gc.isenabled()
+    if cfg.gc != "normal":
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        report.applied.append(f"gc {cfg.gc}")
     rt_active = False
     if cfg.policy != "other":
         limit_us = int(cfg.runaway_ms * 1e3)
@@ -204,18 +189,6 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
                 _problem(report, cfg, f"SCHED_{cfg.policy.upper()} {cfg.priority} not permitted (needs root or CAP_SYS_NICE)")
             except OSError as exc:
                 _problem(report, cfg, f"SCHED_{cfg.policy.upper()} {cfg.priority} refused: {exc.strerror}")
-    if cfg.mlockall:
-        try:
-            _mlockall()
-            report.applied.append("mlockall")
-        except OSError as exc:
-            _problem(report, cfg, f"mlockall refused: {exc.strerror or exc} (needs CAP_IPC_LOCK or a higher RLIMIT_MEMLOCK)")
-    gc_was_enabled = gc.isenabled()
-    if cfg.gc != "normal":
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        report.applied.append(f"gc {cfg.gc}")
     session = RealtimeSession(cfg, report, rt_active=rt_active)
     session._gc_was_enabled = gc_was_enabled
     _SESSIONS.add(session)
