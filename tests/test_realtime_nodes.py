@@ -74,7 +74,9 @@ def test_issue13_refused_realtime_not_required_is_one_line_and_the_node_goes_on(
     # no bench on this bus: the service ran and ended on its start time-out (exit 2), after the one realtime line
     assert res.returncode == 2 and "no frames from the bench within 0.3 s" in res.stderr, res.stderr
     rt_lines = [ln for ln in res.stderr.splitlines() if "realtime" in ln]
-    assert rt_lines == [f"realtime: CPU [4096] not available (this process may use {sorted(os.sched_getaffinity(0))}); continuing without it"]
+    # one line on stderr, through the module's logger ("brdct_hil.nodes.realtime: warning: ...")
+    assert len(rt_lines) == 1 and rt_lines[0].endswith(
+        f"realtime: CPU [4096] not available (this process may use {sorted(os.sched_getaffinity(0))}); continuing without it")
 
 
 def test_issue13_runaway_cycle_is_a_deadline_fault_with_its_reason(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]

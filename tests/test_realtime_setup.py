@@ -132,3 +132,25 @@ def test_kernel_rttime_guard_stops_a_spinning_fifo_loop():
     after_ms = int(res.stdout.split("after_ms ")[1].split()[0])
     assert after_ms < 1000
     assert f"sched {os.SCHED_OTHER}" in res.stdout
+
+
+@needs_rt
+def test_close_restores_every_thread_and_the_rttime_limit():
+    """A session leaves nothing behind that could later SIGKILL this process (RLIMIT_RTTIME's hard
+    limit) or keep a thread at SCHED_FIFO: threads started while realtime inherit the policy."""
+    import resource
+    import threading
+
+    before = resource.getrlimit(resource.RLIMIT_RTTIME)
+    gate = threading.Event()
+    with apply_realtime(RealtimeConfig(enabled=True, priority=1, mlockall=False, gc="normal", runaway_ms=20)) as rt:
+        assert rt.rt_active and resource.getrlimit(resource.RLIMIT_RTTIME) == (20_000, 80_000)
+        worker = threading.Thread(target=gate.wait, daemon=True)
+        worker.start()  # inherits SCHED_FIFO
+        assert os.sched_getscheduler(worker.native_id) == os.SCHED_FIFO
+    try:
+        assert os.sched_getscheduler(worker.native_id) == os.SCHED_OTHER
+        assert resource.getrlimit(resource.RLIMIT_RTTIME) == before
+    finally:
+        gate.set()
+        worker.join()

@@ -65,6 +65,7 @@ class RealtimeSession:
         self._runaway_s = cfg.runaway_ms / 1e3
         self._gc_was_enabled = gc.isenabled()
         self._locked = "mlockall" in report.applied
+        self._rttime: tuple[int, int] | None = None  # RLIMIT_RTTIME before apply_realtime, restored by close()
 
     # ---------------------------------------------------------------- in the loop
     def end_cycle(self, work_s: float) -> bool:
@@ -97,11 +98,18 @@ class RealtimeSession:
     def close(self) -> None:
         """Back to normal scheduling and garbage collection (the process may go on, e.g. tests)."""
         if self.rt_active:
-            try:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-            except OSError:
-                pass
+            for tid in _thread_ids():  # threads started while realtime inherited the policy
+                try:
+                    os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                except OSError:
+                    pass
             self.rt_active = False
+        if self._rttime is not None:  # a stale RLIMIT_RTTIME would SIGKILL a later realtime thread of this process
+            try:
+                resource.setrlimit(resource.RLIMIT_RTTIME, self._rttime)
+            except (OSError, ValueError):
+                pass
+            self._rttime = None
         if self._locked:
             _libc().munlockall()
             self._locked = False
@@ -171,6 +179,7 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
         gc.disable()
         report.applied.append(f"gc {cfg.gc}")
     rt_active = False
+    rttime_before = resource.getrlimit(resource.RLIMIT_RTTIME)
     if cfg.policy != "other":
         limit_us = int(cfg.runaway_ms * 1e3)
         try:
@@ -190,6 +199,8 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
             except OSError as exc:
                 _problem(report, cfg, f"SCHED_{cfg.policy.upper()} {cfg.priority} refused: {exc.strerror}")
     session = RealtimeSession(cfg, report, rt_active=rt_active)
+    if resource.getrlimit(resource.RLIMIT_RTTIME) != rttime_before:
+        session._rttime = rttime_before
     session._gc_was_enabled = gc_was_enabled
     _SESSIONS.add(session)
     return session
