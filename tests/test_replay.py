@@ -1145,3 +1145,53 @@ def test_node_config_and_law_select_the_rerun_controller(tmp_path, capsys, short
     code, _, _ = replay(capsys, log, "--law", "none", "--out", tmp_path / "b", "--no-plots")
     s = summary(tmp_path / "b")
     assert code == 0 and s["rerun"]["diverged"] > 0 and s["first_divergence_s"] is not None
+
+
+# -- hostile review of the issue-9 fixes ----------------------------------------------------------
+
+_BAD_IDS = [(0x880, False), (0x20000080, False), (0x40000080, False), (0x20000080, True), (0x40000100, True)]
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".csv", ".trc"])
+def test_issue9_review_ids_out_of_range_are_garbled_never_masked(tmp_path, capsys, short_msgs, codec, suffix) -> None:
+    """An ID above 0x7FF (11-bit) or 0x1FFFFFFF (29-bit) is garbled, not masked into a valid frame of the DBC."""
+    sup = next(m for m in short_msgs if m.arbitration_id == codec.frame_id("SUPERVISOR_REQ"))
+    msgs = list(short_msgs)
+    for k, (ident, ext) in enumerate(_BAD_IDS):
+        msgs.insert(50 + k, can.Message(timestamp=msgs[50].timestamp, arbitration_id=ident, is_extended_id=ext,
+                                        data=sup.data, channel=0, check=False))
+    code, _, _ = replay(capsys, write(tmp_path / f"run{suffix}", msgs), "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    n_sup = sum(m.arbitration_id == sup.arbitration_id for m in short_msgs)
+    assert code == 0 and s["decoded"] == len(short_msgs)
+    assert s["messages"]["SUPERVISOR_REQ"]["count"] == n_sup
+    # candump -L has no 29-bit ID with bit 29 set: that bit is CAN_ERR_FLAG, an error frame (never decoded)
+    expect = {"garbled": 3, "error_frame": 2} if suffix == ".log" else {"garbled": len(_BAD_IDS)}
+    assert s["rejected"] == expect and not s["unknown_ids"]
+
+
+def test_issue9_review_csv_ids_beyond_32_bits_are_garbled(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.csv", short_msgs).read_text().splitlines()
+    row = next(x for x in lines[1:] if x.split(",")[1] in ("0x80", "0x080"))
+    t, _, _, *rest = row.split(",")
+    bad = [",".join([t, ident, ext, *rest]) for ident, ext in
+           [("0x20000080", "0"), ("0x80000080", "0"), ("0x100000080", "0"), ("0x40000080", "0"), ("0x100000080", "1")]]
+    log = tmp_path / "bad.csv"
+    log.write_text("\n".join(lines[:60] + bad + lines[60:]) + "\n")
+    code, _, _ = replay(capsys, log, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["decoded"] == len(short_msgs) and s["rejected"] == {"garbled": len(bad)}
+    assert {p["line"] for p in s["problems"]["first"] if p["reason"] == "garbled"} == set(range(61, 61 + len(bad)))
+
+
+@pytest.mark.parametrize("ident", ["+80", "80", "-80", "0080", "0x080", "-0000080", "000000080", "_80"])
+def test_issue9_review_candump_ids_are_3_or_8_hex_digits(tmp_path, capsys, short_msgs, ident) -> None:
+    lines = write(tmp_path / "ok.log", short_msgs).read_text().splitlines()
+    ts, iface, frame = lines[5].split()[:3]
+    lines.insert(6, f"{ts} {iface} {ident}#{frame.partition('#')[2]}")
+    log = tmp_path / "bad.log"
+    log.write_text("\n".join(lines) + "\n")
+    code, _, _ = replay(capsys, log, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["decoded"] == len(short_msgs) and s["rejected"] == {"garbled": 1}
+    assert [p["line"] for p in s["problems"]["first"] if p["reason"] == "garbled"] == [7]

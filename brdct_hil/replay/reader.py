@@ -17,7 +17,7 @@ Formats (chosen by suffix, ``.gz`` allowed on every one, or forced with ``fmt``)
   the damage was handed on. Two BLF files concatenated (``cat a.blf b.blf``) are both
   read, each with its own start time, and said so in :attr:`LogSource.notes`.
 * ``.log``  own candump ``-L`` parser (:class:`CandumpSource`), the full format python-can
-  reads and writes: ``(ts) iface ID#DATA [R|T]``, extended IDs (more than 3 hex digits),
+  reads and writes: ``(ts) iface ID#DATA [R|T]``, IDs of exactly 3 (11-bit) or 8 (29-bit) hex digits,
   remote frames ``ID#R[len]``, CAN FD ``ID##<flags>DATA``, error frames (CAN_ERR_FLAG).
   A garbled line is counted with its line number and skipped.
 * ``.asc .trc .csv .mf4 .db``  python-can's own readers (:class:`PythonCanSource`), fed
@@ -110,6 +110,15 @@ def _read_error(where: str, exc: BaseException) -> ReadFailure:
     if isinstance(exc, EOFError):
         return ReadFailure(f"{where}: file truncated: {exc}", truncated=True)
     return ReadFailure(f"{where}: read error (corrupt file?): {exc}")
+
+
+def id_fault(can_id: int, extended: bool) -> str | None:
+    """Why ``can_id`` is no ID of its format (11-bit: up to 0x7FF, 29-bit: up to 0x1FFFFFFF),
+    else None. An ID out of range is never masked into range: the frame is garbled."""
+    top = 0x1FFFFFFF if extended else 0x7FF
+    if 0 <= can_id <= top:
+        return None
+    return f"{'29' if extended else '11'}-bit ID 0x{can_id:X} above 0x{top:X}"
 
 
 # -- problem collector -----------------------------------------------------------------------
@@ -679,8 +688,23 @@ class BlfSource(LogSource):
             data8[np.arange(8)[None, :] >= length[:, None]] = 0
         rec = np.arange(self._obj + 1, self._obj + m + 1, dtype=np.int64)
         self._obj += m
-        buf.block(Chunk(rec, t, (raw_id & 0x1FFFFFFF).astype(np.uint32), flags, length, data8))
+        can_id = raw_id & ~np.uint32(_EXT)
+        bad = can_id > np.where(raw_id & _EXT, np.uint32(0x1FFFFFFF), np.uint32(0x7FF))
+        if bad.any():  # never masked into range
+            self.problems.add_many("garbled", self.unit, rec[bad], "ID above 0x7FF (11-bit) or 0x1FFFFFFF (29-bit)")
+            keep = ~bad
+            rec, t, can_id, flags, length, data8 = rec[keep], t[keep], can_id[keep], flags[keep], length[keep], data8[keep]
+        buf.block(Chunk(rec, t, can_id.astype(np.uint32), flags, length, data8))
         return m
+
+    def _frame(self, buf: _RowBuffer, t: float, raw_id: int, flags: int, payload: bytes) -> None:
+        """One frame of a BLF object (``raw_id``: bit 31 says 29-bit); an ID out of range is garbled."""
+        can_id = raw_id & ~_EXT
+        fault = id_fault(can_id, bool(raw_id & _EXT))
+        if fault is not None:
+            self.problems.add("garbled", self.unit, self._obj, fault)
+            return
+        buf.row(self._obj, t, can_id, flags, payload)
 
     def _slow_object(
         self, data: bytes, pos: int, header_size: int, header_version: int, obj_size: int, obj_type: int, buf: _RowBuffer
@@ -700,7 +724,7 @@ class BlfSource(LogSource):
             if obj_type in (_CAN_MESSAGE, _CAN_MESSAGE2):
                 _, mflags, dlc, can_id, payload = _CAN_MSG.unpack_from(data, p)
                 flags = (FLAG_EXT if can_id & _EXT else 0) | (FLAG_RTR if mflags & 0x80 else 0) | (0 if mflags & 1 else FLAG_RX)
-                buf.row(self._obj, t, can_id & 0x1FFFFFFF, flags, payload[: min(dlc, 8)])
+                self._frame(buf, t, can_id, flags, payload[: min(dlc, 8)])
             elif obj_type == _CAN_ERROR_EXT_T:
                 m = _CAN_ERROR_EXT.unpack_from(data, p)
                 dlc, can_id, payload = m[5], m[7], m[9]
@@ -709,7 +733,7 @@ class BlfSource(LogSource):
                 _, mflags, dlc, can_id, _, _, fd_flags, valid, payload = _CAN_FD_MSG.unpack_from(data, p)
                 flags = (FLAG_EXT if can_id & _EXT else 0) | (FLAG_RTR if mflags & 0x80 else 0) | (0 if mflags & 1 else FLAG_RX)
                 flags |= (FLAG_FD if fd_flags & 1 else 0) | (FLAG_BRS if fd_flags & 2 else 0) | (FLAG_ESI if fd_flags & 4 else 0)
-                buf.row(self._obj, t, can_id & 0x1FFFFFFF, flags, payload[:valid])
+                self._frame(buf, t, can_id, flags, payload[:valid])
             elif obj_type == _CAN_FD_MESSAGE_64:
                 m = _CAN_FD_MSG_64.unpack_from(data, p)
                 valid, can_id, fd_flags, direction, ext_off = m[2], m[4], m[6], m[12], m[13]
@@ -718,7 +742,7 @@ class BlfSource(LogSource):
                 payload = data[start : start + max(0, n_field)].ljust(valid, b"\0")
                 flags = (FLAG_EXT if can_id & _EXT else 0) | (FLAG_RTR if fd_flags & 0x10 else 0) | (0 if direction else FLAG_RX)
                 flags |= (FLAG_FD if fd_flags & 0x1000 else 0) | (FLAG_BRS if fd_flags & 0x2000 else 0) | (FLAG_ESI if fd_flags & 0x4000 else 0)
-                buf.row(self._obj, t, can_id & 0x1FFFFFFF, flags, payload[:64])
+                self._frame(buf, t, can_id, flags, payload[:64])
             else:
                 self.ignored_objects += 1
         except struct.error as exc:
@@ -728,6 +752,8 @@ class BlfSource(LogSource):
 # ---- candump -L ----------------------------------------------------------------------------
 
 _CAN_ERR_FLAG = 0x20000000
+#: a candump ID: exactly 3 hex digits (11-bit) or 8 (29-bit, error frames with CAN_ERR_FLAG)
+_CANDUMP_ID = re.compile(r"[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8}")
 
 
 class _LineCounter:
@@ -835,14 +861,17 @@ class CandumpSource(LogSource):
                     ident, sep, payload = frame.partition("#")
                     if not sep or not ident:
                         raise ValueError("no ID#DATA")
+                    if not _CANDUMP_ID.fullmatch(ident):
+                        raise ValueError(f"ID {ident[:12]!r} is not 3 (11-bit) or 8 (29-bit) hex digits")
                     can_id = int(ident, 16)
                     flags = rx
-                    if len(ident) > 3:
+                    if len(ident) == 8:
                         flags |= FLAG_EXT
                         if can_id & _CAN_ERR_FLAG:
                             flags |= FLAG_ERR
-                    elif can_id > 0x7FF:
-                        raise ValueError(f"standard ID {ident} above 0x7FF")
+                    fault = None if flags & FLAG_ERR else id_fault(can_id, bool(flags & FLAG_EXT))
+                    if fault is not None:
+                        raise ValueError(fault)
                     if payload[:1] == "#":
                         fd = int(payload[1], 16)
                         flags |= FLAG_FD | (FLAG_BRS if fd & 1 else 0) | (FLAG_ESI if fd & 2 else 0)
@@ -1008,7 +1037,12 @@ class PythonCanSource(LogSource):
                         if len(data) > 64:
                             self.problems.add("garbled", self.unit, loc, f"payload of {len(data)} bytes")
                             continue
-                        buf.row(loc, float(msg.timestamp), msg.arbitration_id & 0x1FFFFFFF, flags, data)
+                        can_id = int(msg.arbitration_id)
+                        fault = None if msg.is_error_frame else id_fault(can_id, bool(msg.is_extended_id))
+                        if fault is not None:
+                            self.problems.add("garbled", self.unit, loc, fault)
+                            continue
+                        buf.row(loc, float(msg.timestamp), can_id & 0x1FFFFFFF, flags, data)
                         if len(buf) >= size:
                             chunk = buf.take()
                             assert chunk is not None
