@@ -1195,3 +1195,17 @@ def test_issue9_review_candump_ids_are_3_or_8_hex_digits(tmp_path, capsys, short
     s = summary(tmp_path / "o")
     assert code == 0 and s["decoded"] == len(short_msgs) and s["rejected"] == {"garbled": 1}
     assert [p["line"] for p in s["problems"]["first"] if p["reason"] == "garbled"] == [7]
+
+
+def test_issue9_review_csv_flag_columns_other_than_0_or_1_are_garbled(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.csv", short_msgs).read_text().splitlines()
+    t, ident, _, _, _, *rest = lines[1].split(",")
+    variants = [("true", "0", "0"), ("True", "0", "0"), ("2", "0", "0"), ("x", "0", "0"), (" 1", "0", "0"),
+                ("", "0", "0"), ("0", "yes", "0"), ("0", "0", "E"), ("0", "00", "0")]
+    bad = [",".join([t, ident, e, r, x, *rest]) for e, r, x in variants]
+    log = tmp_path / "bad.csv"
+    log.write_text("\n".join(lines[:30] + bad + lines[30:]) + "\n")
+    code, _, _ = replay(capsys, log, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["decoded"] == len(short_msgs) and s["rejected"] == {"garbled": len(bad)}
+    assert {p["line"] for p in s["problems"]["first"] if p["reason"] == "garbled"} == set(range(31, 31 + len(bad)))

@@ -1004,6 +1004,18 @@ class PythonCanSource(LogSource):
             self._lines.push("timestamp,arbitration_id,extended,remote,error,dlc,data\n")
         return new
 
+    def _csv_flag_fault(self, loc: int) -> str | None:
+        """Why the flag columns (extended, remote, error) of CSV line ``loc`` are not each
+        exactly ``0`` or ``1`` (python-can reads anything but ``1`` as 0), else None."""
+        pending = self._lines.pending if self._lines is not None else None
+        if not pending or pending[-1][0] != loc:
+            return None
+        cols = pending[-1][1].rstrip("\r\n").split(",")
+        for name, value in zip(("extended", "remote", "error"), cols[2:5]):
+            if value not in ("0", "1"):
+                return f"CSV column {name} is {value[:20]!r}, not 0 or 1"
+        return None
+
     def where(self, index: int) -> int:
         return self._lines.line if self._lines is not None else index
 
@@ -1032,13 +1044,15 @@ class PythonCanSource(LogSource):
                             | (FLAG_BRS if msg.bitrate_switch else 0)
                             | (FLAG_ESI if msg.error_state_indicator else 0)
                         )
+                        fault = self._csv_flag_fault(loc) if self.suffix == ".csv" else None
                         self.account(loc + 1, used=loc)  # the lines before this frame's gave none
                         data = bytes(msg.data or b"")
                         if len(data) > 64:
                             self.problems.add("garbled", self.unit, loc, f"payload of {len(data)} bytes")
                             continue
                         can_id = int(msg.arbitration_id)
-                        fault = None if msg.is_error_frame else id_fault(can_id, bool(msg.is_extended_id))
+                        if fault is None and not msg.is_error_frame:
+                            fault = id_fault(can_id, bool(msg.is_extended_id))
                         if fault is not None:
                             self.problems.add("garbled", self.unit, loc, fault)
                             continue
