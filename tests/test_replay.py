@@ -559,6 +559,9 @@ def test_issue9_3_blf_bad_container_signature_keeps_the_frames_before(tmp_path, 
     before = tmp_path / "before.blf"
     before.write_bytes(bytes(data[:damaged]))
     expected = _python_can_count(before)
+    last = tmp_path / "upto_last.blf"
+    last.write_bytes(bytes(data[: offs[-1]]))
+    in_last = len(shift_msgs) - _python_can_count(last)  # frames of the last container (and one spanning into it)
     data[damaged : damaged + 4] = b"XXXX"
     bad = tmp_path / "bad.blf"
     bad.write_bytes(bytes(data))
@@ -566,7 +569,10 @@ def test_issue9_3_blf_bad_container_signature_keeps_the_frames_before(tmp_path, 
     s = summary(tmp_path / "o")
     assert code == 1 and not s["complete"]
     assert 0 < expected < len(shift_msgs)
-    assert s["frames"] == s["decoded"] == expected  # every frame before the damage, counted
+    # every frame before the damage, counted, and the reader resynchronised on the last container
+    assert s["frames"] == s["decoded"] + s["rejected"].get("garbled", 0)  # an object cut by the damage: garbled
+    assert expected + in_last - 1 <= s["decoded"] <= expected + in_last
+    assert s["problems"]["counts"]["corrupt_header"] == 1
     assert f"byte {damaged}" in s["error"] and "XXXX" in s["error"]
     assert s["rerun"]["compared"] > 0 and s["rerun"]["diverged"] == 0  # and replayed
     assert "error:" in err
@@ -1209,3 +1215,58 @@ def test_issue9_review_csv_flag_columns_other_than_0_or_1_are_garbled(tmp_path, 
     s = summary(tmp_path / "o")
     assert code == 0 and s["decoded"] == len(short_msgs) and s["rejected"] == {"garbled": len(bad)}
     assert {p["line"] for p in s["problems"]["first"] if p["reason"] == "garbled"} == set(range(31, 31 + len(bad)))
+
+
+def _set_obj_size(data: bytearray, at: int, size: int) -> None:
+    import struct
+
+    struct.pack_into("<L", data, at + 8, size)
+
+
+def _blf_replay(capsys, tmp_path: Path, data: bytes) -> tuple[int, dict, str]:
+    bad = tmp_path / "bad.blf"
+    bad.write_bytes(bytes(data))
+    code, _, err = replay(capsys, bad, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    return code, summary(tmp_path / "o"), err
+
+
+def test_issue9_review_blf_container_swallowing_the_next_keeps_its_frames(tmp_path, capsys, shift_msgs) -> None:
+    data = bytearray(write(tmp_path / "full.blf", shift_msgs).read_bytes())
+    offs = _blf_containers(bytes(data))
+    k = len(offs) // 2
+    _set_obj_size(data, offs[k], offs[k + 2] - offs[k])  # container k's size reaches over container k+1
+    code, s, err = _blf_replay(capsys, tmp_path, data)
+    assert code == 1 and s["complete"] is False and s["truncated"] is False and "corrupt" in s["error"]
+    assert s["frames"] == s["decoded"] == len(shift_msgs)  # the swallowed container's frames are read
+    assert s["problems"]["counts"]["corrupt_header"] == 1 and "corrupt_header" in err
+
+
+def test_issue9_review_blf_huge_object_size_resyncs_and_exits_1(tmp_path, capsys, shift_msgs) -> None:
+    data = bytearray(write(tmp_path / "full.blf", shift_msgs).read_bytes())
+    offs = _blf_containers(bytes(data))
+    _set_obj_size(data, offs[1], 0xFFFFFF00)
+    code, s, _ = _blf_replay(capsys, tmp_path, data)
+    assert code == 1 and s["truncated"] is False and "corrupt" in s["error"]
+    assert s["frames"] == s["decoded"] == len(shift_msgs)
+
+
+def test_issue9_review_blf_nul_bytes_inserted_resync_on_the_next_container(tmp_path, capsys, shift_msgs) -> None:
+    data = write(tmp_path / "full.blf", shift_msgs).read_bytes()
+    offs = _blf_containers(data)
+    mid = (offs[1] + offs[2]) // 2  # inside the body of container 2
+    (tmp_path / "a.blf").write_bytes(data[: offs[1]])
+    (tmp_path / "b.blf").write_bytes(data[: offs[2]])
+    before = _python_can_count(tmp_path / "a.blf")
+    in_c2 = _python_can_count(tmp_path / "b.blf") - before
+    code, s, _ = _blf_replay(capsys, tmp_path, data[:mid] + b"\0" * 4096 + data[mid:])
+    assert code == 1 and s["truncated"] is False and "corrupt" in s["error"]
+    assert s["decoded"] >= len(shift_msgs) - in_c2 - 2  # the containers after the damage are read
+    assert s["decoded"] < len(shift_msgs)
+    assert s["problems"]["counts"]["corrupt_header"] >= 1
+
+
+def test_issue9_review_blf_cut_after_its_file_header_exits_3(tmp_path, capsys, shift_msgs) -> None:
+    data = write(tmp_path / "full.blf", shift_msgs).read_bytes()
+    code, s, err = _blf_replay(capsys, tmp_path, data[:144])
+    assert code == EXIT_TRUNCATED and s["truncated"] is True and s["frames"] == 0
+    assert "truncated" in err

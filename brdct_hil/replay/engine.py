@@ -264,9 +264,11 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
     elapsed = time.perf_counter() - t_start
 
     notes.extend(source.notes)
-    if fatal is None and source.truncated is not None:
+    if fatal is None and source.corrupt is not None:
+        fatal = f"corrupt: {source.corrupt}"
+    elif fatal is None and source.truncated is not None:
         fatal, truncated = f"truncated: {source.truncated}", True
-    if stats.frames == 0 and not interrupted and (fatal is None or truncated):
+    if stats.frames == 0 and not interrupted and (fatal is None or truncated) and source.truncated is None:
         fatal, truncated = _no_frame_reason(source, problems), False
     files: dict[str, Any] = {}
     if rerun is not None:

@@ -12,9 +12,12 @@ Formats (chosen by suffix, ``.gz`` allowed on every one, or forced with ``fmt``)
   (``ticks / 1e5`` or ``ticks / 1e9`` is the correctly rounded quotient, like
   ``float(Decimal(ticks) * factor)``). Objects spanning containers, padding, CAN FD,
   error frames and unknown object types are handled like python-can. A corrupt container
-  body is skipped and counted; a damaged container header, a truncated file or ``.gz``
-  stops the read with the object, container and byte reached, after every frame before
-  the damage was handed on. Two BLF files concatenated (``cat a.blf b.blf``) are both
+  body is skipped and counted. A damaged container header (bad signature or size) is
+  counted (``corrupt_header``) and the read resynchronises on the next top-level log
+  container; a container whose size swallows the next one hands the bytes after its own
+  data back, so the swallowed containers are read too; either ends the read "corrupt"
+  (:attr:`LogSource.corrupt`). A truncated file or ``.gz`` stops the read with the object,
+  container and byte reached, after every frame before the damage was handed on. Two BLF files concatenated (``cat a.blf b.blf``) are both
   read, each with its own start time, and said so in :attr:`LogSource.notes`.
 * ``.log``  own candump ``-L`` parser (:class:`CandumpSource`), the full format python-can
   reads and writes: ``(ts) iface ID#DATA [R|T]``, IDs of exactly 3 (11-bit) or 8 (29-bit) hex digits,
@@ -308,6 +311,7 @@ class LogSource:
         self.ignored_objects = 0  # non-frame objects skipped (BLF markers, ...)
         self.notes: list[str] = []  # facts about the log worth a line in the report
         self.truncated: str | None = None  # read to its end, but the log says it ends early (why)
+        self.corrupt: str | None = None  # read to its end past damage that lost part of it (the first)
 
     def position(self) -> int:
         """Bytes of the file consumed so far (for the progress bar)."""
@@ -482,6 +486,10 @@ class BlfSource(LogSource):
         """Up to ``n`` bytes; a ``.gz`` cut short returns what it still had (its frames are kept)."""
         parts: list[bytes] = []
         got = 0
+        if self._back:  # bytes handed back by a container that had swallowed them
+            part, self._back = self._back[:n], self._back[n:]
+            parts.append(part)
+            got = len(part)
         try:
             while got < n:
                 part = f.read1(n - got) if self.gz else f.read(n - got)  # type: ignore[attr-defined]
@@ -496,6 +504,37 @@ class BlfSource(LogSource):
             raise ReadFailure(self._where(container, f"read error: {exc}")) from None
         self._offset += got
         return b"".join(parts)
+
+    def _unread(self, data: bytes) -> None:
+        """Hand ``data`` back: the next reads return it before the rest of the file."""
+        self._back = data + self._back
+        self._offset -= len(data)
+
+    def _damaged(self, container: int, text: str) -> None:
+        """A damaged object header (the log goes on after it): counted; the read ends corrupt."""
+        self.problems.add("corrupt_header", self.unit, self._obj + 1, self._where(container, text))
+        if self.corrupt is None:
+            self.corrupt = self._where(container, text)
+
+    def _resync(self, f: BinaryIO, window: bytes, container: int, why: str) -> None:
+        """Skip to the next top-level log container (``LOBJ`` of type 10) after ``window``."""
+        start = self._at
+        pos = 1
+        while True:
+            idx = window.find(b"LOBJ", pos)
+            if idx >= 0 and idx + 16 <= len(window):
+                if int.from_bytes(window[idx + 12 : idx + 16], "little") == _LOG_CONTAINER:
+                    self._unread(window[idx:])
+                    self._damaged(container, f"{why}: {self._offset - start} bytes skipped to the next log container")
+                    return
+                pos = idx + 1
+                continue
+            keep = max(pos, len(window) - 15 if idx < 0 else idx)
+            more = self._read(f, 1 << 16, container)
+            if not more:
+                self._damaged(container, f"{why}: {self._offset - start} bytes without a further log container: not read")
+                return
+            window, pos = window[keep:] + more, 0
 
     def _file_header(self, f: BinaryIO, head: bytes) -> None:
         """Parse a BLF file header whose first ``len(head)`` bytes were read already."""
@@ -532,6 +571,7 @@ class BlfSource(LogSource):
         self._at = 0  # where the current top-level object starts
         self._obj = 0  # inner objects seen
         self._dtypes: dict[int, np.dtype] = {}
+        self._back = b""
         f = self._open_binary()
         self._file_header(f, b"")
         tail = b""
@@ -556,14 +596,13 @@ class BlfSource(LogSource):
             if len(base) < _OBJ_BASE.size:
                 raise ReadFailure(self._where(container, f"file truncated inside an object header ({len(base)} of 16 bytes)"), truncated=True)
             signature, _, _, obj_size, obj_type = _OBJ_BASE.unpack(base)
-            if signature != b"LOBJ":
-                raise ReadFailure(self._where(container, f"corrupt: object signature {signature!r}, expected b'LOBJ'; "
-                                              "the rest of the file is not read"))
-            if obj_size < _OBJ_BASE.size:
-                raise ReadFailure(self._where(container, f"corrupt: object size {obj_size} (< 16); the rest of the file is not read"))
+            if signature != b"LOBJ" or obj_size < _OBJ_BASE.size:
+                self._resync(f, base, container, f"corrupt object header (signature {signature!r}, size {obj_size})")
+                tail = b""
+                continue
             want = obj_size - _OBJ_BASE.size
             body = self._read(f, want, container)
-            self._read(f, obj_size % 4, container)
+            pad = self._read(f, obj_size % 4, container)
             truncated = len(body) < want
             if obj_type != _LOG_CONTAINER:
                 self.ignored_objects += 1
@@ -573,13 +612,24 @@ class BlfSource(LogSource):
             container += 1
             if len(body) < _CONTAINER.size:
                 raise ReadFailure(self._where(container, "file truncated inside a log container header"), truncated=True)
-            method, _ = _CONTAINER.unpack_from(body)
+            method, declared = _CONTAINER.unpack_from(body)
             payload = body[_CONTAINER.size :]
             if method == 0:
-                data = payload
+                data, rest = payload[:declared], payload[declared:]
+                if rest:
+                    truncated = self._swallowed(rest + pad, container, declared, len(payload))
             elif method == 2:
                 try:
-                    data = zlib.decompressobj().decompress(payload)
+                    inflate = zlib.decompressobj()
+                    data = inflate.decompress(payload)
+                    if inflate.eof and (inflate.unused_data or truncated):
+                        truncated = self._swallowed(inflate.unused_data + pad, container, declared, len(data))
+                    elif not inflate.eof and not truncated:
+                        self.problems.add("corrupt_container", self.unit, self._obj,
+                                          f"log container {container}: compressed stream ends early (object size too small?)")
+                    if inflate.eof and len(data) != declared:
+                        self.problems.add("corrupt_container", self.unit, self._obj,
+                                          f"log container {container}: {len(data)} bytes inflated, its header says {declared}")
                 except zlib.error as exc:
                     if truncated:
                         raise ReadFailure(self._where(container, f"file truncated inside log container ({exc})"), truncated=True) from None
@@ -608,6 +658,17 @@ class BlfSource(LogSource):
         self._file_end()
         if tail.strip(b"\0"):
             self.problems.add("truncated", self.unit, self._obj + 1, f"{len(tail)} bytes of an incomplete object at the end of the last container")
+
+    def _swallowed(self, extra: bytes, container: int, declared: int, used: int) -> bool:
+        """A container whose object size reaches past its own data: the bytes after it (``extra``)
+        are handed back from the next ``LOBJ`` on, so the containers it swallowed are read too.
+        Returns False (the container itself is complete, not cut)."""
+        self._damaged(container, f"log container {container}: object size reaches {len(extra)} bytes past its data "
+                                 f"({used} bytes, header says {declared} uncompressed)")
+        idx = extra.find(b"LOBJ")
+        if idx >= 0:
+            self._unread(extra[idx:])
+        return False
 
     def _where(self, container: int, text: str) -> str:
         return f"object {self._obj} (log container {container}, byte {self._at}): {text}"
