@@ -1270,3 +1270,39 @@ def test_issue9_review_blf_cut_after_its_file_header_exits_3(tmp_path, capsys, s
     code, s, err = _blf_replay(capsys, tmp_path, data[:144])
     assert code == EXIT_TRUNCATED and s["truncated"] is True and s["frames"] == 0
     assert "truncated" in err
+
+
+def _timing_is_sane(s: dict) -> None:
+    assert s["duration_s"] == pytest.approx(1.2, abs=0.01)
+    for name, m in s["messages"].items():
+        ia = m["inter_arrival_s"]
+        assert ia["negative"] == 0 and 0 <= ia["min"] <= ia["max"] <= 0.11, name
+        assert m["rate_hz"] == pytest.approx(1.0 / m["cycle_time_s"], rel=0.02), name
+
+
+def test_issue9_review_a_run_of_zero_timestamps_is_counted_per_frame(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.log", short_msgs).read_text().splitlines()
+    lines[1000:1020] = [_set_time(x, "0.000000") for x in lines[1000:1020]]
+    log = tmp_path / "zeros.log"
+    log.write_text("\n".join(lines) + "\n")
+    code, _, _ = replay(capsys, log, "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["decoded"] == len(short_msgs)
+    assert {k: v for k, v in s["problems"]["counts"].items() if k.startswith("timestamp")} == {"timestamp_outlier": 20}
+    _timing_is_sane(s)
+
+
+def test_issue9_review_a_clock_jump_forward_is_counted(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.log", short_msgs).read_text().splitlines()
+    half = len(lines) // 2
+    lines[half:] = [_shift_time(x, 3600.0) for x in lines[half:]]
+    log = tmp_path / "jump.log"
+    log.write_text("\n".join(lines) + "\n")
+    code, _, err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["decoded"] == len(short_msgs)
+    assert {k: v for k, v in s["problems"]["counts"].items() if k.startswith("timestamp")} == {"timestamp_jump": 1}
+    assert ("timestamp_jump", half + 1) in {(p["reason"], p.get("line")) for p in s["problems"]["first"]}
+    assert "timestamp_jump 1" in err
+    _timing_is_sane(s)
+    assert s["rerun"]["diverged"] == 0

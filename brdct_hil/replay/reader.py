@@ -341,8 +341,10 @@ class LogSource:
 
 # -- timestamps -----------------------------------------------------------------------------
 
-#: how many frames after a backwards step are searched for time coming back (an outlier)
-_OUTLIER_LOOKAHEAD = 16
+#: how many frames after a step are searched for time coming back (an outlier, or a run of them)
+_OUTLIER_LOOKAHEAD = 256
+#: a step forward longer than this [s] is a jump of the clock, not a quiet bus (frames are ms apart)
+_JUMP_S = 60.0
 
 
 class Timeline:
@@ -357,7 +359,12 @@ class Timeline:
       its neighbours -- behind the frame before it while the frames after it come back, or
       ahead of both the frame before and the frame after it; it takes the previous time;
     * ``timestamp_backwards``: time steps back and stays back (clock set back, logs
-      appended): the rest of the log is shifted so that the step counts as zero.
+      appended): the rest of the log is shifted so that the step counts as zero;
+    * ``timestamp_jump``: time steps forward by more than 60 s and stays there (clock set
+      forward): the rest of the log is shifted back so that the step counts as zero.
+
+    An outlier run (e.g. frames stamped 0.0 amid epoch times) is found up to 256 frames
+    long; each of its frames is counted.
 
     The frames themselves are kept (decoded, counted, re-run); :attr:`Chunk.t_bad` marks
     the ones whose time was replaced, so the statistics skip the steps to and from them.
@@ -376,8 +383,9 @@ class Timeline:
         t = chunk.t
         if not len(chunk):
             return
-        clean = bool(np.isfinite(t).all()) and bool((np.diff(t) >= 0).all())
-        if clean and (self.last_raw is None or t[0] >= self.last_raw):
+        step = np.diff(t)
+        clean = bool(np.isfinite(t).all()) and bool((step >= 0).all()) and bool((step <= _JUMP_S).all())
+        if clean and (self.last_raw is None or self.last_raw <= t[0] <= self.last_raw + _JUMP_S):
             if self.offset:
                 chunk.t = t + self.offset
             if t.size >= 2:
@@ -399,7 +407,16 @@ class Timeline:
                 bad[i] = True
                 out[i] = self._hold(values, i)
                 continue
-            if self.last_raw is not None and x < self.last_raw:
+            if self.last_raw is not None and x > self.last_raw + _JUMP_S:
+                ahead = values[i + 1 : i + 1 + _OUTLIER_LOOKAHEAD]
+                bad[i] = True
+                if any(v <= self.last_raw + _JUMP_S for v in ahead if math.isfinite(v)):  # time comes back
+                    self._count("timestamp_outlier", rec[i], x)
+                    out[i] = self.last
+                    continue
+                self._count("timestamp_jump", rec[i], x, f"{x - self.last_raw:.6g} s")
+                self.offset = self.last - x  # type: ignore[operator]
+            elif self.last_raw is not None and x < self.last_raw:
                 ahead = values[i + 1 : i + 1 + _OUTLIER_LOOKAHEAD]
                 if any(v >= self.last_raw for v in ahead if math.isfinite(v)):  # time comes back: this one is off
                     self._count("timestamp_outlier", rec[i], x)
