@@ -1306,3 +1306,21 @@ def test_issue9_review_a_clock_jump_forward_is_counted(tmp_path, capsys, short_m
     assert "timestamp_jump 1" in err
     _timing_is_sane(s)
     assert s["rerun"]["diverged"] == 0
+
+
+def test_issue9_review_remote_and_fd_frames_are_not_in_the_message_figures(tmp_path, capsys, short_msgs, codec) -> None:
+    cmd_id = codec.frame_id("CTRL_CMD")
+    msgs = list(short_msgs)
+    real = [i for i, m in enumerate(msgs) if m.arbitration_id == cmd_id]
+    for i in reversed(real[100:110]):
+        t = msgs[i].timestamp - 1e-5
+        msgs.insert(i, can.Message(timestamp=t, arbitration_id=cmd_id, is_remote_frame=True, dlc=8, channel=0, is_extended_id=False))
+        msgs.insert(i, can.Message(timestamp=t, arbitration_id=cmd_id, is_fd=True, data=msgs[i].data, channel=0, is_extended_id=False))
+    code, _, _ = replay(capsys, write(tmp_path / "run.blf", msgs), "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    cmd = s["messages"]["CTRL_CMD"]
+    assert code == 0 and s["rejected"] == {"remote_frame": 10, "fd_mismatch": 10}
+    assert (cmd["count"], cmd["ok"], cmd["remote_frames"], cmd["fd_mismatch_frames"]) == (len(real), len(real), 10, 10)
+    ia = cmd["inter_arrival_s"]
+    assert ia["min"] > 0.5 * cmd["cycle_time_s"] and ia["zero"] == 0  # no 10 us step to a rejected frame
+    assert cmd["rate_hz"] == pytest.approx(1.0 / cmd["cycle_time_s"], rel=0.02)

@@ -78,10 +78,23 @@ class MessageStatistics:
 
     def update(self, block: FrameBlock, rec: np.ndarray, t: np.ndarray, flags: np.ndarray,
                t_bad: np.ndarray | None = None) -> None:
-        n = block.rows.size
+        st = block.status
+        if not st.size:
+            return
+        remote, fd = st == REMOTE_FRAME, st == FD_MISMATCH
+        self.remote += int(remote.sum())
+        self.fd_mismatch += int(fd.sum())
+        screened = remote | fd  # rejected frames: not this message's, so not in its count, rate or timing
+        if screened.any():
+            keep = ~screened
+            st, rec, t, flags = st[keep], rec[keep], t[keep], flags[keep]
+            t_bad = t_bad[keep] if t_bad is not None else None
+            counter = block.counter[keep]
+        else:
+            counter = block.counter
+        n = st.size
         if not n:
             return
-        st = block.status
         self.count += n
         ok = st == OK
         self.ok += int(ok.sum())
@@ -89,8 +102,6 @@ class MessageStatistics:
         dlc = st == BAD_DLC
         self.bad_crc += int(crc.sum())
         self.bad_dlc += int(dlc.sum())
-        self.remote += int((st == REMOTE_FRAME).sum())
-        self.fd_mismatch += int((st == FD_MISMATCH).sum())
         rx = int(((flags & FLAG_RX) != 0).sum())
         self.rx += rx
         self.tx += n - rx
@@ -99,7 +110,7 @@ class MessageStatistics:
         if len(self.dlc_first) < _KEEP and dlc.any():
             self.dlc_first += rec[dlc][: _KEEP - len(self.dlc_first)].tolist()
         self._timing(rec, t, t_bad)
-        self._counters(block.counter[ok], rec[ok])
+        self._counters(counter[ok], rec[ok])
 
     def _timing(self, rec: np.ndarray, t: np.ndarray, t_bad: np.ndarray | None) -> None:
         if self.t_first is None:
