@@ -1324,3 +1324,15 @@ def test_issue9_review_remote_and_fd_frames_are_not_in_the_message_figures(tmp_p
     ia = cmd["inter_arrival_s"]
     assert ia["min"] > 0.5 * cmd["cycle_time_s"] and ia["zero"] == 0  # no 10 us step to a rejected frame
     assert cmd["rate_hz"] == pytest.approx(1.0 / cmd["cycle_time_s"], rel=0.02)
+
+
+def test_issue9_review_console_prints_uncompared_cycles(tmp_path, capsys, short_msgs, codec) -> None:
+    cmd_id = codec.frame_id("CTRL_CMD")
+    real = [i for i, m in enumerate(short_msgs) if m.arbitration_id == cmd_id]
+    drop = set(real[300:305])
+    msgs = [m for i, m in enumerate(short_msgs) if i not in drop]
+    code, out, _ = replay(capsys, write(tmp_path / "run.blf", msgs), "--out", tmp_path / "o", "--no-plots")
+    rr = summary(tmp_path / "o")["rerun"]
+    assert rr["missing_command"] == 5
+    assert f"not compared: {rr['missing_command']:,} sensor sets without a recorded CTRL_CMD, " \
+           f"{rr['unmatched_commands']:,} recorded CTRL_CMD without a matching sensor set" in out

@@ -98,6 +98,9 @@ def _print_report(summary: dict, out: Path | None) -> None:
     if rr is not None:
         print(f"  re-run: {rr['steps']:,} steps, {rr['compared']:,} compared, {rr['equal']:,} bit-identical, "
               f"{rr['diverged']:,} diverged, {rr['safe_mode_cycles']:,} safe-mode cycles not compared")
+        if rr.get("missing_command") or rr.get("unmatched_commands"):
+            print(f"  not compared: {rr['missing_command']:,} sensor sets without a recorded CTRL_CMD, "
+                  f"{rr['unmatched_commands']:,} recorded CTRL_CMD without a matching sensor set")
         print(f"  max |recomputed - recorded|: {_fmt_diff(summary['command_max_abs_diff'])}")
         print(f"  rms: {_fmt_diff(summary['command_rms_diff'])}")
         fd = summary["first_divergence_s"]
