@@ -157,3 +157,19 @@ def test_ctrl_c_during_start_up_imports_is_one_line_exit_130(tmp_path: Path, mod
     _out, err = p.communicate(timeout=60.0)
     assert p.returncode == 130, err
     assert err.strip() == "brdct-hil: interrupted"
+
+
+def test_issue9_review_console_script_ctrl_c_while_the_cli_module_imports(tmp_path: Path) -> None:
+    """The console script (``[project.scripts]``) guards the import of the CLI module itself: SIGINT while
+    ``brdct_hil.cli`` imports its own dependencies (``brdct_hil.errors``) is one line, exit 130."""
+    import tomllib
+
+    target = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]["brdct-hil"]
+    module, func = target.split(":")
+    (tmp_path / "sitecustomize.py").write_text(_HOOK, encoding="utf-8")
+    env = {**os.environ, "BRDCT_TEST_SIGINT_ON_IMPORT": "brdct_hil.errors",
+           "PYTHONPATH": os.pathsep.join([str(tmp_path), str(REPO), os.environ.get("PYTHONPATH", "")])}
+    script = f"import sys\nfrom {module} import {func}\nsys.exit({func}())\n"  # what pip writes for the entry
+    p = subprocess.run([sys.executable, "-c", script, "--help"], capture_output=True, text=True, env=env, cwd=REPO, timeout=60)
+    assert p.returncode == 130, p.stderr
+    assert p.stderr.strip() == "brdct-hil: interrupted"
