@@ -420,6 +420,10 @@ def run_softhil(
         ctrl, ecu, timing = _run_processes(node, out, stop, timeout_s, [s.text for s in faults.specs] if faults else ())
     trace = join_traces(out / "ctrl_trace.csv", out / "ecu_truth.csv", ctrl_cfg, node.timing.mode)
     metrics = compute_metrics(trace.data, ctrl_cfg, ctrl_cfg.law, params=metrics_params, **labels)
+    if stop.exit_code is not None:  # stopped by a signal: the results are partial, a missing shift is no finding
+        metrics["interrupted"] = True
+        if not metrics["shift_started"]:
+            metrics["no_shift_reason"] = f"interrupted by {stop.reason} before the shift request"
     files = {
         "metrics": out / "metrics.json",
         "trace": write_trace_csv(trace.data, out / "trace.csv"),
@@ -536,7 +540,7 @@ def _softhil_cmd(args: argparse.Namespace) -> int:
     bounds = params.bounds.merged(sc.bounds if sc is not None else None) if args.check else None
     first = res.controller.get("rx_stats", {}).get("safety", {}).get("first_fault")
     safe = first if first not in (None, "SUPERVISOR_STOP") else None  # the supervisor's stop ends every run
-    verdict = run_verdict(res.metrics, bounds, "softhil", safe_state=safe)
+    verdict = 0 if res.metrics.get("interrupted") else run_verdict(res.metrics, bounds, "softhil", safe_state=safe)
     ctrl_failure, ecu_failure = res.controller.get("failure"), res.ecu.get("failure")
     failure = "; ".join(why for why in (ctrl_failure and f"controller: {ctrl_failure}", ecu_failure) if why)
     return exit_status("softhil", stop, failure or None) or verdict

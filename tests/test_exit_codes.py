@@ -173,3 +173,17 @@ def test_issue9_review_console_script_ctrl_c_while_the_cli_module_imports(tmp_pa
     p = subprocess.run([sys.executable, "-c", script, "--help"], capture_output=True, text=True, env=env, cwd=REPO, timeout=60)
     assert p.returncode == 130, p.stderr
     assert p.stderr.strip() == "brdct-hil: interrupted"
+
+
+@pytest.mark.slow
+def test_issue9_review_interrupted_softhil_says_interrupted_not_cannot_shift(tmp_path: Path) -> None:
+    """SIGINT before the shift request: exit 130, metrics.json marks the run interrupted, and no
+    "cannot shift" verdict (the scenario can shift; the run was stopped)."""
+    out = tmp_path / "out"
+    p = _popen("softhil", "--interface", "udp_multicast", "--no-plot", "--out", str(out))
+    _stdout, stderr = _signal_when_running(p, out / "ctrl_trace.csv", signal.SIGINT, rows=100)
+    assert p.returncode == 130, stderr
+    assert "cannot shift" not in stderr and "Traceback" not in stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["interrupted"] is True
+    assert metrics["shift_started"] is False and "interrupted by SIGINT" in metrics["no_shift_reason"]
