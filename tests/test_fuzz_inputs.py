@@ -98,3 +98,85 @@ def test_frames_target_still_clean() -> None:
     doc = fuzz.run_frames(3000, seed=1)
     assert doc["frames"] == 3000 and doc["exceptions"] == 0, doc["exception_examples"]
     assert sum(doc["statuses"].values()) == 3000
+
+
+# -- crash classes the fuzz run found, as plain regression tests ---------------------------------
+
+_DBC = ROOT / "dbc" / "brdct_bench.dbc"
+
+
+def _dbc_variant(tmp_path: Path, old: str, new: str) -> Path:
+    text = _DBC.read_text()
+    assert old in text
+    path = tmp_path / "bench.dbc"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+@pytest.mark.parametrize(("old", "new"), [
+    ('BA_ "GenMsgCycleTime" BO_ 128 100;', 'BA_ "GenMsgCycleTime" BO_ 128 10e999;'),
+    ('BA_DEF_ BO_ "GenMsgCycleTime" INT 0 65535;', 'BA_DEF_ BO_ "GenMsgCycleTime" STRING;'),
+    ('BA_ "GenMsgCycleTime" BO_ 128 100;', 'BA_ "GenMsgCycleTime" BO_ 128 -5;'),
+], ids=["10e999", "text-attribute", "negative"])
+@pytest.mark.parametrize("command", ["busload", "replay"])
+def test_issue9_review_dbc_cycle_time_not_a_sane_number_is_one_dbc_error(tmp_path, capsys, old, new, command) -> None:
+    from brdct_hil import cli
+
+    dbc = _dbc_variant(tmp_path, old, new)
+    log = tmp_path / "x.log"
+    log.write_text("(1.000000) vcan0 080#000000\n")
+    argv = ["dbc", "busload", "--dbc", str(dbc)] if command == "busload" else ["replay", str(log), "--dbc", str(dbc), "--no-plots", "--out", str(tmp_path / "o")]
+    code = cli.main(argv)
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and "GenMsgCycleTime" in err and "SUPERVISOR_REQ" in err
+
+
+def test_issue9_review_bus_load_bitrate_of_401_digits_is_a_user_error() -> None:
+    from brdct_hil.bus.busload import bus_load
+    from brdct_hil.errors import UserError
+
+    with pytest.raises(UserError, match="bitrate"):
+        bus_load(_DBC, 10**400)
+    assert bus_load(_DBC, 500_000).total_load_percent > 0
+
+
+def _blf_bytes(tmp_path: Path) -> bytes:
+    import can
+
+    path = tmp_path / "ok.blf"
+    with can.Logger(str(path)) as w:
+        for i in range(50):
+            w.on_message_received(can.Message(timestamp=1.0 + i * 1e-3, arbitration_id=0x123, data=b"\x01\x02"))
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("gz", [False, True], ids=["blf", "blf.gz"])
+def test_issue9_review_blf_object_size_below_its_header_is_no_traceback(tmp_path, capsys, gz) -> None:
+    import gzip
+    import struct
+
+    from brdct_hil import cli
+
+    data = bytearray(_blf_bytes(tmp_path))
+    struct.pack_into("<L", data, 144 + 8, 4)  # the first object's size: 4 < 16
+    path = tmp_path / ("bad.blf.gz" if gz else "bad.blf")
+    path.write_bytes(gzip.compress(bytes(data)) if gz else bytes(data))
+    code = cli.main(["replay", str(path), "--no-plots", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 1 and "Traceback" not in err and "error:" in err
+
+
+def test_issue9_review_blf_gz_with_a_huge_header_size_and_a_cut_stream(tmp_path, capsys) -> None:
+    import gzip
+    import struct
+
+    from brdct_hil import cli
+
+    data = bytearray(_blf_bytes(tmp_path))
+    struct.pack_into("<L", data, 4, 1 << 20)  # file header size field: 1 MiB
+    path = tmp_path / "cut.blf.gz"
+    path.write_bytes(gzip.compress(bytes(data))[:-20])
+    code = cli.main(["replay", str(path), "--no-plots", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code in (1, 3) and "Traceback" not in err and "error:" in err

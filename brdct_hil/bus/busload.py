@@ -149,8 +149,9 @@ def bus_load(
     cycle_overrides: Mapping[str, float] | None = None,
 ) -> BusLoadReport:
     """Worst-case load of ``source``'s periodic traffic at ``bitrate`` (classic CAN)."""
-    if not (isinstance(bitrate, int) and bitrate > 0):
-        raise UserError(f"bitrate {bitrate!r} must be a positive integer (bit/s)")
+    lo_bps, hi_bps = CLASSIC_BITRATE_RANGE
+    if not (isinstance(bitrate, int) and not isinstance(bitrate, bool) and lo_bps <= bitrate <= hi_bps):
+        raise UserError(f"bitrate {shown(bitrate)} must be an integer of bit/s within [{lo_bps}, {hi_bps}] (classic CAN)")
     db = _database(source)
     overrides = dict(cycle_overrides or {})
     known = {m.name for m in db.messages}

@@ -41,7 +41,7 @@ from cantools.database.conversion import BaseConversion, LinearConversion
 from brdct_hil.bus import contract
 from brdct_hil.bus.e2e import COUNTER_MODULO, CRC8_INIT, CRC8_TABLE, CRC8_XOROUT
 from brdct_hil import resources
-from brdct_hil.errors import DbcError
+from brdct_hil.errors import DbcError, shown
 
 __all__ = [
     "DEFAULT_DBC_NAME",
@@ -137,7 +137,29 @@ def load_database(path: str | Path) -> Database:
         raise DbcError(f"{path}: invalid DBC: {text}") from None
     if not isinstance(db, Database):  # pragma: no cover - database_format="dbc" guarantees it
         raise DbcError(f"{path}: not a CAN database")
+    for message in db.messages:
+        _check_times_ms(message, path)
     return db
+
+
+#: frame timing attributes [ms] and their sane range (0 = none; up to one hour)
+_TIME_ATTRIBUTES_MS = ("GenMsgCycleTime", "GenMsgDelayTime")
+_TIME_RANGE_MS = (0, 3_600_000)
+
+
+def _check_times_ms(message: Message, path: Path) -> None:
+    """The frame's cycle and delay time attributes are numbers of milliseconds in range
+    (an attribute declared as text, or 10e999, would fail later in the arithmetic)."""
+    attrs = message.dbc.attributes if message.dbc is not None else {}
+    lo, hi = _TIME_RANGE_MS
+    for name in _TIME_ATTRIBUTES_MS:
+        attr = attrs.get(name)
+        value = message.cycle_time if name == "GenMsgCycleTime" else (attr.value if attr is not None else None)
+        if value is None:
+            continue
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and lo <= value <= hi
+        if not ok:
+            raise DbcError(f"{path}: frame {message.name}: {name} {shown(value)} must be a number of ms within [{lo}, {hi}]")
 
 
 # -- precompiled per-frame codec -----------------------------------------------------------
