@@ -36,15 +36,9 @@ LOG_CASES = 25
 CONFIG_CASES = 30
 TIME_LIMIT_S = 30.0  # generous: a loaded CI host; a hang is a failure of its own kind, not tested here
 
-#: (target, kind) -> crash signatures seen with SEED on the code before the fixes of issue 9
-_DEEP_YAML = "RecursionError @ brdct_hil/params.py read_yaml"  # PyYAML scanner/composer on flow nesting 500+ deep
-#: (target, kind) -> crash signatures (type @ file function, line numbers dropped) seen with SEED on today's code
-KNOWN_CRASHES: dict[tuple[str, str], tuple[str, ...]] = {
-    ("configs", "controller"): (_DEEP_YAML,),
-    ("configs", "plant"): (_DEEP_YAML,),
-    ("configs", "safety"): (_DEEP_YAML,),
-    ("configs", "node"): (_DEEP_YAML,),
-}
+#: (target, kind) -> crash signatures (type @ file function, line numbers dropped) seen with SEED on today's
+#: code: none (the deep-YAML RecursionError of read_yaml is gone since YAML nesting is capped)
+KNOWN_CRASHES: dict[tuple[str, str], tuple[str, ...]] = {}
 
 
 class KnownCrash(AssertionError):
