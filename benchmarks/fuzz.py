@@ -1083,7 +1083,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.case is not None:
         if args.target not in ("logs", "configs"):
             ap.error("--case needs --target logs or configs")
-        return show_case(args.target, args.kind, args.case, args.seed, args.keep or Path("fuzz_case"))
+        return show_case(args.target, args.kind, args.case, args.seed, (args.keep or Path("fuzz_case")).resolve())
     if args.target == "frames":
         doc = run_frames(args.cases or args.frames, args.seed)
         print(json.dumps(doc, indent=2))
