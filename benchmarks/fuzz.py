@@ -70,6 +70,8 @@ from brdct_hil.bus.codec import BusCodec, FrameStatus, default_dbc_path  # noqa:
 from brdct_hil.bus.e2e import e2e_crc  # noqa: E402
 from brdct_hil.params import CONFIG_DIR, load_controller  # noqa: E402
 from brdct_hil.safety.config import load_safety  # noqa: E402
+from brdct_hil.safe_yaml import load_text  # noqa: E402
+from brdct_hil.errors import UserError  # noqa: E402
 from brdct_hil.safety.rx_checks import RxChecks  # noqa: E402
 
 LOG_SUFFIXES = (".blf", ".asc", ".log", ".trc", ".csv", ".db")
@@ -284,11 +286,11 @@ def build_seeds(work: Path) -> Seeds:
                  ("controller.yaml", "plant.yaml", "safety.yaml", "softhil.yaml", "bench.yaml", "vcan.yaml")}
     s.dbc = default_dbc_path().read_text(encoding="utf-8")
     # a short plant (0.25 s of first gear) and a node config on it whose start time-out is short
-    plant = yaml.safe_load(s.configs["plant.yaml"])
+    plant = load_text(s.configs["plant.yaml"], "plant.yaml")
     plant["duration_s"] = 0.25
     s.fast_plant = work / "plant_fast.yaml"
     s.fast_plant.write_text(yaml.safe_dump(plant), encoding="utf-8")
-    node = yaml.safe_load(s.configs["softhil.yaml"])
+    node = load_text(s.configs["softhil.yaml"], "softhil.yaml")
     node.update(controller=str(CONFIG_DIR / "controller.yaml"), plant=str(s.fast_plant), safety=str(CONFIG_DIR / "safety.yaml"))
     node["timeouts"].update(start_s=0.05, idle_s=0.1, lockstep_reply_s=0.2)
     s.fast_node = work / "node_fast.yaml"
@@ -603,10 +605,10 @@ def mutate_yaml(rng: random.Random, text: str) -> tuple[str, str]:
     import yaml
 
     if rng.random() < 0.5:
-        name, doc = _yaml_struct(rng, yaml.safe_load(text))
+        name, doc = _yaml_struct(rng, load_text(text, "seed"))
         try:
             return name, _dump(doc)
-        except (yaml.YAMLError, ValueError, RecursionError):  # pragma: no cover - unrepresentable
+        except (yaml.YAMLError, ValueError, RecursionError, UserError):  # pragma: no cover - unrepresentable
             return name, text
     return _yaml_text(rng, text)
 
@@ -629,7 +631,7 @@ def _node_text(seeds: Seeds, rng: random.Random) -> str:
     base = rng.choice(("softhil.yaml", "softhil.yaml", "bench.yaml", "vcan.yaml"))
     if base == "softhil.yaml":
         return seeds.fast_node.read_text(encoding="utf-8")
-    doc = yaml.safe_load(seeds.configs[base])
+    doc = load_text(seeds.configs[base], base)
     doc.update(controller=str(CONFIG_DIR / "controller.yaml"), plant=str(seeds.fast_plant), safety=str(CONFIG_DIR / "safety.yaml"))
     return _dump(doc)
 
@@ -649,7 +651,7 @@ def make_config_case(seeds: Seeds, kind: str, rng: random.Random, tmp: Path) -> 
     if kind == "plant":
         import yaml
 
-        doc = yaml.safe_load(seeds.configs["plant.yaml"])
+        doc = load_text(seeds.configs["plant.yaml"], "plant.yaml")
         doc["duration_s"] = 0.25
         path, mut = _yaml_file(rng, tmp, _dump(doc), "plant")
         argv = ["simulate", "--plant-config", str(path), "--out", out, "--no-plot"]
