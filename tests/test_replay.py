@@ -559,6 +559,9 @@ def test_issue9_3_blf_bad_container_signature_keeps_the_frames_before(tmp_path, 
     before = tmp_path / "before.blf"
     before.write_bytes(bytes(data[:damaged]))
     expected = _python_can_count(before)
+    last = tmp_path / "upto_last.blf"
+    last.write_bytes(bytes(data[: offs[-1]]))
+    in_last = len(shift_msgs) - _python_can_count(last)  # frames of the last container (and one spanning into it)
     data[damaged : damaged + 4] = b"XXXX"
     bad = tmp_path / "bad.blf"
     bad.write_bytes(bytes(data))
@@ -566,7 +569,10 @@ def test_issue9_3_blf_bad_container_signature_keeps_the_frames_before(tmp_path, 
     s = summary(tmp_path / "o")
     assert code == 1 and not s["complete"]
     assert 0 < expected < len(shift_msgs)
-    assert s["frames"] == s["decoded"] == expected  # every frame before the damage, counted
+    # every frame before the damage, counted, and the reader resynchronised on the last container
+    assert s["frames"] == s["decoded"] + s["rejected"].get("garbled", 0)  # an object cut by the damage: garbled
+    assert expected + in_last - 1 <= s["decoded"] <= expected + in_last
+    assert s["problems"]["counts"]["corrupt_header"] == 1
     assert f"byte {damaged}" in s["error"] and "XXXX" in s["error"]
     assert s["rerun"]["compared"] > 0 and s["rerun"]["diverged"] == 0  # and replayed
     assert "error:" in err
@@ -1154,3 +1160,188 @@ def test_node_config_and_law_select_the_rerun_controller(tmp_path, capsys, short
     code, _, _ = replay(capsys, log, "--law", "none", "--out", tmp_path / "b", "--no-plots")
     s = summary(tmp_path / "b")
     assert code == 0 and s["rerun"]["diverged"] > 0 and s["first_divergence_s"] is not None
+
+
+# -- hostile review of the issue-9 fixes ----------------------------------------------------------
+
+_BAD_IDS = [(0x880, False), (0x20000080, False), (0x40000080, False), (0x20000080, True), (0x40000100, True)]
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".csv", ".trc"])
+def test_issue9_review_ids_out_of_range_are_garbled_never_masked(tmp_path, capsys, short_msgs, codec, suffix) -> None:
+    """An ID above 0x7FF (11-bit) or 0x1FFFFFFF (29-bit) is garbled, not masked into a valid frame of the DBC."""
+    sup = next(m for m in short_msgs if m.arbitration_id == codec.frame_id("SUPERVISOR_REQ"))
+    msgs = list(short_msgs)
+    for k, (ident, ext) in enumerate(_BAD_IDS):
+        msgs.insert(50 + k, can.Message(timestamp=msgs[50].timestamp, arbitration_id=ident, is_extended_id=ext,
+                                        data=sup.data, channel=0, check=False))
+    code, _, _ = replay(capsys, write(tmp_path / f"run{suffix}", msgs), "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    n_sup = sum(m.arbitration_id == sup.arbitration_id for m in short_msgs)
+    assert code == 0 and s["decoded"] == len(short_msgs)
+    assert s["messages"]["SUPERVISOR_REQ"]["count"] == n_sup
+    # candump -L has no 29-bit ID with bit 29 set: that bit is CAN_ERR_FLAG, an error frame (never decoded)
+    expect = {"garbled": 3, "error_frame": 2} if suffix == ".log" else {"garbled": len(_BAD_IDS)}
+    assert s["rejected"] == expect and not s["unknown_ids"]
+
+
+def test_issue9_review_csv_ids_beyond_32_bits_are_garbled(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.csv", short_msgs).read_text().splitlines()
+    row = next(x for x in lines[1:] if x.split(",")[1] in ("0x80", "0x080"))
+    t, _, _, *rest = row.split(",")
+    bad = [",".join([t, ident, ext, *rest]) for ident, ext in
+           [("0x20000080", "0"), ("0x80000080", "0"), ("0x100000080", "0"), ("0x40000080", "0"), ("0x100000080", "1")]]
+    log = tmp_path / "bad.csv"
+    log.write_text("\n".join(lines[:60] + bad + lines[60:]) + "\n")
+    code, _, _ = replay(capsys, log, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["decoded"] == len(short_msgs) and s["rejected"] == {"garbled": len(bad)}
+    assert {p["line"] for p in s["problems"]["first"] if p["reason"] == "garbled"} == set(range(61, 61 + len(bad)))
+
+
+@pytest.mark.parametrize("ident", ["+80", "80", "-80", "0080", "0x080", "-0000080", "000000080", "_80"])
+def test_issue9_review_candump_ids_are_3_or_8_hex_digits(tmp_path, capsys, short_msgs, ident) -> None:
+    lines = write(tmp_path / "ok.log", short_msgs).read_text().splitlines()
+    ts, iface, frame = lines[5].split()[:3]
+    lines.insert(6, f"{ts} {iface} {ident}#{frame.partition('#')[2]}")
+    log = tmp_path / "bad.log"
+    log.write_text("\n".join(lines) + "\n")
+    code, _, _ = replay(capsys, log, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["decoded"] == len(short_msgs) and s["rejected"] == {"garbled": 1}
+    assert [p["line"] for p in s["problems"]["first"] if p["reason"] == "garbled"] == [7]
+
+
+def test_issue9_review_csv_flag_columns_other_than_0_or_1_are_garbled(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.csv", short_msgs).read_text().splitlines()
+    t, ident, _, _, _, *rest = lines[1].split(",")
+    variants = [("true", "0", "0"), ("True", "0", "0"), ("2", "0", "0"), ("x", "0", "0"), (" 1", "0", "0"),
+                ("", "0", "0"), ("0", "yes", "0"), ("0", "0", "E"), ("0", "00", "0")]
+    bad = [",".join([t, ident, e, r, x, *rest]) for e, r, x in variants]
+    log = tmp_path / "bad.csv"
+    log.write_text("\n".join(lines[:30] + bad + lines[30:]) + "\n")
+    code, _, _ = replay(capsys, log, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["decoded"] == len(short_msgs) and s["rejected"] == {"garbled": len(bad)}
+    assert {p["line"] for p in s["problems"]["first"] if p["reason"] == "garbled"} == set(range(31, 31 + len(bad)))
+
+
+def _set_obj_size(data: bytearray, at: int, size: int) -> None:
+    import struct
+
+    struct.pack_into("<L", data, at + 8, size)
+
+
+def _blf_replay(capsys, tmp_path: Path, data: bytes) -> tuple[int, dict, str]:
+    bad = tmp_path / "bad.blf"
+    bad.write_bytes(bytes(data))
+    code, _, err = replay(capsys, bad, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    return code, summary(tmp_path / "o"), err
+
+
+def test_issue9_review_blf_container_swallowing_the_next_keeps_its_frames(tmp_path, capsys, shift_msgs) -> None:
+    data = bytearray(write(tmp_path / "full.blf", shift_msgs).read_bytes())
+    offs = _blf_containers(bytes(data))
+    k = len(offs) // 2
+    _set_obj_size(data, offs[k], offs[k + 2] - offs[k])  # container k's size reaches over container k+1
+    code, s, err = _blf_replay(capsys, tmp_path, data)
+    assert code == 1 and s["complete"] is False and s["truncated"] is False and "corrupt" in s["error"]
+    assert s["frames"] == s["decoded"] == len(shift_msgs)  # the swallowed container's frames are read
+    assert s["problems"]["counts"]["corrupt_header"] == 1 and "corrupt_header" in err
+
+
+def test_issue9_review_blf_huge_object_size_resyncs_and_exits_1(tmp_path, capsys, shift_msgs) -> None:
+    data = bytearray(write(tmp_path / "full.blf", shift_msgs).read_bytes())
+    offs = _blf_containers(bytes(data))
+    _set_obj_size(data, offs[1], 0xFFFFFF00)
+    code, s, _ = _blf_replay(capsys, tmp_path, data)
+    assert code == 1 and s["truncated"] is False and "corrupt" in s["error"]
+    assert s["frames"] == s["decoded"] == len(shift_msgs)
+
+
+def test_issue9_review_blf_nul_bytes_inserted_resync_on_the_next_container(tmp_path, capsys, shift_msgs) -> None:
+    data = write(tmp_path / "full.blf", shift_msgs).read_bytes()
+    offs = _blf_containers(data)
+    mid = (offs[1] + offs[2]) // 2  # inside the body of container 2
+    (tmp_path / "a.blf").write_bytes(data[: offs[1]])
+    (tmp_path / "b.blf").write_bytes(data[: offs[2]])
+    before = _python_can_count(tmp_path / "a.blf")
+    in_c2 = _python_can_count(tmp_path / "b.blf") - before
+    code, s, _ = _blf_replay(capsys, tmp_path, data[:mid] + b"\0" * 4096 + data[mid:])
+    assert code == 1 and s["truncated"] is False and "corrupt" in s["error"]
+    assert s["decoded"] >= len(shift_msgs) - in_c2 - 2  # the containers after the damage are read
+    assert s["decoded"] < len(shift_msgs)
+    assert s["problems"]["counts"]["corrupt_header"] >= 1
+
+
+def test_issue9_review_blf_cut_after_its_file_header_exits_3(tmp_path, capsys, shift_msgs) -> None:
+    data = write(tmp_path / "full.blf", shift_msgs).read_bytes()
+    code, s, err = _blf_replay(capsys, tmp_path, data[:144])
+    assert code == EXIT_TRUNCATED and s["truncated"] is True and s["frames"] == 0
+    assert "truncated" in err
+
+
+def _timing_is_sane(s: dict) -> None:
+    assert s["duration_s"] == pytest.approx(1.2, abs=0.01)
+    for name, m in s["messages"].items():
+        ia = m["inter_arrival_s"]
+        assert ia["negative"] == 0 and 0 <= ia["min"] <= ia["max"] <= 0.11, name
+        assert m["rate_hz"] == pytest.approx(1.0 / m["cycle_time_s"], rel=0.02), name
+
+
+def test_issue9_review_a_run_of_zero_timestamps_is_counted_per_frame(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.log", short_msgs).read_text().splitlines()
+    lines[1000:1020] = [_set_time(x, "0.000000") for x in lines[1000:1020]]
+    log = tmp_path / "zeros.log"
+    log.write_text("\n".join(lines) + "\n")
+    code, _, _ = replay(capsys, log, "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["decoded"] == len(short_msgs)
+    assert {k: v for k, v in s["problems"]["counts"].items() if k.startswith("timestamp")} == {"timestamp_outlier": 20}
+    _timing_is_sane(s)
+
+
+def test_issue9_review_a_clock_jump_forward_is_counted(tmp_path, capsys, short_msgs) -> None:
+    lines = write(tmp_path / "ok.log", short_msgs).read_text().splitlines()
+    half = len(lines) // 2
+    lines[half:] = [_shift_time(x, 3600.0) for x in lines[half:]]
+    log = tmp_path / "jump.log"
+    log.write_text("\n".join(lines) + "\n")
+    code, _, err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["decoded"] == len(short_msgs)
+    assert {k: v for k, v in s["problems"]["counts"].items() if k.startswith("timestamp")} == {"timestamp_jump": 1}
+    assert ("timestamp_jump", half + 1) in {(p["reason"], p.get("line")) for p in s["problems"]["first"]}
+    assert "timestamp_jump 1" in err
+    _timing_is_sane(s)
+    assert s["rerun"]["diverged"] == 0
+
+
+def test_issue9_review_remote_and_fd_frames_are_not_in_the_message_figures(tmp_path, capsys, short_msgs, codec) -> None:
+    cmd_id = codec.frame_id("CTRL_CMD")
+    msgs = list(short_msgs)
+    real = [i for i, m in enumerate(msgs) if m.arbitration_id == cmd_id]
+    for i in reversed(real[100:110]):
+        t = msgs[i].timestamp - 1e-5
+        msgs.insert(i, can.Message(timestamp=t, arbitration_id=cmd_id, is_remote_frame=True, dlc=8, channel=0, is_extended_id=False))
+        msgs.insert(i, can.Message(timestamp=t, arbitration_id=cmd_id, is_fd=True, data=msgs[i].data, channel=0, is_extended_id=False))
+    code, _, _ = replay(capsys, write(tmp_path / "run.blf", msgs), "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    cmd = s["messages"]["CTRL_CMD"]
+    assert code == 0 and s["rejected"] == {"remote_frame": 10, "fd_mismatch": 10}
+    assert (cmd["count"], cmd["ok"], cmd["remote_frames"], cmd["fd_mismatch_frames"]) == (len(real), len(real), 10, 10)
+    ia = cmd["inter_arrival_s"]
+    assert ia["min"] > 0.5 * cmd["cycle_time_s"] and ia["zero"] == 0  # no 10 us step to a rejected frame
+    assert cmd["rate_hz"] == pytest.approx(1.0 / cmd["cycle_time_s"], rel=0.02)
+
+
+def test_issue9_review_console_prints_uncompared_cycles(tmp_path, capsys, short_msgs, codec) -> None:
+    cmd_id = codec.frame_id("CTRL_CMD")
+    real = [i for i, m in enumerate(short_msgs) if m.arbitration_id == cmd_id]
+    drop = set(real[300:305])
+    msgs = [m for i, m in enumerate(short_msgs) if i not in drop]
+    code, out, _ = replay(capsys, write(tmp_path / "run.blf", msgs), "--out", tmp_path / "o", "--no-plots")
+    rr = summary(tmp_path / "o")["rerun"]
+    assert rr["missing_command"] == 5
+    assert f"not compared: {rr['missing_command']:,} sensor sets without a recorded CTRL_CMD, " \
+           f"{rr['unmatched_commands']:,} recorded CTRL_CMD without a matching sensor set" in out

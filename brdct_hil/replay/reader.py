@@ -12,12 +12,15 @@ Formats (chosen by suffix, ``.gz`` allowed on every one, or forced with ``fmt``)
   (``ticks / 1e5`` or ``ticks / 1e9`` is the correctly rounded quotient, like
   ``float(Decimal(ticks) * factor)``). Objects spanning containers, padding, CAN FD,
   error frames and unknown object types are handled like python-can. A corrupt container
-  body is skipped and counted; a damaged container header, a truncated file or ``.gz``
-  stops the read with the object, container and byte reached, after every frame before
-  the damage was handed on. Two BLF files concatenated (``cat a.blf b.blf``) are both
+  body is skipped and counted. A damaged container header (bad signature or size) is
+  counted (``corrupt_header``) and the read resynchronises on the next top-level log
+  container; a container whose size swallows the next one hands the bytes after its own
+  data back, so the swallowed containers are read too; either ends the read "corrupt"
+  (:attr:`LogSource.corrupt`). A truncated file or ``.gz`` stops the read with the object,
+  container and byte reached, after every frame before the damage was handed on. Two BLF files concatenated (``cat a.blf b.blf``) are both
   read, each with its own start time, and said so in :attr:`LogSource.notes`.
 * ``.log``  own candump ``-L`` parser (:class:`CandumpSource`), the full format python-can
-  reads and writes: ``(ts) iface ID#DATA [R|T]``, extended IDs (more than 3 hex digits),
+  reads and writes: ``(ts) iface ID#DATA [R|T]``, IDs of exactly 3 (11-bit) or 8 (29-bit) hex digits,
   remote frames ``ID#R[len]``, CAN FD ``ID##<flags>DATA``, error frames (CAN_ERR_FLAG).
   A garbled line is counted with its line number and skipped.
 * ``.asc .trc .csv .mf4 .db``  python-can's own readers (:class:`PythonCanSource`), fed
@@ -110,6 +113,15 @@ def _read_error(where: str, exc: BaseException) -> ReadFailure:
     if isinstance(exc, EOFError):
         return ReadFailure(f"{where}: file truncated: {exc}", truncated=True)
     return ReadFailure(f"{where}: read error (corrupt file?): {exc}")
+
+
+def id_fault(can_id: int, extended: bool) -> str | None:
+    """Why ``can_id`` is no ID of its format (11-bit: up to 0x7FF, 29-bit: up to 0x1FFFFFFF),
+    else None. An ID out of range is never masked into range: the frame is garbled."""
+    top = 0x1FFFFFFF if extended else 0x7FF
+    if 0 <= can_id <= top:
+        return None
+    return f"{'29' if extended else '11'}-bit ID 0x{can_id:X} above 0x{top:X}"
 
 
 # -- problem collector -----------------------------------------------------------------------
@@ -299,6 +311,7 @@ class LogSource:
         self.ignored_objects = 0  # non-frame objects skipped (BLF markers, ...)
         self.notes: list[str] = []  # facts about the log worth a line in the report
         self.truncated: str | None = None  # read to its end, but the log says it ends early (why)
+        self.corrupt: str | None = None  # read to its end past damage that lost part of it (the first)
 
     def position(self) -> int:
         """Bytes of the file consumed so far (for the progress bar)."""
@@ -328,8 +341,10 @@ class LogSource:
 
 # -- timestamps -----------------------------------------------------------------------------
 
-#: how many frames after a backwards step are searched for time coming back (an outlier)
-_OUTLIER_LOOKAHEAD = 16
+#: how many frames after a step are searched for time coming back (an outlier, or a run of them)
+_OUTLIER_LOOKAHEAD = 256
+#: a step forward longer than this [s] is a jump of the clock, not a quiet bus (frames are ms apart)
+_JUMP_S = 60.0
 
 
 class Timeline:
@@ -344,7 +359,12 @@ class Timeline:
       its neighbours -- behind the frame before it while the frames after it come back, or
       ahead of both the frame before and the frame after it; it takes the previous time;
     * ``timestamp_backwards``: time steps back and stays back (clock set back, logs
-      appended): the rest of the log is shifted so that the step counts as zero.
+      appended): the rest of the log is shifted so that the step counts as zero;
+    * ``timestamp_jump``: time steps forward by more than 60 s and stays there (clock set
+      forward): the rest of the log is shifted back so that the step counts as zero.
+
+    An outlier run (e.g. frames stamped 0.0 amid epoch times) is found up to 256 frames
+    long; each of its frames is counted.
 
     The frames themselves are kept (decoded, counted, re-run); :attr:`Chunk.t_bad` marks
     the ones whose time was replaced, so the statistics skip the steps to and from them.
@@ -363,8 +383,9 @@ class Timeline:
         t = chunk.t
         if not len(chunk):
             return
-        clean = bool(np.isfinite(t).all()) and bool((np.diff(t) >= 0).all())
-        if clean and (self.last_raw is None or t[0] >= self.last_raw):
+        step = np.diff(t)
+        clean = bool(np.isfinite(t).all()) and bool((step >= 0).all()) and bool((step <= _JUMP_S).all())
+        if clean and (self.last_raw is None or self.last_raw <= t[0] <= self.last_raw + _JUMP_S):
             if self.offset:
                 chunk.t = t + self.offset
             if t.size >= 2:
@@ -386,7 +407,16 @@ class Timeline:
                 bad[i] = True
                 out[i] = self._hold(values, i)
                 continue
-            if self.last_raw is not None and x < self.last_raw:
+            if self.last_raw is not None and x > self.last_raw + _JUMP_S:
+                ahead = values[i + 1 : i + 1 + _OUTLIER_LOOKAHEAD]
+                bad[i] = True
+                if any(v <= self.last_raw + _JUMP_S for v in ahead if math.isfinite(v)):  # time comes back
+                    self._count("timestamp_outlier", rec[i], x)
+                    out[i] = self.last
+                    continue
+                self._count("timestamp_jump", rec[i], x, f"{x - self.last_raw:.6g} s")
+                self.offset = self.last - x  # type: ignore[operator]
+            elif self.last_raw is not None and x < self.last_raw:
                 ahead = values[i + 1 : i + 1 + _OUTLIER_LOOKAHEAD]
                 if any(v >= self.last_raw for v in ahead if math.isfinite(v)):  # time comes back: this one is off
                     self._count("timestamp_outlier", rec[i], x)
@@ -473,6 +503,10 @@ class BlfSource(LogSource):
         """Up to ``n`` bytes; a ``.gz`` cut short returns what it still had (its frames are kept)."""
         parts: list[bytes] = []
         got = 0
+        if self._back:  # bytes handed back by a container that had swallowed them
+            part, self._back = self._back[:n], self._back[n:]
+            parts.append(part)
+            got = len(part)
         try:
             while got < n:
                 part = f.read1(n - got) if self.gz else f.read(n - got)  # type: ignore[attr-defined]
@@ -487,6 +521,37 @@ class BlfSource(LogSource):
             raise ReadFailure(self._where(container, f"read error: {exc}")) from None
         self._offset += got
         return b"".join(parts)
+
+    def _unread(self, data: bytes) -> None:
+        """Hand ``data`` back: the next reads return it before the rest of the file."""
+        self._back = data + self._back
+        self._offset -= len(data)
+
+    def _damaged(self, container: int, text: str) -> None:
+        """A damaged object header (the log goes on after it): counted; the read ends corrupt."""
+        self.problems.add("corrupt_header", self.unit, self._obj + 1, self._where(container, text))
+        if self.corrupt is None:
+            self.corrupt = self._where(container, text)
+
+    def _resync(self, f: BinaryIO, window: bytes, container: int, why: str) -> None:
+        """Skip to the next top-level log container (``LOBJ`` of type 10) after ``window``."""
+        start = self._at
+        pos = 1
+        while True:
+            idx = window.find(b"LOBJ", pos)
+            if idx >= 0 and idx + 16 <= len(window):
+                if int.from_bytes(window[idx + 12 : idx + 16], "little") == _LOG_CONTAINER:
+                    self._unread(window[idx:])
+                    self._damaged(container, f"{why}: {self._offset - start} bytes skipped to the next log container")
+                    return
+                pos = idx + 1
+                continue
+            keep = max(pos, len(window) - 15 if idx < 0 else idx)
+            more = self._read(f, 1 << 16, container)
+            if not more:
+                self._damaged(container, f"{why}: {self._offset - start} bytes without a further log container: not read")
+                return
+            window, pos = window[keep:] + more, 0
 
     def _file_header(self, f: BinaryIO, head: bytes) -> None:
         """Parse a BLF file header whose first ``len(head)`` bytes were read already."""
@@ -523,6 +588,7 @@ class BlfSource(LogSource):
         self._at = 0  # where the current top-level object starts
         self._obj = 0  # inner objects seen
         self._dtypes: dict[int, np.dtype] = {}
+        self._back = b""
         f = self._open_binary()
         self._file_header(f, b"")
         tail = b""
@@ -547,14 +613,13 @@ class BlfSource(LogSource):
             if len(base) < _OBJ_BASE.size:
                 raise ReadFailure(self._where(container, f"file truncated inside an object header ({len(base)} of 16 bytes)"), truncated=True)
             signature, _, _, obj_size, obj_type = _OBJ_BASE.unpack(base)
-            if signature != b"LOBJ":
-                raise ReadFailure(self._where(container, f"corrupt: object signature {signature!r}, expected b'LOBJ'; "
-                                              "the rest of the file is not read"))
-            if obj_size < _OBJ_BASE.size:
-                raise ReadFailure(self._where(container, f"corrupt: object size {obj_size} (< 16); the rest of the file is not read"))
+            if signature != b"LOBJ" or obj_size < _OBJ_BASE.size:
+                self._resync(f, base, container, f"corrupt object header (signature {signature!r}, size {obj_size})")
+                tail = b""
+                continue
             want = obj_size - _OBJ_BASE.size
             body = self._read(f, want, container)
-            self._read(f, obj_size % 4, container)
+            pad = self._read(f, obj_size % 4, container)
             truncated = len(body) < want
             if obj_type != _LOG_CONTAINER:
                 self.ignored_objects += 1
@@ -564,13 +629,24 @@ class BlfSource(LogSource):
             container += 1
             if len(body) < _CONTAINER.size:
                 raise ReadFailure(self._where(container, "file truncated inside a log container header"), truncated=True)
-            method, _ = _CONTAINER.unpack_from(body)
+            method, declared = _CONTAINER.unpack_from(body)
             payload = body[_CONTAINER.size :]
             if method == 0:
-                data = payload
+                data, rest = payload[:declared], payload[declared:]
+                if rest:
+                    truncated = self._swallowed(rest + pad, container, declared, len(payload))
             elif method == 2:
                 try:
-                    data = zlib.decompressobj().decompress(payload)
+                    inflate = zlib.decompressobj()
+                    data = inflate.decompress(payload)
+                    if inflate.eof and (inflate.unused_data or truncated):
+                        truncated = self._swallowed(inflate.unused_data + pad, container, declared, len(data))
+                    elif not inflate.eof and not truncated:
+                        self.problems.add("corrupt_container", self.unit, self._obj,
+                                          f"log container {container}: compressed stream ends early (object size too small?)")
+                    if inflate.eof and len(data) != declared:
+                        self.problems.add("corrupt_container", self.unit, self._obj,
+                                          f"log container {container}: {len(data)} bytes inflated, its header says {declared}")
                 except zlib.error as exc:
                     if truncated:
                         raise ReadFailure(self._where(container, f"file truncated inside log container ({exc})"), truncated=True) from None
@@ -599,6 +675,17 @@ class BlfSource(LogSource):
         self._file_end()
         if tail.strip(b"\0"):
             self.problems.add("truncated", self.unit, self._obj + 1, f"{len(tail)} bytes of an incomplete object at the end of the last container")
+
+    def _swallowed(self, extra: bytes, container: int, declared: int, used: int) -> bool:
+        """A container whose object size reaches past its own data: the bytes after it (``extra``)
+        are handed back from the next ``LOBJ`` on, so the containers it swallowed are read too.
+        Returns False (the container itself is complete, not cut)."""
+        self._damaged(container, f"log container {container}: object size reaches {len(extra)} bytes past its data "
+                                 f"({used} bytes, header says {declared} uncompressed)")
+        idx = extra.find(b"LOBJ")
+        if idx >= 0:
+            self._unread(extra[idx:])
+        return False
 
     def _where(self, container: int, text: str) -> str:
         return f"object {self._obj} (log container {container}, byte {self._at}): {text}"
@@ -679,8 +766,23 @@ class BlfSource(LogSource):
             data8[np.arange(8)[None, :] >= length[:, None]] = 0
         rec = np.arange(self._obj + 1, self._obj + m + 1, dtype=np.int64)
         self._obj += m
-        buf.block(Chunk(rec, t, (raw_id & 0x1FFFFFFF).astype(np.uint32), flags, length, data8))
+        can_id = raw_id & ~np.uint32(_EXT)
+        bad = can_id > np.where(raw_id & _EXT, np.uint32(0x1FFFFFFF), np.uint32(0x7FF))
+        if bad.any():  # never masked into range
+            self.problems.add_many("garbled", self.unit, rec[bad], "ID above 0x7FF (11-bit) or 0x1FFFFFFF (29-bit)")
+            keep = ~bad
+            rec, t, can_id, flags, length, data8 = rec[keep], t[keep], can_id[keep], flags[keep], length[keep], data8[keep]
+        buf.block(Chunk(rec, t, can_id.astype(np.uint32), flags, length, data8))
         return m
+
+    def _frame(self, buf: _RowBuffer, t: float, raw_id: int, flags: int, payload: bytes) -> None:
+        """One frame of a BLF object (``raw_id``: bit 31 says 29-bit); an ID out of range is garbled."""
+        can_id = raw_id & ~_EXT
+        fault = id_fault(can_id, bool(raw_id & _EXT))
+        if fault is not None:
+            self.problems.add("garbled", self.unit, self._obj, fault)
+            return
+        buf.row(self._obj, t, can_id, flags, payload)
 
     def _slow_object(
         self, data: bytes, pos: int, header_size: int, header_version: int, obj_size: int, obj_type: int, buf: _RowBuffer
@@ -700,7 +802,7 @@ class BlfSource(LogSource):
             if obj_type in (_CAN_MESSAGE, _CAN_MESSAGE2):
                 _, mflags, dlc, can_id, payload = _CAN_MSG.unpack_from(data, p)
                 flags = (FLAG_EXT if can_id & _EXT else 0) | (FLAG_RTR if mflags & 0x80 else 0) | (0 if mflags & 1 else FLAG_RX)
-                buf.row(self._obj, t, can_id & 0x1FFFFFFF, flags, payload[: min(dlc, 8)])
+                self._frame(buf, t, can_id, flags, payload[: min(dlc, 8)])
             elif obj_type == _CAN_ERROR_EXT_T:
                 m = _CAN_ERROR_EXT.unpack_from(data, p)
                 dlc, can_id, payload = m[5], m[7], m[9]
@@ -709,7 +811,7 @@ class BlfSource(LogSource):
                 _, mflags, dlc, can_id, _, _, fd_flags, valid, payload = _CAN_FD_MSG.unpack_from(data, p)
                 flags = (FLAG_EXT if can_id & _EXT else 0) | (FLAG_RTR if mflags & 0x80 else 0) | (0 if mflags & 1 else FLAG_RX)
                 flags |= (FLAG_FD if fd_flags & 1 else 0) | (FLAG_BRS if fd_flags & 2 else 0) | (FLAG_ESI if fd_flags & 4 else 0)
-                buf.row(self._obj, t, can_id & 0x1FFFFFFF, flags, payload[:valid])
+                self._frame(buf, t, can_id, flags, payload[:valid])
             elif obj_type == _CAN_FD_MESSAGE_64:
                 m = _CAN_FD_MSG_64.unpack_from(data, p)
                 valid, can_id, fd_flags, direction, ext_off = m[2], m[4], m[6], m[12], m[13]
@@ -718,7 +820,7 @@ class BlfSource(LogSource):
                 payload = data[start : start + max(0, n_field)].ljust(valid, b"\0")
                 flags = (FLAG_EXT if can_id & _EXT else 0) | (FLAG_RTR if fd_flags & 0x10 else 0) | (0 if direction else FLAG_RX)
                 flags |= (FLAG_FD if fd_flags & 0x1000 else 0) | (FLAG_BRS if fd_flags & 0x2000 else 0) | (FLAG_ESI if fd_flags & 0x4000 else 0)
-                buf.row(self._obj, t, can_id & 0x1FFFFFFF, flags, payload[:64])
+                self._frame(buf, t, can_id, flags, payload[:64])
             else:
                 self.ignored_objects += 1
         except struct.error as exc:
@@ -728,6 +830,8 @@ class BlfSource(LogSource):
 # ---- candump -L ----------------------------------------------------------------------------
 
 _CAN_ERR_FLAG = 0x20000000
+#: a candump ID: exactly 3 hex digits (11-bit) or 8 (29-bit, error frames with CAN_ERR_FLAG)
+_CANDUMP_ID = re.compile(r"[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8}")
 
 
 class _LineCounter:
@@ -835,14 +939,17 @@ class CandumpSource(LogSource):
                     ident, sep, payload = frame.partition("#")
                     if not sep or not ident:
                         raise ValueError("no ID#DATA")
+                    if not _CANDUMP_ID.fullmatch(ident):
+                        raise ValueError(f"ID {ident[:12]!r} is not 3 (11-bit) or 8 (29-bit) hex digits")
                     can_id = int(ident, 16)
                     flags = rx
-                    if len(ident) > 3:
+                    if len(ident) == 8:
                         flags |= FLAG_EXT
                         if can_id & _CAN_ERR_FLAG:
                             flags |= FLAG_ERR
-                    elif can_id > 0x7FF:
-                        raise ValueError(f"standard ID {ident} above 0x7FF")
+                    fault = None if flags & FLAG_ERR else id_fault(can_id, bool(flags & FLAG_EXT))
+                    if fault is not None:
+                        raise ValueError(fault)
                     if payload[:1] == "#":
                         fd = int(payload[1], 16)
                         flags |= FLAG_FD | (FLAG_BRS if fd & 1 else 0) | (FLAG_ESI if fd & 2 else 0)
@@ -975,6 +1082,18 @@ class PythonCanSource(LogSource):
             self._lines.push("timestamp,arbitration_id,extended,remote,error,dlc,data\n")
         return new
 
+    def _csv_flag_fault(self, loc: int) -> str | None:
+        """Why the flag columns (extended, remote, error) of CSV line ``loc`` are not each
+        exactly ``0`` or ``1`` (python-can reads anything but ``1`` as 0), else None."""
+        pending = self._lines.pending if self._lines is not None else None
+        if not pending or pending[-1][0] != loc:
+            return None
+        cols = pending[-1][1].rstrip("\r\n").split(",")
+        for name, value in zip(("extended", "remote", "error"), cols[2:5]):
+            if value not in ("0", "1"):
+                return f"CSV column {name} is {value[:20]!r}, not 0 or 1"
+        return None
+
     def where(self, index: int) -> int:
         return self._lines.line if self._lines is not None else index
 
@@ -1003,12 +1122,19 @@ class PythonCanSource(LogSource):
                             | (FLAG_BRS if msg.bitrate_switch else 0)
                             | (FLAG_ESI if msg.error_state_indicator else 0)
                         )
+                        fault = self._csv_flag_fault(loc) if self.suffix == ".csv" else None
                         self.account(loc + 1, used=loc)  # the lines before this frame's gave none
                         data = bytes(msg.data or b"")
                         if len(data) > 64:
                             self.problems.add("garbled", self.unit, loc, f"payload of {len(data)} bytes")
                             continue
-                        buf.row(loc, float(msg.timestamp), msg.arbitration_id & 0x1FFFFFFF, flags, data)
+                        can_id = int(msg.arbitration_id)
+                        if fault is None and not msg.is_error_frame:
+                            fault = id_fault(can_id, bool(msg.is_extended_id))
+                        if fault is not None:
+                            self.problems.add("garbled", self.unit, loc, fault)
+                            continue
+                        buf.row(loc, float(msg.timestamp), can_id & 0x1FFFFFFF, flags, data)
                         if len(buf) >= size:
                             chunk = buf.take()
                             assert chunk is not None
