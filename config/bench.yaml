@@ -54,7 +54,7 @@ service:
 ecu:                          # (sim-ecu only)
   supervisor: false
 
-realtime:                     # process set-up at start (brdct_hil/nodes/realtime.py), DESIGN section 12
+realtime:                     # process set-up at start (brdct_hil/nodes/realtime.py; README: realtime)
   enabled: true
   policy: fifo                # SCHED_FIFO: measured here p99 wake lateness 40 us vs 236 us under SCHED_OTHER
   priority: 80                # above the kernel's threaded IRQs (50), below the watchdogs (99)

@@ -180,6 +180,9 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
         report.applied.append(f"gc {cfg.gc}")
     rt_active = False
     rttime_before = resource.getrlimit(resource.RLIMIT_RTTIME)
+    if rttime_before[1] != resource.RLIM_INFINITY and not 0 <= rttime_before[0] <= rttime_before[1]:
+        # after a SIGXCPU the kernel raises the soft limit by 1 s, past the hard one: not restorable as is
+        rttime_before = (rttime_before[1], rttime_before[1])
     if cfg.policy != "other":
         limit_us = int(cfg.runaway_ms * 1e3)
         try:

@@ -268,10 +268,7 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
 
     out = opts.out
     if out is not None:
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise UserError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
+        prepare_out_dir(out)  # a file, a path under a file or an unwritable folder: one line, before the read
 
     rerun, writer, plots, replayer = _sinks(opts, codec, decoder, names, keys, notes)
 

@@ -53,10 +53,10 @@ def split_signal_key(key: str) -> tuple[str, str] | None:
 class RxCheckParams:
     """Freshness, E2E and hold-last-value rules of the receive stage."""
 
-    timeout_factor: float = spec("positive", within=(0.0, 10.0), why="DESIGN 7: stale after a few periods; 10 cycle times is 10 ms for the sensor set")  # stale when the last good frame is older than this many cycle times
+    timeout_factor: float = spec("positive", within=(0.0, 10.0), why="stale after a few periods; 10 cycle times is 10 ms for the sensor set")  # stale when the last good frame is older than this many cycle times
     max_delta_counter: int = spec("positive")  # largest accepted counter jump (2 = one lost frame tolerated)
     bad_counter_limit: int = spec("positive", within=(1, 100), why="a window deeper than 100 bad frames no longer detects a broken sender within a shift")  # leaky bad-frame window level that invalidates a message
-    hold_max_cycles: int = spec("nonneg", within=(0, 100), why="hold-last-value only for a bounded number of cycles (DESIGN 7): at most 0.1 s at 1 ms")  # controller cycles a message may be held (last usable values) before a fault
+    hold_max_cycles: int = spec("nonneg", within=(0, 100), why="hold-last-value only for a bounded number of cycles: at most 0.1 s at 1 ms")  # controller cycles a message may be held (last usable values) before a fault
     supervisor_required: bool = spec()  # SUPERVISOR_REQ must stay fresh while armed (the stop button must reach us)
     unknown_id_limit: float = spec("positive", within=(1.0, 1e4), why="a level above 10^4 frames never trips on a babbling node within a shift")  # leaky level of unknown-ID frames that is a fault (foreign/babbling node)
     unknown_id_leak_per_s: float = spec("nonneg", within=(0.0, 1e4), why="beyond the frame rate of a 1 Mbit/s bus (about 7400/s) the level could never rise")  # the unknown-ID level leaks this much per second
