@@ -321,7 +321,11 @@ def _score(out: Path, config: Path, max_sensitivity_db: Any) -> dict[str, Any]:
     if node.law is not None:
         ctrl_cfg = replace(ctrl_cfg, law=node.law)
     trace = join_traces(out / "ctrl_trace.csv", out / "ecu_truth.csv", ctrl_cfg, node.timing.mode)
-    metrics = compute_metrics(trace.data, ctrl_cfg, ctrl_cfg.law, max_sensitivity_db=max_sensitivity_db)
+    from brdct_hil.scenario import sensor_set_name
+    from sim_ecu.plant_params import load_plant
+
+    metrics = compute_metrics(trace.data, ctrl_cfg, ctrl_cfg.law, max_sensitivity_db=max_sensitivity_db,
+                              sensor_set=sensor_set_name(load_plant(node.plant)))  # the label softhil gives it
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     return metrics
 
