@@ -174,11 +174,11 @@ class KalmanParams:
     measurement noise of the bench's sensors and how fast the disturbances can change.
     """
 
-    speed_noise_rad_s: list[float] = spec()  # [w_ps, w_c2, w_v]: 1 sigma per sample of the bench's speed estimates
-    t_d_noise_nm: float = spec("positive")  # 1 sigma per sample of the drive-torque flange
-    t_v_jerk_psd: float = spec("positive")  # white jerk density of the road load, (N m)^2/s^3
-    t_c2_jerk_psd: float = spec("positive")  # same for the clutch-2 torque error f1 d
-    model_psd: list[float] = spec()  # [slip, twist, T_d, w_v] white model-error densities (unit^2/s)
+    speed_noise_rad_s: list[float] = spec(within=(1e-9, 100.0), why="a speed-estimate noise")  # [w_ps, w_c2, w_v]: 1 sigma per sample of the bench's speed estimates
+    t_d_noise_nm: float = spec("positive", within=(1e-9, 1e3), why="a torque-flange noise")  # 1 sigma per sample of the drive-torque flange
+    t_v_jerk_psd: float = spec("positive", within=(1e-9, 1e12), why="a jerk density the Riccati design can take")  # white jerk density of the road load, (N m)^2/s^3
+    t_c2_jerk_psd: float = spec("positive", within=(1e-9, 1e12), why="a jerk density the Riccati design can take")  # same for the clutch-2 torque error f1 d
+    model_psd: list[float] = spec(within=(0.0, 1e9), why="a model-error density the Riccati design can take")  # [slip, twist, T_d, w_v] white model-error densities (unit^2/s)
     t_d_latency_samples: int = spec("nonneg", default=0)  # the drive-torque flange publishes this late
     input_latency_samples: int = spec("nonneg", default=0)  # T_ps flange and load cell: 0 or 1 sample late
 

@@ -88,6 +88,8 @@ class RoadLoadTruth:
             return [("brake_profile", "needs a list of [time_s, torque_nm] pairs")]
         if any(b[0] <= a[0] for a, b in zip(pts, pts[1:])):
             return [("brake_profile", "times must increase")]
+        if any(not (0.0 <= t <= 3600.0 and abs(nm) <= 1e5) for t, nm in pts):
+            return [("brake_profile", "times within [0, 3600] s and torques within +-1e5 N m (a load module)")]
         return []
 
 
@@ -95,12 +97,12 @@ class RoadLoadTruth:
 class EncoderParams:
     """Incremental encoder on a shaft and the bench ECU's speed computation (sim_ecu.sensors.EncoderSpeed)."""
 
-    counts_per_rev: int = spec("positive")  # edges per revolution after quadrature / interpolation
+    counts_per_rev: int = spec("positive", within=(1, 10_000_000), why="encoders have 1..10^7 edges per revolution")  # edges per revolution after quadrature / interpolation
     edge_error_counts: float = spec("nonneg", within=(0.0, 100.0), why="an edge error is a fraction of a count")  # 1 sigma position error of an edge (graduation + interpolation), in counts
     method: str = spec()  # period (M/T: counts over the time between edges) | count_difference (counts per cycle)
     timer_clock_hz: float = spec("positive", within=(1e3, 1e10), why="an ECU capture timer runs at kHz to GHz")  # capture clock of the edge time stamps (period method)
     scale_error_ppm: float = spec(within=(-1e4, 1e4), why="a crystal is off by tens of ppm, never 1 %")  # the ECU crystal's frequency error: a speed scale error (bias)
-    latency_samples: int = spec("nonneg")  # cycles between measurement and publication
+    latency_samples: int = spec("nonneg", within=(0, 100), why="a sensor publishes within 0.1 s")  # cycles between measurement and publication
 
     def check(self) -> list[tuple[str, str]]:
         if self.method not in ENCODER_METHODS:
@@ -118,7 +120,12 @@ class AnalogSensorParams:
     resolution: float = spec("nonneg", within=(0.0, 1e3), why="a converter step in N m, N or rad")  # converter step (SI unit of the value); 0 = none
     noise: float = spec("nonneg", within=(0.0, 1e4), why="a sensor noise in N m, N or rad")  # 1 sigma
     bias: float = spec(within=(-1e4, 1e4), why="a zero-point error in N m, N or rad")  # offset (zero-point error)
-    latency_samples: int = spec("nonneg")  # cycles between measurement and publication
+    latency_samples: int = spec("nonneg", within=(0, 100), why="a sensor publishes within 0.1 s")  # cycles between measurement and publication
+
+    def check(self) -> list[tuple[str, str]]:
+        if 0.0 < self.resolution < 1e-12:
+            return [("resolution", "must be 0 (none) or >= 1e-12 (a converter step)")]
+        return []
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import pytest
 from brdct_hil import cli
 from brdct_hil.errors import ConfigError
 from brdct_hil.params import CONFIG_DIR, ControllerConfig, load_controller
-from sim_ecu.plant_params import PlantConfig
+from sim_ecu.plant_params import PlantConfig, load_plant
 
 
 def _one_line_error(capsys, argv: list[str]) -> str:
@@ -140,3 +140,36 @@ def test_safety_numbers_that_would_disable_a_check_are_refused(tmp_path, old, ne
     cfg = _edit(tmp_path, "safety.yaml", old, new)
     with pytest.raises(ConfigError, match=rf"{key.replace('.', '[.]')}: must lie within \["):
         load_safety(cfg)
+
+
+@pytest.mark.parametrize(("old", "new", "key"), [
+    ("      resolution: 2.397e-5 ", "      resolution: 5.0e-324 ", "actuator_angle.resolution"),
+    ("    - [0.9, 60.0]", "    - [0.9, 1.0e+300]", "brake_profile"),
+], ids=["denormal_resolution", "brake_1e300"])  # fmt: skip
+def test_fuzz_found_plant_values_are_refused(tmp_path, old, new, key) -> None:
+    """Found by benchmarks/fuzz.py after the bench sensor models landed: a 5e-324 converter step made
+    round(y / res) overflow, a 1e300 N m brake torque made the encoder counts NaN (tracebacks)."""
+    text = (CONFIG_DIR / "plant.yaml").read_text()
+    assert old in text
+    path = tmp_path / "plant.yaml"
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(ConfigError, match=key.replace(".", "[.]")):
+        load_plant(path)
+
+
+def test_a_kalman_design_that_fails_numerically_is_a_config_error(ctrl_cfg) -> None:
+    import dataclasses
+
+    from brdct_hil.control import estimator
+    from brdct_hil.model.powertrain import LinearPowertrain
+
+    k = ctrl_cfg.observer.kalman
+    assert k is not None
+    bad = dataclasses.replace(k, model_psd=[0.0, 0.0, 0.0, 0.0], t_v_jerk_psd=1e-9, t_c2_jerk_psd=1e-9, speed_noise_rad_s=[1e-9, 1e-9, 1e-9])
+    model = LinearPowertrain.from_params(ctrl_cfg.powertrain)
+    try:
+        estimator.design(model, bad, ctrl_cfg.sample_time_s)
+    except ConfigError as exc:
+        assert "Kalman filter design fails numerically" in str(exc)
+    with pytest.raises(ConfigError, match="Kalman filter design fails numerically"):
+        estimator.design(model, dataclasses.replace(k, model_psd=[0.16, 0.0144, float("inf"), 1e-4]), ctrl_cfg.sample_time_s)

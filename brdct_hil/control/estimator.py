@@ -50,6 +50,7 @@ from operator import mul
 
 import numpy as np
 
+from brdct_hil.errors import ConfigError
 from brdct_hil.model.powertrain import LinearPowertrain
 from brdct_hil.params import KalmanParams, ObserverParams
 
@@ -128,6 +129,17 @@ def _delay_drive_torque(
 
 
 def design(model: LinearPowertrain, p: KalmanParams, dt: float) -> KalmanDesign:
+    """:func:`_design`; a design that fails numerically (a Riccati equation without a stabilising
+    solution, non-finite matrices from extreme densities) is a ConfigError naming the keys."""
+    try:
+        with np.errstate(over="raise", invalid="raise", divide="raise"):
+            return _design(model, p, dt)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        raise ConfigError(f"controller config: the Kalman filter design fails numerically ({exc}); "
+                          "check observer.kalman.* and powertrain.*") from None
+
+
+def _design(model: LinearPowertrain, p: KalmanParams, dt: float) -> KalmanDesign:
     """Discretise (ZOH, Van Loan) and solve the DARE for the steady-state gain (offline, scipy)."""
     import scipy.linalg as la
 
