@@ -1,6 +1,6 @@
 """Fault matrix: every fault kind injected into a soft-HIL run, detection and safe state timed.
 
-    python benchmarks/fault_matrix.py --out DIR [--interface virtual|udp_multicast] [--jitter-s 0.005]
+    python benchmarks/fault_matrix.py --out DIR [--interface auto|virtual|udp_multicast] [--jitter-s 0.005]
                                       [--only KIND ...] [--fault SPEC ...]
 
 Each fault is one ``brdct-hil softhil --inject SPEC`` run with the bench's own run log enabled.
@@ -8,7 +8,9 @@ Timing: lockstep (simulated time, exact and immune to host load) wherever the fa
 lockstep sensor sets complete (stuck, noise, out_of_range, babble, heartbeat_loss); realtime
 (1 ms deadline tickers, times on the monotonic clock) for the faults that break sets on purpose
 (drop, delay, corrupt_crc, freeze_counter, silence), because a lockstep controller only runs on
-complete sets. A realtime run whose safety layer tripped *before* the fault began (the soft-HIL
+complete sets. ``--interface auto`` (default) runs lockstep rows in one process on ``virtual`` and
+realtime rows as two processes on loopback ``udp_multicast`` (one interpreter per node: two 1 kHz
+loops under one interpreter lock fall behind, see :mod:`brdct_hil.softhil`). A realtime run whose safety layer tripped *before* the fault began (the soft-HIL
 host descheduled a node for longer than the freshness bound, see config/softhil.yaml) is repeated,
 at most twice; the attempts are in the detail file. Written: ``DIR/fault_matrix.json``, a list
 with one object per fault::
@@ -127,7 +129,7 @@ def mode_for(text: str, codec: BusCodec) -> str:
     return "realtime" if Injector([text], codec).breaks_lockstep() else "lockstep"
 
 
-def run_fault(text: str, out: Path, *, interface: str = "virtual", jitter_s: float = 0.005, tail_s: float = 0.4,
+def run_fault(text: str, out: Path, *, interface: str = "auto", jitter_s: float = 0.005, tail_s: float = 0.4,
               node: NodeConfig | None = None, mode: str | None = None, retries: int = 2) -> dict[str, Any]:  # fmt: skip
     """One soft-HIL run with fault ``text``; the matrix row (:data:`KEYS`) plus ``_detail``."""
     codec = BusCodec((node or load_node_config()).dbc or default_dbc_path())
@@ -232,7 +234,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def run_matrix(faults: list[str], out: Path, *, interface: str = "virtual", jitter_s: float = 0.005, tail_s: float = 0.4,
+def run_matrix(faults: list[str], out: Path, *, interface: str = "auto", jitter_s: float = 0.005, tail_s: float = 0.4,
                mode: str | None = None) -> list[dict[str, Any]]:  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -247,7 +249,8 @@ def run_matrix(faults: list[str], out: Path, *, interface: str = "virtual", jitt
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True, metavar="DIR")
-    ap.add_argument("--interface", choices=("virtual", "udp_multicast"), default="virtual")
+    ap.add_argument("--interface", choices=("auto", "virtual", "udp_multicast"), default="auto",
+                    help="bus (default auto: virtual for lockstep rows, udp_multicast two processes for realtime rows)")
     ap.add_argument("--jitter-s", type=float, default=0.005, help="realtime scheduling allowance added to a realtime bound")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default=None, help="force one timing mode (default: per fault)")
     ap.add_argument("--tail-s", type=float, default=0.4, help="scenario length after the fault start")

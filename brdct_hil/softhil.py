@@ -5,14 +5,19 @@
 (:mod:`brdct_hil.service`) run the default up-shift over CAN frames only, then the run is
 scored like ``simulate``:
 
-* ``--interface virtual`` (default): one process, python-can's ``virtual`` bus on a channel
-  name unique to the run. Lockstep is a single thread that alternates the two nodes
-  (controller polls, bench polls) over the bus: no waits, exactly reproducible. Realtime runs
-  the bench in a thread with its own 1 ms deadline ticker and the controller in the main
-  thread with its own.
+* ``--interface auto`` (default): ``virtual`` in lockstep, ``udp_multicast`` in realtime.
+* ``--interface virtual``: one process, python-can's ``virtual`` bus on a channel name unique
+  to the run. Lockstep is a single thread that alternates the two nodes (controller polls,
+  bench polls) over the bus: no waits, exactly reproducible. Realtime runs the bench in a
+  thread with its own 1 ms deadline ticker and the controller in the main thread with its own
+  -- two 1 kHz loops under one interpreter lock. Both nodes together need ~0.7 ms of CPU per
+  1 ms cycle, so this only keeps up on a fast, idle machine (measured here: 1 shift of 4
+  completed, ~1500 overruns per node, sensor sets processed up to 1 s late); a warning says so.
 * ``--interface udp_multicast``: two OS processes, ``brdct-hil sim-ecu`` and ``brdct-hil run``,
-  on a loopback multicast group and port drawn per run (so concurrent runs never hear each
-  other), from a resolved copy of the config written to ``DIR/softhil_config.yaml``.
+  each with its own interpreter (as two ECUs on a bench), on a loopback multicast group and
+  port drawn per run (so concurrent runs never hear each other), from a resolved copy of the
+  config written to ``DIR/softhil_config.yaml`` (measured here in realtime: 3 shifts of 3,
+  14-66 overruns per node).
 
 Scoring: the bench writes its truth per cycle (``ecu_truth.csv``) and the controller its view
 (``ctrl_trace.csv``); they are joined by cycle ``k`` (lockstep: exact; realtime: each bench
@@ -86,6 +91,8 @@ LOG = logging.getLogger(__name__)
 __all__ = ["SoftHilResult", "join_traces", "register", "run_service", "run_softhil"]
 
 INTERFACES = ("virtual", "udp_multicast")
+#: ``--interface`` choices: ``auto`` picks per timing mode (:func:`resolve_interface`).
+INTERFACE_CHOICES = ("auto", *INTERFACES)
 DEFAULT_OUT = Path("out/softhil")
 _STOP_GRACE_S = 10.0  # a stopped node writes its partial results within this long, or it is killed
 _RUN_SEQ = iter(range(1, 1 << 30))
@@ -101,6 +108,7 @@ class SoftHilResult:
     ecu: dict[str, Any]
     timing: dict[str, Any]
     wall_s: float
+    interface: str = "virtual"  # the bus the run used (``auto`` resolved)
 
 
 # -- configuration ------------------------------------------------------------------------
@@ -115,6 +123,19 @@ def _unique_bus(node: NodeConfig, interface: str) -> NodeConfig:
         group = f"239.255.{rnd.randrange(1, 255)}.{rnd.randrange(1, 255)}"
         bus = replace(node.bus, interface="udp_multicast", channel=group, options={"port": rnd.randrange(20000, 60000)})
     return replace(node, bus=bus)
+
+
+def resolve_interface(interface: str, mode: str) -> str:
+    """``auto``: ``virtual`` (one process, reproducible) in lockstep, ``udp_multicast`` (one
+    interpreter per node) in realtime; an explicit choice is kept (virtual realtime warns)."""
+    if interface not in INTERFACE_CHOICES:
+        raise UserError(f"--interface {interface!r}: softhil runs on {' or '.join(INTERFACE_CHOICES)}")
+    if interface == "auto":
+        return "virtual" if mode == "lockstep" else "udp_multicast"
+    if interface == "virtual" and mode == "realtime":
+        LOG.warning("realtime on --interface virtual: both 1 kHz loops share one interpreter lock and fall behind "
+                    "on a loaded or slow machine (overruns, stale sensor sets); --interface udp_multicast runs them as two processes")  # fmt: skip
+    return interface
 
 
 def _prepare(node: NodeConfig, interface: str, mode: str | None, law: str | None) -> tuple[NodeConfig, ControllerConfig]:
@@ -376,7 +397,7 @@ def run_softhil(
     node: NodeConfig | None = None,
     out_dir: str | Path = DEFAULT_OUT,
     *,
-    interface: str = "virtual",
+    interface: str = "auto",
     mode: str | None = None,
     law: str | None = None,
     injector: Callable[[Any, int], None] | None = None,
@@ -403,18 +424,21 @@ def run_softhil(
     t_wall = time.perf_counter()
     out = prepare_out_dir(out_dir)
     node, labels = _with_scenario(node or load_node_config(), scenario, out)
-    node, ctrl_cfg = _prepare(node, interface, mode, law)
     faults = None
     if inject:
         from sim_ecu.inject import Injector
 
         faults = Injector(list(inject), BusCodec(node.dbc or default_dbc_path()))  # bad SPEC: one line, before any bus
         breaking = faults.breaks_lockstep()
-        if breaking and node.timing.mode == "lockstep":
+        if breaking and (mode or node.timing.mode) == "lockstep":
             if mode == "lockstep":
                 raise UserError(f"softhil: fault {breaking[0]!r} breaks lockstep sensor sets (the controller only runs on complete sets): use --mode realtime")
             LOG.warning("fault %r needs realtime timing: running --mode realtime", breaking[0])
-            node = replace(node, timing=replace(node.timing, mode="realtime"))
+            mode = "realtime"
+    if injector is not None and interface == "auto":
+        interface = "virtual"  # a test's frame injector lives in this process
+    interface = resolve_interface(interface, mode or node.timing.mode)
+    node, ctrl_cfg = _prepare(node, interface, mode, law)
     if injector is not None and (interface != "virtual" or node.timing.mode != "lockstep"):
         raise UserError("softhil: frame injection needs --interface virtual in lockstep mode")
     for stale in ("ctrl_trace.csv", "ecu_truth.csv", "metrics.json", "trace.csv", "ctrl_result.json", "ecu_result.json"):
@@ -442,7 +466,7 @@ def run_softhil(
         png = _plot(trace, out / "shift.png", f"soft-HIL up-shift ({interface}, {node.timing.mode}), law = {ctrl_cfg.law}")
         if png is not None:
             files["plot"] = Path(png)
-    return SoftHilResult(metrics, trace, out, files, ctrl, ecu, timing, time.perf_counter() - t_wall)
+    return SoftHilResult(metrics, trace, out, files, ctrl, ecu, timing, time.perf_counter() - t_wall, interface)
 
 
 # -- printing -----------------------------------------------------------------------------
@@ -537,7 +561,7 @@ def _softhil_cmd(args: argparse.Namespace) -> int:
                                     sensor_set=res.metrics["sensor_set"], max_sensitivity_db=res.metrics["max_sensitivity_db"])  # fmt: skip
         (res.out_dir / "offline_metrics.json").write_text(json.dumps(reference, indent=2) + "\n", encoding="utf-8")
     mode = args.mode or node.timing.mode
-    print(f"soft-HIL up-shift on {args.interface} ({mode}): {res.controller['cycles']} controller cycles, "
+    print(f"soft-HIL up-shift on {res.interface} ({mode}): {res.controller['cycles']} controller cycles, "
           f"{res.ecu['cycles']} bench cycles, {res.wall_s:.1f} s wall")
     print(format_metrics_table(res.metrics, reference))
     for name in ("controller", "ecu"):
@@ -601,7 +625,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "(python-can virtual in one process, or udp_multicast as two processes); write metrics.json, trace.csv, "
         "shift.png, the run log and rx_stats.json.",
     )
-    p.add_argument("--interface", choices=INTERFACES, default="virtual", help="bus (default virtual: one process)")
+    p.add_argument("--interface", choices=INTERFACE_CHOICES, default="auto",
+                   help="bus (default auto: virtual, one process, in lockstep; udp_multicast, two processes, in realtime)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR", help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument("--law", choices=LAWS, default=None, help="composite law (default: from the controller config)")
     p.add_argument("--mode", choices=MODES, default=None, help="timing mode (default: from the config, lockstep)")

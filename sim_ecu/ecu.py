@@ -164,7 +164,10 @@ class BenchEcu(BusNode):
                 f"sim-ecu: fault {injector.breaks_lockstep()[0]!r} breaks lockstep sensor sets (the controller only runs on "
                 "complete sets): use timing mode realtime"
             )
-        self.plant = BrdctPlant(pc)
+        # numba when installed (the bench's whole period is one kernel call, ~10 us instead of ~330 us
+        # interpreted: a 1 kHz bench and controller sharing one interpreter need that budget); compiled
+        # here, before any loop starts
+        self.plant = BrdctPlant(pc, compiled=None)
         self.sensors = SensorModel(pc)
         self.plant.preload(PlantCommand(ecu.preload_t_ps_nm, ecu.preload_force1_n, ecu.preload_force2_n))
         self.n_sub = max(1, round(self.period / pc.integration_step_s))
@@ -188,6 +191,7 @@ class BenchEcu(BusNode):
         self.safe_reason: str | None = None
         self.heartbeat_lost = False
         self.k = 0  # the cycle being published / awaited
+        self._held_s = 0.0  # time spent publishing the held INIT point (realtime): added to the sensors' clock
         self.cmd = PlantCommand(ecu.preload_t_ps_nm, ecu.preload_force1_n, ecu.preload_force2_n)
         self.cmd_mode = -1
         self._latest_cmd: tuple[int, dict[str, float]] | None = None
@@ -340,7 +344,9 @@ class BenchEcu(BusNode):
             if req is not None:
                 self._send("SUPERVISOR_REQ", req)
         true_s = self.plant.sensors()
-        s = self.sensors(true_s)
+        # while the plant is held (INIT) the shafts still turn and the sensors keep sampling: their
+        # clock runs on by the time held (an encoder would otherwise see no edge and read a frozen value)
+        s = self.sensors(dataclasses.replace(true_s, t_s=true_s.t_s + self._held_s) if self._held_s else true_s)
         c1, c2 = self.plant.clutch
         if k % self.status_every == 0:
             self._send("BENCH_STATUS", self._clipped("BENCH_STATUS", {
@@ -374,9 +380,7 @@ class BenchEcu(BusNode):
             cmd = self.safe_cmd
         self.cmd = cmd
         self.plant.set_command(cmd)
-        step = self.plant.step
-        for _ in range(self.n_sub):
-            step()
+        self.plant.advance(self.n_sub)
         if not all(math.isfinite(v) for v in (self.plant.w_ps, self.plant.w_out, self.plant.w_v)):
             raise UserError(f"sim-ecu: the plant diverged at t = {self.k * self.period:.4f} s (non-finite state)")
 
@@ -488,6 +492,7 @@ class BenchEcu(BusNode):
                 elif now_s > self.node.timeouts.start_s:
                     raise EcuError(f"no armed controller within {self.node.timeouts.start_s:g} s on {bus_label(self.node.bus)}")
             if self.state == BenchState.INIT:
+                self._held_s += self.period
                 self.publish(0, 0.0, record=False)  # hold the operating point, plant frozen
             else:
                 if published:  # the period since the last publish, with the command that answered it (as lockstep)

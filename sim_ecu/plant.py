@@ -121,8 +121,9 @@ class BrdctPlant:
 
     ``compiled``: ``True`` runs the integration compiled by numba (the same source,
     :mod:`sim_ecu.plant_kernel`), ``None`` does so when numba is installed and ``BRDCT_HIL_JIT``
-    is not 0, ``False`` (default: the bench node, whose first compile must not delay a real-time
-    start) runs the reference path. Both give the same trajectory.
+    is not 0, ``False`` (the default) runs the reference path. Both give the same trajectory.
+    A compiled plant compiles (or loads numba's on-disk cache: ~0.4 s; cold ~4 s) in the
+    constructor, so that the first step of a real-time run is not the one that pays for it.
     """
 
     def __init__(self, cfg: PlantConfig, *, compiled: bool | None = False) -> None:
@@ -167,6 +168,9 @@ class BrdctPlant:
         self._bt, self._bb = seq([a for a, _ in brake]), seq([b for _, b in brake])
         self._advance = self._kernel["advance"] if self._kernel is not None else K.advance
         self._torques = self._kernel["clutch_torques"] if self._kernel is not None else K.clutch_torques
+        if self._kernel is not None:  # compile (or load numba's cache) now, not in the first step of a run
+            self._advance(self.x.copy(), self.p, self.c, self._qt.copy(), self._qf1.copy(), self._qf2.copy(),
+                          self._bt, self._bb, 0)  # fmt: skip
         self.clutch = (ClutchTruth(self, 0), ClutchTruth(self, 1))
         self._snap: list[float] | None = None
         self.cmd = PlantCommand(0.0, 0.0, 0.0)
