@@ -241,3 +241,37 @@ def test_cli_sim_ecu_start_timeout_is_one_line(tmp_path: Path) -> None:
                          capture_output=True, text=True, cwd=REPO, timeout=60)
     assert res.returncode == 2 and res.stderr.count("\n") == 1
     assert "no controller heartbeat (CTRL_STATUS) within 0.3 s on virtual channel" in res.stderr
+
+
+def test_realtime_init_point_reads_live_sensors(tmp_path: Path, codec: BusCodec) -> None:
+    """While the bench holds its INIT point (realtime, no controller armed yet) the shafts still turn:
+    the realistic encoders must not publish one frozen value (it did: the stuck-signal check then
+    latched PsSpeed before arming and a two-process soft-HIL never armed)."""
+    from sim_ecu.ecu import EcuError
+    from sim_ecu.plant_params import load_plant
+
+    pc = load_plant()
+    assert pc.sensors.set == "realistic"
+    node = load_node_config()
+    node = replace(node, bus=replace(node.bus, channel=f"ecu-{uuid.uuid4()}"), timing=replace(node.timing, mode="realtime"),
+                   timeouts=replace(node.timeouts, start_s=0.12))  # fmt: skip
+    buses = [open_bus(node.bus), open_bus(node.bus)]
+    try:
+        ecu = BenchEcu(node, buses[0], tmp_path, plant_cfg=pc, codec=codec)
+        with pytest.raises(EcuError, match="no armed controller"):
+            ecu.run()
+        speeds = []
+        while (m := buses[1].recv(0.0)) is not None:
+            dec = codec.decode(m.arbitration_id, m.data)
+            if dec.name == "BENCH_SPEED":
+                speeds.append(dec.signals["PsSpeed"])
+    finally:
+        for b in buses:
+            b.shutdown()
+    assert len(speeds) >= 60
+    longest = run = 1
+    for a, b in zip(speeds, speeds[1:]):
+        run = run + 1 if a == b else 1
+        longest = max(longest, run)
+    assert len(set(speeds)) > 3 and longest < 20, (longest, sorted(set(speeds)))
+    assert abs(sum(speeds) / len(speeds) - pc.initial_clutch1_rpm * 0.10471975511965977) < 0.5  # the held speed

@@ -257,9 +257,9 @@ def test_issue9_every_node_sends_the_id_format_the_dbc_gives(lockstep: dict, tmp
 @pytest.mark.slow
 def test_realtime_virtual_completes(tmp_path: Path) -> None:
     """1 kHz realtime on the virtual bus (bench thread + controller thread, each on its own
-    absolute-deadline ticker). Overruns and period jitter are reported, not bounded here (a
-    shared machine); see benchmarks/loop.py."""
-    res = run_softhil(out_dir=tmp_path, mode="realtime", plot=False)
+    absolute-deadline ticker, one interpreter). Overruns and period jitter are reported, not
+    bounded here (a shared machine); see benchmarks/realtime.py."""
+    res = run_softhil(out_dir=tmp_path, interface="virtual", mode="realtime", plot=False)
     timing = json.loads((tmp_path / "timing.json").read_text())
     for node in ("controller", "ecu"):
         t = timing[node]
@@ -279,3 +279,28 @@ def test_softhil_rejects_injection_outside_virtual_lockstep(tmp_path: Path) -> N
 
     with pytest.raises(UserError, match="frame injection needs"):
         run_softhil(out_dir=tmp_path, mode="realtime", injector=lambda bus, k: None)
+
+
+def test_interface_auto_picks_one_interpreter_per_realtime_node() -> None:
+    """Two 1 kHz loops under one interpreter lock fall behind (the in-process realtime run failed
+    every time on a 2-core machine): auto runs realtime as two processes, lockstep in one."""
+    from brdct_hil.errors import UserError
+    from brdct_hil.softhil import resolve_interface
+
+    assert resolve_interface("auto", "lockstep") == "virtual"
+    assert resolve_interface("auto", "realtime") == "udp_multicast"
+    assert resolve_interface("virtual", "realtime") == "virtual"  # kept, with a warning
+    assert resolve_interface("udp_multicast", "lockstep") == "udp_multicast"
+    with pytest.raises(UserError, match="--interface 'can0'"):
+        resolve_interface("can0", "lockstep")
+
+
+@pytest.mark.slow
+def test_realtime_default_runs_two_processes_and_shifts(tmp_path: Path) -> None:
+    """``mode="realtime"`` with the default interface: two processes on loopback udp_multicast;
+    the shift completes and locks up, every frame is logged."""
+    res = run_softhil(out_dir=tmp_path, mode="realtime", plot=False)
+    assert res.interface == "udp_multicast" and (tmp_path / "softhil_config.yaml").is_file()
+    assert res.controller["failure"] is None and res.ecu["end_reason"] == "scenario complete", (res.controller["failure"], res.ecu)
+    assert res.metrics["shift_started"] and res.metrics["locked_up"]
+    assert res.controller["writer_drops"] == 0 and res.ecu["rx_stats"]["writer"]["writer_drops"] == 0
