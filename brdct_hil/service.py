@@ -54,13 +54,13 @@ import can
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import BusCodec, FrameStatus
 from brdct_hil.bus.contract import CtrlMode, FaultBit, ModeRequest, ShiftRequest
-from brdct_hil.bus.e2e import counter_of, next_counter
+from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta, counter_of, next_counter
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_own_frames
 from brdct_hil.bus.node import BusNode
 from brdct_hil.bus.runlog import RunLog
 from brdct_hil.bus.rxqueue import RxQueue, bus_socket
-from brdct_hil.bus.timing import TAIL_QS, CycleCount, DeadlineTicker, LockstepSet, StopFlag, TickStats, percentiles
+from brdct_hil.bus.timing import TAIL_QS, CycleCount, DeadlineTicker, LockstepSet, StopFlag, TickStats, percentiles, received_at
 from brdct_hil.bus.writer import BackgroundWriter
 from brdct_hil.control.controller import Command, Measurement, ShiftController
 from brdct_hil.control.design import FeedbackDesign, design_feedback
@@ -88,6 +88,10 @@ CTRL_TRACE_COLUMNS = (
 _NAN = float("nan")
 
 LOG = logging.getLogger(__name__)
+
+#: Realtime: a sensor frame whose counter is 1 or 2 bench periods behind the next cycle's is late
+#: (its period was covered by a deadline fallback): a value, not a trigger.
+_LATE_PERIODS = 2
 
 
 class ServiceError(UserError):
@@ -184,6 +188,10 @@ class ControllerService(BusNode):
         self.ticker: DeadlineTicker | None = None
         # realtime: the sensor-set frames accepted (with a new counter) since the last cycle, and when the set completed
         self._fresh: set[str] = set()
+        self._set_counter: int | None = None  # the newest E2E counter among the set's frames
+        self._next_counter_rx: int | None = None  # counter of the bench period the next cycle covers (None: any)
+        self._covered_counter: int | None = None  # counter of the period the last cycle covered
+        self._late: set[str] = set()  # frames of that period received after it (re-anchor the fallback deadline)
         self._set_mono: float | None = None  # monotonic time the last frame of the set was received
         self._set_stamp: float | None = None  # its receive timestamp (SocketCAN / udp: the kernel's, wall clock)
         self._set_arrival = 0.0  # that timestamp on the monotonic clock: the event a triggered cycle is late against
@@ -282,15 +290,48 @@ class ControllerService(BusNode):
         if name == "SUPERVISOR_REQ":
             self._supervisor(dec.signals)
         elif not self.lockstep:
-            if name in self.sensor_set.names:
+            if name not in self.sensor_set.names:
+                pass
+            elif self._for_next_cycle(dec.counter):  # type: ignore[arg-type]
                 self._fresh.add(name)  # type: ignore[arg-type]
+                c = self._set_counter
+                if c is None or counter_delta(dec.counter, c) < COUNTER_MODULO // 2:  # type: ignore[arg-type]
+                    self._set_counter = dec.counter
                 if len(self._fresh) == len(self.sensor_set.names) and self._set_mono is None:
                     self._set_complete(msg.timestamp)
+            elif dec.counter == self._covered_counter:
+                self._late.add(name)  # type: ignore[arg-type]
+                if len(self._late) == len(self.sensor_set.names) and self.ticker is not None:
+                    self.ticker.reanchor(received_at(msg.timestamp, self.clock(), time.time()), self.node.timing.fallback_s)
+                    self._late.clear()
         elif self.lockstep and (name in self.sensor_set.names) and self._note_set_frame() and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
             k = self.cycles.advance(dec.counter)  # type: ignore[arg-type]
             self.cycle(k * self.dt, k)
             if self.node.service.max_duration_s is not None and k * self.dt >= self.node.service.max_duration_s:
                 self._end("max_duration_s reached")
+
+    def _for_next_cycle(self, counter: int) -> bool:
+        """Realtime: a sensor frame counts towards the next cycle's set when its counter is that of the
+        bench period the next cycle covers, or newer. A frame of a period already covered (it came
+        after the deadline fallback of its period) is used as the latest value, never as a trigger:
+        one core step per bench period (the core is discretised at one period). Only the two periods
+        before count as late: any other counter (a restarted bench) starts the sets anew."""
+        nxt = self._next_counter_rx
+        return nxt is None or counter_delta(counter, nxt) < COUNTER_MODULO - _LATE_PERIODS
+
+    def _covered(self, triggered: bool) -> None:
+        """After a realtime cycle: the bench period it covered is done; the next set starts empty."""
+        if triggered and self._set_counter is not None:
+            self._covered_counter = self._set_counter
+        elif self._next_counter_rx is not None:  # a fallback covered the period the set was expected for
+            self._covered_counter = self._next_counter_rx
+        else:
+            self._covered_counter = None
+        if self._covered_counter is not None:
+            self._next_counter_rx = next_counter(self._covered_counter)
+        self._fresh.clear()
+        self._late.clear()  # frames of the covered period that came before this cycle
+        self._set_counter = None
 
     def _note_set_frame(self) -> bool:
         self._set_progress = self.clock()
@@ -333,17 +374,15 @@ class ControllerService(BusNode):
     def _set_complete(self, stamp: float) -> None:
         """The sensor set is complete: note when (monotonic), and when its last frame reached the host
         (the receive timestamp, wall clock, mapped onto the monotonic clock; never later than now)."""
-        now, wall = self.clock(), time.time()
+        now = self.clock()
         self._set_mono, self._set_stamp = now, stamp
-        self._set_arrival = now - min(max(wall - stamp, 0.0), 1.0) if stamp else now
+        self._set_arrival = received_at(stamp, now, time.time())
 
     def _latency(self) -> None:
-        """Realtime, after a cycle: rx -> tx (the last frame of its sensor set received -> CTRL_CMD handed to
-        the socket); then the next set starts empty (frames with new counters from now on). A set not
-        complete at a deadline fallback stays open: its remaining frames still trigger a cycle."""
+        """Realtime, after a triggered cycle: rx -> tx (the last frame of its sensor set received -> CTRL_CMD
+        handed to the socket)."""
         if self._set_mono is None:
             return
-        self._fresh.clear()
         if len(self._rx_tx) < 1_000_000:
             self._rx_tx.append(self._cmd_mono - self._set_mono)  # type: ignore[operator]
             if self._set_stamp:
@@ -614,18 +653,20 @@ class ControllerService(BusNode):
         t0 = self._t0 = ticker.t0
         recv, clock, max_d = self.bus.recv, self.clock, self.node.service.max_duration_s
         wall0 = time.time()
+        wall = time.time
         while (msg := recv(0.0)) is not None:  # frames queued before the loop: checked and logged, no cycle on them
-            self.receive(msg, clock() - t0)
+            self.receive(msg, received_at(msg.timestamp, clock(), wall()) - t0)
             if msg.timestamp >= wall0 or clock() - t0 > 0.05:  # caught up (or a bounded catch-up): the loop starts
                 break
         self._fresh.clear()
-        self._set_mono = None
+        self._set_mono = self._set_counter = self._next_counter_rx = self._covered_counter = None
         while not self.done and not self.stop:
             while (left := ticker.remaining()) > 0 and not (event and self._set_mono is not None):
                 msg = recv(left)
-                if msg is not None:
-                    self.receive(msg, clock() - t0)
-            if event and self._set_mono is not None:
+                if msg is not None:  # freshness from when it reached the host, not when it was read
+                    self.receive(msg, received_at(msg.timestamp, clock(), wall()) - t0)
+            triggered = event and self._set_mono is not None
+            if triggered:
                 n = ticker.trigger(self._set_arrival, slack)
             else:
                 n = ticker.tick()
@@ -633,6 +674,7 @@ class ControllerService(BusNode):
             wake = clock()
             self.cycle(n * self.dt, n, wake - t0)
             self._latency()
+            self._covered(triggered)
             ticker.end_cycle()
             self._realtime_check(clock() - wake, ticker.remaining(), n)
             if max_d is not None and n * self.dt >= max_d:

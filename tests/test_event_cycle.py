@@ -9,6 +9,7 @@ import uuid
 from dataclasses import replace
 from pathlib import Path
 
+import can
 import pytest
 
 from brdct_hil.bus.codec import BusCodec
@@ -97,3 +98,94 @@ def test_issue13_deadline_trigger_ignores_the_set(tmp_path: Path, ctrl_cfg) -> N
     res = _service_with_bench(tmp_path, ctrl_cfg, "deadline", 100)
     assert res.timing["triggered"] == 0 and res.timing["fallbacks"] == 0
     assert res.timing["rx_tx_us"]["p50"] is not None  # still measured: the set waits for the next tick
+
+
+# -- one core step per bench period; freshness from the receive timestamp (scripted bus, fake clock) --
+
+
+class _ScriptBus:
+    """A bus whose frames arrive at scripted times of a fake monotonic clock (deterministic realtime).
+
+    ``recv(timeout)`` delivers the next frame when it is due within ``timeout`` (the clock jumps to
+    it) or lets ``timeout`` pass. A frame's receive timestamp is the wall clock now minus ``age_s``
+    (how long it waited in the socket before it could be read)."""
+
+    def __init__(self, clock, script: list[tuple[float, can.Message]], age_s: float = 0.0) -> None:  # type: ignore[no-untyped-def]
+        self.clock, self.script, self.age_s, self.sent = clock, sorted(script, key=lambda x: x[0]), age_s, []
+        self.i = 0
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self.i < len(self.script) and self.script[self.i][0] <= self.clock.t + (timeout or 0.0):
+            t, msg = self.script[self.i]
+            self.i += 1
+            self.clock.t = max(self.clock.t, t)
+            msg.timestamp = time.time() - self.age_s
+            return msg
+        self.clock.t += max(timeout or 0.0, 1e-6)
+        return None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent.append((self.clock.t, msg))
+
+    def shutdown(self) -> None:
+        pass
+
+
+def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s: float = 0.0, sets: int = 300):  # type: ignore[no-untyped-def]
+    """The service in realtime on a scripted bench: set k due at 1 ms * k (+ ``late_ms[k]``), BENCH_STATUS
+    every 10th, a RUN request first. Returns the service after its run and the fake clock's elapsed time."""
+    codec = BusCodec.default()
+    clk = FakeClock()
+    frames: list[tuple[float, can.Message]] = []
+
+    class Rec:
+        def send(self, msg: can.Message) -> None:
+            frames.append((rec_t[0], msg))
+
+    rec_t = [0.0]
+    bench = Bench(codec, Rec())  # type: ignore[arg-type]
+    t0 = clk.t + 0.0002
+    rec_t[0] = t0
+    bench.supervisor()
+    for k in range(sets):
+        rec_t[0] = t0 + k * 0.001 + late_ms.get(k, 0.0) * 1e-3
+        bench.cycle(k)
+    node = load_node_config()
+    node = replace(node, timing=replace(node.timing, mode="realtime", trigger="sensor_set", fallback_s=0.0005),
+                   service=replace(node.service, max_duration_s=(sets - 5) * 0.001, trace=True))  # fmt: skip
+    bus = _ScriptBus(clk, frames, age_s)
+    svc = ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY, clock=clk)  # type: ignore[arg-type]
+    start = clk.t
+    with svc:
+        svc.run()
+    return svc, clk.t - start
+
+
+def test_a_late_set_after_its_fallback_is_no_second_cycle(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """Every other set of 100-199 comes 0.7 ms late (past the 0.5 ms fallback slack): that period gets
+    its fallback cycle, and the late set is then a value (and re-anchors the fallback deadline), not
+    another trigger. Before, it started a second core step in the same bench period: 50 extra steps,
+    the core's time (k * dt) ran ahead of the plant's (a two-process soft-HIL diverged so)."""
+    from brdct_hil.bus.contract import FaultBit
+
+    late = {k: 0.7 for k in range(100, 200, 2)}
+    svc, elapsed_s = _scripted_run(tmp_path / "late", ctrl_cfg, late_ms=late)
+    t = svc.timing()
+    assert t is not None and 45 <= t["fallbacks"] <= 60, t["fallbacks"]  # the late periods ran on their deadlines
+    assert abs(svc.k - elapsed_s / 0.001) <= 3, (svc.k, elapsed_s)  # one core step per period of time
+    assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0  # (the stop: the service closed at the end)
+    steady, _ = _scripted_run(tmp_path / "phase", ctrl_cfg, late_ms={k: 0.7 for k in range(100, 300)})
+    assert steady.timing()["fallbacks"] <= 3  # a lasting phase shift: one fallback, then triggered again
+    on_time, _ = _scripted_run(tmp_path / "ok", ctrl_cfg, late_ms={})
+    assert on_time.timing()["fallbacks"] <= 2 and on_time.fault & ~FaultBit.SUPERVISOR_STOP == 0 and on_time.armed_cycles > 250
+
+
+def test_freshness_counts_the_time_a_frame_waited_in_the_socket(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """Every frame read 30 ms after it reached the host (a controller that fell behind): the 10 ms
+    freshness bound must trip, as it would have to on the bench. Judged at reading time, it never did."""
+    from brdct_hil.bus.contract import FaultBit
+
+    svc, _ = _scripted_run(tmp_path / "old", ctrl_cfg, late_ms={}, age_s=0.030)
+    assert svc.fault & FaultBit.RX_TIMEOUT and not svc.armed
+    fresh, _ = _scripted_run(tmp_path / "new", ctrl_cfg, late_ms={}, age_s=0.002)  # 2 ms in the socket: fine
+    assert fresh.fault & ~FaultBit.SUPERVISOR_STOP == 0 and fresh.armed_cycles > 250

@@ -56,6 +56,24 @@ def percentiles(values: list[float], qs: Iterable[float] = (50.0, 99.0)) -> dict
     return out
 
 
+#: A receive timestamp older than this (on the wall clock) is taken as this old: a wall-clock step
+#: forward then makes frames stale (a fault), never fresh.
+MAX_STAMP_AGE_S = 1.0
+
+
+def received_at(stamp: float, now_mono: float, now_wall: float) -> float:
+    """When a frame with receive timestamp ``stamp`` (wall clock: SocketCAN's kernel stamp,
+    udp_multicast's, python-can's) reached the host, on the monotonic clock.
+
+    Its age ``now_wall - stamp`` is clamped to ``[0, MAX_STAMP_AGE_S]``: a stamp in the future
+    (or none, 0) is taken as now, one older than the bound as that old. Freshness judged on it
+    counts the time a frame waited in the socket or the queue, which reading time does not.
+    """
+    if not stamp:
+        return now_mono
+    return now_mono - min(max(now_wall - stamp, 0.0), MAX_STAMP_AGE_S)
+
+
 @dataclass(frozen=True)
 class TickStats:
     period_s: float
@@ -158,6 +176,12 @@ class DeadlineTicker:
         n = self._start(now, now - t_event)
         self.t0 = max(t_event, now - self.period_s) + self.period_s + slack_s - self.n * self.period_s
         return n
+
+    def reanchor(self, t_event: float, slack_s: float) -> None:
+        """An event at ``t_event`` that starts no cycle (the late set of a period a fallback already
+        covered): the next deadline moves to ``t_event + period + slack_s`` (never earlier), so the
+        fallback deadline follows the sets' phase instead of locking onto just before them."""
+        self.t0 = max(self.deadline, t_event + self.period_s + slack_s) - self.n * self.period_s
 
     def _start(self, now: float, late: float) -> int:
         n = self.n
