@@ -507,11 +507,16 @@ TYPE_SWAPS: list[Any] = [None, "", "text", "1e3", "yes", [], [1, 2], {}, {"a": 1
                          "2.0e+5"]
 
 
-def _paths(doc: Any) -> list[tuple]:  # type: ignore[type-arg]
-    """Key paths of every node of ``doc`` in pre-order (the root is ``()``)."""
+#: At most this many key paths are listed (a seed document with aliases shares nodes: its tree of
+#: paths can be exponential in the document's size -- seed 41 ran out of memory listing one).
+MAX_PATHS = 20_000
+
+
+def _paths(doc: Any, limit: int = MAX_PATHS) -> list[tuple]:  # type: ignore[type-arg]
+    """Key paths of the nodes of ``doc`` in pre-order (the root is ``()``), the first ``limit``."""
     out: list[tuple] = []  # type: ignore[type-arg]
     stack: list[tuple[tuple, Any]] = [((), doc)]  # type: ignore[type-arg]
-    while stack:
+    while stack and len(out) < limit:
         path, node = stack.pop()
         out.append(path)
         items = list(node.items()) if isinstance(node, dict) else list(enumerate(node)) if isinstance(node, list) else []

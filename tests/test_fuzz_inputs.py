@@ -174,3 +174,17 @@ def test_issue9_review_blf_gz_with_a_huge_header_size_and_a_cut_stream(tmp_path,
     code = cli.main(["replay", str(path), "--no-plots", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert code in (1, 3) and "Traceback" not in err and "error:" in err
+
+
+def test_harness_lists_a_bounded_number_of_paths_of_a_shared_document() -> None:
+    """A seed with aliases shares nodes: listing its key paths is exponential (9^12 here). The
+    harness ran out of memory on one (seed 41); it now lists at most MAX_PATHS and still mutates."""
+    import random
+
+    shared: Any = [1, 2]
+    for _ in range(12):
+        shared = [shared] * 9
+    doc = {"x": shared, "y": 1.0}
+    assert len(fuzz._paths(doc)) == fuzz.MAX_PATHS
+    name, out = fuzz._yaml_struct(random.Random(3), doc)
+    assert name.startswith("struct_") and isinstance(out, dict)
