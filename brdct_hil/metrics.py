@@ -25,7 +25,8 @@ Keys (:data:`METRIC_KEYS`; None, JSON ``null``, where a value cannot be computed
   after the first ``converge_s``; ``peak_abs_d_n``, ``peak_abs_tv_nm`` the truth's peaks there,
   ``*_error_pct_of_peak`` the ratio in %, and ``skill_d``, ``skill_tv`` the skill against a
   constant, ``1 - RMS(err) / std(signal)`` over the same window (0: no better than the window
-  mean, 1: exact; None when the signal is constant there). A large offset cannot flatter it.
+  mean, 1: exact; None when the signal is (nearly) constant there: std below 0.5 % of its peak
+  magnitude, e.g. T_v of a constant road load). A large offset cannot flatter it.
 * ``shift_started``: ``t_req`` exists; else ``no_shift_reason`` says why, e.g. "clutch-1 speed
   peaked at 257 rpm < 300 rpm shift point".
 * ``tp_duration_s`` = ``t_rel - t_req``, ``ip_duration_s`` = ``t_lock - t_rel``,
@@ -296,13 +297,21 @@ def _sensitivity_uncached(cfg: Any, law: str) -> float | None:
     return None if value is None else _finite_or_none(float(value))
 
 
+#: A signal whose std over the window is below this fraction of its peak magnitude counts as
+#: constant: a skill against a constant says nothing there (a constant road load's T_v varies by
+#: ~0.01 % with the aero term; the skill came out as -430).
+SKILL_MIN_REL_STD = 0.005
+
+
 def _skill(err_rms: float | None, signal: np.ndarray) -> float | None:
-    """``1 - RMS(err) / std(signal)``: skill against the best constant (the window mean)."""
+    """``1 - RMS(err) / std(signal)``: skill against the best constant (the window mean); None
+    when the signal is (nearly) constant, ``std < SKILL_MIN_REL_STD * max|signal|``."""
     s = signal[~np.isnan(signal)]
     if err_rms is None or s.size < 2:
         return None
     std = float(np.std(s))
-    return 1.0 - err_rms / std if std > 1e-12 else None
+    floor = max(SKILL_MIN_REL_STD * float(np.max(np.abs(s))), 1e-12)
+    return 1.0 - err_rms / std if std > floor else None
 
 
 def _pct(err: float | None, peak: float | None) -> float | None:

@@ -185,6 +185,7 @@ class ControllerService(BusNode):
         self._started_mono: float | None = None
         self._last_bench_mono: float | None = None
         self._last_idle_hb: float | None = None
+        self._idle_leak_t: float | None = None
         self.ticker: DeadlineTicker | None = None
         # realtime: the sensor-set frames accepted (with a new counter) since the last cycle, and when the set completed
         self._fresh: set[str] = set()
@@ -226,7 +227,8 @@ class ControllerService(BusNode):
         # run log, decoded CSV and trace: off the hot path in realtime (writer thread), in order and at once in lockstep
         self.writer = BackgroundWriter("controller", capacity=rl.writer_queue, inline=self.lockstep)
         if rl.enabled:
-            self.runlog = RunLog(self.out_dir, self.codec, name=rl.name, fmt=rl.format, decoded_csv=rl.decoded_csv, channel=str(self.node.bus.channel))
+            self.runlog = RunLog(self.out_dir, self.codec, name=rl.name, fmt=rl.format, decoded_csv=rl.decoded_csv,
+                                 channel=str(self.node.bus.channel), decode_at_close=not self.lockstep)  # fmt: skip
         if self.node.service.trace:
             self._trace_file = open(self.out_dir / "ctrl_trace.csv", "w", newline="", encoding="utf-8")  # noqa: SIM115
             self._trace = csv.writer(self._trace_file, lineterminator="\n")
@@ -564,8 +566,14 @@ class ControllerService(BusNode):
         )
 
     def idle_heartbeat(self) -> None:
-        """Lockstep, before the first sensor set: CTRL_STATUS every 10 ms of wall time."""
+        """Lockstep, before the first sensor set: CTRL_STATUS every 10 ms of wall time; the unknown-ID
+        level leaks on wall time meanwhile (simulated time stands still until the first set: a
+        foreign node's frames during a long wait for the bench -- 40 s in the TCG VM -- piled up
+        at t = 0 and kept the controller from arming for the whole run, with no fault to say so)."""
         now = self.clock()
+        if self._idle_leak_t is not None:
+            self.safety.rx.leak_idle(now - self._idle_leak_t)
+        self._idle_leak_t = now
         if self._last_idle_hb is None or now - self._last_idle_hb >= self.status_every * self.dt:
             self._last_idle_hb = now
             self._send_status(0)

@@ -230,7 +230,7 @@ class BenchEcu(BusNode):
         self.writer = BackgroundWriter("bench", capacity=rl.writer_queue, inline=self.lockstep)  # truth rows, run log
         if rl.enabled and self.node.ecu.runlog:
             self.runlog = RunLog(self.out_dir, self.codec, name=f"ecu_{rl.name}", fmt=rl.format,
-                                 decoded_csv=rl.decoded_csv, channel=str(self.node.bus.channel))
+                                 decoded_csv=rl.decoded_csv, channel=str(self.node.bus.channel), decode_at_close=not self.lockstep)
         self._truth_file = open(self.out_dir / "ecu_truth.csv", "w", newline="", encoding="utf-8")  # noqa: SIM115
         self._truth = csv.writer(self._truth_file, lineterminator="\n")
         self._truth.writerow(truth_columns())

@@ -189,3 +189,43 @@ def test_freshness_counts_the_time_a_frame_waited_in_the_socket(tmp_path: Path, 
     assert svc.fault & FaultBit.RX_TIMEOUT and not svc.armed
     fresh, _ = _scripted_run(tmp_path / "new", ctrl_cfg, late_ms={}, age_s=0.002)  # 2 ms in the socket: fine
     assert fresh.fault & ~FaultBit.SUPERVISOR_STOP == 0 and fresh.armed_cycles > 250
+
+
+def _lockstep_after_foreign_traffic(tmp_path: Path, ctrl_cfg, rate_hz: float, wait_s: float = 1.5):  # type: ignore[no-untyped-def]
+    """Lockstep: a foreign node sends unknown IDs at ``rate_hz`` (wall clock) while the controller
+    waits ``wait_s`` for the bench; then the bench runs 100 cycles."""
+    codec = BusCodec.default()
+    clk = FakeClock()
+    frames: list[tuple[float, can.Message]] = []
+    n = int(rate_hz * wait_s)
+    for i in range(n):
+        frames.append((clk.t + i / rate_hz, can.Message(arbitration_id=0x7F0, data=bytes(8), is_extended_id=False)))
+    now = [clk.t + wait_s]
+
+    class Rec:
+        def send(self, msg: can.Message) -> None:
+            frames.append((now[0], msg))
+
+    bench = Bench(codec, Rec())  # type: ignore[arg-type]
+    bench.supervisor()
+    for k in range(100):
+        now[0] = clk.t + wait_s + 0.001 * (k + 1)
+        bench.cycle(k)
+    node = load_node_config()
+    node = replace(node, timing=replace(node.timing, mode="lockstep"), service=replace(node.service, max_duration_s=0.095))
+    svc = ControllerService(node, _ScriptBus(clk, frames), tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY, clock=clk)  # type: ignore[arg-type]
+    with svc:
+        svc.run()
+    return svc
+
+
+def test_foreign_frames_while_waiting_for_the_bench_leak_on_wall_time(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """Before the first lockstep set the cycle clock stands still. 1000 foreign frames/s (below the
+    2000/s leak) during a 1.5 s wait piled up at t = 0 (level 1500 against a limit of 15, draining 2
+    per cycle): the controller never armed, and no fault said why (the vcan flood test, after the
+    bench's start-up grew to ~40 s in the TCG VM). They now leak on wall time; a babbling node
+    (5000/s) still keeps it from arming."""
+    quiet = _lockstep_after_foreign_traffic(tmp_path / "a", ctrl_cfg, 1000.0)
+    assert quiet.armed_cycles >= 90 and quiet.monitor.stats().as_dict()["unknown_ids"]
+    babble = _lockstep_after_foreign_traffic(tmp_path / "b", ctrl_cfg, 5000.0)
+    assert babble.armed_cycles < 50

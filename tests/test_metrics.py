@@ -221,6 +221,11 @@ def test_estimation_skill_against_a_constant(ctrl_cfg) -> None:  # type: ignore[
     m = metrics(tr, ctrl_cfg)
     assert m["skill_tv"] == pytest.approx(-2.0)
     assert m["tv_error_pct_of_peak"] == pytest.approx(100.0 * 3.0 * std_tv / m["peak_abs_tv_nm"])
+    # a (nearly) constant load: std 0.01 % of the level; the skill against a constant means nothing there
+    tr["t_v_nm"] = 112.0 + 0.011 * np.sin(t)
+    tr["t_v_hat_nm"] = tr["t_v_nm"] + 2.0
+    m = metrics(tr, ctrl_cfg)
+    assert m["skill_tv"] is None and m["rms_tv_error_nm"] == pytest.approx(2.0)
 
 
 # -- check bounds ----------------------------------------------------------------------------------
@@ -282,7 +287,7 @@ def test_simulate_check_prints_the_bounds_and_exits_1_on_a_miss(tmp_path: Path, 
     base = Path(__file__).resolve().parents[1] / "config" / "metrics.yaml"
     loose = tmp_path / "loose.yaml"
     text = base.read_text()
-    for key in ("rms_tv_error_nm: 8.0", "post_lockup_td_p2p_nm: 8.35", "skill_tv: 0.5"):
+    for key in ("rms_tv_error_nm: 8.0", "post_lockup_td_p2p_nm: 8.35", "skill_tv: 0.5", "d_error_pct_of_peak: 5.0"):
         text = text.replace(key, key.split(":")[0] + (": -10.0" if key.startswith("skill") else ": 1000.0"))
     loose.write_text(text)
     code = cli.main(["simulate", "--no-plot", "--out", str(tmp_path / "a"), "--check", "--metrics-config", str(loose)])

@@ -206,3 +206,27 @@ def test_issue9_8_sigkill_loses_at_most_the_flush_window(tmp_path: Path, capsys)
     rows = list(csv.DictReader(open(out / "runlog_decoded.csv", encoding="utf-8")))
     assert logged - 400 <= len(rows) <= logged + 200
     assert code == 3 and s["truncated"] is True and "never completed" in s["error"]
+
+
+@pytest.mark.parametrize("fmt", ["blf", "asc", "log"])
+def test_decode_at_close_writes_the_same_decoded_csv(tmp_path: Path, codec: BusCodec, fmt: str) -> None:
+    """Realtime nodes decode the raw log when it closes (the loop's writer packs raw frames only):
+    every row, direction, status, counter and signal equal to the inline CSV (times to 1 us)."""
+    rx, tx = _frames(codec)
+    logs = {}
+    for mode, deferred in (("inline", False), ("deferred", True)):
+        with RunLog(tmp_path / mode, codec, fmt=fmt, decode_at_close=deferred) as log:
+            if deferred:
+                assert not log.csv_path.exists()  # nothing decoded while the run goes on
+            for a, b in zip(rx, tx):
+                log.rx(can.Message(timestamp=a.timestamp, arbitration_id=a.arbitration_id, data=a.data, is_extended_id=False))
+                log.tx(can.Message(timestamp=b.timestamp, arbitration_id=b.arbitration_id, data=b.data, is_extended_id=False))
+            for a in rx[len(tx):]:
+                log.rx(can.Message(timestamp=a.timestamp, arbitration_id=a.arbitration_id, data=a.data, is_extended_id=False))
+        logs[mode] = list(csv.DictReader(open(log.csv_path, encoding="utf-8")))
+        assert log.counts["rx"]["bad_crc"] == 1 and log.counts["tx"]["ok"] == 20
+    a, b = logs["inline"], logs["deferred"]
+    assert len(a) == len(b) == 43
+    for ra, rb in zip(a, b):
+        assert float(ra.pop("time_s")) == pytest.approx(float(rb.pop("time_s")), abs=1e-6)
+        assert ra == rb

@@ -44,20 +44,17 @@ GROUPS = {
 }
 
 _D = ("d error just above 5 % of its peak: d_hat noise from the realistic slip encoders and the 1 ms load-cell "
-      "latency (4.0 % with the ideal sensors)")
+      "latency (4.0 % with the ideal sensors; the figure moves by +-0.4 % with the noise sequence)")
 #: Measured misses of today's core (offline, default seed; Kalman estimator, realistic sensors), per (group, case).
 KNOWN_MISSES: dict[tuple[str, str], str] = {
-    **{("estimation", c): f"{_D}: {e} %" for c, e in (("load_constant", "5.03"), ("mu_steeper_20", "5.29"))},
+    **{("estimation", c): f"{_D}: {e} %" for c, e in (("default", "5.19"), ("sensors_realistic", "5.19"),
+                                                     ("load_constant", "5.08"), ("mu_steeper_20", "5.42"),
+                                                     ("tps_8_at_295rpm", "5.62"))},
     ("estimation", "inertia_minus_10"): "d error 6.3 % of its peak > 5 %: truth J_eq2 15 % below the nominal, lumped into d",
-    ("estimation", "inertia_plus_15"): "T_v error 8.9 N m > 8, skill 0.45 < 0.5, d error 9.3 % > 5 %: truth J_v 26 % and J_ps "
-                                       "24 % above the nominal (eq. 3 with the nominal J_v is off by 0.26 J_v w_v')",
-    ("tracking", "inertia_plus_15"): "slip 0.168 > 0.15 rad/s, T_d 5.97 > 4.0 N m: the same inertia mismatch",
-    ("estimation", "load_step"): "T_v error 9.2 N m > 8, skill 0.489 < 0.5, d 5.1 %: the 40 N m step is followed by the "
-                                 "T_v channel (~21 rad/s, set by the model-error density of eq. 3) with a lag",
-    ("estimation", "tps_8_at_295rpm"): "T_v error 9.7 N m > 8, skill 0.39, d 5.7 %: the TP->IP hand-over transient at 8 N m "
-                                       "(the estimate re-converges after the clutch-1 release)",
-    ("slip_vs_none", "sensors_realistic_x3"): "slip 0.1719 vs none 0.1717 rad/s: the estimator is designed for the realistic "
-                                             "noise; at 3x the d estimate's noise (12 % of its peak) reaches the actuator",
+    ("estimation", "inertia_plus_15"): "d error 9.3 % of its peak > 5 %: truth J_v 26 % and J_ps 24 % above the nominal, "
+                                       "lumped into d (T_v error 7.7 N m and skill 0.53 now within their bounds)",
+    ("estimation", "load_step"): "T_v error 8.3 N m > 8 (skill 0.54), d 5.3 %: the 40 N m step is followed by the T_v "
+                                 "channel (~21 rad/s, set by the model-error density of eq. 3) with a lag",
 }
 
 
@@ -118,9 +115,6 @@ def test_proposed_no_worse_than_none_in_slip(case: str) -> None:
     assert p["rms_slip_error_rad_s"] <= n["rms_slip_error_rad_s"]
 
 
-@pytest.mark.xfail(strict=True, reason="T_d RMS: proposed <= none on 11 of 14 cases (79 %); worse on inertia_plus_15 "
-                   "(5.97 vs 3.86 N m, inertia mismatch), sensors_realistic_x3 (5.67 vs 3.50: the d estimate's noise "
-                   "reaches the actuator) and tps_25 (3.20 vs 2.90)")
 def test_proposed_no_worse_than_none_in_drive_torque_on_90_percent() -> None:
     better, total = [], 0
     for case in CASES:

@@ -10,6 +10,12 @@ clock python-can stamps received frames with).
 Nothing is filtered: frames with unknown IDs, a wrong DLC or a bad CRC are logged raw like
 any other and counted per direction and status (:attr:`RunLog.counts`).
 
+With ``decode_at_close`` (the realtime nodes) the decoded CSV is written when the log closes
+(normal exit, fault, SIGINT/SIGTERM), from the raw log read back: the loop's writer then only
+packs raw frames (a per-frame CSV row of repr'd floats under the interpreter lock had pushed
+the controller's wake lateness p99 from ~0.6 ms to 1-4 ms). A killed run keeps the raw log;
+``brdct-hil replay`` decodes it.
+
 The decoded CSV has one row per frame: ``time_s, direction, frame, id, dlc, status,
 counter``, one column per DBC payload signal (SI, empty when the frame does not carry it)
 and the raw ``data`` in hex. Frames are looked up by ID *and* ID format
@@ -73,6 +79,7 @@ class RunLog:
         channel: str = "can0",
         flush_interval_s: float = 0.1,
         flush_frames: int = 1000,
+        decode_at_close: bool = False,
     ) -> None:
         if fmt not in RUNLOG_SUFFIX:
             raise UserError(f"run log format {fmt!r}: must be one of {', '.join(RUNLOG_SUFFIX)}")
@@ -82,6 +89,7 @@ class RunLog:
         self.csv_path: Path | None = out / f"{name}_decoded.csv" if decoded_csv else None
         self.counts: dict[str, dict[str, int]] = {d: dict.fromkeys(_STATUSES, 0) for d in ("rx", "tx")}
         self._closed = False
+        self.decode_at_close = decode_at_close and decoded_csv
         self.flush_interval_s = flush_interval_s
         self.flush_frames = flush_frames
         self._unflushed = 0  # frames logged since the last flush
@@ -111,9 +119,11 @@ class RunLog:
                 self._columns[frame] = cols
             head = ["time_s", "direction", "frame", "id", "dlc", "status", "counter", *names, "data"]
             self._width = len(head)
-            self._csv_file = open(self.csv_path, "w", newline="", encoding="utf-8")  # noqa: SIM115
-            self._csv = csv.writer(self._csv_file)
-            self._csv.writerow(head)
+            self._head = head
+            if not self.decode_at_close:
+                self._csv_file = open(self.csv_path, "w", newline="", encoding="utf-8")  # noqa: SIM115
+                self._csv = csv.writer(self._csv_file)
+                self._csv.writerow(head)
 
     # -- writing ---------------------------------------------------------------------------
 
@@ -146,23 +156,38 @@ class RunLog:
         msg.channel = self._log_channel
         self._writer.on_message_received(msg)
         if self._csv is not None:
-            row: list[object] = [""] * self._width
-            row[0] = repr(msg.timestamp)
-            row[1] = direction
-            row[2] = decoded.name or ""
-            row[3] = id_text(msg.arbitration_id, bool(msg.is_extended_id))
-            row[4] = msg.dlc
-            row[5] = decoded.status.value
-            row[6] = "" if decoded.counter is None else decoded.counter
-            if decoded.signals:
-                cols = self._columns[decoded.name]  # type: ignore[index]
-                for sig, value in decoded.signals.items():
-                    row[cols[sig]] = repr(value)
-            row[-1] = bytes(msg.data).hex()
-            self._csv.writerow(row)
+            self._csv.writerow(self._row(msg, direction, decoded))
         self._unflushed += 1
         if self._unflushed >= self.flush_frames or time.monotonic() - self._flushed_at >= self.flush_interval_s:
             self.flush()
+
+    def _row(self, msg: can.Message, direction: str, decoded: DecodedFrame) -> list[object]:
+        row: list[object] = [""] * self._width
+        row[0] = repr(msg.timestamp)
+        row[1] = direction
+        row[2] = decoded.name or ""
+        row[3] = id_text(msg.arbitration_id, bool(msg.is_extended_id))
+        row[4] = msg.dlc
+        row[5] = decoded.status.value
+        row[6] = "" if decoded.counter is None else decoded.counter
+        if decoded.signals:
+            cols = self._columns[decoded.name]  # type: ignore[index]
+            for sig, value in decoded.signals.items():
+                row[cols[sig]] = repr(value)
+        row[-1] = bytes(msg.data).hex()
+        return row
+
+    def _decode_raw_log(self) -> None:
+        """``decode_at_close``: the decoded CSV from the closed raw log (python-can's reader keeps
+        the direction, ``is_rx``, in every format), so that the run itself only writes raw frames."""
+        assert self.csv_path is not None
+        with open(self.csv_path, "w", newline="", encoding="utf-8") as f:
+            out = csv.writer(f)
+            out.writerow(self._head)
+            decode = self.codec.decode_message
+            reader = can.ASCReader(self.path, relative_timestamp=False) if self.path.suffix == ".asc" else can.LogReader(self.path)
+            for msg in reader:
+                out.writerow(self._row(msg, "rx" if msg.is_rx else "tx", decode(msg)))
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -184,6 +209,8 @@ class RunLog:
         self._closed = True
         try:
             self._writer.stop()
+            if self.decode_at_close:
+                self._decode_raw_log()
         finally:
             if self._csv_file is not None:
                 self._csv_file.close()

@@ -206,6 +206,8 @@ class DisturbanceKalman:
         self._held = False
         self._inputs_set = False
         self._history: deque[np.ndarray] = deque(maxlen=history_samples)
+        self._j_v = self.model.params.j_v_kg_m2
+        self._coasted = False
         self.d_hat = [0.0, 0.0]
 
     @property
@@ -254,6 +256,14 @@ class DisturbanceKalman:
             self._publish()
         self._history.clear()
         self._held = True
+        self._coasted = False
+
+    def coast(self, x: Sequence[float]) -> None:
+        """While held: carry the wheel-speed state by the vehicle equation (eq. 3, ``J_v w_v' = T_d - T_v``,
+        ``T_d`` measured), which holds whatever the clutches do."""
+        if self._held:
+            self._s[3] += self.dt * (float(x[2]) - self._s[I_TV]) / self._j_v
+            self._coasted = True
 
     def set_inputs(self, t_ps_nm: float, t_c2_model_nm: float, t_c1_nm: float) -> None:
         """The inputs acting over the coming sample (zero-order hold)."""
@@ -266,7 +276,13 @@ class DisturbanceKalman:
         if not self._started:
             raise RuntimeError("DisturbanceKalman.update before reset")
         if self._held:  # resume: physical states from the measurement, disturbances as frozen
+            # the wheel speed as coasted (filtered before the hold, then eq. 3): one raw encoder sample
+            # instead puts its noise into w_v, and J_v w_v' turns it into T_v -- +-80 N m for ~0.15 s at
+            # every IP start with the realistic wheel encoder (slip RMS 0.07-0.135 over shift points
+            # 296-302 rpm, T_v error 3.8-8.2 N m; with the coasted state 0.067-0.089, 3.0-3.2 N m)
+            w_v = self._s[3] if self._coasted else float(x[3])
             self._s[:N_MEAS] = [float(v) for v in x[:N_MEAS]]
+            self._s[3] = w_v
             self._s[N_STATE:] = [float(x[2])] * (self.n - N_STATE)
             self._held, self._inputs_set = False, False
             self._f1, self._mode = f1, mode

@@ -402,6 +402,12 @@ class RxChecks:
         self._leak_unknown(t_s)
         self._unknown_level += 1.0
 
+    def leak_idle(self, elapsed_s: float) -> None:
+        """Leak the unknown-ID level by ``elapsed_s`` of wall time while no cycle runs (lockstep,
+        before the first sensor set: the cycle clock stands still)."""
+        if elapsed_s > 0.0:
+            self._unknown_level = max(0.0, self._unknown_level - self.params.rx.unknown_id_leak_per_s * elapsed_s)
+
     def _leak_unknown(self, t_s: float) -> None:
         last = self._unknown_t
         self._unknown_t = t_s
