@@ -213,6 +213,10 @@ class EHDOB:
     def held(self) -> bool:
         return self._held
 
+    def coast(self, x: Sequence[float]) -> None:
+        """While held: nothing to carry (the EH-DOB has no wheel-speed state; the API mirrors
+        :meth:`brdct_hil.control.estimator.DisturbanceKalman.coast`)."""
+
     def hold(self, rollback_samples: int = 0) -> None:
         """Freeze ``D_hat`` (no model fits the plant right now, e.g. a clutch breaking away).
 

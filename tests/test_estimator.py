@@ -189,3 +189,26 @@ def test_n_state_layout(models, kp):
     assert d.phi.shape[0] == N_STATE + kp.t_d_latency_samples
     assert d.h[2, -1] == 1.0 if kp.t_d_latency_samples else d.h[2, 2] == 1.0  # the flange reads the delayed torque
     assert BallRamp  # imported for the controller's kinematics
+
+
+def test_hold_coasts_the_wheel_speed_on_the_vehicle_equation(models, kp, ctrl_cfg):
+    """While held, ``w_v`` follows eq. 3 (``J_v w_v' = T_d - T_v``, measured T_d, held T_v_hat) and the
+    resume keeps it instead of one raw wheel-encoder sample (whose noise became a T_v jump of
+    +-80 N m at every IP start). Without coasting, the resume takes the measured ``w_v``."""
+    j_v = ctrl_cfg.powertrain.j_v_kg_m2
+    filt = DisturbanceKalman(list(models), None, _observer_params(kp), DT)
+    filt.reset((1.0, 0.0, 150.0, 2.0), 0.5, estimate=(110.0, 0.0))
+    filt.hold()
+    for _ in range(40):  # 40 ms held, T_d 150 against T_v_hat 110: w_v' = 40 / J_v
+        filt.coast((3.0, 0.0, 150.0, 9.99))
+    expect = 2.0 + 0.040 * 40.0 / j_v
+    assert filt._s[3] == pytest.approx(expect, rel=1e-9)
+    filt.update((3.0, 0.0, 150.0, 2.5), 0.5)  # a noisy wheel sample at the resume is not taken
+    assert filt._s[3] == pytest.approx(expect, rel=1e-9) and filt._s[0] == 3.0 and not filt.held
+    plain = DisturbanceKalman(list(models), None, _observer_params(kp), DT)
+    plain.reset((1.0, 0.0, 150.0, 2.0), 0.5, estimate=(110.0, 0.0))
+    plain.hold()
+    plain.update((3.0, 0.0, 150.0, 2.5), 0.5)
+    assert plain._s[3] == 2.5
+    plain.coast((3.0, 0.0, 150.0, 2.5))  # not held: no effect
+    assert plain._s[3] == 2.5

@@ -260,8 +260,8 @@ class ShiftController:
         if mode is None:
             if obs.started and not obs.held:
                 obs.hold(rollback_samples=round(_BREAKAWAY_ROLLBACK_S / self.dt))
-            if obs.started and hasattr(obs, "coast"):
-                obs.coast(self.observer_state(m, x))
+            if obs.started:
+                obs.coast(self.observer_state(m, x))  # the Kalman filter carries w_v on eq. 3
             return obs.d_hat[0], obs.d_hat[1]
         xo = self.observer_state(m, x)
         if not obs.started:
