@@ -229,3 +229,16 @@ def test_foreign_frames_while_waiting_for_the_bench_leak_on_wall_time(tmp_path: 
     assert quiet.armed_cycles >= 90 and quiet.monitor.stats().as_dict()["unknown_ids"]
     babble = _lockstep_after_foreign_traffic(tmp_path / "b", ctrl_cfg, 5000.0)
     assert babble.armed_cycles < 50
+
+
+def test_a_controller_that_cannot_arm_says_why(tmp_path: Path, ctrl_cfg, caplog) -> None:  # type: ignore[no-untyped-def]
+    """Run requested, inputs never usable (a babbling node), no fault latched: rx_stats and the log
+    name the reason (the vcan flood run sat disarmed for 2600 cycles and nothing said why)."""
+    import logging
+
+    with caplog.at_level(logging.WARNING, logger="brdct_hil.safety"):
+        babble = _lockstep_after_foreign_traffic(tmp_path, ctrl_cfg, 5000.0, wait_s=1.5)
+    ref = babble.safety.stats()["arm_refused"]
+    assert ref["cycles"] > 0 and "unknown-ID frame level" in ref["reason"]
+    stats = babble.rx_stats()["safety"]["arm_refused"]
+    assert stats == ref

@@ -298,9 +298,18 @@ def test_interface_auto_picks_one_interpreter_per_realtime_node() -> None:
 @pytest.mark.slow
 def test_realtime_default_runs_two_processes_and_shifts(tmp_path: Path) -> None:
     """``mode="realtime"`` with the default interface: two processes on loopback udp_multicast;
-    the shift completes and locks up, every frame is logged."""
-    res = run_softhil(out_dir=tmp_path, mode="realtime", plot=False)
-    assert res.interface == "udp_multicast" and (tmp_path / "softhil_config.yaml").is_file()
-    assert res.controller["failure"] is None and res.ecu["end_reason"] == "scenario complete", (res.controller["failure"], res.ecu)
+    the shift completes and locks up, every frame is logged. Both nodes run at SCHED_OTHER on a
+    shared machine: a run in which a node was descheduled past the 10 ms freshness bound trips
+    RX_TIMEOUT (as it must) and is repeated, at most twice; any other failure fails at once."""
+    from brdct_hil.bus.contract import FaultBit
+
+    for attempt in range(3):
+        res = run_softhil(out_dir=tmp_path / f"run{attempt}", mode="realtime", plot=False)
+        assert res.interface == "udp_multicast" and (tmp_path / f"run{attempt}" / "softhil_config.yaml").is_file()
+        assert res.controller["writer_drops"] == 0 and res.ecu["rx_stats"]["writer"]["writer_drops"] == 0
+        assert res.ecu["end_reason"] == "scenario complete", res.ecu
+        if res.controller["failure"] is None:
+            break
+        assert res.controller["fault_bits"] & FaultBit.RX_TIMEOUT, res.controller["failure"]  # a host stall, nothing else
+    assert res.controller["failure"] is None, res.controller["failure"]
     assert res.metrics["shift_started"] and res.metrics["locked_up"]
-    assert res.controller["writer_drops"] == 0 and res.ecu["rx_stats"]["writer"]["writer_drops"] == 0

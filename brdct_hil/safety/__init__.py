@@ -37,6 +37,7 @@ Every send goes through :meth:`SafetyLayer.sender` (allow-list, retries, failure
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -67,6 +68,11 @@ from brdct_hil.safety.faults import (
 )
 from brdct_hil.safety.rx_checks import REQUIRED_INPUTS, RxChecks, RxResult
 from brdct_hil.safety.tx_gate import CapacityEstimator, GateResult, TxGate
+
+LOG = logging.getLogger(__name__)
+
+#: A run request that has not armed for this long (inputs not usable, no fault latched) is logged once with the reason.
+ARM_WAIT_REPORT_S = 1.0
 
 __all__ = [
     "REQUIRED_INPUTS",
@@ -137,6 +143,10 @@ class SafetyLayer:
         self._phase: int | None = None
         self._phase_since = 0.0
         self._armed_since = 0.0
+        self.arm_refused_cycles = 0  # cycles with run requested, not armed, inputs not usable
+        self.arm_refused_reason: str | None = None
+        self._arm_wait_since: float | None = None
+        self._arm_wait_reported = False
         self._events = 0
         self._last_rx: RxResult | None = None
 
@@ -177,7 +187,22 @@ class SafetyLayer:
             if m is not None:
                 self.gate.reset_reference(t_s - self.dt_s, m.t_ps_nm, m.force1_n, m.force2_n)
         self._last_rx = rx
+        self._note_arming(t_s, run and out.state is SafetyState.DISARMED, rx.ok, fault, reason)
         return CyclePlan(out.state, out.armed, rx.measurement if out.armed else None, out.tripped, out.reset, rx)
+
+    def _note_arming(self, t_s: float, waiting: bool, inputs_ok: bool, fault: int, reason: str) -> None:
+        """Run requested, not armed, no latched fault: count the cycles and keep why (the inputs'
+        reasons); said once after ``ARM_WAIT_REPORT_S`` -- a controller that never arms must say why."""
+        if not waiting or inputs_ok:
+            self._arm_wait_since = None
+            return
+        self.arm_refused_cycles += 1
+        self.arm_refused_reason = reason or describe_bits(fault) or "inputs not usable"
+        if self._arm_wait_since is None:
+            self._arm_wait_since = t_s
+        elif not self._arm_wait_reported and t_s - self._arm_wait_since >= ARM_WAIT_REPORT_S:
+            self._arm_wait_reported = True
+            LOG.warning("run requested but not armed for %.1f s: %s", t_s - self._arm_wait_since, self.arm_refused_reason)
 
     def end_cycle(self, t_s: float, cmd: Command | None) -> TxCommand:
         sm, gate = self.sm, self.gate
@@ -238,6 +263,7 @@ class SafetyLayer:
                 {"t_s": tr.t_s, "from": tr.source.value, "to": tr.target.value, "bits": tr.bits, "reason": tr.reason}
                 for tr in sm.transitions
             ],
+            "arm_refused": {"cycles": self.arm_refused_cycles, "reason": self.arm_refused_reason},
             "rx": self.rx.stats(),
             "gate": self.gate.stats(),
             "bus": self.health.stats(),
