@@ -178,7 +178,7 @@ class SafetyLayer:
         rx = self.rx.evaluate(t_s, self._expect_locked(t_s, phase))
         bus_fault, bus_warn = self.health.bits(t_s)
         fault = rx.fault_bits | bus_fault
-        reason = "; ".join(f"{k}: {v}" for k, v in rx.reasons.items()) if rx.reasons else describe_bits(fault)
+        reason = "; ".join(f"{k}: {v}" for k, v in rx.reasons.items()) if rx.reasons else (describe_bits(fault) if fault else "")
         out = self.sm.update(t_s, inputs_ok=rx.ok, fault_bits=fault, run=run, reset=reset, last_sent=self.gate.last, reason=reason)
         self._events = rx.warn_bits | bus_warn | (fault if not out.armed else 0)
         if out.armed_now:

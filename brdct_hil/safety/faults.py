@@ -74,9 +74,14 @@ class SafetyOutput:
     armed_now: bool = False
 
 
+#: (value, name) of every FaultBit as plain ints: no enum arithmetic per call (it ran every cycle).
+_BIT_NAMES = tuple((int(b), b.name) for b in FaultBit if b.name)
+
+
 def describe_bits(bits: int) -> str:
     """``"RX_TIMEOUT|HOLD_LIMIT"`` (``"none"`` for 0)."""
-    names = [b.name for b in FaultBit if bits & b and b.name]
+    bits = int(bits)
+    names = [name for value, name in _BIT_NAMES if bits & value] if bits else None
     return "|".join(names) if names else "none"
 
 
