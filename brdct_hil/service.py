@@ -56,6 +56,7 @@ from brdct_hil.bus.codec import BusCodec, FrameStatus
 from brdct_hil.bus.contract import CtrlMode, FaultBit, ModeRequest, ShiftRequest
 from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta, counter_of, next_counter
 from brdct_hil.bus.freshness import RxMonitor
+from brdct_hil.bus.measure import MEASUREMENT_FRAMES, command_signals
 from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_own_frames
 from brdct_hil.bus.node import BusNode
 from brdct_hil.bus.runlog import RunLog
@@ -73,7 +74,7 @@ from brdct_hil.safety.config import SafetyParams, load_safety
 __all__ = ["CTRL_TRACE_COLUMNS", "REQUIRED_INPUTS", "ControllerService", "ServiceError", "ServiceResult"]
 
 #: Frames the core needs every cycle (the placeholder safety: any invalid -> abort + safe).
-REQUIRED_INPUTS = (*contract.SENSOR_SET, "BENCH_STATUS")
+REQUIRED_INPUTS = MEASUREMENT_FRAMES  # the sensor set and the status frame
 
 #: Columns of ``ctrl_trace.csv``: cycle, times, service state, commands sent, the core's view,
 #: and the measurement it used (``m_*``, NaN while inputs are invalid).
@@ -458,11 +459,7 @@ class ControllerService(BusNode):
             self._send_status(k)
         mode = (CtrlMode.LOCKSTEP if self.lockstep else CtrlMode.ARMED) if self._live else CtrlMode.SAFE
         counter = counter_of(k) if self.lockstep else self._next_counter("CTRL_CMD")
-        self._send(
-            "CTRL_CMD",
-            {"PmsmTorqueCmd": cmd.t_ps_nm, "Act1ForceCmd": cmd.force1_n, "Act2ForceCmd": cmd.force2_n, "CtrlMode": int(mode)},
-            counter,
-        )
+        self._send("CTRL_CMD", command_signals(cmd, mode), counter)
         if self.armed:
             self.armed_cycles += 1
 
@@ -559,11 +556,7 @@ class ControllerService(BusNode):
         self.phase = cmd.phase
         self._send_status(self.k)
         counter = counter_of(self.k + 1) if self.lockstep else self._next_counter("CTRL_CMD")
-        self._send(
-            "CTRL_CMD",
-            {"PmsmTorqueCmd": 0.0, "Act1ForceCmd": cmd.force1_n, "Act2ForceCmd": cmd.force2_n, "CtrlMode": int(CtrlMode.SAFE)},
-            counter,
-        )
+        self._send("CTRL_CMD", command_signals(cmd, CtrlMode.SAFE), counter)  # safe_command: T_ps 0
 
     def idle_heartbeat(self) -> None:
         """Lockstep, before the first sensor set: CTRL_STATUS every 10 ms of wall time; the unknown-ID

@@ -415,7 +415,7 @@ class Injector:
 
     def breaks_lockstep(self) -> list[str]:
         """Specs that can leave a lockstep sensor set incomplete (the controller would stall)."""
-        sensor = ("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE")
+        sensor = contract.SENSOR_SET
         kinds = ("drop", "delay", "corrupt_crc", "freeze_counter", "silence")
         return [a.spec.text for a in self._all if a.spec.kind in kinds and (a.spec.frame is None or a.spec.frame in sensor)]
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from brdct_hil.bus.contract import CtrlMode
+from brdct_hil.bus.contract import SENSOR_SET, CtrlMode
 from brdct_hil.model.signals import Command, Measurement
 from brdct_hil.params import ControllerConfig
 
@@ -43,8 +43,8 @@ __all__ = [
 ]
 
 #: Frames one Measurement is built from: the sensor set plus the 10 ms status frame.
-MEASUREMENT_FRAMES: tuple[str, ...] = ("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE", "BENCH_STATUS")
 STATUS_FRAME = "BENCH_STATUS"
+MEASUREMENT_FRAMES: tuple[str, ...] = (*SENSOR_SET, STATUS_FRAME)
 COMMAND_FRAME = "CTRL_CMD"
 SUPERVISOR_FRAME = "SUPERVISOR_REQ"
 
@@ -142,9 +142,6 @@ def command_signals(cmd: Command, mode: CtrlMode | int) -> dict[str, float]:
     The values are the command as the controller returned it; the codec quantises
     (round to the DBC resolution) and range-checks when encoding.
     """
-    return {
-        "PmsmTorqueCmd": cmd.t_ps_nm,
-        "Act1ForceCmd": cmd.force1_n,
-        "Act2ForceCmd": cmd.force2_n,
-        "CtrlMode": int(mode),
-    }
+    out: dict[str, float] = {sig: getattr(cmd, attr) for sig, attr in COMMAND_SIGNALS.items()}
+    out["CtrlMode"] = int(mode)
+    return out

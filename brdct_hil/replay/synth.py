@@ -17,11 +17,12 @@ from pathlib import Path
 import can
 
 from brdct_hil.bus.codec import BusCodec
+from brdct_hil.bus.contract import SENSOR_SET
 from brdct_hil.bus.e2e import counter_of, next_counter
 
 __all__ = ["synthetic_messages", "write_log"]
 
-_CYCLE = ("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE", "CTRL_CMD")
+_CYCLE = (*SENSOR_SET, "CTRL_CMD")
 _TX = {"CTRL_CMD", "CTRL_STATUS"}
 
 

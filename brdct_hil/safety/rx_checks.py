@@ -69,7 +69,7 @@ from brdct_hil.bus.codec import NOT_DATA_FRAME, BusCodec, DecodedFrame, FrameSta
 from brdct_hil.bus.contract import SENSOR_SET, BenchState, FaultBit
 from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta
 from brdct_hil.bus.freshness import RxMonitor
-from brdct_hil.bus.measure import MeasurementBuilder
+from brdct_hil.bus.measure import MEASUREMENT_FRAMES, MeasurementBuilder
 from brdct_hil.model.signals import Measurement
 from brdct_hil.params import PowertrainParams
 from brdct_hil.safety.config import (
@@ -82,7 +82,7 @@ from brdct_hil.safety.config import (
 __all__ = ["REQUIRED_INPUTS", "SUPERVISOR_FRAME", "RxChecks", "RxResult", "SpeedCheck", "StuckDetector"]
 
 #: Frames the Measurement is built from.
-REQUIRED_INPUTS: tuple[str, ...] = ("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE", "BENCH_STATUS")
+REQUIRED_INPUTS: tuple[str, ...] = MEASUREMENT_FRAMES
 SUPERVISOR_FRAME = "SUPERVISOR_REQ"
 
 _TIMEOUT_PREFIXES = ("never", "timeout")
