@@ -480,7 +480,7 @@ class ControllerService(BusNode):
         self.writer.put(self._write_trace_row, row)
 
     def _write_trace_row(self, row: list[Any]) -> None:
-        self._trace.writerow([repr(v) if type(v) is float else v for v in row])
+        self._trace.writerow(row)  # csv writes str(float), which is repr(float): round-trip exact
 
     # -- state helpers ----------------------------------------------------------------------
 
