@@ -32,6 +32,12 @@ from pathlib import Path
 
 import pytest
 
+# The VM emulates its CPU (TCG): numba's LLVM compile of the bench plant took minutes there (the
+# in-process reference 30-70 s -> 293 s, the cangen flood scenario's start long enough to matter).
+# Every vcan scenario runs lockstep, where the interpreted plant (the same source, bit-identical)
+# costs nothing that matters; the nodes this stage starts inherit the setting.
+os.environ.setdefault("BRDCT_HIL_JIT", "0")
+
 VCAN_IFACE_DEFAULT = "vcan0"
 _HERE = Path(__file__).resolve().parent
 
