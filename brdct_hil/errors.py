@@ -53,3 +53,16 @@ def shown(value: object, limit: int = SHOWN_MAX_CHARS) -> str:
     if len(text) > limit:
         text = text[: max(limit - 3, 1)] + "..."
     return text + note
+
+
+#: The most characters of a library's exception text an error line quotes.
+EXC_TEXT_MAX_CHARS = 300
+
+
+def exc_text(exc: BaseException, limit: int = EXC_TEXT_MAX_CHARS) -> str:
+    """A library exception as one bounded line: whitespace folded, at most ``limit`` characters
+    (cantools quotes the offending DBC line whole: a 60 000-character line made a 60 KB error)."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if len(text) > limit:
+        text = f"{text[:limit]}... ({len(text)} characters)"
+    return text

@@ -158,3 +158,18 @@ def test_missing_defaults_are_one_clear_error(monkeypatch: pytest.MonkeyPatch, t
     monkeypatch.setattr(resources, "_SOURCE_ROOT", tmp_path)  # neither a checkout nor a wheel
     with pytest.raises(UserError, match="reinstall"):
         default_dbc_path()
+
+
+def test_a_dbc_parse_error_is_one_bounded_line(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """cantools quotes the offending line whole: a 60 000-character line made a 60 KB error line
+    (seen by the fuzz harness in every DBC run). The error is now bounded and says how long it was."""
+    from brdct_hil.bus.codec import load_database, default_dbc_path
+    from brdct_hil.errors import DbcError
+
+    text = default_dbc_path().read_text(encoding="utf-8").replace("BO_ 256", "BO_ 256 " + "x" * 60000, 1)
+    bad = tmp_path / "bad.dbc"
+    bad.write_text(text, encoding="utf-8")
+    with pytest.raises(DbcError) as err:
+        load_database(bad)
+    msg = str(err.value)
+    assert "\n" not in msg and len(msg) < 500 and "invalid DBC: " in msg and "characters)" in msg

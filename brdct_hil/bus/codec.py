@@ -41,7 +41,7 @@ from cantools.database.conversion import BaseConversion, LinearConversion
 from brdct_hil.bus import contract
 from brdct_hil.bus.e2e import COUNTER_MODULO, CRC8_INIT, CRC8_TABLE, CRC8_XOROUT
 from brdct_hil import resources
-from brdct_hil.errors import DbcError, shown
+from brdct_hil.errors import DbcError, exc_text, shown
 
 __all__ = [
     "DEFAULT_DBC_NAME",
@@ -133,8 +133,7 @@ def load_database(path: str | Path) -> Database:
     except OSError as exc:
         raise DbcError(f"{path}: cannot read DBC: {exc.strerror or exc}") from None
     except Exception as exc:  # cantools raises a zoo of parse/validation errors
-        text = " ".join(str(exc).split()) or type(exc).__name__
-        raise DbcError(f"{path}: invalid DBC: {text}") from None
+        raise DbcError(f"{path}: invalid DBC: {exc_text(exc)}") from None
     if not isinstance(db, Database):  # pragma: no cover - database_format="dbc" guarantees it
         raise DbcError(f"{path}: not a CAN database")
     for message in db.messages:

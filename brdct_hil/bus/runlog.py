@@ -51,7 +51,7 @@ from types import TracebackType
 import can
 
 from brdct_hil.bus.codec import BusCodec, DecodedFrame, FrameStatus, id_text
-from brdct_hil.errors import UserError
+from brdct_hil.errors import UserError, exc_text
 from brdct_hil.outdir import prepare_out_dir
 
 __all__ = ["RUNLOG_SUFFIX", "RunLog", "count_frames", "read_frames"]
@@ -243,7 +243,7 @@ def read_frames(path: str | Path) -> list[can.Message]:
     try:
         return list(can.LogReader(p))
     except Exception as exc:
-        raise UserError(f"{p}: cannot read the log: {' '.join(str(exc).split()) or type(exc).__name__}") from None
+        raise UserError(f"{p}: cannot read the log: {exc_text(exc)}") from None
 
 
 def count_frames(path: str | Path) -> dict[str, int]:
