@@ -5,15 +5,16 @@ them, checked by the test suite):
 
 1. config: :mod:`brdct_hil.errors`, :mod:`brdct_hil.resources`, :mod:`brdct_hil.params`;
 2. numerical core, no I/O: :mod:`brdct_hil.model` (with :mod:`brdct_hil.model.signals`, the
-   ``Measurement`` / ``Command`` / ``Phase`` types every layer passes),
-   :mod:`brdct_hil.observer`, :mod:`brdct_hil.control`; beside it, not importing it, the bus
+   ``Measurement`` / ``Command`` / ``Phase`` types every layer passes), :mod:`brdct_hil.control`
+   (with the EH-DOB :mod:`brdct_hil.control.observer`); beside it, not importing it, the bus
    edge :mod:`brdct_hil.bus` (DBC codec, E2E, freshness, python-can buses);
 3. :mod:`brdct_hil.safety`, :mod:`brdct_hil.nodes`;
 4. the two nodes, side by side: the controller :mod:`brdct_hil.service` and the bench
    :mod:`sim_ecu` (which imports only the model, the bus edge and the config layer);
 5. compositions of plant and controller: :mod:`brdct_hil.simulate`, metrics, plots, scenarios;
-6. fronts: :mod:`brdct_hil.offline_cli`, :mod:`brdct_hil.replay`, :mod:`brdct_hil.campaign`,
-   :mod:`brdct_hil.softhil`, and :mod:`brdct_hil.cli` on top.
+6. fronts (one module per subcommand): :mod:`brdct_hil.offline_cli`, :mod:`brdct_hil.run_cli`,
+   :mod:`brdct_hil.dbc_cli`, :mod:`brdct_hil.config_cli`, :mod:`brdct_hil.replay`,
+   :mod:`brdct_hil.campaign`, :mod:`brdct_hil.softhil`, and :mod:`brdct_hil.cli` on top.
 """
 
 __version__ = "0.1.0"

@@ -29,8 +29,9 @@ LOG_FORMAT = "%(name)s: %(levelname_lower)s: %(message)s"
 #: Modules that provide ``register(subparsers)``. Add one line per front module.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "brdct_hil.offline_cli",
-    "brdct_hil.bus.busload",
+    "brdct_hil.dbc_cli",
     "brdct_hil.softhil",
+    "brdct_hil.run_cli",
     "sim_ecu.cli",
     "brdct_hil.replay",
     "brdct_hil.campaign",

@@ -1,4 +1,4 @@
-"""Front: ``brdct-hil softhil`` (controller + virtual bench on a bus) and ``brdct-hil run`` (the controller service).
+"""Front: ``brdct-hil softhil``, the controller and the virtual bench on a bus.
 
 ``softhil`` is the embedded default and the README's main job: the virtual bench ECU
 (:mod:`sim_ecu.ecu`, which also plays the test supervisor) and the controller service
@@ -13,7 +13,7 @@ scored like ``simulate``:
   -- two 1 kHz loops under one interpreter lock. Both nodes together need ~0.7 ms of CPU per
   1 ms cycle, so this only keeps up on a fast, idle machine (measured here: 1 shift of 4
   completed, ~1500 overruns per node, sensor sets processed up to 1 s late); a warning says so.
-* ``--interface udp_multicast``: two OS processes, ``brdct-hil sim-ecu`` and ``brdct-hil run``,
+* ``--interface udp_multicast``: two OS processes, ``brdct-hil sim-ecu`` and ``brdct-hil run`` (:mod:`brdct_hil.run_cli`),
   each with its own interpreter (as two ECUs on a bench), on a loopback multicast group and
   port drawn per run (so concurrent runs never hear each other), from a resolved copy of the
   config written to ``DIR/softhil_config.yaml`` (measured here in realtime: 3 shifts of 3,
@@ -85,10 +85,11 @@ from brdct_hil.metrics import compute_metrics, format_metrics_table, write_trace
 from brdct_hil.nodes.realtime import apply_realtime
 from brdct_hil.offline_cli import add_scenario_arguments
 from brdct_hil.params import LAWS, ControllerConfig, load_controller
+from brdct_hil.run_cli import format_rx_stats, format_timing
 
 LOG = logging.getLogger(__name__)
 
-__all__ = ["SoftHilResult", "join_traces", "register", "run_service", "run_softhil"]
+__all__ = ["SoftHilResult", "join_traces", "register", "run_softhil"]
 
 INTERFACES = ("virtual", "udp_multicast")
 #: ``--interface`` choices: ``auto`` picks per timing mode (:func:`resolve_interface`).
@@ -469,43 +470,6 @@ def run_softhil(
     return SoftHilResult(metrics, trace, out, files, ctrl, ecu, timing, time.perf_counter() - t_wall, interface)
 
 
-# -- printing -----------------------------------------------------------------------------
-
-
-def format_rx_stats(stats: dict[str, Any]) -> str:
-    lines = [f"{'rx message':<16} {'recv':>6} {'ok':>6} {'crc':>5} {'cnt':>5} {'dlc':>5} {'tmo':>4} {'lost':>5}"]
-    for name, s in stats.get("messages", {}).items():
-        lines.append(
-            f"{name:<16} {s['received']:>6} {s['ok']:>6} {s['bad_crc']:>5} {s['bad_counter']:>5} "
-            f"{s['bad_dlc']:>5} {s['timeouts']:>4} {s['lost']:>5}"
-        )
-    unknown = stats.get("unknown_ids", {})
-    lines.append("unknown IDs: " + (", ".join(f"{k} x{v}" for k, v in unknown.items()) if unknown else "none"))
-    for reason, ids in stats.get("not_data_frames", {}).items():  # remote / CAN FD-mismatched / error frames
-        lines.append(f"{reason.replace('_', ' ')}: " + ", ".join(f"{k} x{v}" for k, v in ids.items()))
-    return "\n".join(lines)
-
-
-def _format_timing(name: str, t: dict[str, Any] | None) -> str | None:
-    if not t:
-        return None
-    j, lat = t["jitter_us"], t["lateness_us"]
-
-    def f(v: Any) -> str:
-        return "-" if v is None else f"{v:.0f}"
-
-    line = (
-        f"{name}: {t['ticks']} ticks at {1e3 * t['period_s']:g} ms, overruns {t['overruns']}, skipped {t['skipped']}, "
-        f"period jitter p50/p99/max {f(j['p50'])}/{f(j['p99'])}/{f(j['max'])} us, "
-        f"wake lateness p50/p99 {f(lat['p50'])}/{f(lat['p99'])} us"
-    )
-    if t.get("rx_tx_us"):  # the controller: trigger, deadline fallbacks, cycle work and rx -> tx latency
-        w, rt = t["work_us"], t["rx_tx_us"]
-        line += (f"; trigger {t['trigger']} ({t['triggered']} by the set, {t['fallbacks']} deadline fallbacks), "
-                 f"cycle work p50/p99 {f(w['p50'])}/{f(w['p99'])} us, rx->tx p50/p99 {f(rt['p50'])}/{f(rt['p99'])} us")
-    return line
-
-
 # -- CLI ----------------------------------------------------------------------------------
 
 
@@ -565,7 +529,7 @@ def _softhil_cmd(args: argparse.Namespace) -> int:
           f"{res.ecu['cycles']} bench cycles, {res.wall_s:.1f} s wall")
     print(format_metrics_table(res.metrics, reference))
     for name in ("controller", "ecu"):
-        line = _format_timing(name, res.timing.get(name))
+        line = format_timing(name, res.timing.get(name))
         if line:
             print(line)
     print(format_rx_stats(res.controller["rx_stats"]))
@@ -579,42 +543,6 @@ def _softhil_cmd(args: argparse.Namespace) -> int:
     ctrl_failure, ecu_failure = res.controller.get("failure"), res.ecu.get("failure")
     failure = "; ".join(why for why in (ctrl_failure and f"controller: {ctrl_failure}", ecu_failure) if why)
     return exit_status("softhil", stop, failure or None) or verdict
-
-
-def run_service(config: str | Path | None, out: str | Path | None, *, json_result: str | Path | None = None) -> int:
-    """``brdct-hil run``: the controller service on the configured bus until done or a signal."""
-    from brdct_hil.service import ControllerService
-
-    node = load_node_config(config)
-    out_dir = prepare_out_dir(out, "--out") if out is not None else prepare_out_dir(node.out_dir, f"{config}: out_dir")
-    stop = StopFlag()
-    with stop_on_signals(stop):  # until the results are written: a second signal only repeats the stop
-        svc = ControllerService(node, None, out_dir, stop=stop)  # config, DBC, bus load checked before the bus opens
-        with apply_realtime(node.realtime) as svc.rt:  # not permitted: one line (exit 2 when required), before any frame
-            svc.bus = open_bus(node.bus, svc.reads())  # SocketCAN: kernel filters to the frames the controller reads
-            try:
-                with svc:
-                    svc.run()
-            finally:
-                svc.bus.shutdown()
-        res = svc.result()
-        if json_result is not None:
-            Path(json_result).write_text(json.dumps(dataclasses.asdict(res), indent=2) + "\n", encoding="utf-8")
-        print(f"brdct-hil run: {res.end_reason}; {res.cycles} cycles ({res.armed_cycles} armed), phase {res.phase}, "
-              f"fault bits 0x{res.fault_bits:04X}, frames rx {res.frames_rx} tx {res.frames_tx}")
-        line = _format_timing("timing", res.timing)
-        if line:
-            print(line)
-        print(format_rx_stats(res.rx_stats))
-        print(f"wrote {out_dir / 'rx_stats.json'}" + (f", {svc.runlog.path}" if svc.runlog is not None else ""))
-        if res.core_fault is not None:  # the bench was taken to the safe state; the reason is in rx_stats.json too
-            print(f"brdct-hil run: error: controller core {'raised' if res.core_raised else 'fault'}: {res.core_fault}", file=sys.stderr)
-        code = exit_status("run", stop, res.failure)
-        return code if code or res.core_fault is None else 1
-
-
-def _run_cmd(args: argparse.Namespace) -> int:
-    return run_service(args.config, args.out, json_result=args.json_result)
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -640,15 +568,3 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="YAML file with a top-level 'inject:' list of fault SPECs, repeatable")
     add_scenario_arguments(p)
     p.set_defaults(func=_softhil_cmd)
-
-    r = sub.add_parser(
-        "run",
-        help="the controller service on a CAN bus (realtime or lockstep)",
-        description="Open the configured python-can bus, run EH-DOB + law + shift logic on the bench's frames, send "
-        "CTRL_CMD and CTRL_STATUS, obey SUPERVISOR_REQ; stop on the supervisor's stop request, SIGINT or SIGTERM. "
-        "Exit 1 after a controller core fault (the bench is taken to the safe state; reason in rx_stats.json).",
-    )
-    r.add_argument("--config", type=Path, required=True, metavar="FILE", help="node config, e.g. config/bench.yaml")
-    r.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: out_dir of the config)")
-    r.add_argument("--json-result", type=Path, default=None, metavar="FILE", help=argparse.SUPPRESS)
-    r.set_defaults(func=_run_cmd)

@@ -33,7 +33,7 @@ from brdct_hil.control.design import design_feedback
 from brdct_hil.control.shift import RPM, Phase
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.powertrain import LinearPowertrain
-from brdct_hil.observer import EHDOB
+from brdct_hil.control.observer import EHDOB
 from brdct_hil.safety import SafetyState
 from brdct_hil.safety.config import load_safety
 from brdct_hil.service import ControllerService

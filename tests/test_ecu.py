@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 def test_sim_ecu_does_not_import_the_controller_core() -> None:
     code = (
         "import sys, sim_ecu.ecu, sim_ecu.cli, sim_ecu.plant\n"
-        "bad = sorted(m for m in sys.modules if m.startswith(('brdct_hil.control', 'brdct_hil.observer', 'brdct_hil.simulate', 'brdct_hil.service')))\n"
+        "bad = sorted(m for m in sys.modules if m.startswith(('brdct_hil.control', 'brdct_hil.simulate', 'brdct_hil.service')))\n"
         "print(bad); sys.exit(1 if bad else 0)\n"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)

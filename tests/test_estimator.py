@@ -16,7 +16,7 @@ from brdct_hil.control.estimator import N_STATE, DisturbanceKalman, continuous_m
 from brdct_hil.errors import ConfigError
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.powertrain import LinearPowertrain
-from brdct_hil.observer import EHDOB
+from brdct_hil.control.observer import EHDOB
 from brdct_hil.params import CONFIG_DIR, ControllerConfig, from_mapping
 
 DT = 1e-3

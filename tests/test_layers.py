@@ -86,3 +86,33 @@ def test_sim_ecu_bench_imports_no_controller() -> None:
     assert "sim_ecu.ecu" in loaded
     bad = sorted(m for m in loaded if m.split(".")[0] in HEAVY or m.startswith(("brdct_hil.control", "brdct_hil.safety")))
     assert not bad, bad
+
+
+def _front_of(argv: list[str]) -> str:
+    """The module whose ``register`` defined the command ``argv`` (its ``func``)."""
+    from brdct_hil import cli
+
+    return cli.build_parser().parse_args(argv).func.__module__
+
+
+@pytest.mark.parametrize(
+    ("argv", "front"),
+    [
+        (["run", "--config", "x.yaml"], "brdct_hil.run_cli"),
+        (["dbc", "busload"], "brdct_hil.dbc_cli"),
+        (["softhil"], "brdct_hil.softhil"),
+        (["simulate"], "brdct_hil.offline_cli"),
+    ],
+)
+def test_issue10_3_each_command_is_defined_by_its_front_module(argv: list[str], front: str) -> None:
+    """``run`` sat in ``softhil.py`` and ``dbc busload`` in the bus layer's ``busload.py``."""
+    assert _front_of(argv) == front
+
+
+def test_issue10_3_fronts_sit_above_the_core_and_the_observer_in_control() -> None:
+    from brdct_hil import cli
+
+    inner = ("brdct_hil.bus", "brdct_hil.model", "brdct_hil.control", "brdct_hil.safety", "brdct_hil.nodes")
+    assert not [m for m in cli.SUBCOMMAND_MODULES if m.startswith(inner)]
+    assert (REPO / "brdct_hil" / "control" / "observer.py").is_file()
+    assert not (REPO / "brdct_hil" / "observer.py").exists()  # no second import path for the EH-DOB

@@ -8,7 +8,7 @@ from scipy.linalg import expm
 
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.powertrain import LinearPowertrain
-from brdct_hil.observer import EHDOB, binomial_gains, discrete_gains, error_dynamics
+from brdct_hil.control.observer import EHDOB, binomial_gains, discrete_gains, error_dynamics
 from brdct_hil.params import ObserverParams
 
 DT = 1e-3

@@ -1,4 +1,4 @@
-"""Worst-case bus load of a DBC's cyclic traffic on classic CAN, and ``brdct-hil dbc busload``.
+"""Worst-case bus load of a DBC's cyclic traffic on classic CAN (the ``brdct-hil dbc busload`` front is :mod:`brdct_hil.dbc_cli`).
 
 Frame length with worst-case bit stuffing, classic CAN (Davis, Burns, Bril, Lukkien,
 "Controller Area Network (CAN) schedulability analysis: Refuted, revisited and revised",
@@ -22,9 +22,6 @@ faster configuration before running it.
 
 from __future__ import annotations
 
-import argparse
-import json
-import typing
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,7 +29,7 @@ from typing import Any
 
 from cantools.database.can import Database, Message
 
-from brdct_hil.bus.codec import BusCodec, default_dbc_path, load_database
+from brdct_hil.bus.codec import BusCodec, load_database
 from brdct_hil.errors import UserError, shown
 
 __all__ = [
@@ -42,8 +39,8 @@ __all__ = [
     "FrameLoad",
     "bus_load",
     "check_bus_load",
+    "check_limit_percent",
     "frame_bits",
-    "register",
 ]
 
 DEFAULT_BITRATE = 1_000_000
@@ -200,80 +197,3 @@ def check_bus_load(
     if report.total_load_percent > limit_percent:
         raise UserError(report.summary(limit_percent))
     return report
-
-
-# -- CLI -----------------------------------------------------------------------------------
-
-
-def _cycle_arg(text: str) -> tuple[str, float]:
-    name, sep, ms = text.partition("=")
-    try:
-        period_ms = float(ms)
-    except ValueError:
-        period_ms = float("nan")
-    lo, hi = (1e3 * v for v in PERIOD_RANGE_S)
-    if not sep or not name or not lo <= period_ms <= hi:
-        raise argparse.ArgumentTypeError(f"expected FRAME=MS with MS within [{lo:g}, {hi:g}] (a cyclic period), got {shown(text)}")
-    return name, period_ms / 1000.0
-
-
-def _bitrate_arg(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    lo, hi = CLASSIC_BITRATE_RANGE
-    if not lo <= value <= hi:
-        raise argparse.ArgumentTypeError(f"expected a whole number of bit/s within [{lo}, {hi}] (classic CAN), got {shown(text)}")
-    return value
-
-
-def _limit_arg(text: str) -> float:
-    try:
-        return check_limit_percent(float(text))
-    except (ValueError, UserError):
-        raise argparse.ArgumentTypeError(f"expected a percentage within (0, 100] of the bit rate, got {shown(text)}") from None
-
-
-def _run(args: argparse.Namespace) -> int:
-    dbc = Path(args.dbc) if args.dbc else default_dbc_path()
-    report = bus_load(dbc, args.bitrate, dict(args.cycle or []))
-    over = report.total_load_percent > args.limit_percent
-    if args.json:
-        doc = report.as_dict()
-        doc.update(dbc=str(dbc), limit_percent=args.limit_percent, within_limit=not over)
-        print(json.dumps(doc, indent=2))
-    else:
-        print(f"{dbc}  (classic CAN, worst-case bit stuffing)")
-        print(report.table())
-        if not over:
-            print(report.summary(args.limit_percent))
-    if over:
-        raise UserError(report.summary(args.limit_percent))
-    return 0
-
-
-class _OneLineErrors(argparse.ArgumentParser):
-    """A bad option value is one line (``prog: error: ...``, exit 2), like every other error of the command."""
-
-    def error(self, message: str) -> typing.NoReturn:
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    """Add ``dbc busload``."""
-    dbc = subparsers.add_parser("dbc", help="inspect the bus contract (DBC)")
-    dbc_sub = dbc.add_subparsers(dest="dbc_command", metavar="DBC_COMMAND", parser_class=_OneLineErrors)
-    dbc_sub.required = True
-    p = dbc_sub.add_parser(
-        "busload",
-        help="worst-case bus load of the cyclic frames (classic CAN)",
-        description="Worst-case classic-CAN bus load (bit stuffing included) at the DBC cycle times. "
-        "Exit 0 within the limit, 2 above it.",
-    )
-    p.add_argument("--dbc", metavar="FILE", help="DBC file (default: the shipped dbc/brdct_bench.dbc)")
-    p.add_argument("--bitrate", type=_bitrate_arg, default=DEFAULT_BITRATE, metavar="N", help="bit/s (default 1000000)")
-    p.add_argument("--limit-percent", type=_limit_arg, default=DEFAULT_LIMIT_PERCENT, metavar="P", help="budget in %% (default 60)")
-    p.add_argument("--cycle", type=_cycle_arg, action="append", metavar="FRAME=MS", help="override a frame period (repeatable)")
-    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    p.set_defaults(func=_run)

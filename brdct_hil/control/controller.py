@@ -36,7 +36,7 @@ from brdct_hil.control.shift import ShiftSequencer
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.powertrain import LinearPowertrain
 from brdct_hil.model.signals import Command, Measurement, Phase
-from brdct_hil.observer import EHDOB
+from brdct_hil.control.observer import EHDOB
 from brdct_hil.params import LAW_ESTIMATES, ControllerConfig
 
 

@@ -163,7 +163,7 @@ def operating_f1(cfg: ControllerConfig) -> float:
 
 def observer_filter(order_q: int, pole_rad_s: float, w: np.ndarray) -> np.ndarray:
     """Ideal EH-DOB filter ``Q(jw) = D_hat/D = (gamma_0 s^q + ... + gamma_q)/(s + w_o)^(q+1)`` (eq. 54-55)."""
-    from brdct_hil.observer import binomial_gains
+    from brdct_hil.control.observer import binomial_gains
 
     s = 1j * np.asarray(w, dtype=float)
     gam = binomial_gains(order_q, pole_rad_s)

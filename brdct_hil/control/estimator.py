@@ -37,7 +37,7 @@ Per sample (no scipy, no numpy: one 9 x 16 product in plain floats, in a fixed o
 ``s_k = (I - K H) Phi s_k-1 + (I - K H) Gamma u_k-1 + K y_k``. Error dynamics ``e_k = (I - K H) Phi e_k-1``: its eigenvalues are
 :attr:`DisturbanceKalman.error_poles`.
 
-The API mirrors :class:`brdct_hil.observer.EHDOB` (reset, update, set_inputs, hold,
+The API mirrors :class:`brdct_hil.control.observer.EHDOB` (reset, update, set_inputs, hold,
 reset_channel), with ``x`` extended by the wheel speed: ``[slip, twist, T_d, w_v]``.
 """
 
