@@ -10,7 +10,7 @@ import pytest
 
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import BusCodec, FrameStatus, load_database
-from brdct_hil.bus.e2e import e2e_crc
+from brdct_hil.bus.e2e import counter_of, e2e_crc
 from brdct_hil.errors import DbcError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -66,7 +66,7 @@ def test_encode_bit_identical_to_cantools(codec: BusCodec, name: str) -> None:
             else:  # arbitrary in-range values: both sides must round the same way
                 lo, hi = codec.signal_range(name, sig)
                 values[sig] = rng.uniform(lo, hi)
-        counter = k % 16
+        counter = counter_of(k)
         data = codec.encode(name, values, counter)
         ref = message.encode({**values, contract.COUNTER: counter, contract.CRC: data[-1]}, strict=True)
         assert data == ref
@@ -109,8 +109,8 @@ def test_big_endian_and_mixed_layout_bit_identical(tmp_path: Path) -> None:
         assert frame.signals == ref
         again = codec.encode("MIXED", frame.signals, frame.counter)
         assert again == bytes(data)
-        assert message.encode({**frame.signals, "Counter": k % 16, "Crc": 0}, strict=False)[1:] == codec.encode(
-            "MIXED", frame.signals, k % 16
+        assert message.encode({**frame.signals, "Counter": counter_of(k), "Crc": 0}, strict=False)[1:] == codec.encode(
+            "MIXED", frame.signals, counter_of(k)
         )[1:]
 
 

@@ -27,6 +27,7 @@ from hypothesis import strategies as st
 from brdct_hil import cli
 from brdct_hil.bus.codec import BusCodec
 from brdct_hil.bus.contract import CtrlMode, FaultBit
+from brdct_hil.bus.e2e import counter_of, next_counter
 from brdct_hil.bus.interfaces import load_node_config, node_config_to_mapping, open_bus
 from brdct_hil.control.controller import Measurement, ShiftController
 from brdct_hil.control.design import design_feedback
@@ -207,7 +208,7 @@ class _Bench:
     def send(self, name: str, signals: dict, counter: int | None = None) -> None:
         if counter is None:
             counter = self.counters.get(name, 0)
-            self.counters[name] = (counter + 1) % 16
+            self.counters[name] = next_counter(counter)
         self.bus.send(can.Message(arbitration_id=self.codec.frame_id(name), data=self.codec.encode(name, signals, counter),
                                   is_extended_id=False))
 
@@ -217,7 +218,7 @@ class _Bench:
                                        "Clutch1Temp": 363.15, "Clutch2Temp": 363.15})
         if k % 100 == 0:
             self.send("SUPERVISOR_REQ", {"ShiftRequest": 1, "ModeRequest": 1, "ResetRequest": 0})
-        tag = k % 16
+        tag = counter_of(k)
         self.send("BENCH_SPEED", {"PsSpeed": W_C1 + self.offset, "Clutch2Speed": W_C1 * RATIO,
                                   "WheelSpeed": W_C1 / (3.85 * 4.0)}, tag)
         self.send("BENCH_ACTUATOR", {"Act1Angle": 0.05, "Act2Angle": 0.0, "Act1Force": 250.0, "Act2Force": 0.0}, tag)

@@ -14,6 +14,7 @@ import pytest
 
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import BusCodec, default_dbc_path
+from brdct_hil.bus.e2e import counter_of
 
 REPO = Path(__file__).resolve().parents[1]
 DBC = REPO / "dbc" / "brdct_bench.dbc"
@@ -141,10 +142,10 @@ def test_si_round_trip_every_frame(codec: BusCodec, name: str) -> None:
     message = codec.message(name)
     for k in range(300):
         values = _random_physical(rng, codec, name)
-        data = codec.encode(name, values, k % 16)
+        data = codec.encode(name, values, counter_of(k))
         assert len(data) == message.length
         frame = codec.decode(codec.frame_id(name), data)
-        assert frame.status.value == "ok" and frame.counter == k % 16 and frame.name == name
+        assert frame.status.value == "ok" and frame.counter == counter_of(k) and frame.name == name
         assert set(frame.signals) == set(values)
         for sig, value in values.items():
             step = message.get_signal_by_name(sig).scale

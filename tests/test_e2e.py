@@ -11,6 +11,7 @@ from brdct_hil.bus.e2e import (
     CounterCheck,
     CounterResult,
     LeakyWindow,
+    counter_of,
     crc8_j1850,
     e2e_crc,
     next_counter,
@@ -61,7 +62,7 @@ def test_counter_wraps_15_to_0() -> None:
     assert next_counter(14) == 15
     assert next_counter(15) == 0
     check = CounterCheck()
-    results = [check.check(c % 16) for c in range(10, 40)]
+    results = [check.check(counter_of(c)) for c in range(10, 40)]
     assert results[0] is CounterResult.INITIAL
     assert all(r is CounterResult.OK for r in results[1:])
 
@@ -110,3 +111,4 @@ def test_leaky_window_limit_validation() -> None:
     w = LeakyWindow(1)
     assert not w.bad()
     assert w.good()
+

@@ -15,7 +15,7 @@ import pytest
 
 from brdct_hil.bus.codec import BusCodec
 from brdct_hil.bus.contract import BenchState, CtrlMode, ModeRequest, ShiftRequest
-from brdct_hil.bus.e2e import e2e_crc
+from brdct_hil.bus.e2e import counter_of, e2e_crc
 from brdct_hil.bus.interfaces import load_node_config, open_bus
 from sim_ecu.ecu import BenchEcu
 from sim_ecu.plant import BrdctPlant, PlantCommand, SensorModel
@@ -45,7 +45,7 @@ class Ctrl:
         self.codec, self.bus, self.n_status = codec, bus, 0
 
     def heartbeat(self) -> None:
-        data = self.codec.encode("CTRL_STATUS", {"ShiftPhase": 0, "Armed": 1, "FaultBits": 0, "CycleCounter": 0}, self.n_status % 16)
+        data = self.codec.encode("CTRL_STATUS", {"ShiftPhase": 0, "Armed": 1, "FaultBits": 0, "CycleCounter": 0}, counter_of(self.n_status))
         self.n_status += 1
         self.bus.send(can.Message(arbitration_id=0x190, data=data, is_extended_id=False))
 
@@ -119,12 +119,12 @@ def test_handshake_then_sets_tagged_with_the_cycle(rig, codec: BusCodec, plant_c
     ctrl.command(0, corrupt=True)  # bad CRC: not a reply
     assert not ecu.poll() and ecu.k == 0 and ecu.cmd_rx.stats().messages["CTRL_CMD"].bad_crc == 1
     for k in range(1, 12):
-        ctrl.command((k - 1) % 16)
+        ctrl.command(counter_of(k - 1))
         if k % 10 == 1:
             ctrl.heartbeat()
         assert ecu.poll() and ecu.k == k
         got = ctrl.received()
-        assert [f.counter for f in got if f.name in ("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE")] == [k % 16] * 3
+        assert [f.counter for f in got if f.name in ("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE")] == [counter_of(k)] * 3
         assert ("BENCH_STATUS" in [f.name for f in got]) == (k % 10 == 0)
     assert ecu.plant.t == pytest.approx(0.011) and ecu.state == BenchState.NORMAL
 
@@ -149,14 +149,14 @@ def test_heartbeat_loss_enters_latched_safe_state(rig, tmp_path: Path) -> None: 
     ctrl.heartbeat()
     ecu.poll()
     for k in range(70):  # replies keep coming, but CTRL_STATUS stopped at t = 0 (timeout 50 ms)
-        ctrl.command(k % 16)
+        ctrl.command(counter_of(k))
         ecu.poll()
     assert ecu.state == BenchState.SAFE_STATE and ecu.heartbeat_lost and ecu.safe_reason == "controller heartbeat lost"
     got = [f for f in ctrl.received() if f.name == "BENCH_STATUS"]
     assert got[-1].signals["BenchState"] == BenchState.SAFE_STATE and got[-1].signals["CtrlHeartbeatLost"] == 1
     assert ecu.cmd == PlantCommand(0.0, 0.0, 0.0)
     ctrl.heartbeat()
-    ctrl.command(70 % 16)
+    ctrl.command(counter_of(70))
     ecu.poll()
     assert ecu.state == BenchState.SAFE_STATE  # latched for the run
     ecu.close()
@@ -220,7 +220,7 @@ def test_scenario_end_sends_stop(rig) -> None:  # type: ignore[no-untyped-def]
     ctrl.heartbeat()
     ecu.poll()
     for k in range(20):
-        ctrl.command(k % 16)
+        ctrl.command(counter_of(k))
         ecu.poll()
     assert ecu.done and ecu.end_reason == "scenario complete" and ecu.k == 20
     sup = [f for f in ctrl.received() if f.name == "SUPERVISOR_REQ"]

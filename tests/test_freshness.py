@@ -8,6 +8,7 @@ import pytest
 
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import BusCodec, DecodedFrame
+from brdct_hil.bus.e2e import counter_of
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.errors import DbcError
 
@@ -21,7 +22,7 @@ def codec() -> BusCodec:
 
 
 def speed(codec: BusCodec, counter: int, ps: float = 100.0) -> DecodedFrame:
-    return codec.decode(0x110, codec.encode("BENCH_SPEED", {**SPEED, "PsSpeed": ps}, counter % 16))
+    return codec.decode(0x110, codec.encode("BENCH_SPEED", {**SPEED, "PsSpeed": ps}, counter_of(counter)))
 
 
 def test_valid_fresh_then_timeout_and_recovery(codec: BusCodec) -> None:
@@ -135,10 +136,10 @@ def test_lockstep_sensor_set_matching(codec: BusCodec) -> None:
     k = 21
     act = {"Act1Angle": 0.01, "Act2Angle": 0.02, "Act1Force": 100.0, "Act2Force": -3.5}
     rx.update(speed(codec, k), 0.0)
-    rx.update(codec.decode(0x111, codec.encode("BENCH_ACTUATOR", act, k % 16)), 0.0)
+    rx.update(codec.decode(0x111, codec.encode("BENCH_ACTUATOR", act, counter_of(k))), 0.0)
     assert rx.common_counter(contract.SENSOR_SET) is None  # torque of cycle k still missing
-    rx.update(codec.decode(0x112, codec.encode("BENCH_TORQUE", {"PsTorque": 17.0, "DriveTorque": 0.0}, k % 16)), 0.0)
-    assert rx.common_counter(contract.SENSOR_SET) == k % 16
+    rx.update(codec.decode(0x112, codec.encode("BENCH_TORQUE", {"PsTorque": 17.0, "DriveTorque": 0.0}, counter_of(k))), 0.0)
+    assert rx.common_counter(contract.SENSOR_SET) == counter_of(k)
 
 
 def test_constructor_errors(codec: BusCodec) -> None:

@@ -25,6 +25,7 @@ from brdct_hil.bus.e2e import (
     CounterCheck,
     CounterResult,
     LeakyWindow,
+    counter_delta,
     crc8_j1850,
     e2e_crc,
 )
@@ -164,7 +165,7 @@ def test_counter_check_and_leaky_window(counters: list[int], max_delta: int, lim
         if prev is None:
             assert res is CounterResult.INITIAL
         else:
-            delta = (c - prev) % 16
+            delta = counter_delta(c, prev)
             assert res is (CounterResult.REPEATED if delta == 0 else CounterResult.OK if delta == 1
                            else CounterResult.OK_SOME_LOST if delta <= max_delta else CounterResult.WRONG_SEQUENCE)  # fmt: skip
         prev = c

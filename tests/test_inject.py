@@ -18,6 +18,7 @@ import pytest
 
 from brdct_hil.bus.codec import BusCodec, FrameStatus
 from brdct_hil.bus.contract import BenchState, CtrlMode, FaultBit
+from brdct_hil.bus.e2e import counter_of, next_counter
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.control.controller import ShiftController
 from brdct_hil.params import load_controller
@@ -202,7 +203,7 @@ def test_outside_the_window_frames_pass_untouched(codec: BusCodec) -> None:
 def test_drop_rate_is_seeded_and_proportional(codec: BusCodec) -> None:
     def dropped(spec: str) -> list[bool]:
         inj = Injector([spec], codec)
-        return [tx(inj, codec, 0.001 * k, "BENCH_SPEED", SPEED, k % 16) == [] for k in range(4000)]
+        return [tx(inj, codec, 0.001 * k, "BENCH_SPEED", SPEED, counter_of(k)) == [] for k in range(4000)]
 
     assert all(dropped("drop:BENCH_SPEED@0s+10s"))
     assert not any(dropped("drop:BENCH_SPEED:rate=0@0s+10s"))
@@ -224,7 +225,7 @@ def test_delay_corrupt_freeze(codec: BusCodec) -> None:
     inj = Injector(["freeze_counter:BENCH_ACTUATOR@0s+1s"], codec)
     counters = []
     for k in range(5, 30):
-        ((_, data, _),) = tx(inj, codec, 0.01 * k / 30, "BENCH_ACTUATOR", ACT, k % 16)
+        ((_, data, _),) = tx(inj, codec, 0.01 * k / 30, "BENCH_ACTUATOR", ACT, counter_of(k))
         dec = codec.decode(0x111, data)
         assert dec.status is FrameStatus.OK and dec.signals == codec.decode(0x111, codec.encode("BENCH_ACTUATOR", ACT, 0)).signals
         counters.append(dec.counter)
@@ -238,9 +239,9 @@ def test_signal_faults(codec: BusCodec) -> None:
         for k in range(n):
             s = dict(sig or SPEED)
             s["PsSpeed"] += 0.01 * k  # a live signal
-            ((_, data, _),) = tx(inj, codec, 0.4 * k / n, "BENCH_SPEED", s, k % 16)
+            ((_, data, _),) = tx(inj, codec, 0.4 * k / n, "BENCH_SPEED", s, counter_of(k))
             dec = codec.decode(0x110, data)
-            assert dec.status is FrameStatus.OK and dec.counter == k % 16  # CRC valid, counter moving
+            assert dec.status is FrameStatus.OK and dec.counter == counter_of(k)  # CRC valid, counter moving
             out.append(dec.signals)
         return out
 
@@ -331,7 +332,7 @@ def closed_loop(specs: list[str], until_s: float, codec: BusCodec) -> LoopResult
         sig = {k: min(max(v, ranges[name][k][0]), ranges[name][k][1]) for k, v in sig.items()}
         if counter is None:
             counter = counters[name]
-            counters[name] = (counter + 1) % 16
+            counters[name] = next_counter(counter)
         for fid, data, delay in inj.apply_tx(t, name, sig, codec.encode(name, sig, counter)):
             heapq.heappush(queue, (t + delay, seq, fid, data))
             seq += 1
@@ -349,9 +350,9 @@ def closed_loop(specs: list[str], until_s: float, codec: BusCodec) -> LoopResult
         if k % 10 == 0:
             bench_send("BENCH_STATUS", {"Clutch1Speed": s.w_c1_rad_s, "BenchState": int(bench_state),
                                         "CtrlHeartbeatLost": int(bench_safe_s is not None), "Clutch1Temp": 363.15, "Clutch2Temp": 363.15}, t)  # fmt: skip
-        bench_send("BENCH_SPEED", {"PsSpeed": s.w_ps_rad_s, "Clutch2Speed": s.w_c2_rad_s, "WheelSpeed": s.w_v_rad_s}, t, k % 16)
-        bench_send("BENCH_ACTUATOR", {"Act1Angle": s.theta1_rad, "Act2Angle": s.theta2_rad, "Act1Force": s.force1_n, "Act2Force": s.force2_n}, t, k % 16)
-        bench_send("BENCH_TORQUE", {"PsTorque": s.t_ps_nm, "DriveTorque": s.t_d_nm}, t, k % 16)
+        bench_send("BENCH_SPEED", {"PsSpeed": s.w_ps_rad_s, "Clutch2Speed": s.w_c2_rad_s, "WheelSpeed": s.w_v_rad_s}, t, counter_of(k))
+        bench_send("BENCH_ACTUATOR", {"Act1Angle": s.theta1_rad, "Act2Angle": s.theta2_rad, "Act1Force": s.force1_n, "Act2Force": s.force2_n}, t, counter_of(k))
+        bench_send("BENCH_TORQUE", {"PsTorque": s.t_ps_nm, "DriveTorque": s.t_d_nm}, t, counter_of(k))
         for fid, data, _ in inj.extra_frames(t):
             heapq.heappush(queue, (t, seq, fid, data))
             seq += 1
@@ -372,10 +373,10 @@ def closed_loop(specs: list[str], until_s: float, codec: BusCodec) -> LoopResult
         ctrl_frames = []
         if k % 10 == 0:
             ctrl_frames.append(("CTRL_STATUS", codec.encode("CTRL_STATUS", {"ShiftPhase": int(ctrl.phase), "Armed": int(out.armed),
-                                                                           "FaultBits": out.status_bits, "CycleCounter": k % 65536}, (k // 10) % 16)))  # fmt: skip
+                                                                           "FaultBits": out.status_bits, "CycleCounter": k % 65536}, counter_of(k // 10))))  # fmt: skip
         mode = CtrlMode.LOCKSTEP if out.live else CtrlMode.SAFE
         ctrl_frames.append(("CTRL_CMD", codec.encode("CTRL_CMD", {"PmsmTorqueCmd": out.t_ps_nm, "Act1ForceCmd": out.force1_n,
-                                                                 "Act2ForceCmd": out.force2_n, "CtrlMode": int(mode)}, k % 16)))  # fmt: skip
+                                                                 "Act2ForceCmd": out.force2_n, "CtrlMode": int(mode)}, counter_of(k))))  # fmt: skip
         # bench: receive (heartbeat loss on its receive side), apply, integrate one period
         for name, data in ctrl_frames:
             if inj.apply_rx(t, name):

@@ -18,7 +18,7 @@ import pytest
 from brdct_hil import cli
 from brdct_hil.bus.codec import BusCodec, FrameStatus
 from brdct_hil.bus.contract import CtrlMode
-from brdct_hil.bus.e2e import e2e_crc
+from brdct_hil.bus.e2e import counter_of, e2e_crc, next_counter
 from brdct_hil.control.controller import ShiftController
 from brdct_hil.replay import measurement_from_frames
 from brdct_hil.replay.decode import STATUS_NAMES, VectorDecoder
@@ -94,7 +94,7 @@ def lockstep_messages(codec, ctrl_cfg, plant_cfg, duration_s: float, *, safe_cyc
 
     def cyclic(name):
         c = cnt[name]
-        cnt[name] = (c + 1) % 16
+        cnt[name] = next_counter(c)
         return c
 
     for k in range(round(duration_s / dt)):
@@ -108,12 +108,12 @@ def lockstep_messages(codec, ctrl_cfg, plant_cfg, duration_s: float, *, safe_cyc
                 "Clutch1Speed": s.w_c1_rad_s, "BenchState": 0, "CtrlHeartbeatLost": 0,
                 "Clutch1Temp": 363.15, "Clutch2Temp": truth.temp2_c + 273.15}), cyclic("BENCH_STATUS"), tk + 10e-6, True)
         send("BENCH_SPEED", _clip(codec, "BENCH_SPEED", {
-            "PsSpeed": s.w_ps_rad_s, "Clutch2Speed": s.w_c2_rad_s, "WheelSpeed": s.w_v_rad_s}), k % 16, tk + 20e-6, True)
+            "PsSpeed": s.w_ps_rad_s, "Clutch2Speed": s.w_c2_rad_s, "WheelSpeed": s.w_v_rad_s}), counter_of(k), tk + 20e-6, True)
         send("BENCH_ACTUATOR", _clip(codec, "BENCH_ACTUATOR", {
             "Act1Angle": s.theta1_rad, "Act2Angle": s.theta2_rad, "Act1Force": s.force1_n, "Act2Force": s.force2_n}),
-            k % 16, tk + 40e-6, True)
+            counter_of(k), tk + 40e-6, True)
         send("BENCH_TORQUE", _clip(codec, "BENCH_TORQUE", {"PsTorque": s.t_ps_nm, "DriveTorque": s.t_d_nm}),
-             k % 16, tk + 60e-6, True)
+             counter_of(k), tk + 60e-6, True)
         armed = k >= safe_cycles
         if armed:
             cmd = ctrl.step(builder.measurement(latest, sensor_set_time_s(k, dt)))
@@ -123,7 +123,7 @@ def lockstep_messages(codec, ctrl_cfg, plant_cfg, duration_s: float, *, safe_cyc
         if k % 10 == 0:
             send("CTRL_STATUS", {"ShiftPhase": 0, "Armed": int(armed), "FaultBits": 0, "CycleCounter": k},
                  cyclic("CTRL_STATUS"), tk + 150e-6, False)
-        c = send("CTRL_CMD", sig, k % 16, tk + 200e-6, False)
+        c = send("CTRL_CMD", sig, counter_of(k), tk + 200e-6, False)
         plant.set_command(PlantCommand(c["PmsmTorqueCmd"], c["Act1ForceCmd"], c["Act2ForceCmd"]))
         for _ in range(n_sub):
             plant.step()

@@ -65,3 +65,32 @@ def test_law_names_and_log_formats_from_their_table() -> None:
     hits = _hits(r"""\(\s*["']proposed["'],\s*["']conventional["'],\s*["']none["']\s*\)""",
                  {"brdct_hil/params.py", "brdct_hil/control/composite.py", "brdct_hil/bus/interfaces.py"})
     assert not hits, "\n".join(hits)
+
+
+def test_issue10_2_no_counter_modulo_by_name_or_in_the_tests() -> None:
+    """``% COUNTER_MODULO`` (freshness, timing, replay stats) and ``% 16`` in the tests were the
+    rule written again; they go through ``counter_of`` / ``next_counter`` / ``counter_delta``."""
+    tests = sorted((REPO / "tests").rglob("*.py"))
+    rx = re.compile(r"%\s*COUNTER_MODULO\b|%\s*16\b")
+    hits = [f"{p.relative_to(REPO)}:{no}" for p in [*_SOURCES, *tests] if p.name != "e2e.py"
+            for no, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+            if rx.search(line) and p != Path(__file__).resolve()]
+    assert len(tests) > 30 and not hits, hits
+
+
+def test_issue10_2_replay_decodes_with_the_codecs_one_compile() -> None:
+    """The vectorised decoder's layout (bit shifts, masks, signs, CRC byte and data-ID prefix) is
+    the one the codec compiled, not a second compile from the DBC."""
+    from brdct_hil.bus.codec import BusCodec
+    from brdct_hil.replay.decode import VectorDecoder
+
+    codec = BusCodec.default()
+    dec = VectorDecoder(codec)
+    for name in codec.names:
+        frame, lay = codec.compiled(name), dec.layout(name)
+        assert (lay.crc_index, lay.crc_prefix, lay.data_id) == (frame.crc_index, frame.crc_prefix, frame.data_id)
+        assert {s.name: (s.shift, s.mask, s.sign_bit, s.scale, s.offset, s.big_endian) for s in lay.signals} == {
+            f.name: (f.shift, f.mask, f.sign_bit, f.scale, f.offset, f.big_endian) for f in frame.fields.values()}
+        assert (lay.counter is None) == (frame.counter is None)
+    source = (REPO / "brdct_hil" / "replay" / "decode.py").read_text(encoding="utf-8")
+    assert "byte_order" not in source and "CRC8_INIT" not in source

@@ -16,6 +16,7 @@ import pytest
 import yaml
 
 from brdct_hil.bus.codec import BusCodec
+from brdct_hil.bus.e2e import counter_of
 from brdct_hil.bus.runlog import RunLog, count_frames, read_frames
 from brdct_hil.errors import UserError
 from brdct_hil.params import CONFIG_DIR
@@ -33,9 +34,9 @@ def _frames(codec: BusCodec) -> tuple[list[can.Message], list[can.Message]]:
     t = 1_700_000_000.0
     rx, tx = [], []
     for k in range(20):
-        data = codec.encode("BENCH_SPEED", {"PsSpeed": 100.0 + k, "Clutch2Speed": 50.0, "WheelSpeed": 12.5}, k % 16)
+        data = codec.encode("BENCH_SPEED", {"PsSpeed": 100.0 + k, "Clutch2Speed": 50.0, "WheelSpeed": 12.5}, counter_of(k))
         rx.append(can.Message(timestamp=t + k * 1e-3, arbitration_id=0x110, data=data, is_extended_id=False))
-        cmd = codec.encode("CTRL_CMD", {"PmsmTorqueCmd": 17.0, "Act1ForceCmd": 250.0, "Act2ForceCmd": 0.0, "CtrlMode": 2}, k % 16)
+        cmd = codec.encode("CTRL_CMD", {"PmsmTorqueCmd": 17.0, "Act1ForceCmd": 250.0, "Act2ForceCmd": 0.0, "CtrlMode": 2}, counter_of(k))
         tx.append(can.Message(timestamp=t + k * 1e-3 + 2e-4, arbitration_id=0x100, data=cmd, is_extended_id=False))
     good = bytearray(rx[0].data)
     good[7] ^= 0xFF

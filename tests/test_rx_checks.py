@@ -11,6 +11,7 @@ import pytest
 
 from brdct_hil.bus.codec import BusCodec, DecodedFrame, FrameStatus
 from brdct_hil.bus.contract import FaultBit
+from brdct_hil.bus.e2e import counter_of, next_counter
 from brdct_hil.errors import ConfigError
 from brdct_hil.params import load_controller
 from brdct_hil.safety.config import SafetyParams, check_against_codec, load_safety
@@ -64,7 +65,7 @@ class Bench:
         clipped = {k: min(max(v, self.codec.signal_range(name, k)[0]), self.codec.signal_range(name, k)[1]) for k, v in vals.items()}
         if counter is None:
             counter = self.counters[name]
-            self.counters[name] = (counter + 1) % 16
+            self.counters[name] = next_counter(counter)
         return self.codec.encode(name, clipped, counter)
 
     def decoded(self, name: str, overrides: Mapping[str, float] | None = None, counter: int | None = None) -> DecodedFrame:
@@ -116,10 +117,10 @@ def test_nominal_upshift_raises_no_alarm(codec: BusCodec, params: SafetyParams) 
         if k % 10 == 0:
             bench.send("BENCH_STATUS", t, {"Clutch1Speed": d["w_c1_rad_s"][k] + g(0, 0.005), "Clutch2Temp": d["temp2_c"][k] + 273.15})
         bench.send("BENCH_SPEED", t, {"PsSpeed": d["w_ps_rad_s"][k] + g(0, 0.005), "Clutch2Speed": d["w_c2_rad_s"][k] + g(0, 0.005),
-                                      "WheelSpeed": d["w_v_rad_s"][k] + g(0, 0.005)}, k % 16)  # fmt: skip
+                                      "WheelSpeed": d["w_v_rad_s"][k] + g(0, 0.005)}, counter_of(k))  # fmt: skip
         bench.send("BENCH_ACTUATOR", t, {"Act1Angle": d["theta1_rad"][k] + g(0, 2e-6), "Act2Angle": d["theta2_rad"][k] + g(0, 2e-6),
-                                         "Act1Force": d["force1_n"][k] + g(0, 0.1), "Act2Force": d["force2_n"][k] + g(0, 0.1)}, k % 16)  # fmt: skip
-        bench.send("BENCH_TORQUE", t, {"PsTorque": d["t_ps_nm"][k] + g(0, 0.05), "DriveTorque": d["t_d_nm"][k] + g(0, 0.05)}, k % 16)
+                                         "Act1Force": d["force1_n"][k] + g(0, 0.1), "Act2Force": d["force2_n"][k] + g(0, 0.1)}, counter_of(k))  # fmt: skip
+        bench.send("BENCH_TORQUE", t, {"PsTorque": d["t_ps_nm"][k] + g(0, 0.05), "DriveTorque": d["t_d_nm"][k] + g(0, 0.05)}, counter_of(k))
         phase = int(d["phase"][k])
         expect = 1 if phase == 0 and t >= 0.2 else 2 if phase == 4 and t >= 2.11 else None
         r = rx.evaluate(t, expect)
@@ -143,7 +144,7 @@ def test_failing_frames_never_update_state(codec: BusCodec, params: SafetyParams
     last = rx.monitor.counter("BENCH_SPEED")
     assert last is not None
     repeated = bench.encode("BENCH_SPEED", {"PsSpeed": 97.0}, counter=last)
-    jumped = bench.encode("BENCH_SPEED", {"PsSpeed": 96.0}, counter=(last + 7) % 16)
+    jumped = bench.encode("BENCH_SPEED", {"PsSpeed": 96.0}, counter=counter_of(last + 7))
     fid = codec.frame_id("BENCH_SPEED")
     for data, status in ((bytes(crc_bad), FrameStatus.BAD_CRC), (dlc_bad, FrameStatus.BAD_DLC), (repeated, FrameStatus.OK), (jumped, FrameStatus.OK)):
         dec = codec.decode(fid, data)
@@ -316,14 +317,14 @@ def test_sensor_set_skew_detects_a_delayed_frame(codec: BusCodec, params: Safety
     for k in range(0, 20):
         bench.cycle(k, skip=("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE"))
         for name in ("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE"):
-            bench.send(name, k * MS, counter=k % 16)
+            bench.send(name, k * MS, counter=counter_of(k))
         assert rx.evaluate(k * MS).ok
     results = []
     for k in range(20, 40):  # BENCH_TORQUE arrives intact and on time by arrival, but 3 frames behind
         bench.cycle(k, skip=("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE"))
-        bench.send("BENCH_SPEED", k * MS, counter=k % 16)
-        bench.send("BENCH_ACTUATOR", k * MS, counter=k % 16)
-        bench.send("BENCH_TORQUE", k * MS, counter=(k - 3) % 16 if k > 20 else (k - 1) % 16)
+        bench.send("BENCH_SPEED", k * MS, counter=counter_of(k))
+        bench.send("BENCH_ACTUATOR", k * MS, counter=counter_of(k))
+        bench.send("BENCH_TORQUE", k * MS, counter=counter_of(k - 3) if k > 20 else counter_of(k - 1))
         results.append(rx.evaluate(k * MS))
     assert not results[-1].ok and results[-1].fault_bits & FaultBit.PLAUSIBILITY
     assert "skewed by 3" in results[-1].reasons["sensor_set"]

@@ -15,6 +15,7 @@ import pytest
 
 from brdct_hil.bus.codec import BusCodec
 from brdct_hil.bus.contract import CtrlMode, FaultBit
+from brdct_hil.bus.e2e import counter_of, next_counter
 from brdct_hil.bus.interfaces import load_node_config, open_bus
 from brdct_hil.bus.timing import CycleCount, DeadlineTicker, LockstepSet, percentiles
 from brdct_hil.control.controller import Command
@@ -50,7 +51,7 @@ class Bench:
     def send(self, name: str, signals: dict, counter: int | None = None, *, raw: bytes | None = None, frame_id: int | None = None) -> None:
         if counter is None:
             counter = self.counters.get(name, 0)
-            self.counters[name] = (counter + 1) % 16
+            self.counters[name] = next_counter(counter)
         data = raw if raw is not None else self.codec.encode(name, signals, counter)
         fid = frame_id if frame_id is not None else self.codec.frame_id(name)
         self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
@@ -63,7 +64,7 @@ class Bench:
                                    "Clutch1Temp": 363.15, "Clutch2Temp": 363.15})
 
     def sensor_set(self, k: int, w_ps: float | None = None) -> None:
-        tag = k % 16
+        tag = counter_of(k)
         w = self.w
         self.send("BENCH_SPEED", {"PsSpeed": w if w_ps is None else w_ps, "Clutch2Speed": w * 8.34 / 15.4, "WheelSpeed": w / 15.4}, tag)
         self.send("BENCH_ACTUATOR", {"Act1Angle": 0.05, "Act2Angle": 0.0, "Act1Force": 250.0, "Act2Force": 0.0}, tag)
@@ -119,7 +120,7 @@ def test_lockstep_reply_status_first_same_counter(rig) -> None:  # type: ignore[
         if k == 0 and names[:2] == ["CTRL_STATUS", "CTRL_STATUS"]:  # an idle heartbeat just before the first set
             names = names[1:]
         cmd = got[-1]
-        assert cmd[0] == "CTRL_CMD" and cmd[2] == k % 16
+        assert cmd[0] == "CTRL_CMD" and cmd[2] == counter_of(k)
         assert names == (["CTRL_STATUS", "CTRL_CMD"] if k % 10 == 0 else ["CTRL_CMD"])
         assert int(cmd[1]["CtrlMode"]) == CtrlMode.LOCKSTEP
         assert (cmd[1]["PmsmTorqueCmd"], cmd[1]["Act1ForceCmd"], cmd[1]["Act2ForceCmd"]) == (17.0, 250.0, 0.0)
@@ -244,7 +245,7 @@ def test_supervisor_stop_ends_the_service(rig) -> None:  # type: ignore[no-untyp
 def _supervisor_stop(bench: Bench) -> bytes:
     """A valid SUPERVISOR_REQ ``ModeRequest = stop`` payload with the next counter (accepted if it were that frame)."""
     counter = bench.counters.get("SUPERVISOR_REQ", 0)
-    bench.counters["SUPERVISOR_REQ"] = (counter + 1) % 16
+    bench.counters["SUPERVISOR_REQ"] = next_counter(counter)
     return bench.codec.encode("SUPERVISOR_REQ", {"ShiftRequest": 0, "ModeRequest": 0, "ResetRequest": 0}, counter)
 
 
@@ -369,7 +370,7 @@ def test_lockstep_set_and_cycle_count() -> None:
     assert not s.add("A", 4) and not s.add("B", 5)  # a mixed set restarts on the new tag
     assert not s.add("X", 5) and not s.add("A", None)
     c = CycleCount()
-    assert [c.advance(t) for t in (0, 1, 2, 15 % 16)] == [0, 1, 2, 15]
+    assert [c.advance(t) for t in (0, 1, 2, counter_of(15))] == [0, 1, 2, 15]
     assert c.advance(0) == 16 and c.advance(3) == 19 and c.next == 20
 
 

@@ -18,6 +18,7 @@ import pytest
 
 from brdct_hil import cli
 from brdct_hil.bus.codec import BusCodec
+from brdct_hil.bus.e2e import counter_of
 from brdct_hil.bus.runlog import count_frames
 from brdct_hil.metrics import METRIC_KEYS, compute_metrics
 from brdct_hil.simulate import TRACE_COLUMNS
@@ -204,9 +205,9 @@ def test_injected_bad_frames_are_counted_logged_and_harmless(lockstep: dict, tmp
     def inject(bus: can.BusABC, k: int) -> None:
         if k not in (100, 1200):  # first gear and inside the inertia phase
             return
-        good = bytearray(codec.encode("BENCH_SPEED", {"PsSpeed": 650.0, "Clutch2Speed": 1.0, "WheelSpeed": -3.0}, (k + 1) % 16))
+        good = bytearray(codec.encode("BENCH_SPEED", {"PsSpeed": 650.0, "Clutch2Speed": 1.0, "WheelSpeed": -3.0}, counter_of(k + 1)))
         good[7] ^= 0x01
-        torque = codec.encode("BENCH_TORQUE", {"PsTorque": -300.0, "DriveTorque": 1500.0}, (k - 1) % 16)  # repeats k-1's counter
+        torque = codec.encode("BENCH_TORQUE", {"PsTorque": -300.0, "DriveTorque": 1500.0}, counter_of(k - 1))  # repeats k-1's counter
         for fid, data in ((0x110, bytes(good)), (0x111, b"\x00" * 7), (0x555, b"\xde\xad"), (0x112, torque)):
             bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
 

@@ -177,6 +177,7 @@ class _Field(NamedTuple):
     raw_min: int
     raw_max: int
     conversion: BaseConversion
+    big_endian: bool  # ``shift`` counts in the big-endian (Motorola) view of the payload
 
 
 def _field(message: Message, sig: Signal, path: Path) -> _Field:
@@ -206,7 +207,7 @@ def _field(message: Message, sig: Signal, path: Path) -> _Field:
         )
     return _Field(
         sig.name, shift, (1 << length) - 1, sign_bit, scale, offset,
-        minimum, maximum, raw_min, raw_max, conv,
+        minimum, maximum, raw_min, raw_max, conv, sig.byte_order == "big_endian",
     )
 
 
@@ -241,25 +242,23 @@ class _FrameCodec:
         state = CRC8_TABLE[CRC8_INIT ^ (self.data_id & 0xFF)]
         self.crc_prefix = CRC8_TABLE[state ^ (self.data_id >> 8)]
 
-        fields = {s.name: (_field(message, s, path), s.byte_order == "big_endian") for s in message.signals}
+        fields = {s.name: _field(message, s, path) for s in message.signals}
         crc = fields.pop(contract.CRC, None)
         counter = fields.pop(contract.COUNTER, None)
         self.crc_index: int | None = None
         if crc is not None:
-            f, big = crc
-            if f.mask != 0xFF or f.shift % 8 or f.sign_bit or f.scale != 1 or f.offset != 0:
+            if crc.mask != 0xFF or crc.shift % 8 or crc.sign_bit or crc.scale != 1 or crc.offset != 0:
                 raise DbcError(f"{path}: frame {message.name} signal {contract.CRC}: must be a raw unsigned 8-bit field on a byte boundary")
-            self.crc_index = self.length - 1 - f.shift // 8 if big else f.shift // 8
+            self.crc_index = self.length - 1 - crc.shift // 8 if crc.big_endian else crc.shift // 8
         self.counter: _Field | None = None
         self.counter_be = False
         if counter is not None:
-            f, big = counter
-            if f.mask != COUNTER_MODULO - 1 or f.sign_bit or f.scale != 1 or f.offset != 0:
+            if counter.mask != COUNTER_MODULO - 1 or counter.sign_bit or counter.scale != 1 or counter.offset != 0:
                 raise DbcError(f"{path}: frame {message.name} signal {contract.COUNTER}: must be a raw unsigned 4-bit field")
-            self.counter, self.counter_be = f, big
-        self.fields = {name: f for name, (f, _) in fields.items()}
-        le = [f for f, big in fields.values() if not big]
-        be = [f for f, big in fields.values() if big]
+            self.counter, self.counter_be = counter, counter.big_endian
+        self.fields = fields
+        le = [f for f in fields.values() if not f.big_endian]
+        be = [f for f in fields.values() if f.big_endian]
         self.dec_le = tuple(_dec(f) for f in le)
         self.dec_be = tuple(_dec(f) for f in be)
         self.enc_le = tuple(_enc(f) for f in le)
@@ -422,6 +421,13 @@ class BusCodec:
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(self._by_name)
+
+    def compiled(self, name: str) -> _FrameCodec:
+        """Frame ``name`` as compiled once from the DBC: per payload signal (``fields``) its shift,
+        mask, sign bit, scale, offset and byte order; ``counter``; the CRC byte ``crc_index`` and
+        the CRC register after the data ID ``crc_prefix``. Read-only; the vectorised replay
+        decoder builds its layout from it."""
+        return self._frame(name)
 
     def message(self, name: str) -> Message:
         """The cantools ``Message`` (comments, choices, receivers, ...)."""

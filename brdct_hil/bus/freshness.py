@@ -37,7 +37,7 @@ from dataclasses import asdict, dataclass, field
 from types import MappingProxyType
 
 from brdct_hil.bus.codec import NOT_DATA_FRAME, BusCodec, DecodedFrame, FrameStatus, key_text
-from brdct_hil.bus.e2e import COUNTER_MODULO, CounterCheck, CounterResult, LeakyWindow
+from brdct_hil.bus.e2e import CounterCheck, CounterResult, LeakyWindow, counter_delta
 from brdct_hil.errors import DbcError
 
 __all__ = ["MessageStats", "RxMonitor", "RxStats"]
@@ -171,7 +171,7 @@ class RxMonitor:
                 st.window.bad()
                 return False
             if result is CounterResult.OK_SOME_LOST and previous is not None:
-                st.lost += (counter - previous) % COUNTER_MODULO - 1
+                st.lost += counter_delta(counter, previous) - 1
         st.window.good()
         st.ok += 1
         st.values = decoded.signals

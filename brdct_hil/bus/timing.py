@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
-from brdct_hil.bus.e2e import COUNTER_MODULO
+from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta
 
 __all__ = [
     "CycleCount",
@@ -256,7 +256,7 @@ class CycleCount:
         if self._last is None:
             self.k = counter
         else:
-            self.k += (counter - self._last) % COUNTER_MODULO or COUNTER_MODULO
+            self.k += counter_delta(counter, self._last) or COUNTER_MODULO
         self._last = counter
         return self.k
 

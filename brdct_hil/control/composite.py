@@ -49,7 +49,7 @@ class CompensationGain:
     model : LinearPowertrain
         Nominal powertrain (eq. 16-17): ``b`` (3x2, columns ``T_ps`` and the actuator's
         torque path) and ``e`` (the ``T_v`` column).
-    law : {"proposed", "conventional", "none"}
+    law : {"proposed", "matched", "conventional", "none"}
         ``proposed``: eq. 32, ``beta = -(C b_u)^-1 C b_d``; ``conventional``: eq. 24 with
         the pseudo-inverse, ``beta = -(b_u^T b_u)^-1 b_u^T b_d``; ``none``: ``beta = 0``.
 

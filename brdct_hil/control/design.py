@@ -182,7 +182,7 @@ def disturbance_sensitivity(cfg: ControllerConfig, law: str, w: np.ndarray) -> n
     ----------
     cfg : ControllerConfig
         Controller configuration (powertrain, loop shaping, observer poles and order).
-    law : {"proposed", "conventional", "none"}
+    law : {"proposed", "matched", "conventional", "none"}
         Compensation gain (:class:`~brdct_hil.control.composite.CompensationGain`).
     w : ndarray
         Frequencies in rad/s.

@@ -1,9 +1,9 @@
 """Vectorised DBC decoding of a :class:`~brdct_hil.replay.reader.Chunk`, per frame ID.
 
-For every frame of the DBC the layout is compiled once from cantools' ``Signal``
-(start bit, length, byte order, sign, scale, offset) exactly like the online codec
-(:mod:`brdct_hil.bus.codec`): a bit shift and mask in the little-endian (Intel) or
-big-endian (Motorola) integer view of the payload. A chunk's rows of one ID are then
+For every frame of the DBC the layout is the one the online codec compiled from cantools'
+``Signal`` (:meth:`BusCodec.compiled <brdct_hil.bus.codec.BusCodec.compiled>`: start bit,
+length, byte order, sign, scale, offset as a bit shift and mask in the little-endian (Intel)
+or big-endian (Motorola) integer view of the payload; the CRC byte and data-ID prefix). A chunk's rows of one ID are then
 decoded at once with numpy: the payload as one ``uint64`` per frame, ``(x >> shift) &
 mask``, sign extension, ``raw * scale + offset`` (the same float operations as cantools
 and the codec, so the values are bit-identical), the E2E CRC through the 256-entry table
@@ -23,12 +23,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import EXTENDED_KEY_BIT, BusCodec, FrameStatus, frame_key, id_text, key_text
-from brdct_hil.bus.e2e import CRC8_INIT, CRC8_TABLE, CRC8_XOROUT
+from brdct_hil.bus.e2e import CRC8_TABLE, CRC8_XOROUT
 from brdct_hil.replay.reader import FLAG_ERR, FLAG_EXT, FLAG_FD, FLAG_RTR, Chunk
 
 __all__ = [
@@ -105,39 +106,28 @@ def _decimals(scale: float, offset: float) -> int:
     return 12
 
 
+def _signal_layout(f: Any, unit: str, is_float: bool) -> SignalLayout:
+    """The decode view of one of the codec's compiled fields (plus how to print it)."""
+    integer = float(f.scale) == 1.0 and float(f.offset) == 0.0 and not is_float
+    return SignalLayout(f.name, f.shift, f.mask, f.sign_bit, f.scale, f.offset, f.big_endian, integer,
+                        0 if integer else _decimals(f.scale, f.offset), unit)
+
+
 def _layout(codec: BusCodec, name: str) -> FrameLayout:
-    message = codec.message(name)
-    length = message.length
-    sigs: list[SignalLayout] = []
-    counter = crc = None
-    for sig in sorted(message.signals, key=lambda s: s.start):
-        if sig.byte_order == "little_endian":
-            shift = sig.start
-        else:
-            msb = (length - 1 - sig.start // 8) * 8 + sig.start % 8
-            shift = msb - sig.length + 1
-        sign = 1 << (sig.length - 1) if sig.is_signed else 0
-        conv = sig.conversion
-        scale, offset = conv.scale, conv.offset
-        integer = float(scale) == 1.0 and float(offset) == 0.0 and not sig.is_float
-        lay = SignalLayout(
-            sig.name, shift, (1 << sig.length) - 1, sign, scale, offset,
-            sig.byte_order == "big_endian", integer, 0 if integer else _decimals(scale, offset), sig.unit or "",
-        )
-        if sig.name == contract.COUNTER:
-            counter = lay
-        elif sig.name == contract.CRC:
-            crc = lay
-        else:
-            sigs.append(lay)
-    crc_index = None
-    if crc is not None:
-        crc_index = length - 1 - crc.shift // 8 if crc.big_endian else crc.shift // 8
-    data_id = codec.data_id(name)
-    state = CRC8_TABLE[CRC8_INIT ^ (data_id & 0xFF)]
-    prefix = CRC8_TABLE[state ^ (data_id >> 8)]
-    return FrameLayout(name, message.frame_id, bool(message.is_extended_frame), length, data_id,
-                       crc_index, prefix, counter, tuple(sigs))
+    """The layout of frame ``name`` from the codec's one compile (:meth:`BusCodec.compiled`)."""
+    frame = codec.compiled(name)
+    message = frame.message
+    sigs = tuple(
+        _signal_layout(frame.fields[sig.name], sig.unit or "", sig.is_float)
+        for sig in sorted(message.signals, key=lambda s: s.start)
+        if sig.name in frame.fields
+    )
+    counter = None
+    if frame.counter is not None:
+        unit = message.get_signal_by_name(contract.COUNTER).unit or ""
+        counter = _signal_layout(frame.counter, unit, False)
+    return FrameLayout(name, frame.frame_id, frame.extended, frame.length, frame.data_id,
+                       frame.crc_index, frame.crc_prefix, counter, sigs)
 
 
 @dataclass

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from brdct_hil.bus.codec import id_text
-from brdct_hil.bus.e2e import COUNTER_MODULO
+from brdct_hil.bus.e2e import counter_delta
 from brdct_hil.replay.decode import (
     BAD_CRC,
     BAD_DLC,
@@ -168,7 +168,7 @@ class MessageStatistics:
         else:
             r = rec
         self.last_counter = int(counter[-1])
-        delta = np.diff(c) % COUNTER_MODULO
+        delta = counter_delta(c[1:], c[:-1])  # elementwise on the int64 counters
         bad = delta != 1
         if bad.any():
             self.counter_failures += int(bad.sum())

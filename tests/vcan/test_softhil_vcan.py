@@ -57,6 +57,7 @@ import yaml
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import BusCodec, FrameStatus, default_dbc_path
 from brdct_hil.bus.contract import CtrlMode, FaultBit, ModeRequest, ShiftRequest
+from brdct_hil.bus.e2e import counter_of, next_counter
 from brdct_hil.bus.interfaces import load_node_config, node_config_to_mapping
 from brdct_hil.control.shift import Phase
 from brdct_hil.metrics import METRIC_KEYS, compute_metrics
@@ -607,7 +608,7 @@ def test_candump_log_decodes_with_dbc(two_process_shift, vcan_channel):
     assert n["BENCH_STATUS"] == cycles // 10
     assert n["CTRL_CMD"] == cycles + 1  # one reply per cycle + the final safe command
     # lockstep: sensor set k carries counter k mod 16, without a gap
-    assert counters["BENCH_SPEED"] == [k % 16 for k in range(cycles)]
+    assert counters["BENCH_SPEED"] == [counter_of(k) for k in range(cycles)]
     # the controller's own run log (python-can CanutilsLogWriter) has the very same frames
     own_log = two_process_shift["work"] / "runlog.log"
     own = collections.Counter((m.arbitration_id, bytes(m.data)) for m in can.CanutilsLogReader(own_log))
@@ -672,7 +673,7 @@ class CansendSupervisor:
     def send(self, signals: dict[str, float], *, corrupt_crc: bool = False, what: str = "") -> bytes:
         with self._lock:  # one counter sequence, +1 per transmission (also for the corrupted one)
             data = bytearray(self.codec.encode("SUPERVISOR_REQ", signals, self.counter))
-            self.counter = (self.counter + 1) % 16
+            self.counter = next_counter(self.counter)
             if corrupt_crc:
                 data[-1] ^= 0x5A
             text = _cansend(self.channel, self.frame_id, bytes(data), self.timeout_s)
