@@ -17,11 +17,6 @@ REPO = Path(__file__).resolve().parents[1]
 DBC_TEXT = (REPO / "dbc" / "brdct_bench.dbc").read_text()
 
 
-@pytest.fixture(scope="module")
-def codec() -> BusCodec:
-    return BusCodec.default()
-
-
 def _fix_crc(codec: BusCodec, name: str, data: bytearray) -> bytes:
     """Random payload with a correct E2E CRC in the last byte (layout of the shipped DBC)."""
     data[-1] = e2e_crc(codec.data_id(name), bytes(data[:-1]))

@@ -30,7 +30,6 @@ from brdct_hil.bus.contract import CtrlMode, FaultBit
 from brdct_hil.bus.e2e import counter_of, next_counter
 from brdct_hil.bus.interfaces import load_node_config, node_config_to_mapping, open_bus
 from brdct_hil.control.controller import Measurement, ShiftController
-from brdct_hil.control.design import design_feedback
 from brdct_hil.control.shift import RPM, Phase
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.powertrain import LinearPowertrain
@@ -40,11 +39,6 @@ from brdct_hil.safety.config import load_safety
 from brdct_hil.service import ControllerService
 
 FIELDS = tuple(f.name for f in dataclasses.fields(Measurement) if f.name != "t_s")
-
-
-@pytest.fixture(scope="module")
-def feedback(ctrl_cfg):  # type: ignore[no-untyped-def]
-    return design_feedback(ctrl_cfg)
 
 
 # -- the observer --------------------------------------------------------------------------------

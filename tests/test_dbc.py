@@ -37,11 +37,6 @@ def db() -> cantools.database.can.Database:
     return cantools.database.load_file(DBC, strict=True)
 
 
-@pytest.fixture(scope="module")
-def codec() -> BusCodec:
-    return BusCodec.default()
-
-
 def test_strict_load_without_warnings(caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.DEBUG)
     with warnings.catch_warnings():

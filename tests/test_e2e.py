@@ -111,4 +111,3 @@ def test_leaky_window_limit_validation() -> None:
     w = LeakyWindow(1)
     assert not w.bad()
     assert w.good()
-

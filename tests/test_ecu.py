@@ -33,11 +33,6 @@ def test_sim_ecu_does_not_import_the_controller_core() -> None:
     assert res.returncode == 0, res.stdout + res.stderr
 
 
-@pytest.fixture(scope="module")
-def codec() -> BusCodec:
-    return BusCodec.default()
-
-
 class Ctrl:
     """A hand-written controller: heartbeat and commands."""
 

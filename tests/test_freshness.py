@@ -16,11 +16,6 @@ MS = 1e-3
 SPEED = {"PsSpeed": 100.0, "Clutch2Speed": 40.0, "WheelSpeed": 10.0}
 
 
-@pytest.fixture(scope="module")
-def codec() -> BusCodec:
-    return BusCodec.default()
-
-
 def speed(codec: BusCodec, counter: int, ps: float = 100.0) -> DecodedFrame:
     return codec.decode(0x110, codec.encode("BENCH_SPEED", {**SPEED, "PsSpeed": ps}, counter_of(counter)))
 

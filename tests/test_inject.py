@@ -38,11 +38,6 @@ from sim_ecu.plant_params import load_plant
 DT = 1e-3
 
 
-@pytest.fixture(scope="module")
-def codec() -> BusCodec:
-    return BusCodec.default()
-
-
 # -- the SPEC grammar -------------------------------------------------------------------------------
 
 

@@ -10,7 +10,7 @@ import can
 import pytest
 
 from brdct_hil import cli
-from test_service import _step, codec, feedback, rig  # noqa: F401 - fixtures of the service rig
+from test_service import _step, rig  # noqa: F401 - the service rig (codec, feedback: conftest.py)
 
 GARBLED = "garbage line\n(1.0) vcan0 123#00\n"  # one unparsable line, one frame of an unknown ID
 

@@ -43,11 +43,6 @@ from brdct_hil.replay.reader import (
 T0 = 1_700_000_000.0
 
 
-@pytest.fixture(scope="module")
-def codec() -> BusCodec:
-    return BusCodec.default()
-
-
 # -- a lockstep soft-HIL-like log, made offline ------------------------------------------------
 
 

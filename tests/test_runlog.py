@@ -24,11 +24,6 @@ from brdct_hil.params import CONFIG_DIR
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def codec() -> BusCodec:
-    return BusCodec.default()
-
-
 def _frames(codec: BusCodec) -> tuple[list[can.Message], list[can.Message]]:
     """(received, sent): good sensor frames plus an unknown ID, a wrong DLC and a bad CRC."""
     t = 1_700_000_000.0

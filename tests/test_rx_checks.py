@@ -22,11 +22,6 @@ W_PS = 26.18  # 250 rpm, first gear
 
 
 @pytest.fixture(scope="module")
-def codec() -> BusCodec:
-    return BusCodec.default()
-
-
-@pytest.fixture(scope="module")
 def params(codec: BusCodec) -> SafetyParams:
     return load_safety(codec=codec)
 

@@ -19,7 +19,6 @@ from brdct_hil.bus.e2e import counter_of, next_counter
 from brdct_hil.bus.interfaces import load_node_config, open_bus
 from brdct_hil.bus.timing import CycleCount, DeadlineTicker, LockstepSet, percentiles
 from brdct_hil.control.controller import Command
-from brdct_hil.control.design import design_feedback
 from brdct_hil.control.shift import Phase
 from brdct_hil.safety.config import load_safety
 from brdct_hil.service import ControllerService
@@ -28,16 +27,6 @@ W_PS = 250 * 2 * math.pi / 60
 # the hand-written bench below sends noise-free constant values, which the safety layer's stuck-at
 # check would (rightly) flag after 50 frames; it is tested in tests/test_rx_checks.py
 SAFETY = replace(load_safety(), stuck=replace(load_safety().stuck, enabled=False))
-
-
-@pytest.fixture(scope="module")
-def codec() -> BusCodec:
-    return BusCodec.default()
-
-
-@pytest.fixture(scope="module")
-def feedback(ctrl_cfg):  # type: ignore[no-untyped-def]
-    return design_feedback(ctrl_cfg)
 
 
 class Bench:

@@ -26,11 +26,6 @@ SOFT = FaultBit.CMD_LIMIT | FaultBit.RATE_LIMIT
 
 
 @pytest.fixture(scope="module")
-def codec() -> BusCodec:
-    return BusCodec.default()
-
-
-@pytest.fixture(scope="module")
 def params(codec: BusCodec) -> SafetyParams:
     return load_safety(codec=codec)
 
