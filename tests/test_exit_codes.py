@@ -6,10 +6,8 @@ Every wait is bounded."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -17,12 +15,8 @@ import time
 from pathlib import Path
 
 import pytest
-import yaml
-
-from brdct_hil.bus.interfaces import load_node_config, node_config_to_mapping
 
 REPO = Path(__file__).resolve().parents[1]
-_RND = random.SystemRandom()
 _FAULT = "out_of_range:BENCH_TORQUE.PsTorque:value=300@0.3s+0.1s"  # a plausibility trip in first gear
 
 
@@ -86,21 +80,8 @@ def test_sigterm_to_virtual_softhil_gives_143(tmp_path: Path) -> None:
     assert "Traceback" not in stderr and (out / "metrics.json").is_file()
 
 
-def _pair_config(tmp_path: Path, duration_s: float) -> Path:
-    node = load_node_config()
-    node = dataclasses.replace(
-        node,
-        bus=dataclasses.replace(node.bus, interface="udp_multicast", channel=f"239.255.{_RND.randrange(1, 255)}.{_RND.randrange(1, 255)}",
-                                options={"port": _RND.randrange(20000, 60000)}),
-        ecu=dataclasses.replace(node.ecu, duration_s=duration_s),
-    )  # fmt: skip
-    cfg = tmp_path / "pair.yaml"
-    cfg.write_text(yaml.safe_dump(node_config_to_mapping(node), sort_keys=False), encoding="utf-8")
-    return cfg
-
-
-def _run_pair(tmp_path: Path, *ecu_args: str, duration_s: float = 0.4) -> dict[str, tuple[int, str]]:
-    cfg = _pair_config(tmp_path, duration_s)
+def _run_pair(tmp_path: Path, udp_pair_config, *ecu_args: str, duration_s: float = 0.4) -> dict[str, tuple[int, str]]:  # type: ignore[no-untyped-def]
+    _, cfg = udp_pair_config(tmp_path / "pair.yaml", duration_s)
     procs = {"sim-ecu": _popen("sim-ecu", "--config", str(cfg), "--out", str(tmp_path), *ecu_args),
              "run": _popen("run", "--config", str(cfg), "--out", str(tmp_path))}
     got = {}
@@ -116,10 +97,10 @@ def _run_pair(tmp_path: Path, *ecu_args: str, duration_s: float = 0.4) -> dict[s
     return got
 
 
-def test_run_and_sim_ecu_exit_1_when_the_shift_was_aborted(tmp_path: Path) -> None:
+def test_run_and_sim_ecu_exit_1_when_the_shift_was_aborted(tmp_path: Path, udp_pair_config) -> None:  # type: ignore[no-untyped-def]
     """issue 9.4/9.12: `run` ended ABORTED with fault bits (and the bench commanded safe) and both
     exited 0. Now: run exits 1 naming the phase and the bits."""
-    got = _run_pair(tmp_path, "--inject", _FAULT)
+    got = _run_pair(tmp_path, udp_pair_config, "--inject", _FAULT)
     code, err = got["run"]
     assert code == 1, err
     assert "brdct-hil run: shift not completed: phase ABORTED, fault bits 0x" in err and "PLAUSIBILITY" in err
@@ -127,9 +108,9 @@ def test_run_and_sim_ecu_exit_1_when_the_shift_was_aborted(tmp_path: Path) -> No
     assert json.loads((tmp_path / "rx_stats.json").read_text())["safety"]["fault_bits"] & 0x2000
 
 
-def test_sim_ecu_exits_1_in_its_safe_state(tmp_path: Path) -> None:
+def test_sim_ecu_exits_1_in_its_safe_state(tmp_path: Path, udp_pair_config) -> None:  # type: ignore[no-untyped-def]
     """The bench's own heartbeat watch puts it safe (heartbeat_loss): sim-ecu exits 1, not 0."""
-    got = _run_pair(tmp_path, "--inject", "heartbeat_loss:CTRL_STATUS@0.2s+0.3s", duration_s=0.6)
+    got = _run_pair(tmp_path, udp_pair_config, "--inject", "heartbeat_loss:CTRL_STATUS@0.2s+0.3s", duration_s=0.6)
     code, err = got["sim-ecu"]
     assert code == 1, err
     assert "brdct-hil sim-ecu: shift not completed: the bench ended in its safe state" in err

@@ -521,35 +521,21 @@ def test_softhil_cli_inject_one_line_errors_and_auto_realtime(tmp_path, capsys) 
     assert "armed -> fault" in out and "safety: state safe" in out and "PLAUSIBILITY" in out
 
 
-def _sigkill_run(tmp_path):  # type: ignore[no-untyped-def]
+def _sigkill_run(tmp_path, udp_pair_config):  # type: ignore[no-untyped-def]
     """One two-process realtime run; SIGKILL the controller at the inertia phase. (t_kill, ecu rows),
     or None when the controller never reached the inertia phase armed (it tripped early: the host
     descheduled a node longer than the freshness bound) -- the caller retries."""
     import csv
-    import dataclasses
     import os
     import signal
     import subprocess
     import sys
     import time
 
-    import yaml
-
     from brdct_hil.bus.contract import ShiftPhase
-    from brdct_hil.bus.interfaces import load_node_config, node_config_to_mapping, open_bus
+    from brdct_hil.bus.interfaces import open_bus
 
-    rnd = random.SystemRandom()
-    node = load_node_config()
-    node = dataclasses.replace(
-        node,
-        bus=dataclasses.replace(node.bus, interface="udp_multicast", channel=f"239.255.{rnd.randrange(1, 255)}.{rnd.randrange(1, 255)}",
-                                options={"port": rnd.randrange(20000, 60000)}),
-        timing=dataclasses.replace(node.timing, mode="realtime"),
-        ecu=dataclasses.replace(node.ecu, duration_s=2.0),
-    )  # fmt: skip
-    tmp_path.mkdir(parents=True, exist_ok=True)
-    cfg = tmp_path / "cfg.yaml"
-    cfg.write_text(yaml.safe_dump(node_config_to_mapping(node), sort_keys=False))
+    node, cfg = udp_pair_config(tmp_path / "cfg.yaml", 2.0, mode="realtime")
     codec = BusCodec.default()
     listen = open_bus(node.bus)
     base = [sys.executable, "-m", "brdct_hil"]
@@ -588,13 +574,13 @@ def _sigkill_run(tmp_path):  # type: ignore[no-untyped-def]
 
 
 @pytest.mark.skipif(not hasattr(__import__("signal"), "SIGKILL"), reason="needs SIGKILL")
-def test_sigkill_controller_in_the_inertia_phase_bench_goes_safe(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_sigkill_controller_in_the_inertia_phase_bench_goes_safe(tmp_path, udp_pair_config) -> None:  # type: ignore[no-untyped-def]
     """Two processes on udp_multicast, realtime: kill -9 the controller once CTRL_STATUS reports the
     inertia phase; the bench must enter its own safe state within its heartbeat bound."""
     codec = BusCodec.default()
     plant = load_plant()
     for attempt in range(3):
-        got = _sigkill_run(tmp_path / f"run{attempt}")
+        got = _sigkill_run(tmp_path / f"run{attempt}", udp_pair_config)
         if got is not None:
             break
     assert got is not None, "the controller never reached the inertia phase armed in 3 attempts"

@@ -5,20 +5,15 @@ realtime node stopped by SIGTERM has written every frame and trace row (zero dro
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import logging
 import os
-import random
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import yaml
-
-from brdct_hil.bus.interfaces import load_node_config, node_config_to_mapping
 from brdct_hil.bus.runlog import count_frames
 from brdct_hil.bus.writer import BackgroundWriter
 
@@ -84,18 +79,8 @@ def _rows(path: Path) -> int:
         return sum(1 for _ in f) - 1
 
 
-def test_issue13_sigterm_to_realtime_pair_flushes_everything_zero_drops(tmp_path: Path) -> None:
-    rnd = random.SystemRandom()
-    node = load_node_config()
-    node = dataclasses.replace(
-        node,
-        bus=dataclasses.replace(node.bus, interface="udp_multicast", channel=f"239.255.{rnd.randrange(1, 255)}.{rnd.randrange(1, 255)}",
-                                options={"port": rnd.randrange(20000, 60000)}),
-        timing=dataclasses.replace(node.timing, mode="realtime"),
-        ecu=dataclasses.replace(node.ecu, duration_s=30.0),
-    )  # fmt: skip
-    cfg = tmp_path / "cfg.yaml"
-    cfg.write_text(yaml.safe_dump(node_config_to_mapping(node), sort_keys=False), encoding="utf-8")
+def test_issue13_sigterm_to_realtime_pair_flushes_everything_zero_drops(tmp_path: Path, udp_pair_config) -> None:  # type: ignore[no-untyped-def]
+    _, cfg = udp_pair_config(tmp_path / "cfg.yaml", 30.0, mode="realtime")
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     base = [sys.executable, "-m", "brdct_hil"]
     procs = {
