@@ -39,14 +39,10 @@ with the bench's truth by ``softhil``); at the end ``rx_stats.json``.
 
 from __future__ import annotations
 
-import csv
-import gc
-import json
 import logging
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import can
@@ -57,12 +53,10 @@ from brdct_hil.bus.contract import CtrlMode, FaultBit, ModeRequest, ShiftRequest
 from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta, counter_of, next_counter
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.measure import MEASUREMENT_FRAMES, command_signals
-from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_own_frames
-from brdct_hil.bus.node import BusNode
-from brdct_hil.bus.runlog import RunLog
+from brdct_hil.bus.interfaces import NodeConfig, bus_label
+from brdct_hil.bus.node import BusNode, FrameEncoder, checked_codec
 from brdct_hil.bus.rxqueue import RxQueue, bus_socket
-from brdct_hil.bus.timing import TAIL_QS, CycleCount, DeadlineTicker, LockstepSet, StopFlag, TickStats, percentiles, received_at
-from brdct_hil.bus.writer import BackgroundWriter
+from brdct_hil.bus.timing import TAIL_QS, CycleCount, DeadlineTicker, LockstepSet, StopFlag, percentiles, received_at
 from brdct_hil.control.controller import Command, Measurement, ShiftController
 from brdct_hil.control.design import FeedbackDesign, design_feedback
 from brdct_hil.control.shift import Phase
@@ -71,7 +65,7 @@ from brdct_hil.params import ControllerConfig, load_controller
 from brdct_hil.safety import CyclePlan, SafetyLayer, SafetyState, error_frame_of
 from brdct_hil.safety.config import SafetyParams, load_safety
 
-__all__ = ["CTRL_TRACE_COLUMNS", "REQUIRED_INPUTS", "ControllerService", "ServiceError", "ServiceResult"]
+__all__ = ["CTRL_TRACE_COLUMNS", "REQUIRED_INPUTS", "ControllerService", "ServiceError", "ServiceResult", "ServiceSetup"]
 
 #: Frames the core needs every cycle (the placeholder safety: any invalid -> abort + safe).
 REQUIRED_INPUTS = MEASUREMENT_FRAMES  # the sensor set and the status frame
@@ -119,8 +113,63 @@ class ServiceResult:
         return dict(self.__dict__)
 
 
+def _reads(codec: BusCodec) -> list[tuple[int, bool]]:
+    return [(codec.frame_id(n), codec.is_extended(n)) for n in (*REQUIRED_INPUTS, "SUPERVISOR_REQ")]
+
+
+@dataclass(frozen=True)
+class ServiceSetup:
+    """What one :class:`ControllerService` is built from, loaded and checked before its bus opens
+    (:meth:`ControllerService.setup`): controller config, feedback design, its first core (the
+    estimator designed), DBC codec (bus load checked) and safety parameters."""
+
+    ctrl_cfg: ControllerConfig
+    feedback: FeedbackDesign
+    core: ShiftController
+    codec: BusCodec
+    safety: SafetyParams
+
+    def reads(self) -> list[tuple[int, bool]]:
+        """(ID, extended) of every frame the service reads: the kernel filter on SocketCAN."""
+        return _reads(self.codec)
+
+
 class ControllerService(BusNode):
-    """The controller node on ``bus`` (opened by the caller, e.g. :func:`~brdct_hil.bus.interfaces.open_bus`)."""
+    """The controller node on ``bus`` (opened by the caller, e.g. :func:`~brdct_hil.bus.interfaces.open_bus`).
+
+    Everything slow or refusable is loaded and checked by :meth:`setup` (one line, before a bus
+    opens); a front builds the service from that setup once its bus is open.
+    """
+
+    NAME = "controller"
+
+    @classmethod
+    def setup(
+        cls,
+        node: NodeConfig,
+        *,
+        ctrl_cfg: ControllerConfig | None = None,
+        feedback: FeedbackDesign | None = None,
+        codec: BusCodec | None = None,
+        safety: SafetyParams | None = None,
+    ) -> ServiceSetup:
+        """Load and check the configs, the DBC (bus load) and the feedback design; ConfigError / UserError."""
+        codec = checked_codec(node, codec)[0]
+        cfg = ctrl_cfg or load_controller(node.controller)
+        if node.law is not None:
+            cfg = replace(cfg, law=node.law)
+        cmd_cycle = codec.cycle_time_s("CTRL_CMD")
+        if abs(cmd_cycle - cfg.sample_time_s) > 1e-9:
+            raise ConfigError(
+                f"{node.controller}: sample_time_s {cfg.sample_time_s:g} s differs from the DBC's CTRL_CMD cycle {cmd_cycle:g} s"
+            )
+        design = feedback or design_feedback(cfg)
+        rx = node.rx
+        params = safety or load_safety(node.path("safety"))
+        # the node config's rx section (E2E / freshness) stays authoritative, as before the safety layer
+        params = replace(params, rx=replace(params.rx, timeout_factor=rx.timeout_factor,
+                                            max_delta_counter=rx.max_delta_counter, bad_counter_limit=rx.bad_counter_limit))  # fmt: skip
+        return ServiceSetup(cfg, design, ShiftController(cfg, design), codec, params)
 
     def __init__(
         self,
@@ -134,36 +183,22 @@ class ControllerService(BusNode):
         stop: StopFlag | None = None,
         clock: Any = time.monotonic,
         safety: SafetyParams | None = None,
+        setup: ServiceSetup | None = None,
+        rt: Any = None,
     ) -> None:
-        super().__init__(node, bus, out_dir, codec=codec, stop=stop, clock=clock)
-        cfg = ctrl_cfg or load_controller(node.controller)
-        if node.law is not None:
-            cfg = replace(cfg, law=node.law)
-        self.cfg = cfg
-        self.dt = cfg.sample_time_s
-        cmd_cycle = self.codec.cycle_time_s("CTRL_CMD")
-        if abs(cmd_cycle - self.dt) > 1e-9:
-            raise ConfigError(
-                f"{node.controller}: sample_time_s {self.dt:g} s differs from the DBC's CTRL_CMD cycle {cmd_cycle:g} s"
-            )
-        self.lockstep = node.timing.mode == "lockstep"
+        setup = setup or self.setup(node, ctrl_cfg=ctrl_cfg, feedback=feedback, codec=codec, safety=safety)
+        super().__init__(node, bus, out_dir, codec=setup.codec, stop=stop, clock=clock, rt=rt)
+        cfg = self.cfg = setup.ctrl_cfg
+        self.dt = self.tick_s = cfg.sample_time_s
         self.status_every = max(1, round(self.codec.cycle_time_s("CTRL_STATUS") / self.dt))
-        self.design = feedback or design_feedback(cfg)
-        self.ctrl = ShiftController(cfg, self.design)
-        rx = node.rx
-        params = safety or load_safety(node.path("safety"))
-        # the node config's rx section (E2E / freshness) stays authoritative, as before the safety layer
-        params = replace(params, rx=replace(params.rx, timeout_factor=rx.timeout_factor,
-                                            max_delta_counter=rx.max_delta_counter, bad_counter_limit=rx.bad_counter_limit))  # fmt: skip
-        self.safety = SafetyLayer(self.codec, params, cfg)
+        self.design = setup.feedback
+        self.ctrl = setup.core
+        self.safety = SafetyLayer(self.codec, setup.safety, cfg)
         self.monitor: RxMonitor = self.safety.rx.monitor  # E2E/freshness statistics (rx_stats.json)
         self.sender = self.safety.sender(lambda msg: self.bus.send(msg))
         self.sensor_set = LockstepSet(contract.SENSOR_SET)
         self.cycles = CycleCount()
-        self.echo = EchoFilter(echoes_own_frames(node.bus))
-        c = self.codec  # ID, ID format and CAN FD flag as the DBC gives them
-        self._tx_format = {n: (c.frame_id(n), c.is_extended(n), c.is_fd(n)) for n in ("CTRL_CMD", "CTRL_STATUS")}
-        self._tx_counter = {"CTRL_CMD": 0, "CTRL_STATUS": 0}
+        self.encoder = FrameEncoder(self.codec, ("CTRL_CMD", "CTRL_STATUS"))
         # service state (armed / fault: the safety layer's state machine)
         self.events = 0  # reasons and rejections since the last CTRL_STATUS
         self._live = False  # CTRL_CMD of this cycle carries live values (armed or the safe ramp)
@@ -176,18 +211,11 @@ class ControllerService(BusNode):
         self.phase = Phase.FIRST_GEAR
         self.k = -1
         self.armed_cycles = 0
-        self.done = False
-        self.end_reason = "running"
-        self.frames_rx = 0
-        self.frames_tx = 0
         self.core_fault: str | None = None
         self.core_raised = False
-        self._t0 = 0.0
-        self._started_mono: float | None = None
         self._last_bench_mono: float | None = None
         self._last_idle_hb: float | None = None
         self._idle_leak_t: float | None = None
-        self.ticker: DeadlineTicker | None = None
         # realtime: the sensor-set frames accepted (with a new counter) since the last cycle, and when the set completed
         self._fresh: set[str] = set()
         self._set_counter: int | None = None  # the newest E2E counter among the set's frames
@@ -201,47 +229,23 @@ class ControllerService(BusNode):
         self._rx_tx_kernel: list[float] = []  # the same from the kernel's receive timestamp [s]
         self._cmd_mono = self._cmd_wall = 0.0  # when the last frame was handed to the socket
         self.fallbacks = 0  # event-triggered realtime: cycles run on the deadline (set incomplete, last values held)
-        self.runlog: RunLog | None = None
+        self._triggered = False  # realtime: the current cycle started on a complete sensor set (not the deadline)
         self.rxq = RxQueue(None)  # the receive socket's buffer and kernel drop count (set at open)
         self.lost_frame: str | None = None  # lockstep: the lost frame and its cause, once detected
         self._set_progress: float | None = None  # lockstep: wall time a frame of the pending set last came
-        self.writer = BackgroundWriter("controller", inline=True)  # replaced at open(): a writer thread in realtime
         self._trace_file: Any = None
         self._trace: Any = None
-        self._open = False
 
-    # -- lifecycle --------------------------------------------------------------------------
+    # -- lifecycle (the base's hooks) --------------------------------------------------------
 
-    def __enter__(self) -> ControllerService:
-        self.open()
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
-        self.close()
-
-    def open(self) -> None:
-        if self._open:
-            return
-        self._open = True
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        rl = self.node.runlog
-        # run log, decoded CSV and trace: off the hot path in realtime (writer thread), in order and at once in lockstep
-        self.writer = BackgroundWriter("controller", capacity=rl.writer_queue, inline=self.lockstep)
-        if rl.enabled:
-            self.runlog = RunLog(self.out_dir, self.codec, name=rl.name, fmt=rl.format, decoded_csv=rl.decoded_csv,
-                                 channel=str(self.node.bus.channel), decode_at_close=not self.lockstep)  # fmt: skip
+    def _open_outputs(self) -> None:
         if self.node.service.trace:
-            self._trace_file = open(self.out_dir / "ctrl_trace.csv", "w", newline="", encoding="utf-8")  # noqa: SIM115
-            self._trace = csv.writer(self._trace_file, lineterminator="\n")
-            self._trace.writerow(CTRL_TRACE_COLUMNS)
+            self._trace_file, self._trace = self._open_csv(self.out_dir / "ctrl_trace.csv", CTRL_TRACE_COLUMNS)
         self.rxq = RxQueue(bus_socket(self.bus), self.node.bus.receive_buffer_bytes)
-        self._t0 = self.clock()
-        self._started_mono = self._t0
 
     def reads(self) -> list[tuple[int, bool]]:
         """(ID, extended) of every frame this node reads: the kernel filter on SocketCAN."""
-        c = self.codec
-        return [(c.frame_id(n), c.is_extended(n)) for n in (*REQUIRED_INPUTS, "SUPERVISOR_REQ")]
+        return _reads(self.codec)
 
     def flush(self) -> None:
         """Hand the trace and the run log to the OS (queued behind every record before it)."""
@@ -253,35 +257,23 @@ class ControllerService(BusNode):
         if self.runlog is not None:
             self.runlog.flush()
 
-    def close(self) -> None:
-        """Leave the bench safe (final safe command + status), write rx_stats.json, close the files."""
-        if not self._open:
-            return
-        self._open = False
-        try:
-            if self.armed:
-                self._abort_now(self.k * self.dt if self.k >= 0 else 0.0, FaultBit.SUPERVISOR_STOP, "service closed")
-            self._send_safe_final()
-        finally:
-            self.writer.close()  # every queued frame and trace row written before the files close
-            try:
-                self._write_rx_stats()
-            finally:
-                if self._trace_file is not None:
-                    self._trace_file.close()
-                if self.runlog is not None:
-                    self.runlog.close()
+    def _before_close(self) -> None:
+        """Leave the bench safe at close (final safe command + status)."""
+        if self.armed:
+            self._abort_now(self.k * self.dt if self.k >= 0 else 0.0, FaultBit.SUPERVISOR_STOP, "service closed")
+        self._send_safe_final()
+
+    def _close_outputs(self) -> None:
+        if self._trace_file is not None:
+            self._trace_file.close()
 
     # -- rx ---------------------------------------------------------------------------------
 
     def receive(self, msg: can.Message, t_s: float) -> None:
         """One received frame at (monotonic or simulated) time ``t_s``."""
-        if self.echo.is_echo(msg):
+        dec = self._accept(msg)  # echo filter, decode, counted, run log
+        if dec is None:
             return
-        dec = self.codec.decode_message(msg)  # keyed by (ID, ID format); remote/CAN FD/error frames told apart
-        self.frames_rx += 1
-        if self.runlog is not None:
-            self.writer.put(self.runlog.rx, msg, dec)
         if dec.status is FrameStatus.ERROR_FRAME:  # SocketCAN error frame: bus health (bus-off, error passive)
             self.safety.receive_error_frame(error_frame_of(msg), t_s)  # type: ignore[arg-type]
             return
@@ -458,7 +450,7 @@ class ControllerService(BusNode):
         if k % self.status_every == 0:
             self._send_status(k)
         mode = (CtrlMode.LOCKSTEP if self.lockstep else CtrlMode.ARMED) if self._live else CtrlMode.SAFE
-        counter = counter_of(k) if self.lockstep else self._next_counter("CTRL_CMD")
+        counter = counter_of(k) if self.lockstep else self.encoder.next_counter("CTRL_CMD")
         self._send("CTRL_CMD", command_signals(cmd, mode), counter)
         if self.armed:
             self.armed_cycles += 1
@@ -520,15 +512,8 @@ class ControllerService(BusNode):
 
     # -- tx ---------------------------------------------------------------------------------
 
-    def _next_counter(self, name: str) -> int:
-        c = self._tx_counter[name]
-        self._tx_counter[name] = next_counter(c)
-        return c
-
     def _send(self, name: str, signals: dict[str, float], counter: int) -> None:
-        data = self.codec.encode(name, signals, counter)
-        fid, extended, fd = self._tx_format[name]
-        msg = can.Message(arbitration_id=fid, data=data, is_extended_id=extended, is_fd=fd, timestamp=time.time())
+        msg = self.encoder.message(name, self.encoder.encode(name, signals, counter))
         res = self.sender.send(msg)  # allow-list, bounded retries of ENOBUFS; never raises
         self._cmd_mono, self._cmd_wall = self.clock(), time.time()
         if not res.ok:  # a comms fault for the bus health (consecutive failures fault), the frame is lost
@@ -537,17 +522,14 @@ class ControllerService(BusNode):
             if self.send_errors == 1:
                 LOG.warning("send failed on %s: %s", bus_label(self.node.bus), res.error)
             return
-        self.echo.sent(msg)
-        self.frames_tx += 1
-        if self.runlog is not None:
-            self.writer.put(self.runlog.tx, msg)
+        self._sent(msg)
 
     def _send_status(self, k: int) -> None:
         self._send(
             "CTRL_STATUS",
             {"ShiftPhase": int(self.phase), "Armed": int(self.armed), "FaultBits": (self.fault | self.events) & 0xFFFF,
              "CycleCounter": max(k, 0) % 65536},
-            self._next_counter("CTRL_STATUS"),
+            self.encoder.next_counter("CTRL_STATUS"),
         )  # fmt: skip
         self.events = 0
 
@@ -555,7 +537,7 @@ class ControllerService(BusNode):
         cmd = self.safe_command()
         self.phase = cmd.phase
         self._send_status(self.k)
-        counter = counter_of(self.k + 1) if self.lockstep else self._next_counter("CTRL_CMD")
+        counter = counter_of(self.k + 1) if self.lockstep else self.encoder.next_counter("CTRL_CMD")
         self._send("CTRL_CMD", command_signals(cmd, CtrlMode.SAFE), counter)  # safe_command: T_ps 0
 
     def idle_heartbeat(self) -> None:
@@ -623,14 +605,11 @@ class ControllerService(BusNode):
 
     def run(self) -> ServiceResult:
         """Blocking loop in the configured timing mode until done, a stop signal or an error."""
-        self.open()
-        if self.lockstep:
-            self._run_lockstep()
-        else:
-            self._run_realtime()
+        return super().run()  # type: ignore[no-any-return]
+
+    def _after_run(self) -> None:
         if self.stop and not self.done:
             self._end(f"stopped by {self.stop.reason}")
-        return self.result()
 
     def _run_lockstep(self) -> None:
         recv = self.bus.recv
@@ -643,81 +622,73 @@ class ControllerService(BusNode):
             elif not self.done:
                 self._check_peer()
 
-    def _run_realtime(self) -> None:
-        """Absolute-deadline ticks; with ``timing.trigger: sensor_set`` a cycle starts as soon as the sensor set
-        is complete with new counters, and on the (re-anchored) deadline only when it is not (last values held)."""
-        gc.collect()
-        gc.freeze()  # set-up objects out of the collector's way: shorter pauses in the loop
-        ticker = self.ticker = DeadlineTicker(self.dt, clock=self.clock)
-        event, slack = self.node.timing.trigger == "sensor_set", self.node.timing.fallback_s
-        ticker.start()
-        t0 = self._t0 = ticker.t0
-        recv, clock, max_d = self.bus.recv, self.clock, self.node.service.max_duration_s
-        wall0 = time.time()
-        wall = time.time
-        while (msg := recv(0.0)) is not None:  # frames queued before the loop: checked and logged, no cycle on them
+    # realtime (the base's loop): absolute-deadline ticks; with ``timing.trigger: sensor_set`` a cycle starts
+    # as soon as the sensor set is complete with new counters, and on the (re-anchored) deadline only when it
+    # is not (last values held)
+
+    def _rt_begin(self, t0: float) -> None:
+        """Frames queued before the loop: checked and logged, no cycle on them; the sets start empty."""
+        self._t0 = t0
+        recv, clock, wall = self.bus.recv, self.clock, time.time
+        wall0 = wall()
+        while (msg := recv(0.0)) is not None:
             self.receive(msg, received_at(msg.timestamp, clock(), wall()) - t0)
             if msg.timestamp >= wall0 or clock() - t0 > 0.05:  # caught up (or a bounded catch-up): the loop starts
                 break
         self._fresh.clear()
         self._set_mono = self._set_counter = self._next_counter_rx = self._covered_counter = None
-        while not self.done and not self.stop:
-            while (left := ticker.remaining()) > 0 and not (event and self._set_mono is not None):
-                msg = recv(left)
-                if msg is not None:  # freshness from when it reached the host, not when it was read
-                    self.receive(msg, received_at(msg.timestamp, clock(), wall()) - t0)
-            triggered = event and self._set_mono is not None
-            if triggered:
-                n = ticker.trigger(self._set_arrival, slack)
-            else:
-                n = ticker.tick()
-                self.fallbacks += event and self.k >= 0
-            wake = clock()
-            self.cycle(n * self.dt, n, wake - t0)
-            self._latency()
-            self._covered(triggered)
-            ticker.end_cycle()
-            self._realtime_check(clock() - wake, ticker.remaining(), n)
-            if max_d is not None and n * self.dt >= max_d:
-                self._end("max_duration_s reached")
-            if n % 100 == 0:
-                self._check_peer()
+
+    def _rt_running(self) -> bool:
+        return not self.done and not self.stop
+
+    def _cycle_due(self) -> bool:
+        return self.node.timing.trigger == "sensor_set" and self._set_mono is not None
+
+    def _rx_time_s(self, msg: can.Message, t0: float) -> float:
+        """Freshness from when the frame reached the host (its receive timestamp), not when it was read."""
+        return received_at(msg.timestamp, self.clock(), time.time()) - t0
+
+    def _rt_tick(self, ticker: DeadlineTicker) -> int:
+        self._triggered = triggered = self._cycle_due()
+        if triggered:
+            return ticker.trigger(self._set_arrival, self.node.timing.fallback_s)
+        self.fallbacks += self.node.timing.trigger == "sensor_set" and self.k >= 0
+        return ticker.tick()
+
+    def _rt_cycle(self, n: int, now_s: float) -> None:
+        self.cycle(n * self.dt, n, now_s)
+        self._latency()
+        self._covered(self._triggered)
+
+    def _rt_after_cycle(self, n: int) -> bool:
+        max_d = self.node.service.max_duration_s
+        if max_d is not None and n * self.dt >= max_d:
+            self._end("max_duration_s reached")
+        if n % 100 == 0:
+            self._check_peer()
+        return False
+
+    def _on_runaway(self, n: int, reason: str) -> None:
+        """A runaway cycle (realtime self-check) is a fault: the shift aborts, the bench goes safe, the reason is kept."""
+        LOG.error("brdct-hil run: error: realtime self-check at cycle %d: %s; the bench is taken to the safe state", n, reason)
+        self._abort_now(n * self.dt, FaultBit.DEADLINE_OVERRUN, f"realtime: {reason}")
 
     def _realtime_check(self, work_s: float, slack_s: float, n: int) -> None:
-        """A runaway cycle (realtime self-check) is a fault: the shift aborts, the bench goes safe, the reason is kept."""
+        """The realtime self-check of cycle ``n``; a runaway goes to :meth:`_on_runaway`."""
         reason = self.realtime_check(work_s, slack_s, n)
         if reason is not None:
-            LOG.error("brdct-hil run: error: realtime self-check at cycle %d: %s; the bench is taken to the safe state", n, reason)
-            self._abort_now(n * self.dt, FaultBit.DEADLINE_OVERRUN, f"realtime: {reason}")
+            self._on_runaway(n, reason)
 
     # -- results ----------------------------------------------------------------------------
 
     def rx_stats(self) -> dict[str, Any]:
-        doc: dict[str, Any] = {"node": "controller", **self.monitor.stats().as_dict()}
-        doc["frames_received"] = self.frames_rx
-        doc["frames_sent"] = self.frames_tx
-        doc["echoes_dropped"] = self.echo.echoes
+        doc: dict[str, Any] = {"node": "controller", **self.monitor.stats().as_dict(), **self._frame_stats()}
         doc["send_failures"] = self.send_errors
         doc["safety"] = self.safety.stats()
         doc["realtime"] = self._realtime_stats()
-        if self.runlog is not None:
-            self.writer.sync()  # every frame handed to the writer counted before the summary
-            doc["runlog"] = self.runlog.summary()
-        doc["writer"] = self.writer.stats()
+        doc.update(self._output_stats())
         doc["rx_queue"] = {**self.rxq.stats(), "lost_frame": self.lost_frame}
         return doc
-
-    def _realtime_stats(self) -> dict[str, Any] | None:
-        rt = self.rt
-        if rt is None:
-            return None
-        return {**rt.report.as_dict(), "runaway": self.realtime_fault, "gc_collections": rt.gc_collections}
-
-    def _write_rx_stats(self) -> None:
-        (self.out_dir / "rx_stats.json").write_text(json.dumps(self.rx_stats(), indent=2) + "\n", encoding="utf-8")
-
-    def timing_stats(self) -> TickStats | None:
-        return None if self.ticker is None else self.ticker.stats()
 
     def timing(self) -> dict[str, Any] | None:
         """Ticker statistics plus the trigger, deadline fallbacks and rx -> tx latency (us)."""

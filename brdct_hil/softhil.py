@@ -589,14 +589,14 @@ def run_service(config: str | Path | None, out: str | Path | None, *, json_resul
     out_dir = prepare_out_dir(out, "--out") if out is not None else prepare_out_dir(node.out_dir, f"{config}: out_dir")
     stop = StopFlag()
     with stop_on_signals(stop):  # until the results are written: a second signal only repeats the stop
-        svc = ControllerService(node, None, out_dir, stop=stop)  # config, DBC, bus load checked before the bus opens
-        with apply_realtime(node.realtime) as svc.rt:  # not permitted: one line (exit 2 when required), before any frame
-            svc.bus = open_bus(node.bus, svc.reads())  # SocketCAN: kernel filters to the frames the controller reads
+        setup = ControllerService.setup(node)  # config, DBC, bus load, feedback design checked before the bus opens
+        with apply_realtime(node.realtime) as rt:  # not permitted: one line (exit 2 when required), before any frame
+            bus = open_bus(node.bus, setup.reads())  # SocketCAN: kernel filters to the frames the controller reads
             try:
-                with svc:
+                with ControllerService(node, bus, out_dir, stop=stop, setup=setup, rt=rt) as svc:
                     svc.run()
             finally:
-                svc.bus.shutdown()
+                bus.shutdown()
         res = svc.result()
         if json_result is not None:
             Path(json_result).write_text(json.dumps(dataclasses.asdict(res), indent=2) + "\n", encoding="utf-8")

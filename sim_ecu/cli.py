@@ -25,14 +25,14 @@ def run_ecu(config: str | Path | None, out: str | Path | None, *, json_result: s
     faults = Injector(inject, codec) if inject else None  # a bad SPEC: one line, before the bus opens
     stop = StopFlag()
     with stop_on_signals(stop):  # until the results are written: a second signal only repeats the stop
-        ecu = BenchEcu(node, None, out_dir, stop=stop, codec=codec, injector=faults)  # type: ignore[arg-type]  # configs checked before the bus opens
-        with apply_realtime(node.realtime) as ecu.rt:  # not permitted: one line (exit 2 when required), before any frame
-            ecu.bus = open_bus(node.bus, [(codec.frame_id(n), codec.is_extended(n)) for n in ("CTRL_CMD", "CTRL_STATUS")])
+        setup = BenchEcu.setup(node, codec=codec, injector=faults)  # configs checked, plant compiled before the bus opens
+        with apply_realtime(node.realtime) as rt:  # not permitted: one line (exit 2 when required), before any frame
+            bus = open_bus(node.bus, setup.reads())
             try:
-                with ecu:
+                with BenchEcu(node, bus, out_dir, stop=stop, setup=setup, rt=rt) as ecu:
                     ecu.run()
             finally:
-                ecu.bus.shutdown()
+                bus.shutdown()
         res = ecu.result()
         if json_result is not None:
             Path(json_result).write_text(json.dumps(dataclasses.asdict(res), indent=2) + "\n", encoding="utf-8")

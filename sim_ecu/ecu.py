@@ -51,35 +51,29 @@ realtime timing: a lockstep controller only runs on complete sets.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import gc
 import heapq
-import json
 import math
 import time
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import can
 
 from brdct_hil.bus import contract
-from brdct_hil.bus.codec import NOT_DATA_FRAME, BusCodec
+from brdct_hil.bus.codec import NOT_DATA_FRAME, BusCodec, DecodedFrame
 from brdct_hil.bus.contract import BenchState, CtrlMode, ModeRequest, ShiftRequest
-from brdct_hil.bus.e2e import counter_of, next_counter
+from brdct_hil.bus.e2e import counter_of
 from brdct_hil.bus.freshness import RxMonitor
-from brdct_hil.bus.interfaces import EchoFilter, NodeConfig, bus_label, echoes_own_frames
-from brdct_hil.bus.node import BusNode
-from brdct_hil.bus.runlog import RunLog
-from brdct_hil.bus.timing import DeadlineTicker, StopFlag
-from brdct_hil.bus.writer import BackgroundWriter
+from brdct_hil.bus.interfaces import NodeConfig, bus_label
+from brdct_hil.bus.node import BusNode, FrameEncoder, can_frame, checked_codec
+from brdct_hil.bus.timing import StopFlag
 from brdct_hil.errors import UserError
 from sim_ecu.inject import Injector
 from sim_ecu.plant import BrdctPlant, PlantCommand, SensorModel, SensorSample, Truth
 from sim_ecu.plant_params import PlantConfig, load_plant
 
-__all__ = ["TRUTH_PREFIX", "BenchEcu", "EcuError", "EcuResult", "truth_columns"]
+__all__ = ["TRUTH_PREFIX", "BenchEcu", "EcuError", "EcuResult", "EcuSetup", "truth_columns"]
 
 _SENSOR_FIELDS = tuple(f.name for f in dataclasses.fields(SensorSample) if f.name != "t_s")
 _TRUTH_FIELDS = tuple(f.name for f in dataclasses.fields(Truth) if f.name != "t_s")
@@ -130,8 +124,54 @@ class _Supervisor:
         return {"ShiftRequest": value[0], "ResetRequest": value[1], "ModeRequest": value[2]}
 
 
+@dataclasses.dataclass(frozen=True)
+class EcuSetup:
+    """What one :class:`BenchEcu` is built from, loaded and checked before its bus opens
+    (:meth:`BenchEcu.setup`): plant config, the plant (compiled), DBC codec (bus load checked)
+    and the injector."""
+
+    plant_cfg: PlantConfig
+    plant: BrdctPlant
+    codec: BusCodec
+    injector: Injector | None
+
+    def reads(self) -> list[tuple[int, bool]]:
+        """(ID, extended) of every frame the bench reads: the kernel filter on SocketCAN."""
+        return [(self.codec.frame_id(n), self.codec.is_extended(n)) for n in ("CTRL_CMD", "CTRL_STATUS")]
+
+
 class BenchEcu(BusNode):
-    """The virtual bench node on ``bus``."""
+    """The virtual bench node on ``bus``.
+
+    Everything slow or refusable is loaded and checked by :meth:`setup` (one line, before a bus
+    opens); a front builds the ECU from that setup once its bus is open.
+    """
+
+    NAME = "bench"
+    RUNLOG_PREFIX = "ecu_"
+    STATS_FILE = "ecu_rx_stats.json"
+
+    @classmethod
+    def setup(
+        cls, node: NodeConfig, *, plant_cfg: PlantConfig | None = None, codec: BusCodec | None = None,
+        injector: Injector | None = None,
+    ) -> EcuSetup:  # fmt: skip
+        """Load and check the configs, the DBC (bus load, one sensor cycle) and the injector; build the plant."""
+        codec = checked_codec(node, codec)[0]
+        pc = plant_cfg or load_plant(node.plant)
+        period = codec.cycle_time_s("BENCH_SPEED")
+        for name in contract.SENSOR_SET:
+            if abs(codec.cycle_time_s(name) - period) > 1e-9:
+                raise UserError(f"{codec.path}: the sensor set frames must share one cycle time ({name})")
+        if injector is not None and node.timing.mode == "lockstep" and injector.breaks_lockstep():
+            raise UserError(
+                f"sim-ecu: fault {injector.breaks_lockstep()[0]!r} breaks lockstep sensor sets (the controller only runs on "
+                "complete sets): use timing mode realtime"
+            )
+        # numba when installed (the bench's whole period is one kernel call, ~10 us instead of ~330 us
+        # interpreted: a 1 kHz bench and controller sharing one interpreter need that budget); compiled
+        # here, before any loop starts
+        return EcuSetup(pc, BrdctPlant(pc, compiled=None), codec, injector)
 
     def __init__(
         self,
@@ -144,30 +184,21 @@ class BenchEcu(BusNode):
         stop: StopFlag | None = None,
         clock: Any = time.monotonic,
         injector: Injector | None = None,
+        setup: EcuSetup | None = None,
+        rt: Any = None,
     ) -> None:
-        super().__init__(node, bus, out_dir, codec=codec, stop=stop, clock=clock)
-        self.injector = injector
+        setup = setup or self.setup(node, plant_cfg=plant_cfg, codec=codec, injector=injector)
+        super().__init__(node, bus, out_dir, codec=setup.codec, stop=stop, clock=clock, rt=rt)
+        self.injector = setup.injector
         self._delayed: list[tuple[float, int, int, bytes, tuple[bool, bool]]] = []  # (due t_k, seq, id, data, format)
         self._t_inject = 0.0  # the cycle time the injector judges its windows by
         self._delay_seq = 0
         self.injected_rx_drops = 0
-        self.plant_cfg = plant_cfg or load_plant(node.plant)
+        self.plant_cfg = setup.plant_cfg
         pc, ecu = self.plant_cfg, node.ecu
-        self.period = self.codec.cycle_time_s("BENCH_SPEED")
-        for name in contract.SENSOR_SET:
-            if abs(self.codec.cycle_time_s(name) - self.period) > 1e-9:
-                raise UserError(f"{self.codec.path}: the sensor set frames must share one cycle time ({name})")
+        self.period = self.tick_s = self.codec.cycle_time_s("BENCH_SPEED")
         self.status_every = max(1, round(self.codec.cycle_time_s("BENCH_STATUS") / self.period))
-        self.lockstep = node.timing.mode == "lockstep"
-        if injector is not None and self.lockstep and injector.breaks_lockstep():
-            raise UserError(
-                f"sim-ecu: fault {injector.breaks_lockstep()[0]!r} breaks lockstep sensor sets (the controller only runs on "
-                "complete sets): use timing mode realtime"
-            )
-        # numba when installed (the bench's whole period is one kernel call, ~10 us instead of ~330 us
-        # interpreted: a 1 kHz bench and controller sharing one interpreter need that budget); compiled
-        # here, before any loop starts
-        self.plant = BrdctPlant(pc, compiled=None)
+        self.plant = setup.plant
         self.sensors = SensorModel(pc)
         self.plant.preload(PlantCommand(ecu.preload_t_ps_nm, ecu.preload_force1_n, ecu.preload_force2_n))
         self.n_sub = max(1, round(self.period / pc.integration_step_s))
@@ -179,14 +210,11 @@ class BenchEcu(BusNode):
         self.cmd_rx = RxMonitor(self.codec, ["CTRL_CMD"], timeout_factor=node.rx.timeout_factor,
                                 max_delta_counter=node.rx.max_delta_counter, bad_counter_limit=node.rx.bad_counter_limit)
         self.supervisor = _Supervisor(ecu.shift_request_at_s, max(1, round(self.codec.cycle_time_s("SUPERVISOR_REQ") / self.period))) if ecu.supervisor else None
-        self.echo = EchoFilter(echoes_own_frames(node.bus))
-        self._ids = {n: self.codec.frame_id(n) for n in self.codec.names}
-        self._format = {n: (self.codec.is_extended(n), self.codec.is_fd(n)) for n in self.codec.names}  # the DBC's
+        self.encoder = FrameEncoder(self.codec, self.codec.names)
         self._clip = {
             n: {s: self.codec.signal_range(n, s) for s in self.codec.signal_names(n)}
             for n in (*contract.SENSOR_SET, "BENCH_STATUS")
         }
-        self._counters = dict.fromkeys(self.codec.names, 0)
         self.state = BenchState.INIT
         self.safe_reason: str | None = None
         self.heartbeat_lost = False
@@ -198,69 +226,38 @@ class BenchEcu(BusNode):
         self._reply: dict[str, float] | None = None
         self._hb_seen = False
         self.finished = False
-        self.done = False
-        self.end_reason = "running"
-        self.frames_rx = 0
-        self.frames_tx = 0
-        self.ticker: DeadlineTicker | None = None
-        self.runlog: RunLog | None = None
-        self.writer = BackgroundWriter("bench", inline=True)  # replaced at open(): a writer thread in realtime
         self._truth_file: Any = None
         self._truth: Any = None
-        self._open = False
-        self._t0 = 0.0
         self._phase = "handshake"
         self._wait_since = 0.0
+        self._rt_published = False  # realtime: a set was published since the bench left INIT
+        self._rt_after = 0  # realtime: cycles run since the scenario finished (the end grace)
+        self._rt_grace = 1
 
-    # -- lifecycle --------------------------------------------------------------------------
+    # -- lifecycle (the base's hooks) --------------------------------------------------------
 
-    def __enter__(self) -> BenchEcu:
-        self.open()
-        return self
+    def _keeps_runlog(self) -> bool:
+        return self.node.ecu.runlog
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
-        self.close()
+    def _open_outputs(self) -> None:
+        self._truth_file, self._truth = self._open_csv(self.out_dir / "ecu_truth.csv", truth_columns())
 
-    def open(self) -> None:
-        if self._open:
-            return
-        self._open = True
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        rl = self.node.runlog
-        self.writer = BackgroundWriter("bench", capacity=rl.writer_queue, inline=self.lockstep)  # truth rows, run log
-        if rl.enabled and self.node.ecu.runlog:
-            self.runlog = RunLog(self.out_dir, self.codec, name=f"ecu_{rl.name}", fmt=rl.format,
-                                 decoded_csv=rl.decoded_csv, channel=str(self.node.bus.channel), decode_at_close=not self.lockstep)
-        self._truth_file = open(self.out_dir / "ecu_truth.csv", "w", newline="", encoding="utf-8")  # noqa: SIM115
-        self._truth = csv.writer(self._truth_file, lineterminator="\n")
-        self._truth.writerow(truth_columns())
-        self._t0 = self.clock()
-
-    def close(self) -> None:
-        if not self._open:
-            return
-        self._open = False
-        self.writer.close()  # every queued truth row and frame written before the files close
-        try:
-            (self.out_dir / "ecu_rx_stats.json").write_text(json.dumps(self.rx_stats(), indent=2) + "\n", encoding="utf-8")
-        finally:
-            if self._truth_file is not None:
-                self._truth_file.close()
-            if self.runlog is not None:
-                self.runlog.close()
+    def _close_outputs(self) -> None:
+        if self._truth_file is not None:
+            self._truth_file.close()
 
     # -- rx ---------------------------------------------------------------------------------
 
-    def receive(self, msg: can.Message, t_s: float) -> None:
-        if self.echo.is_echo(msg):
-            return
-        dec = self.codec.decode_message(msg)  # keyed by (ID, ID format); remote/CAN FD/error frames told apart
+    def _rx_dropped(self, dec: DecodedFrame) -> bool:
         if self.injector is not None and self.injector.apply_rx(self.k * self.period, dec.name):
             self.injected_rx_drops += 1  # heartbeat loss: the bench never saw this frame
+            return True
+        return False
+
+    def receive(self, msg: can.Message, t_s: float) -> None:
+        dec = self._accept(msg)  # echo filter, decode, injected receive drops, counted, run log
+        if dec is None:
             return
-        self.frames_rx += 1
-        if self.runlog is not None:
-            self.writer.put(self.runlog.rx, msg, dec)
         if dec.name == "CTRL_STATUS":
             if self.hb.update(dec, t_s):
                 self._hb_seen = True
@@ -288,13 +285,11 @@ class BenchEcu(BusNode):
         self.heartbeat_lost = self.heartbeat_lost or heartbeat
 
     def _send(self, name: str, signals: dict[str, float], counter: int | None = None) -> None:
-        if counter is None:
-            counter = self._counters[name]
-            self._counters[name] = next_counter(counter)
-        data = self.codec.encode(name, signals, counter)
-        fmt = self._format[name]
+        data = self.encoder.encode(name, signals, counter)
+        fid, extended, fd = self.encoder.formats[name]
+        fmt = (extended, fd)
         if self.injector is None:
-            self._send_raw(self._ids[name], data, fmt)
+            self._send_raw(fid, data, fmt)
             return
         t = self._t_inject
         for fid, out, delay in self.injector.apply_tx(t, name, signals, data):
@@ -317,16 +312,12 @@ class BenchEcu(BusNode):
 
     def _send_raw(self, frame_id: int, data: bytes, fmt: tuple[bool, bool] = (False, False)) -> None:
         """Send one frame; ``fmt`` is (29-bit ID, CAN FD) as the DBC gives them (babble: classic 11-bit)."""
-        extended, fd = fmt
-        msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=extended, is_fd=fd, timestamp=time.time())
+        msg = can_frame(frame_id, data, *fmt)
         try:
             self.bus.send(msg)
         except can.CanError as exc:
             raise UserError(f"sim-ecu: send failed on {bus_label(self.node.bus)}: {exc}") from None
-        self.echo.sent(msg)
-        self.frames_tx += 1
-        if self.runlog is not None:
-            self.writer.put(self.runlog.tx, msg)
+        self._sent(msg)
 
     def _clipped(self, name: str, values: dict[str, float]) -> dict[str, float]:
         rng = self._clip[name]
@@ -461,71 +452,60 @@ class BenchEcu(BusNode):
 
     # -- realtime ---------------------------------------------------------------------------
 
-    def _run_realtime(self) -> None:
-        gc.collect()
-        gc.freeze()  # set-up objects out of the collector's way: shorter pauses in the loop
-        ticker = self.ticker = DeadlineTicker(self.period, clock=self.clock)
-        ticker.start()
-        t0 = ticker.t0
-        recv, clock = self.bus.recv, self.clock
-        grace = max(1, round(self.node.timeouts.end_grace_s / self.period))
-        after = 0
-        published = False
-        while True:
-            while (left := ticker.remaining()) > 0:
-                msg = recv(left)
-                if msg is not None:
-                    self.receive(msg, clock() - t0)
-            n = ticker.tick()
-            wake = clock()
-            now_s = wake - t0
-            if self.stop and not self.finished:
-                self.finished = True
-                self.end_reason = f"stopped by {self.stop.reason}"
-            if self._latest_cmd is not None:
-                cmd = self._command_from(self._latest_cmd[1])
-            else:
-                cmd = self.cmd
-            if self.state == BenchState.INIT:
-                if self._hb_seen and self.cmd_mode == CtrlMode.ARMED:
-                    self.state = BenchState.NORMAL
-                elif now_s > self.node.timeouts.start_s:
-                    raise EcuError(f"no armed controller within {self.node.timeouts.start_s:g} s on {bus_label(self.node.bus)}")
-            if self.state == BenchState.INIT:
-                self._held_s += self.period
-                self.publish(0, 0.0, record=False)  # hold the operating point, plant frozen
-            else:
-                if published:  # the period since the last publish, with the command that answered it (as lockstep)
-                    self.integrate(cmd)
-                    if not self.finished:
-                        self.k += 1
-                        if self.k >= self.steps:
-                            self.finished = True
-                            self.end_reason = "scenario complete"
-                    else:
-                        after += 1
-                # after the supervisor's stop (scenario end) the controller ends: its silence is no fault then
-                if self.state == BenchState.NORMAL and not self.finished and not self.hb.valid("CTRL_STATUS", now_s):
-                    self.enter_safe("controller heartbeat lost", heartbeat=True)
-                self.publish(self.k, self.k * self.period, record=not self.finished)
-                published = True
-            ticker.end_cycle()
-            runaway = self.realtime_check(clock() - wake, ticker.remaining(), n)
-            if runaway is not None:  # the self-check dropped the process to SCHED_OTHER: the bench goes safe
-                self.enter_safe(f"realtime: {runaway}")
-            if self.finished and (after >= grace or self.state == BenchState.INIT):
-                break
+    # the base's loop: absolute-deadline ticks at the sensor period
+
+    def _rt_begin(self, t0: float) -> None:
+        self._rt_grace = max(1, round(self.node.timeouts.end_grace_s / self.period))
+        self._rt_after = 0
+        self._rt_published = False
+
+    def _rt_cycle(self, n: int, now_s: float) -> None:
+        """Integrate the period since the last publish with the latest command, then publish the set of ``t_k``."""
+        if self.stop and not self.finished:
+            self.finished = True
+            self.end_reason = f"stopped by {self.stop.reason}"
+        if self._latest_cmd is not None:
+            cmd = self._command_from(self._latest_cmd[1])
+        else:
+            cmd = self.cmd
+        if self.state == BenchState.INIT:
+            if self._hb_seen and self.cmd_mode == CtrlMode.ARMED:
+                self.state = BenchState.NORMAL
+            elif now_s > self.node.timeouts.start_s:
+                raise EcuError(f"no armed controller within {self.node.timeouts.start_s:g} s on {bus_label(self.node.bus)}")
+        if self.state == BenchState.INIT:
+            self._held_s += self.period
+            self.publish(0, 0.0, record=False)  # hold the operating point, plant frozen
+        else:
+            if self._rt_published:  # the period since the last publish, with the command that answered it (as lockstep)
+                self.integrate(cmd)
+                if not self.finished:
+                    self.k += 1
+                    if self.k >= self.steps:
+                        self.finished = True
+                        self.end_reason = "scenario complete"
+                else:
+                    self._rt_after += 1
+            # after the supervisor's stop (scenario end) the controller ends: its silence is no fault then
+            if self.state == BenchState.NORMAL and not self.finished and not self.hb.valid("CTRL_STATUS", now_s):
+                self.enter_safe("controller heartbeat lost", heartbeat=True)
+            self.publish(self.k, self.k * self.period, record=not self.finished)
+            self._rt_published = True
+
+    def _on_runaway(self, n: int, reason: str) -> None:
+        """The self-check dropped the process to SCHED_OTHER: the bench goes safe."""
+        self.enter_safe(f"realtime: {reason}")
+
+    def _rt_after_cycle(self, n: int) -> bool:
+        return self.finished and (self._rt_after >= self._rt_grace or self.state == BenchState.INIT)
+
+    def _rt_end(self) -> None:
         self.done = True
 
     # -- front ------------------------------------------------------------------------------
 
     def run(self) -> EcuResult:
-        self.open()
-        if self.lockstep:
-            self._run_lockstep()
-        else:
-            self._run_realtime()
-        return self.result()
+        return super().run()  # type: ignore[no-any-return]
 
     def rx_stats(self) -> dict[str, Any]:
         hb, cmd = self.hb.stats().as_dict(), self.cmd_rx.stats().as_dict()
@@ -535,20 +515,15 @@ class BenchEcu(BusNode):
             "messages": {**hb["messages"], **cmd["messages"]},
             "unknown_ids": cmd["unknown_ids"],
             "not_data_frames": cmd["not_data_frames"],
-            "frames_received": self.frames_rx,
-            "frames_sent": self.frames_tx,
-            "echoes_dropped": self.echo.echoes,
+            **self._frame_stats(),
         }
         if inject is not None:
             doc["inject"] = inject
-        if self.runlog is not None:
-            self.writer.sync()  # every frame handed to the writer counted before the summary
-            doc["runlog"] = self.runlog.summary()
-        doc["writer"] = self.writer.stats()
+        doc.update(self._output_stats())
         return doc
 
     def result(self) -> EcuResult:
-        ts = None if self.ticker is None else self.ticker.stats().as_dict()
+        ts = None if (stats := self.timing_stats()) is None else stats.as_dict()
         return EcuResult(
             cycles=self.k,
             state=BenchState(self.state).name.lower(),

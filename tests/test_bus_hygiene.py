@@ -30,13 +30,13 @@ def test_issue13_kernel_filters_pass_exactly_the_frames_read(monkeypatch, tmp_pa
     seen: dict = {}
     monkeypatch.setattr(interfaces, "make_bus", lambda iface, channel, **kw: seen.update(kw) or object())
     node = load_node_config()
-    svc = ControllerService(node, None, tmp_path, ctrl_cfg=ctrl_cfg)  # type: ignore[arg-type]
-    open_bus(replace(node.bus, interface="socketcan", channel="can0"), svc.reads())
+    setup = ControllerService.setup(node, ctrl_cfg=ctrl_cfg)  # what the service reads, known before its bus opens
+    open_bus(replace(node.bus, interface="socketcan", channel="can0"), setup.reads())
     codec = BusCodec.default()
     want = {codec.frame_id(n) for n in ("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE", "BENCH_STATUS", "SUPERVISOR_REQ")}
     assert {f["can_id"] for f in seen["can_filters"]} == want and not any(f["extended"] for f in seen["can_filters"])
     seen.clear()
-    open_bus(replace(node.bus, interface="socketcan", channel="can0", kernel_filters=False), svc.reads())
+    open_bus(replace(node.bus, interface="socketcan", channel="can0", kernel_filters=False), setup.reads())
     assert "can_filters" not in seen
 
 
