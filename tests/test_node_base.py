@@ -8,6 +8,7 @@ counters of the frames a node sends are owned by its :class:`~brdct_hil.bus.node
 from __future__ import annotations
 
 import uuid
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -86,36 +87,35 @@ def test_issue10_setup_refuses_before_the_bus_opens(monkeypatch, tmp_path: Path,
             ecu_cli.run_ecu(cfg, tmp_path / "out")
 
 
-def test_issue10_service_tx_counters_are_its_encoders(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
-    node = _node(mode="realtime")
-    codec = BusCodec.default()
+@contextmanager
+def _two_ends(node):  # type: ignore[no-untyped-def]
+    """A node's bus and a peer on the same channel, shut down afterwards."""
     bus, peer = open_bus(node.bus), open_bus(node.bus)
     try:
-        with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec) as svc:
-            for k in range(21):
-                svc.transmit(k, svc.safe_command())
-            got = [codec.decode_message(m) for m in _drain(peer)]
-            assert svc.encoder.counters == {"CTRL_CMD": 21 % 16, "CTRL_STATUS": 3}
+        yield bus, peer
     finally:
         bus.shutdown()
         peer.shutdown()
+
+
+def test_issue10_service_tx_counters_are_its_encoders(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    node, codec = _node(mode="realtime"), BusCodec.default()
+    with _two_ends(node) as (bus, peer), ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec) as svc:
+        for k in range(21):
+            svc.transmit(k, svc.safe_command())
+        got = [codec.decode_message(m) for m in _drain(peer)]
+        assert svc.encoder.counters == {"CTRL_CMD": 21 % 16, "CTRL_STATUS": 3}
     assert [d.counter for d in got if d.name == "CTRL_CMD"] == [k % 16 for k in range(21)]
     assert [d.counter for d in got if d.name == "CTRL_STATUS"] == [0, 1, 2]
 
 
 def test_issue10_bench_tx_counters_are_its_encoders(tmp_path: Path, plant_cfg) -> None:  # type: ignore[no-untyped-def]
-    node = _node(mode="realtime")
-    codec = BusCodec.default()
-    bus, peer = open_bus(node.bus), open_bus(node.bus)
-    try:
-        with BenchEcu(node, bus, tmp_path, plant_cfg=plant_cfg, codec=codec) as ecu:
-            for k in range(12):
-                ecu.publish(k, k * ecu.period)
-            got = [codec.decode_message(m) for m in _drain(peer)]
-            assert ecu.encoder.counters["BENCH_SPEED"] == 12 and ecu.encoder.counters["BENCH_STATUS"] == 2
-    finally:
-        bus.shutdown()
-        peer.shutdown()
+    node, codec = _node(mode="realtime"), BusCodec.default()
+    with _two_ends(node) as (bus, peer), BenchEcu(node, bus, tmp_path, plant_cfg=plant_cfg, codec=codec) as ecu:
+        for k in range(12):
+            ecu.publish(k, k * ecu.period)
+        got = [codec.decode_message(m) for m in _drain(peer)]
+        assert ecu.encoder.counters["BENCH_SPEED"] == 12 and ecu.encoder.counters["BENCH_STATUS"] == 2
     assert [d.counter for d in got if d.name == "BENCH_TORQUE"] == [k % 16 for k in range(12)]
     assert [d.counter for d in got if d.name == "BENCH_STATUS"] == [0, 1]
 
