@@ -505,11 +505,6 @@ class ControllerService(BusNode):
         self.ctrl = ShiftController(self.cfg, self.design)
         self._last_shift_req = None
 
-    def _end(self, reason: str) -> None:
-        if not self.done:
-            self.done = True
-            self.end_reason = reason
-
     # -- tx ---------------------------------------------------------------------------------
 
     def _send(self, name: str, signals: dict[str, float], counter: int) -> None:
@@ -600,7 +595,7 @@ class ControllerService(BusNode):
             self.idle_heartbeat()
         recv = self.bus.recv
         while not self.done and (msg := recv(0.0)) is not None:
-            self.receive(msg, self.cycles.next * self.dt)
+            self.receive(msg, self._ls_time_s())
         return self.k - k0
 
     def run(self) -> ServiceResult:
@@ -611,16 +606,24 @@ class ControllerService(BusNode):
         if self.stop and not self.done:
             self._end(f"stopped by {self.stop.reason}")
 
-    def _run_lockstep(self) -> None:
-        recv = self.bus.recv
-        while not self.done and not self.stop:
-            if self.k < 0:
-                self.idle_heartbeat()
-            msg = recv(0.005 if self.k < 0 else 0.05)
-            if msg is not None:
-                self.receive(msg, self.cycles.next * self.dt)
-            elif not self.done:
-                self._check_peer()
+    # lockstep (the base's loop): cycles run as sensor sets complete; a heartbeat until the first
+
+    def _ls_running(self) -> bool:
+        if self.done or self.stop:
+            return False
+        if self.k < 0:
+            self.idle_heartbeat()
+        return True
+
+    def _ls_wait_s(self) -> float:
+        return 0.005 if self.k < 0 else 0.05
+
+    def _ls_time_s(self) -> float:
+        return self.cycles.next * self.dt
+
+    def _ls_after(self, msg: can.Message | None) -> None:
+        if msg is None and not self.done:
+            self._check_peer()
 
     # realtime (the base's loop): absolute-deadline ticks; with ``timing.trigger: sensor_set`` a cycle starts
     # as soon as the sensor set is complete with new counters, and on the (re-anchored) deadline only when it
@@ -692,10 +695,10 @@ class ControllerService(BusNode):
 
     def timing(self) -> dict[str, Any] | None:
         """Ticker statistics plus the trigger, deadline fallbacks and rx -> tx latency (us)."""
-        ts = self.timing_stats()
+        ts = super().timing()
         if ts is None:
             return None
-        return {**ts.as_dict(), "trigger": self.node.timing.trigger, "fallbacks": self.fallbacks,
+        return {**ts, "trigger": self.node.timing.trigger, "fallbacks": self.fallbacks,
                 "rx_tx_us": percentiles([v * 1e6 for v in self._rx_tx], TAIL_QS),
                 "rx_tx_kernel_us": percentiles([v * 1e6 for v in self._rx_tx_kernel], TAIL_QS)}  # fmt: skip
 

@@ -433,22 +433,30 @@ class BenchEcu(BusNode):
     def poll(self) -> bool:
         """Cooperative lockstep: handle pending frames, then advance; True on progress."""
         recv = self.bus.recv
-        t_k = self.k * self.period
+        t_k = self._ls_time_s()
         while (msg := recv(0.0)) is not None:
             self.receive(msg, t_k)
         return self.advance()
 
-    def _run_lockstep(self) -> None:
-        recv = self.bus.recv
-        while not self.done:
-            if self.stop and self._phase == "handshake":
-                self._finish(f"stopped by {self.stop.reason}")
-                break
-            msg = recv(0.002 if self._reply is None else 0.0)
-            if msg is not None:
-                self.receive(msg, self.k * self.period)
-            while self.advance():
-                pass
+    # the base's loop: frame by frame, the state machine advanced after each wait
+
+    def _ls_running(self) -> bool:
+        if self.done:
+            return False
+        if self.stop and self._phase == "handshake":
+            self._finish(f"stopped by {self.stop.reason}")
+            return False
+        return True
+
+    def _ls_wait_s(self) -> float:
+        return 0.002 if self._reply is None else 0.0
+
+    def _ls_time_s(self) -> float:
+        return self.k * self.period
+
+    def _ls_after(self, msg: can.Message | None) -> None:
+        while self.advance():
+            pass
 
     # -- realtime ---------------------------------------------------------------------------
 
@@ -523,7 +531,6 @@ class BenchEcu(BusNode):
         return doc
 
     def result(self) -> EcuResult:
-        ts = None if (stats := self.timing_stats()) is None else stats.as_dict()
         return EcuResult(
             cycles=self.k,
             state=BenchState(self.state).name.lower(),
@@ -532,6 +539,6 @@ class BenchEcu(BusNode):
             frames_rx=self.frames_rx,
             frames_tx=self.frames_tx,
             rx_stats=self.rx_stats(),
-            timing=ts,
+            timing=self.timing(),
             failure=f"the bench ended in its safe state ({self.safe_reason})" if self.state == BenchState.SAFE_STATE else None,
         )

@@ -17,7 +17,6 @@ import pytest
 import yaml
 
 from brdct_hil import softhil
-from brdct_hil.bus import node as node_mod
 from brdct_hil.bus.codec import BusCodec
 from brdct_hil.bus.interfaces import load_node_config, node_config_to_mapping, open_bus
 from brdct_hil.bus.node import BusNode
@@ -122,9 +121,8 @@ def test_issue10_bench_tx_counters_are_its_encoders(tmp_path: Path, plant_cfg) -
 
 @pytest.mark.parametrize("cls", [ControllerService, BenchEcu])
 def test_issue10_lifecycle_and_realtime_loop_are_the_bases(cls: type) -> None:
-    for name in ("open", "close", "__enter__", "__exit__", "_run_realtime", "_accept", "_sent", "realtime_check"):
+    for name in ("open", "close", "__enter__", "__exit__", "_run_lockstep", "_run_realtime", "_accept", "_sent", "realtime_check"):
         assert getattr(cls, name) is getattr(BusNode, name), f"{cls.__name__}.{name} is its own copy"
-    assert "_run_realtime" not in vars(cls) and "_tx_counter" not in vars(node_mod)
 
 
 @pytest.mark.parametrize("kind", ["service", "bench"])

@@ -3,8 +3,8 @@
 In the spirit of python-can's ``BusABC`` the base owns the machinery and a node overrides a few
 hooks: :class:`BusNode` owns the lifecycle (``open``/``close`` once each, context manager, the
 output folder, the writer and the run log), the frame bookkeeping on both sides (echo filter,
-frame counters, run log), the realtime loop skeleton (absolute-deadline ticks, receive until the
-deadline, one cycle, the realtime self-check), the statistics common to both nodes and the
+frame counters, run log), both timing loops (lockstep: frame by frame in simulated time;
+realtime: absolute-deadline ticks, receive until the deadline, one cycle, the realtime self-check), the statistics common to both nodes and the
 ticker's timing. :class:`FrameEncoder` is the one place a node's TX frames are encoded: it owns
 the node's E2E counters, as opendbc's packer does.
 """
@@ -77,8 +77,8 @@ class BusNode:
 
     Hooks a node overrides: :meth:`_open_outputs` / :meth:`_close_outputs` (its own files),
     :meth:`_before_close` (the last frames), :meth:`_rx_dropped` (a frame the node never sees),
-    :meth:`rx_stats` and :meth:`result`, the lockstep loop :meth:`_run_lockstep`, and the parts of
-    the realtime loop: :meth:`_rt_begin`, :meth:`_rt_running`, :meth:`_cycle_due`,
+    :meth:`rx_stats` and :meth:`result`, the parts of the lockstep loop (:meth:`_ls_running`,
+    :meth:`_ls_wait_s`, :meth:`_ls_time_s`, :meth:`_ls_after`) and those of the realtime loop: :meth:`_rt_begin`, :meth:`_rt_running`, :meth:`_cycle_due`,
     :meth:`_rx_time_s`, :meth:`_rt_tick`, :meth:`_rt_cycle`, :meth:`_on_runaway`,
     :meth:`_rt_after_cycle`, :meth:`_rt_end`.
     """
@@ -224,7 +224,28 @@ class BusNode:
         """After the loop, before the result."""
 
     def _run_lockstep(self) -> None:
+        """Frame by frame: wait for the next frame (at most :meth:`_ls_wait_s`), hand it over at the simulated
+        time :meth:`_ls_time_s`, then let the node act (:meth:`_ls_after`); while :meth:`_ls_running`."""
+        recv = self.bus.recv
+        while self._ls_running():
+            msg = recv(self._ls_wait_s())
+            if msg is not None:
+                self.receive(msg, self._ls_time_s())
+            self._ls_after(msg)
+
+    def _ls_running(self) -> bool:
+        """Checked before each wait (a node may act here: a heartbeat, its end)."""
+        return not self.done
+
+    def _ls_wait_s(self) -> float:
         raise NotImplementedError
+
+    def _ls_time_s(self) -> float:
+        """The simulated time [s] a frame received now is judged at."""
+        raise NotImplementedError
+
+    def _ls_after(self, msg: can.Message | None) -> None:
+        """After each wait, with the frame received (None: none came)."""
 
     def _run_realtime(self) -> None:
         """Absolute-deadline ticks at :attr:`tick_s`: receive until the deadline (or until a cycle is
@@ -288,6 +309,12 @@ class BusNode:
     def _rt_end(self) -> None:
         """The realtime loop ended."""
 
+    def _end(self, reason: str) -> None:
+        """The node is done, for ``reason`` (the first reason stays)."""
+        if not self.done:
+            self.done = True
+            self.end_reason = reason
+
     def realtime_check(self, work_s: float, slack_s: float, n: int) -> str | None:
         """Per-cycle realtime self-check: the reason once a cycle ran away (reported once), else None.
 
@@ -334,3 +361,8 @@ class BusNode:
 
     def timing_stats(self) -> TickStats | None:
         return None if self.ticker is None else self.ticker.stats()
+
+    def timing(self) -> dict[str, Any] | None:
+        """The realtime ticker's statistics (None in lockstep: no ticker)."""
+        ts = self.timing_stats()
+        return None if ts is None else ts.as_dict()
