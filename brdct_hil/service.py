@@ -119,13 +119,12 @@ def _reads(codec: BusCodec) -> list[tuple[int, bool]]:
 
 @dataclass(frozen=True)
 class ServiceSetup:
-    """What one :class:`ControllerService` is built from, loaded and checked before its bus opens
-    (:meth:`ControllerService.setup`): controller config, feedback design, its first core (the
-    estimator designed), DBC codec (bus load checked) and safety parameters."""
+    """What a :class:`ControllerService` is built from, loaded and checked before its bus opens
+    (:meth:`ControllerService.setup`): controller config, feedback design, DBC codec (bus load
+    checked) and safety parameters."""
 
     ctrl_cfg: ControllerConfig
     feedback: FeedbackDesign
-    core: ShiftController
     codec: BusCodec
     safety: SafetyParams
 
@@ -169,7 +168,8 @@ class ControllerService(BusNode):
         # the node config's rx section (E2E / freshness) stays authoritative, as before the safety layer
         params = replace(params, rx=replace(params.rx, timeout_factor=rx.timeout_factor,
                                             max_delta_counter=rx.max_delta_counter, bad_counter_limit=rx.bad_counter_limit))  # fmt: skip
-        return ServiceSetup(cfg, design, ShiftController(cfg, design), codec, params)
+        ShiftController(cfg, design)  # designs the core's estimator now (the DARE; cached for every core of this process)
+        return ServiceSetup(cfg, design, codec, params)
 
     def __init__(
         self,
@@ -192,7 +192,7 @@ class ControllerService(BusNode):
         self.dt = self.tick_s = cfg.sample_time_s
         self.status_every = max(1, round(self.codec.cycle_time_s("CTRL_STATUS") / self.dt))
         self.design = setup.feedback
-        self.ctrl = setup.core
+        self.ctrl = ShiftController(cfg, self.design)
         self.safety = SafetyLayer(self.codec, setup.safety, cfg)
         self.monitor: RxMonitor = self.safety.rx.monitor  # E2E/freshness statistics (rx_stats.json)
         self.sender = self.safety.sender(lambda msg: self.bus.send(msg))

@@ -126,12 +126,10 @@ class _Supervisor:
 
 @dataclasses.dataclass(frozen=True)
 class EcuSetup:
-    """What one :class:`BenchEcu` is built from, loaded and checked before its bus opens
-    (:meth:`BenchEcu.setup`): plant config, the plant (compiled), DBC codec (bus load checked)
-    and the injector."""
+    """What a :class:`BenchEcu` is built from, loaded and checked before its bus opens
+    (:meth:`BenchEcu.setup`): plant config, DBC codec (bus load checked) and the injector."""
 
     plant_cfg: PlantConfig
-    plant: BrdctPlant
     codec: BusCodec
     injector: Injector | None
 
@@ -156,7 +154,7 @@ class BenchEcu(BusNode):
         cls, node: NodeConfig, *, plant_cfg: PlantConfig | None = None, codec: BusCodec | None = None,
         injector: Injector | None = None,
     ) -> EcuSetup:  # fmt: skip
-        """Load and check the configs, the DBC (bus load, one sensor cycle) and the injector; build the plant."""
+        """Load and check the configs, the DBC (bus load, one sensor cycle) and the injector; compile the plant."""
         codec = checked_codec(node, codec)[0]
         pc = plant_cfg or load_plant(node.plant)
         period = codec.cycle_time_s("BENCH_SPEED")
@@ -170,8 +168,10 @@ class BenchEcu(BusNode):
             )
         # numba when installed (the bench's whole period is one kernel call, ~10 us instead of ~330 us
         # interpreted: a 1 kHz bench and controller sharing one interpreter need that budget); compiled
-        # here, before any loop starts
-        return EcuSetup(pc, BrdctPlant(pc, compiled=None), codec, injector)
+        # here (or loaded from numba's cache: ~0.4 s), before the bus opens and any loop starts; every
+        # plant of this process then uses the compiled kernel
+        BrdctPlant(pc, compiled=None)
+        return EcuSetup(pc, codec, injector)
 
     def __init__(
         self,
@@ -198,7 +198,7 @@ class BenchEcu(BusNode):
         pc, ecu = self.plant_cfg, node.ecu
         self.period = self.tick_s = self.codec.cycle_time_s("BENCH_SPEED")
         self.status_every = max(1, round(self.codec.cycle_time_s("BENCH_STATUS") / self.period))
-        self.plant = setup.plant
+        self.plant = BrdctPlant(pc, compiled=None)
         self.sensors = SensorModel(pc)
         self.plant.preload(PlantCommand(ecu.preload_t_ps_nm, ecu.preload_force1_n, ecu.preload_force2_n))
         self.n_sub = max(1, round(self.period / pc.integration_step_s))

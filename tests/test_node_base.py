@@ -144,3 +144,16 @@ def test_issue10_open_and_close_once_each(tmp_path: Path, ctrl_cfg, plant_cfg, k
         assert not stats.exists()
     finally:
         bus.shutdown()
+
+
+def test_issue10_one_setup_builds_independent_nodes(tmp_path: Path, ctrl_cfg, plant_cfg) -> None:  # type: ignore[no-untyped-def]
+    """A setup is configuration only: every node built from it has its own core / plant state."""
+    node = _node()
+    svc_setup, ecu_setup = ControllerService.setup(node, ctrl_cfg=ctrl_cfg), BenchEcu.setup(node, plant_cfg=plant_cfg)
+    with _two_ends(node) as (bus, peer):
+        s1, s2 = (ControllerService(node, bus, tmp_path / f"s{i}", setup=svc_setup) for i in (1, 2))
+        e1, e2 = (BenchEcu(node, peer, tmp_path / f"e{i}", setup=ecu_setup) for i in (1, 2))
+        assert s1.ctrl is not s2.ctrl and s1.safety is not s2.safety and s1.encoder is not s2.encoder
+        assert e1.plant is not e2.plant and e1.encoder is not e2.encoder
+        e1.integrate(e1.safe_cmd)
+        assert e1.plant.truth() != e2.plant.truth()  # one plant advanced, the other still at its preload
