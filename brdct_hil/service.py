@@ -224,6 +224,7 @@ class ControllerService(BusNode):
         self._late: set[str] = set()  # frames of that period received after it (re-anchor the fallback deadline)
         self._set_mono: float | None = None  # monotonic time the last frame of the set was received
         self._set_stamp: float | None = None  # its receive timestamp (SocketCAN / udp: the kernel's, wall clock)
+        self.wall_clock = time.time  # the clock receive timestamps are on (a test with a fake monotonic clock fakes it too)
         self._set_arrival = 0.0  # that timestamp on the monotonic clock: the event a triggered cycle is late against
         self._rx_tx: list[float] = []  # last set frame received -> CTRL_CMD handed to the socket [s]
         self._rx_tx_kernel: list[float] = []  # the same from the kernel's receive timestamp [s]
@@ -297,7 +298,7 @@ class ControllerService(BusNode):
             elif dec.counter == self._covered_counter:
                 self._late.add(name)  # type: ignore[arg-type]
                 if len(self._late) == len(self.sensor_set.names) and self.ticker is not None:
-                    self.ticker.reanchor(received_at(msg.timestamp, self.clock(), time.time()), self.node.timing.fallback_s)
+                    self.ticker.reanchor(received_at(msg.timestamp, self.clock(), self.wall_clock()), self.node.timing.fallback_s)
                     self._late.clear()
         elif self.lockstep and (name in self.sensor_set.names) and self._note_set_frame() and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
             k = self.cycles.advance(dec.counter)  # type: ignore[arg-type]
@@ -371,7 +372,7 @@ class ControllerService(BusNode):
         (the receive timestamp, wall clock, mapped onto the monotonic clock; never later than now)."""
         now = self.clock()
         self._set_mono, self._set_stamp = now, stamp
-        self._set_arrival = received_at(stamp, now, time.time())
+        self._set_arrival = received_at(stamp, now, self.wall_clock())
 
     def _latency(self) -> None:
         """Realtime, after a triggered cycle: rx -> tx (the last frame of its sensor set received -> CTRL_CMD
@@ -510,7 +511,7 @@ class ControllerService(BusNode):
     def _send(self, name: str, signals: dict[str, float], counter: int) -> None:
         msg = self.encoder.message(name, self.encoder.encode(name, signals, counter))
         res = self.sender.send(msg)  # allow-list, bounded retries of ENOBUFS; never raises
-        self._cmd_mono, self._cmd_wall = self.clock(), time.time()
+        self._cmd_mono, self._cmd_wall = self.clock(), self.wall_clock()
         if not res.ok:  # a comms fault for the bus health (consecutive failures fault), the frame is lost
             self.events |= FaultBit.BUS_ERROR
             self.send_errors += 1
@@ -632,7 +633,7 @@ class ControllerService(BusNode):
     def _rt_begin(self, t0: float) -> None:
         """Frames queued before the loop: checked and logged, no cycle on them; the sets start empty."""
         self._t0 = t0
-        recv, clock, wall = self.bus.recv, self.clock, time.time
+        recv, clock, wall = self.bus.recv, self.clock, self.wall_clock
         wall0 = wall()
         while (msg := recv(0.0)) is not None:
             self.receive(msg, received_at(msg.timestamp, clock(), wall()) - t0)
@@ -649,7 +650,7 @@ class ControllerService(BusNode):
 
     def _rx_time_s(self, msg: can.Message, t0: float) -> float:
         """Freshness from when the frame reached the host (its receive timestamp), not when it was read."""
-        return received_at(msg.timestamp, self.clock(), time.time()) - t0
+        return received_at(msg.timestamp, self.clock(), self.wall_clock()) - t0
 
     def _rt_tick(self, ticker: DeadlineTicker) -> int:
         self._triggered = triggered = self._cycle_due()

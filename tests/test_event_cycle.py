@@ -103,6 +103,10 @@ def test_issue13_deadline_trigger_ignores_the_set(tmp_path: Path, ctrl_cfg) -> N
 # -- one core step per bench period; freshness from the receive timestamp (scripted bus, fake clock) --
 
 
+#: The scripted runs' wall clock is the fake monotonic clock shifted (receive stamps and the service agree).
+_WALL_OFFSET_S = 1.7e9
+
+
 class _ScriptBus:
     """A bus whose frames arrive at scripted times of a fake monotonic clock (deterministic realtime).
 
@@ -119,7 +123,7 @@ class _ScriptBus:
             t, msg = self.script[self.i]
             self.i += 1
             self.clock.t = max(self.clock.t, t)
-            msg.timestamp = time.time() - self.age_s
+            msg.timestamp = self.clock.t + _WALL_OFFSET_S - self.age_s  # on the fake clock: deterministic under load
             return msg
         self.clock.t += max(timeout or 0.0, 1e-6)
         return None
@@ -155,6 +159,7 @@ def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s:
                    service=replace(node.service, max_duration_s=(sets - 5) * 0.001, trace=True))  # fmt: skip
     bus = _ScriptBus(clk, frames, age_s)
     svc = ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY, clock=clk)  # type: ignore[arg-type]
+    svc.wall_clock = lambda: clk.t + _WALL_OFFSET_S
     start = clk.t
     with svc:
         svc.run()
@@ -214,6 +219,7 @@ def _lockstep_after_foreign_traffic(tmp_path: Path, ctrl_cfg, rate_hz: float, wa
     node = load_node_config()
     node = replace(node, timing=replace(node.timing, mode="lockstep"), service=replace(node.service, max_duration_s=0.095))
     svc = ControllerService(node, _ScriptBus(clk, frames), tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY, clock=clk)  # type: ignore[arg-type]
+    svc.wall_clock = lambda: clk.t + _WALL_OFFSET_S
     with svc:
         svc.run()
     return svc
