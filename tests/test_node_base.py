@@ -16,8 +16,9 @@ import can
 import pytest
 import yaml
 
-from brdct_hil import softhil
+from brdct_hil import run_cli
 from brdct_hil.bus.codec import BusCodec
+from brdct_hil.bus.e2e import counter_of
 from brdct_hil.bus.interfaces import load_node_config, node_config_to_mapping, open_bus
 from brdct_hil.bus.node import BusNode
 from brdct_hil.errors import UserError
@@ -62,11 +63,11 @@ def test_issue10_fronts_build_their_node_with_the_open_bus(monkeypatch, tmp_path
         return bus
 
     monkeypatch.setattr(BusNode, "__init__", spy_init)
-    monkeypatch.setattr(softhil if front == "run" else ecu_cli, "open_bus", spy_open)
+    monkeypatch.setattr(run_cli if front == "run" else ecu_cli, "open_bus", spy_open)
     cfg = _config(tmp_path)
     with pytest.raises(UserError, match="within 0.3 s"):  # no peer on this bus: the start time-out
         if front == "run":
-            softhil.run_service(cfg, tmp_path / "out")
+            run_cli.run_service(cfg, tmp_path / "out")
         else:
             ecu_cli.run_ecu(cfg, tmp_path / "out")
     assert len(opened) == 1 and built == opened  # built once, with the bus that was opened
@@ -77,11 +78,11 @@ def test_issue10_setup_refuses_before_the_bus_opens(monkeypatch, tmp_path: Path,
     def no_bus(*_a, **_kw):  # type: ignore[no-untyped-def]
         raise AssertionError("the bus was opened before the configuration was checked")
 
-    monkeypatch.setattr(softhil if front == "run" else ecu_cli, "open_bus", no_bus)
+    monkeypatch.setattr(run_cli if front == "run" else ecu_cli, "open_bus", no_bus)
     cfg = _config(tmp_path, busload_limit_percent=1.0)
     with pytest.raises(UserError, match="bus load"):
         if front == "run":
-            softhil.run_service(cfg, tmp_path / "out")
+            run_cli.run_service(cfg, tmp_path / "out")
         else:
             ecu_cli.run_ecu(cfg, tmp_path / "out")
 
@@ -103,8 +104,8 @@ def test_issue10_service_tx_counters_are_its_encoders(tmp_path: Path, ctrl_cfg) 
         for k in range(21):
             svc.transmit(k, svc.safe_command())
         got = [codec.decode_message(m) for m in _drain(peer)]
-        assert svc.encoder.counters == {"CTRL_CMD": 21 % 16, "CTRL_STATUS": 3}
-    assert [d.counter for d in got if d.name == "CTRL_CMD"] == [k % 16 for k in range(21)]
+        assert svc.encoder.counters == {"CTRL_CMD": counter_of(21), "CTRL_STATUS": 3}
+    assert [d.counter for d in got if d.name == "CTRL_CMD"] == [counter_of(k) for k in range(21)]
     assert [d.counter for d in got if d.name == "CTRL_STATUS"] == [0, 1, 2]
 
 
@@ -115,7 +116,7 @@ def test_issue10_bench_tx_counters_are_its_encoders(tmp_path: Path, plant_cfg) -
             ecu.publish(k, k * ecu.period)
         got = [codec.decode_message(m) for m in _drain(peer)]
         assert ecu.encoder.counters["BENCH_SPEED"] == 12 and ecu.encoder.counters["BENCH_STATUS"] == 2
-    assert [d.counter for d in got if d.name == "BENCH_TORQUE"] == [k % 16 for k in range(12)]
+    assert [d.counter for d in got if d.name == "BENCH_TORQUE"] == [counter_of(k) for k in range(12)]
     assert [d.counter for d in got if d.name == "BENCH_STATUS"] == [0, 1]
 
 
