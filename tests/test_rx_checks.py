@@ -435,3 +435,17 @@ def test_safety_yaml_rules(tmp_path) -> None:  # type: ignore[no-untyped-def]
         with pytest.raises(ConfigError) as exc:
             load_safety(path)
         assert expect in str(exc.value) and str(path) in str(exc.value)
+
+
+def test_stuck_speed_near_standstill_is_exempt(params: SafetyParams) -> None:
+    """A wheel near standstill (0.002 rad/s: one encoder edge per ~0.16 s) legitimately reads a constant:
+    a 60 s realtime run braking to a stop tripped "WheelSpeed stuck at 0.002". |w| below exempt_within
+    is exempt; a frozen reading above it still trips, negative speeds included."""
+    rule = params.stuck.signals["BENCH_SPEED.WheelSpeed"]
+    assert rule.exempt_within > 0.006  # above the speed at which the encoder sees no edge in `frames` cycles
+    n = rule.frames
+    slow = StuckDetector("BENCH_SPEED.WheelSpeed", rule)
+    assert not any(slow.feed(0.002, None) for _ in range(10 * n))
+    assert not any(slow.feed(-0.002, None) for _ in range(10 * n))
+    fast = StuckDetector("BENCH_SPEED.WheelSpeed", rule)
+    assert any(fast.feed(-1.5, None) for _ in range(n))

@@ -109,7 +109,9 @@ class StuckSignalParams:
     measured ``FRAME.Signal``) -- for sensors whose noise is below one DBC step, which legitimately
     repeat while the true value is constant. Values ``<= exempt_below`` or ``>= exempt_above`` are
     end-stop / saturation readings that may repeat forever (retracted ramp, ramp end stop, a speed
-    of exactly 0 clipped at the DBC minimum).
+    of exactly 0 clipped at the DBC minimum). Values with ``|value| < exempt_within`` are exempt too:
+    a shaft at (near) standstill, whose encoder sees no edge for longer than ``frames`` cycles
+    (20 000 counts per revolution: below ~0.006 rad/s at 50 frames), legitimately reads a constant.
     """
 
     frames: int = spec("positive", within=(2, 100000), why="stuck after 2..10^5 frames (100 s at 1 ms)")
@@ -117,6 +119,7 @@ class StuckSignalParams:
     min_change: float = spec("nonneg")
     exempt_below: float = spec()
     exempt_above: float = spec()
+    exempt_within: float = spec("nonneg", default=0.0, within=(0.0, 1e3), why="a standstill band, not a range")
 
     def check(self) -> list[tuple[str, str]]:
         errors = []

@@ -136,7 +136,7 @@ class StuckDetector:
     def feed(self, value: float, ref: float | None) -> bool:
         """Account one accepted frame's value (and the excitation reference); True when stuck."""
         rule = self.rule
-        if value <= rule.exempt_below or value >= rule.exempt_above:
+        if value <= rule.exempt_below or value >= rule.exempt_above or abs(value) < rule.exempt_within:
             self.last = None
             self.run = 0
             return False
