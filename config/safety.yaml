@@ -69,14 +69,15 @@ stuck:                            # value bit-identical for `frames` accepted fr
     # Clutch1Speed sent at 1 kHz while the bench holds its INIT point: 0.68^19 = 6e-4). Angles (noise 0.1 step) and forces (0.2 step) legitimately repeat while
     # their true value is constant, so they count only while something that must move them moved
     # (`excite`): a force its command, an angle its force. Exempt bands: end stops / saturation,
-    # and for speeds |w| < exempt_within: an encoder shaft near standstill sees no edge for longer
-    # than 50 frames (wheel, 20 000 counts/rev: below 0.006 rad/s) and legitimately reads a constant
-    # (a 60 s realtime run braking to standstill tripped on "WheelSpeed stuck at 0.002"); a stuck
-    # speed sensor there is still caught by the speed-ratio checks.
-    BENCH_SPEED.PsSpeed: {frames: 50, excite: "", min_change: 0.0, exempt_below: 0.0, exempt_above: 655.35, exempt_within: 0.05}
-    BENCH_SPEED.Clutch2Speed: {frames: 50, excite: "", min_change: 0.0, exempt_below: 0.0, exempt_above: 655.35, exempt_within: 0.05}
-    BENCH_SPEED.WheelSpeed: {frames: 50, excite: "", min_change: 0.0, exempt_below: -524.288, exempt_above: 524.287, exempt_within: 0.05}
-    BENCH_STATUS.Clutch1Speed: {frames: 50, excite: "", min_change: 0.0, exempt_below: 0.0, exempt_above: 655.35, exempt_within: 0.05}
+    # and for speeds |w| < exempt_within (0.5 rad/s, ~5 rpm): near standstill an encoder's M/T speed
+    # changes by less than one DBC step between its few edges (edge error 0.05 counts: ~7 % of w),
+    # so a live reading repeats for 50 frames (a 60 s realtime run braking to standstill tripped on
+    # "WheelSpeed stuck at 0.002" and "Clutch2Speed stuck at 0.05"); a stuck speed sensor there is
+    # still caught by the speed-ratio checks, and no shift runs at 5 rpm.
+    BENCH_SPEED.PsSpeed: {frames: 50, excite: "", min_change: 0.0, exempt_below: 0.0, exempt_above: 655.35, exempt_within: 0.5}
+    BENCH_SPEED.Clutch2Speed: {frames: 50, excite: "", min_change: 0.0, exempt_below: 0.0, exempt_above: 655.35, exempt_within: 0.5}
+    BENCH_SPEED.WheelSpeed: {frames: 50, excite: "", min_change: 0.0, exempt_below: -524.288, exempt_above: 524.287, exempt_within: 0.5}
+    BENCH_STATUS.Clutch1Speed: {frames: 50, excite: "", min_change: 0.0, exempt_below: 0.0, exempt_above: 655.35, exempt_within: 0.5}
     BENCH_TORQUE.PsTorque: {frames: 50, excite: "", min_change: 0.0, exempt_below: -327.68, exempt_above: 327.67}
     BENCH_TORQUE.DriveTorque: {frames: 50, excite: "", min_change: 0.0, exempt_below: -1600.0, exempt_above: 1600.0}
     BENCH_ACTUATOR.Act1Force: {frames: 50, excite: Act1ForceCmd, min_change: 10.0, exempt_below: -2048.0, exempt_above: 2047.5}

@@ -442,7 +442,7 @@ def test_stuck_speed_near_standstill_is_exempt(params: SafetyParams) -> None:
     a 60 s realtime run braking to a stop tripped "WheelSpeed stuck at 0.002". |w| below exempt_within
     is exempt; a frozen reading above it still trips, negative speeds included."""
     rule = params.stuck.signals["BENCH_SPEED.WheelSpeed"]
-    assert rule.exempt_within > 0.006  # above the speed at which the encoder sees no edge in `frames` cycles
+    assert rule.exempt_within > 0.05  # above the speeds seen repeating (wheel 0.002, clutch 2 0.05 rad/s)
     n = rule.frames
     slow = StuckDetector("BENCH_SPEED.WheelSpeed", rule)
     assert not any(slow.feed(0.002, None) for _ in range(10 * n))

@@ -110,8 +110,8 @@ class StuckSignalParams:
     repeat while the true value is constant. Values ``<= exempt_below`` or ``>= exempt_above`` are
     end-stop / saturation readings that may repeat forever (retracted ramp, ramp end stop, a speed
     of exactly 0 clipped at the DBC minimum). Values with ``|value| < exempt_within`` are exempt too:
-    a shaft at (near) standstill, whose encoder sees no edge for longer than ``frames`` cycles
-    (20 000 counts per revolution: below ~0.006 rad/s at 50 frames), legitimately reads a constant.
+    a shaft near standstill, whose encoder's speed estimate moves by less than one DBC step between
+    its few edges, legitimately reads a constant for ``frames`` cycles.
     """
 
     frames: int = spec("positive", within=(2, 100000), why="stuck after 2..10^5 frames (100 s at 1 ms)")
