@@ -9,7 +9,8 @@ handled them):
   and DLC, counter check); only accepted frames count;
 * a sensor set is complete when all three 1 ms frames were accepted with one counter
   ``c``; its cycle index is ``k = c`` for the first set, then ``k += (c - c_prev) mod 16``
-  (a lost set still advances ``k``), the service's rule;
+  (a lost set still advances ``k``): the service's own :class:`~brdct_hil.bus.timing.LockstepSet`
+  and :class:`~brdct_hil.bus.timing.CycleCount`;
 * the controller input is :func:`~brdct_hil.bus.measure.measurement_from_frames` of the
   latest accepted values (through :class:`~brdct_hil.bus.measure.MeasurementBuilder`:
   clutch-1 speed carried forward with clutch-2 speed) with ``t_s = k * sample_time_s`` (``time_base="cycle"``; or the
@@ -48,7 +49,7 @@ import numpy as np
 
 from brdct_hil.bus.codec import BusCodec, DecodedFrame, FrameStatus
 from brdct_hil.bus.contract import SENSOR_SET, CtrlMode, ShiftRequest
-from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta
+from brdct_hil.bus.timing import CycleCount, LockstepSet
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.control.controller import ShiftController
 from brdct_hil.control.design import FeedbackDesign, design_feedback
@@ -132,10 +133,8 @@ class RerunEngine:
         self._ids = {name: codec.frame_id(name) for name in _CODES}
         self.t0: float | None = None  # log time origin (first frame of the log)
         self._t_first_set: float | None = None
-        self._set_counter: int | None = None
-        self._set_have: set[str] = set()
-        self._k = -1
-        self._last_c: int | None = None
+        self.sensor_set = LockstepSet(SENSOR_SET)  # the service's lockstep set and cycle rules (bus/timing.py)
+        self.cycles = CycleCount()
         self._pending: _Pending | None = None
         self._last_mode: int | None = None
         self._armed_before = False
@@ -194,7 +193,7 @@ class RerunEngine:
                 self._command(c, values, chunk.payload(r), float(t[r]), int(chunk.rec[r]))
                 continue
             name = _NAMES[code]
-            t_mon = (self._k + 1) * self.dt if self.time_base == "cycle" else float(t[r]) - (self.t0 or 0.0)
+            t_mon = self.cycles.next * self.dt if self.time_base == "cycle" else float(t[r]) - (self.t0 or 0.0)
             if not update(DecodedFrame(name, self._ids[name], FrameStatus.OK, values, None if c < 0 else c), t_mon):
                 self.rx_rejected += 1
                 continue
@@ -206,27 +205,18 @@ class RerunEngine:
                         self._pending.requests += 1
                     else:
                         self.ctrl.request_shift()
-            elif code < 3:
-                if c != self._set_counter:
-                    self._set_counter = c
-                    self._set_have = set()
-                if name not in self._set_have:
-                    self._set_have.add(name)
-                    if len(self._set_have) == 3:
-                        self._complete(c, float(t[r]))
+            elif code < 3 and self.sensor_set.add(name, None if c < 0 else c):
+                self._complete(c, float(t[r]))
 
     def _complete(self, c: int, t_log: float) -> None:
         if self._pending is not None:  # no CTRL_CMD answered the previous set
             self._resolve(self._pending, None)
         self.sets += 1
-        if self._last_c is None:
-            self._k = c
+        k = self.cycles.advance(c)
+        if self._t_first_set is None:
             self._t_first_set = t_log
-        else:
-            self._k += counter_delta(c, self._last_c) or COUNTER_MODULO
-        self._last_c = c
         if self.time_base == "cycle":
-            t_ctrl = sensor_set_time_s(self._k, self.dt)
+            t_ctrl = sensor_set_time_s(k, self.dt)
         else:
             assert self._t_first_set is not None
             t_ctrl = t_log - self._t_first_set
@@ -235,7 +225,7 @@ class RerunEngine:
             m: Measurement | None = self.builder.measurement({name: v(name) for name in MEASUREMENT_FRAMES}, t_ctrl)
         except KeyError:  # a frame never accepted yet (the service is not armed then)
             m = None
-        self._pending = _Pending(self._k, t_ctrl, t_log, c, m)
+        self._pending = _Pending(k, t_ctrl, t_log, c, m)
 
     def _command(self, c: int, rec_values: dict[str, float], payload: bytes, t_log: float, rec: int) -> None:
         entry = self._pending
