@@ -294,11 +294,11 @@ class ControllerService(BusNode):
                 if c is None or counter_delta(dec.counter, c) < COUNTER_MODULO // 2:  # type: ignore[arg-type]
                     self._set_counter = dec.counter
                 if len(self._fresh) == len(self.sensor_set.names) and self._set_mono is None:
-                    self._set_complete(msg.timestamp)
+                    self._set_complete(msg.timestamp, t_s + self._t0)
             elif dec.counter == self._covered_counter:
                 self._late.add(name)  # type: ignore[arg-type]
                 if len(self._late) == len(self.sensor_set.names) and self.ticker is not None:
-                    self.ticker.reanchor(received_at(msg.timestamp, self.clock(), self.wall_clock()), self.node.timing.fallback_s)
+                    self.ticker.reanchor(t_s + self._t0, self.node.timing.fallback_s)  # t_s: its receive time
                     self._late.clear()
         elif self.lockstep and (name in self.sensor_set.names) and self._note_set_frame() and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
             k = self.cycles.advance(dec.counter)  # type: ignore[arg-type]
@@ -367,12 +367,11 @@ class ControllerService(BusNode):
         self.record(k, t_s, m, cmd)
         return cmd
 
-    def _set_complete(self, stamp: float) -> None:
-        """The sensor set is complete: note when (monotonic), and when its last frame reached the host
-        (the receive timestamp, wall clock, mapped onto the monotonic clock; never later than now)."""
-        now = self.clock()
-        self._set_mono, self._set_stamp = now, stamp
-        self._set_arrival = received_at(stamp, now, self.wall_clock())
+    def _set_complete(self, stamp: float, arrival_mono: float) -> None:
+        """The sensor set is complete: note when (monotonic), its last frame's receive timestamp (wall
+        clock) and when that frame reached the host on the monotonic clock (:meth:`_rx_time_s`, the
+        time ``receive`` was given)."""
+        self._set_mono, self._set_stamp, self._set_arrival = self.clock(), stamp, arrival_mono
 
     def _latency(self) -> None:
         """Realtime, after a triggered cycle: rx -> tx (the last frame of its sensor set received -> CTRL_CMD
@@ -633,10 +632,10 @@ class ControllerService(BusNode):
     def _rt_begin(self, t0: float) -> None:
         """Frames queued before the loop: checked and logged, no cycle on them; the sets start empty."""
         self._t0 = t0
-        recv, clock, wall = self.bus.recv, self.clock, self.wall_clock
-        wall0 = wall()
+        recv, clock = self.bus.recv, self.clock
+        wall0 = self.wall_clock()
         while (msg := recv(0.0)) is not None:
-            self.receive(msg, received_at(msg.timestamp, clock(), wall()) - t0)
+            self.receive(msg, self._rx_time_s(msg, t0))
             if msg.timestamp >= wall0 or clock() - t0 > 0.05:  # caught up (or a bounded catch-up): the loop starts
                 break
         self._fresh.clear()
