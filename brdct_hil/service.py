@@ -163,11 +163,7 @@ class ControllerService(BusNode):
                 f"{node.controller}: sample_time_s {cfg.sample_time_s:g} s differs from the DBC's CTRL_CMD cycle {cmd_cycle:g} s"
             )
         design = feedback or design_feedback(cfg)
-        rx = node.rx
         params = safety or load_safety(node.path("safety"))
-        # the node config's rx section (E2E / freshness) stays authoritative, as before the safety layer
-        params = replace(params, rx=replace(params.rx, timeout_factor=rx.timeout_factor,
-                                            max_delta_counter=rx.max_delta_counter, bad_counter_limit=rx.bad_counter_limit))  # fmt: skip
         ShiftController(cfg, design)  # designs the core's estimator now (the DARE; cached for every core of this process)
         return ServiceSetup(cfg, design, codec, params)
 
@@ -193,7 +189,7 @@ class ControllerService(BusNode):
         self.status_every = max(1, round(self.codec.cycle_time_s("CTRL_STATUS") / self.dt))
         self.design = setup.feedback
         self.ctrl = ShiftController(cfg, self.design)
-        self.safety = SafetyLayer(self.codec, setup.safety, cfg)
+        self.safety = SafetyLayer(self.codec, setup.safety, cfg, e2e=node.rx)  # E2E/freshness: the node config's rx
         self.monitor: RxMonitor = self.safety.rx.monitor  # E2E/freshness statistics (rx_stats.json)
         self.sender = self.safety.sender(lambda msg: self.bus.send(msg))
         self.sensor_set = LockstepSet(contract.SENSOR_SET)

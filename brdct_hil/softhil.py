@@ -239,13 +239,20 @@ def _threaded_realtime(svc: Any, ecu: Any, stop: StopFlag, ecu_stop: StopFlag) -
 # -- two processes ------------------------------------------------------------------------
 
 
-def _run_processes(node: NodeConfig, out: Path, stop: StopFlag, timeout_s: float, inject: Sequence[str] = ()) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+def _write_run_config(node: NodeConfig, out: Path) -> Path:
+    """``DIR/softhil_config.yaml``: the node config of this run, resolved (what the two processes
+    read; ``brdct-hil replay DIR/runlog.blf --config DIR/softhil_config.yaml`` re-runs with it)."""
     cfg_path = out / "softhil_config.yaml"
     cfg_path.write_text(
-        "# resolved by brdct-hil softhil for this run (absolute paths, the run's own multicast group/port)\n"
+        "# resolved by brdct-hil softhil for this run (absolute paths, the run's own bus channel)\n"
         + yaml.safe_dump(node_config_to_mapping(node), sort_keys=False),
         encoding="utf-8",
     )
+    return cfg_path
+
+
+def _run_processes(node: NodeConfig, out: Path, stop: StopFlag, timeout_s: float, inject: Sequence[str] = ()) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    cfg_path = _write_run_config(node, out)  # what both processes read
     base = [sys.executable, "-m", "brdct_hil"]
     argv = {
         "sim-ecu": [*base, "sim-ecu", "--config", str(cfg_path), "--out", str(out), "--json-result", str(out / "ecu_result.json"),
@@ -446,6 +453,7 @@ def run_softhil(
         (out / stale).unlink(missing_ok=True)
     stop = stop if stop is not None else StopFlag()
     if interface == "virtual":
+        _write_run_config(node, out)  # for the replay of this run (the two-process path writes it for its nodes)
         ctrl, ecu, timing = _run_virtual(node, ctrl_cfg, out, stop, injector, faults)
     else:
         ctrl, ecu, timing = _run_processes(node, out, stop, timeout_s, [s.text for s in faults.specs] if faults else ())

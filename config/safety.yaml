@@ -4,14 +4,9 @@
 # Numbers marked [N] come from the nominal soft-HIL up-shift (brdct_hil.simulate.run_offline with
 # config/controller.yaml + config/plant.yaml), so that a healthy run never trips; see the comment.
 
-rx:                               # receive stage: freshness + E2E (RxMonitor) + hold-last-value.
-                                  # In the controller service the node config's rx section (timeout_factor,
-                                  # max_delta_counter, bad_counter_limit) overrides the first three keys here:
-                                  # softhil.yaml keeps 10 cycle times for realtime on a shared desktop, bench.yaml 3
-  timeout_factor: 3.0             # stale after 3 cycle times: 3 ms for the 1 ms sensor set, 30 ms for BENCH_STATUS
-                                  # (the bench heartbeat), 300 ms for SUPERVISOR_REQ
-  max_delta_counter: 2            # one lost frame tolerated (AUTOSAR E2E P1 MaxDeltaCounter)
-  bad_counter_limit: 5            # leaky window: +1 per bad frame (CRC, DLC, repeated/jumped counter), -1 per good
+rx:                               # receive stage: hold-last-value, supervisor, unknown IDs. E2E and freshness
+                                  # (timeout_factor, max_delta_counter, bad_counter_limit) are the node config's rx
+                                  # section: both nodes use them (softhil.yaml 10 cycle times, bench.yaml 3)
   hold_max_cycles: 3              # a message not usable (stale, bad window, implausible) is held at its last usable
                                   # values for at most 3 controller cycles, the 4th is a fault (HOLD_LIMIT + reason).
                                   # Silence of a 1 ms frame: fault <= 3 ms + 4 cycles + 1 cycle = 8 ms after its last frame

@@ -40,7 +40,7 @@ timeouts:
   idle_s: 2.0                 # controller: exit 2 when the bench has been silent this long
   end_grace_s: 0.05           # realtime bench: keep publishing this long after the stop request
 
-rx:                           # controller input checks (RxMonitor)
+rx:                           # E2E + freshness of this node's inputs (RxMonitor): the controller's sensor frames, the bench's CTRL_CMD
   timeout_factor: 10.0        # stale after 10 cycle times (10 ms for the sensor set, 100 ms for BENCH_STATUS).
                               # Lockstep judges freshness in simulated time (exact, any factor works). Realtime
                               # soft-HIL runs two Python nodes on a shared desktop OS, where a thread is now and

@@ -124,14 +124,13 @@ def test_default_configs_lie_inside_their_ranges_and_are_unchanged(ctrl_cfg, pla
 
 
 @pytest.mark.parametrize(("old", "new", "key"), [
-    ("  timeout_factor: 3.0 ", "  timeout_factor: 1.0e+300 ", "rx.timeout_factor"),
     ("  hold_max_cycles: 3 ", "  hold_max_cycles: 1000000000 ", "rx.hold_max_cycles"),
     ("  lock_detect_rad_s: 0.2 ", "  lock_detect_rad_s: 1.0e+300 ", "plausibility.lock_detect_rad_s"),
     ("  t_ps_rate_nm_s: 5000.0 ", "  t_ps_rate_nm_s: 1.0e+300 ", "tx.t_ps_rate_nm_s"),
     ("    mu: 0.30 ", "    mu: 1.0e+300 ", "tx.tie_up.mu"),
     ("  torque_ramp_nm_s: 1000.0 ", "  torque_ramp_nm_s: 1.0e-300 ", "safe_state.torque_ramp_nm_s"),
     ("  error_frame_limit: 20.0 ", "  error_frame_limit: 1.0e+300 ", "bus.error_frame_limit"),
-], ids=["timeout", "hold", "lock_detect", "rate", "tie_up_mu", "safe_ramp", "error_frames"])  # fmt: skip
+], ids=["hold", "lock_detect", "rate", "tie_up_mu", "safe_ramp", "error_frames"])  # fmt: skip
 def test_safety_numbers_that_would_disable_a_check_are_refused(tmp_path, old, new, key) -> None:
     """A tolerance of 1e300, a rate limit of 1e300 or a safe-state ramp of 1e-300 silently switches a
     safety mechanism off; each is refused naming the key."""

@@ -1340,3 +1340,73 @@ def test_issue9_review_console_prints_uncompared_cycles(tmp_path, capsys, short_
     assert rr["missing_command"] == 5
     assert f"not compared: {rr['missing_command']:,} sensor sets without a recorded CTRL_CMD, " \
            f"{rr['unmatched_commands']:,} recorded CTRL_CMD without a matching sensor set" in out
+
+
+# -- the re-run goes through the service's RX checks ------------------------------------------------
+
+
+def _softhil(tmp_path: Path, *inject: str) -> Path:
+    from brdct_hil.softhil import run_softhil
+
+    out = tmp_path / "sh"
+    run_softhil(out_dir=out, plot=False, inject=list(inject), mode="lockstep")
+    assert (out / "softhil_config.yaml").is_file()  # the run's resolved node config, for the re-run
+    return out
+
+
+@pytest.mark.parametrize("spec", [
+    "noise:BENCH_SPEED.PsSpeed:sigma=2.0@0.3s+0.2s",   # gradient rule
+    "out_of_range:BENCH_ACTUATOR.Act1Angle@0.3s+0.2s",  # range rule
+    "stuck:BENCH_ACTUATOR.Act2Force:value=50@0.2s+0.5s",  # stuck-at (excited by the force command)
+    "babble:0x001:rate_hz=5000@0.3s+0.2s",              # unknown-ID level
+], ids=["gradient", "range", "stuck", "babble"])  # fmt: skip
+def test_rerun_finds_the_services_trip_with_the_same_rx_checks(tmp_path, capsys, spec) -> None:
+    """Implausible frames the service held and then tripped on: the re-run judges the same frames with
+    the same RX checks, so it uses the same held values (no divergence before the trip), finds the trip
+    at the service's cycle with its reason, compares nothing of the fault ramp, and ends with the same
+    RX statistics. (A re-run with a bare E2E monitor stepped on the implausible values: 23 of 1024
+    commands diverged on the gradient case.)"""
+    out = _softhil(tmp_path, spec)
+    stats = json.loads((out / "rx_stats.json").read_text())["safety"]
+    trip = stats["transitions"][1]
+    assert trip["to"] == "fault"
+    code, _, err = replay(capsys, out / "runlog.blf", "--config", out / "softhil_config.yaml", "--out", tmp_path / "o", "--no-plots")
+    assert code == 0, err
+    s = summary(tmp_path / "o")
+    rr = s["rerun"]
+    assert rr["rx_faults"] == 1 and rr["service_faults"] == 0 and rr["rx_verdict_mismatch"] == 0
+    first = rr["first_rx_fault"]
+    assert first["t_ctrl_s"] == pytest.approx(trip["t_s"], abs=1e-9) and first["reason"] == trip["reason"]
+    assert first["fault_bits"] == trip["bits"]
+    assert rr["fault_ramp_cycles"] > 0
+    assert_bit_identical(s, rr["steps"])
+    assert rr["steps"] == round(trip["t_s"] / 1e-3)  # every armed cycle before the trip was re-run
+    assert rr["rx_checks"] == stats["rx"]  # the same checks saw the same frames
+
+
+def test_rerun_with_other_rx_rules_says_so(tmp_path, capsys) -> None:
+    """A safety file that differs from the run's: a fault only the re-run sees is an RX-verdict mismatch
+    (a divergence, the service's CTRL_STATUS stayed armed); a fault only the service saw shows as its
+    CTRL_STATUS going unarmed (service_faults) and the re-run stops stepping there too."""
+    from brdct_hil.params import CONFIG_DIR
+
+    text = (CONFIG_DIR / "safety.yaml").read_text()
+    assert "BENCH_SPEED.PsSpeed: 1.0 " in text
+    tight, loose = tmp_path / "tight.yaml", tmp_path / "loose.yaml"
+    tight.write_text(text.replace("BENCH_SPEED.PsSpeed: 1.0 ", "BENCH_SPEED.PsSpeed: 0.02 "))
+    loose.write_text(text.replace("BENCH_SPEED.PsSpeed: 1.0 ", "BENCH_SPEED.PsSpeed: 50.0 "))
+    out = _softhil(tmp_path, "noise:BENCH_SPEED.PsSpeed:sigma=2.0@0.3s+0.2s")
+    cfg = out / "softhil_config.yaml"
+    code, text_out, _ = replay(capsys, out / "runlog.blf", "--config", cfg, "--safety", tight, "--out", tmp_path / "t", "--no-plots")
+    rr = summary(tmp_path / "t")["rerun"]
+    assert code == 0 and rr["rx_verdict_mismatch"] == 1 and rr["diverged"] >= 1
+    assert "rx_verdict_mismatch" in rr["first_divergence"] and "RX verdict mismatch" in text_out
+    assert rr["first_rx_fault"]["t_ctrl_s"] < 0.3  # the noise-free PsSpeed already changes by > 0.02 per frame
+    code, _, _ = replay(capsys, out / "runlog.blf", "--config", cfg, "--safety", loose, "--out", tmp_path / "l", "--no-plots")
+    rr = summary(tmp_path / "l")["rerun"]
+    assert code == 0 and rr["rx_faults"] == 0 and rr["service_faults"] == 1 and rr["fault_ramp_cycles"] > 0
+    trip_s = json.loads((out / "rx_stats.json").read_text())["safety"]["transitions"][1]["t_s"]
+    # stepped up to the service's trip, and at most until its next CTRL_STATUS (10 ms) after it; the
+    # cycles in between (the ramp against the law) count as diverged, not as equal
+    assert round(trip_s / 1e-3) <= rr["steps"] <= round(trip_s / 1e-3) + 10
+    assert rr["equal"] == round(trip_s / 1e-3) and rr["diverged"] == rr["steps"] - rr["equal"]

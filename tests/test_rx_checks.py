@@ -160,16 +160,16 @@ def test_leaky_window_faults_then_recovers_only_when_leaked(codec: BusCodec, par
     fid = codec.frame_id("BENCH_TORQUE")
     bad = bytearray(bench.encode("BENCH_TORQUE"))
     bad[-1] ^= 0xFF
-    for _ in range(params.rx.bad_counter_limit):  # limit bad frames (fresh values keep arriving from the good ones)
+    for _ in range(rx.e2e.bad_counter_limit):  # limit bad frames (fresh values keep arriving from the good ones)
         rx.update(codec.decode(fid, bytes(bad)), 3 * MS)
     r = rx.evaluate(3 * MS)
     assert not r.ok and r.fault_bits & FaultBit.RX_CRC and r.fault_bits & FaultBit.HOLD_LIMIT
     # good frames leak the window one level each: invalid until back at 0
-    for k in range(3, 3 + params.rx.bad_counter_limit - 1):
+    for k in range(3, 3 + rx.e2e.bad_counter_limit - 1):
         bench.cycle(k)
         assert not rx.evaluate(k * MS).ok
-    bench.cycle(3 + params.rx.bad_counter_limit - 1)
-    assert rx.evaluate((3 + params.rx.bad_counter_limit - 1) * MS).ok
+    bench.cycle(3 + rx.e2e.bad_counter_limit - 1)
+    assert rx.evaluate((3 + rx.e2e.bad_counter_limit - 1) * MS).ok
 
 
 # -- freshness and the hold-last-value bound ------------------------------------------------------
@@ -184,7 +184,7 @@ def test_missing_frame_is_held_at_most_n_cycles_then_faults(codec: BusCodec, par
     before = rx.evaluate(20 * MS).measurement
     hold_max = params.rx.hold_max_cycles
     cycle_s = codec.cycle_time_s(name)
-    timeout_s = params.rx.timeout_factor * cycle_s
+    timeout_s = rx.e2e.timeout_factor * cycle_s
     stale_from = next(k for k in range(21, 100) if k * MS - last_good_k * MS > timeout_s)  # same float arithmetic
     results = run(bench, 21, stale_from + hold_max + 3, skip=(name,))
     by_k = dict(zip(range(21, stale_from + hold_max + 3), results))
@@ -417,24 +417,53 @@ def test_config_names_checked_against_the_dbc(codec: BusCodec, params: SafetyPar
         assert part in text
 
 
-def test_safety_yaml_rules(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def _each_edit_refused(tmp_path, name: str, loader, edits) -> None:  # type: ignore[no-untyped-def]
+    """Each (old, new, expect) edit of the shipped config ``name`` is a ConfigError naming the file and ``expect``."""
     from brdct_hil.params import CONFIG_DIR
 
-    text = (CONFIG_DIR / "safety.yaml").read_text()
-    for old, new, expect in (
-        ("timeout_factor: 3.0", "timeout_factor: 0.5", "rx.timeout_factor: must be >= 1"),
-        ("max_delta_counter: 2", "max_delta_counter: 15", "rx.max_delta_counter: must be within 1..14"),
+    text = (CONFIG_DIR / name).read_text()
+    for old, new, expect in edits:
+        assert old in text
+        path = tmp_path / name
+        path.write_text(text.replace(old, new, 1))
+        with pytest.raises(ConfigError) as exc:
+            loader(path)
+        assert expect in str(exc.value) and str(path) in str(exc.value)
+
+
+def test_safety_yaml_rules(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    _each_edit_refused(tmp_path, "safety.yaml", load_safety, (
         ("torque_ramp_nm_s: 1000.0", "torque_ramp_nm_s: 9000.0", "safe_state.torque_ramp_nm_s: must not exceed"),
         ("safe_force_n: 0.0", "safe_force_n: -900.0", "safe_state.safe_force_n: must lie within"),
         ("BENCH_SPEED.PsSpeed: [0.0, 600.0]", "BENCH_SPEED.PsSpeed: [600.0, 0.0]", "ranges.BENCH_SPEED.PsSpeed: needs [min, max]"),
         ("hold_max_cycles: 3", "hold_max_cycle: 3", "rx.hold_max_cycle: unknown key"),
-    ):
-        assert old in text
-        path = tmp_path / "safety.yaml"
-        path.write_text(text.replace(old, new, 1))
-        with pytest.raises(ConfigError) as exc:
-            load_safety(path)
-        assert expect in str(exc.value) and str(path) in str(exc.value)
+    ))
+
+
+def test_e2e_freshness_rules_have_one_home_the_node_config(tmp_path, codec: BusCodec) -> None:  # type: ignore[no-untyped-def]
+    """timeout_factor / max_delta_counter / bad_counter_limit live in the node config's rx section
+    (both nodes use them); the same rules as before, and a safety file that still sets one is refused
+    with a pointer to where it belongs (it would otherwise be silently overridden)."""
+    from brdct_hil.bus.interfaces import load_node_config
+    from brdct_hil.params import CONFIG_DIR
+
+    _each_edit_refused(tmp_path, "softhil.yaml", load_node_config, (
+        ("timeout_factor: 10.0", "timeout_factor: 0.5", "rx.timeout_factor: must lie within [1, 10]"),
+        ("timeout_factor: 10.0", "timeout_factor: 11.0", "rx.timeout_factor: must lie within [1, 10]"),
+        ("max_delta_counter: 2", "max_delta_counter: 15", "rx.max_delta_counter: must be within 1..14"),
+    ))
+    safety = (CONFIG_DIR / "safety.yaml").read_text()
+    path = tmp_path / "safety.yaml"
+    path.write_text(safety.replace("  hold_max_cycles: 3", "  timeout_factor: 3.0\n  hold_max_cycles: 3", 1))
+    with pytest.raises(ConfigError, match=r"rx\.timeout_factor: set in the node config's rx section") as exc2:
+        load_safety(path)
+    assert str(path) in str(exc2.value)
+    # the node's values reach the controller's RX checks
+    from brdct_hil.bus.interfaces import RxOptions
+
+    params = load_safety()
+    rx = RxChecks(codec, params, load_controller().powertrain, dt_s=MS, e2e=RxOptions(timeout_factor=7.0))
+    assert rx.detect_bound_s("BENCH_SPEED") == pytest.approx(7.0 * 1e-3 + (params.rx.hold_max_cycles + 2) * MS)
 
 
 def test_stuck_speed_near_standstill_is_exempt(params: SafetyParams) -> None:

@@ -162,7 +162,7 @@ def _load_rerun(p: Path) -> object:
 
 @pytest.mark.parametrize(("loader", "source", "key"), [
     (_load_node, "softhil.yaml", "out_dir"),
-    (_load_safety, "safety.yaml", "timeout_factor"),
+    (_load_safety, "safety.yaml", "hold_max_cycles"),
     (_load_plant, "plant.yaml", "duration_s"),
     (_load_rerun, "softhil.yaml", "law"),
     (_load_inject, None, "inject"),

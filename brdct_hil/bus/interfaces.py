@@ -29,7 +29,7 @@ import math
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Any
 
 import can
@@ -145,18 +145,20 @@ class TimeoutConfig:
 
 @dataclass(frozen=True)
 class RxOptions:
-    """:class:`~brdct_hil.bus.freshness.RxMonitor` settings of the controller's inputs."""
+    """E2E and freshness (:class:`~brdct_hil.bus.freshness.RxMonitor`) of a node's inputs: the
+    controller's sensor frames (its safety layer's RX checks) and the bench ECU's CTRL_CMD. The
+    only home of these thresholds (the safety file holds the rest of the receive stage)."""
 
-    timeout_factor: float = spec(default=3.0, within=(1.0, 1000.0), why="below one cycle a frame is always stale; 1000 cycles = 1 s at 1 ms")  # stale after this many cycle times
+    timeout_factor: float = spec(default=3.0, within=(1.0, 10.0), why="stale after a few periods; 10 cycle times is 10 ms for the sensor set, 1 s for SUPERVISOR_REQ")  # stale after this many cycle times
     max_delta_counter: int = 2  # largest counter jump still accepted
     bad_counter_limit: int = 5  # leaky-window level that invalidates a message
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
-        if not self.timeout_factor > 0:
-            errors.append(("timeout_factor", "must be > 0"))
+        if not self.timeout_factor >= 1.0:
+            errors.append(("timeout_factor", "must be >= 1 (a timeout below one cycle time is always stale)"))
         if not 1 <= self.max_delta_counter <= 14:
-            errors.append(("max_delta_counter", "must be within 1..14"))
+            errors.append(("max_delta_counter", "must be within 1..14 (4-bit counter: a repeat must stay distinguishable)"))
         if self.bad_counter_limit < 1:
             errors.append(("bad_counter_limit", "must be >= 1"))
         return errors
@@ -282,6 +284,9 @@ def node_config_to_mapping(cfg: NodeConfig) -> dict[str, Any]:
     out = dataclasses.asdict(cfg)
     out.pop("source", None)
     out["bus"]["options"] = dict(cfg.bus.options)
+    for key, value in out.items():  # a config built in code may hold Path objects (YAML has no type for them)
+        if isinstance(value, PurePath):
+            out[key] = str(Path(value).resolve())
     return out
 
 

@@ -1,6 +1,6 @@
 """``brdct-hil replay LOG``: decode a bench log, re-run observer and law, diff against what was sent.
 
-    brdct-hil replay LOG [--dbc FILE] [--config FILE] [--out DIR] [--filter NAME ...]
+    brdct-hil replay LOG [--dbc FILE] [--config FILE] [--safety FILE] [--out DIR] [--filter NAME ...]
                          [--onto-bus INTERFACE:CHANNEL [--speed X] [--allow-commands]]
                          [--no-rerun] [--format FMT] [--law LAW] [--time-base cycle|log]
                          [--no-parquet] [--no-plots] [--json]
@@ -107,6 +107,13 @@ def _print_report(summary: dict, out: Path | None) -> None:
         if rr.get("missing_command") or rr.get("unmatched_commands"):
             print(f"  not compared: {rr['missing_command']:,} sensor sets without a recorded CTRL_CMD, "
                   f"{rr['unmatched_commands']:,} recorded CTRL_CMD without a matching sensor set")
+        if rr.get("fault_ramp_cycles"):
+            first = rr.get("first_rx_fault") or {}
+            where = f"; first RX fault at cycle {first['cycle']}: {first['reason']}" if first else ""
+            print(f"  fault ramp: {rr['fault_ramp_cycles']:,} live cycles after a trip not compared "
+                  f"({rr['rx_faults']:,} RX faults, {rr['service_faults']:,} service faults{where})")
+        if rr.get("rx_verdict_mismatch"):
+            print(f"  RX verdict mismatch: {rr['rx_verdict_mismatch']:,} (the re-run's RX checks faulted, the service stayed armed)")
         print(f"  max |recomputed - recorded|: {_fmt_diff(summary['command_max_abs_diff'])}")
         print(f"  rms: {_fmt_diff(summary['command_rms_diff'])}")
         fd = summary["first_divergence_s"]
@@ -148,6 +155,7 @@ def _run(args: argparse.Namespace) -> int:
         log=Path(args.log),
         dbc=Path(args.dbc) if args.dbc else None,
         config=Path(args.config) if args.config else None,
+        safety=Path(args.safety) if args.safety else None,
         out=Path(args.out) if args.out else None,
         filters=list(args.filter or []),
         fmt=args.format,
@@ -195,8 +203,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("log", metavar="LOG", help="the log file")
     p.add_argument("--dbc", metavar="FILE", help="DBC file (default: the shipped dbc/brdct_bench.dbc)")
     p.add_argument("--config", metavar="FILE",
-                   help="controller YAML for the re-run, or the node config of the run (its controller file and law "
-                        "are used); default config/controller.yaml")
+                   help="node config of the run (its controller file, law, safety file and rx rules are used, as the "
+                        "service reads them; a soft-HIL run writes DIR/softhil_config.yaml), or a controller YAML; "
+                        "default the shipped config/softhil.yaml")
+    p.add_argument("--safety", metavar="FILE",
+                   help="safety file of the re-run's RX checks (default: the one the node config names, else the shipped "
+                        "config/safety.yaml)")
     p.add_argument("--law", choices=LAWS,
                    help="composite law of the re-run (default: from --config), e.g. for a softhil --law run")
     p.add_argument("--out", metavar="DIR", help="write replay_summary.json, signals/, rerun.csv and plots here")

@@ -44,6 +44,7 @@ class ReplayOptions:
     log: Path
     dbc: Path | None = None
     config: Path | None = None
+    safety: Path | None = None
     out: Path | None = None
     filters: list[str] = field(default_factory=list)
     fmt: str | None = None
@@ -133,31 +134,44 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
-def load_rerun_config(path: Path | None, law: str | None = None) -> Any:
-    """Controller config for the re-run: a controller YAML, or a node config (``config/softhil.yaml``,
-    ``config/bench.yaml``, ``DIR/softhil_config.yaml``) whose ``controller`` file and ``law`` are used."""
+@dataclass(frozen=True)
+class RerunSetup:
+    """What the controller re-run needs from the run's configs (as the service loaded them)."""
+
+    ctrl: Any  # ControllerConfig (the law applied)
+    safety: Any  # SafetyParams
+    e2e: Any  # RxOptions: the node config's rx section
+    source: str  # where they came from (for the summary)
+
+
+def load_rerun_config(path: Path | None, law: str | None = None, safety: Path | None = None) -> RerunSetup:
+    """Configs of the re-run: a node config (``config/softhil.yaml``, ``config/bench.yaml``,
+    ``DIR/softhil_config.yaml`` of a run; default the shipped ``config/softhil.yaml``) gives the
+    controller file, the law, the safety file and the E2E/freshness rules (``rx``) exactly as the
+    service reads them; a controller YAML gives the controller, with the shipped safety file and
+    the default ``rx`` rules. ``law`` and ``safety`` override."""
     from dataclasses import replace
 
-    from brdct_hil.params import LAWS, load_controller, read_yaml
+    from brdct_hil.bus.interfaces import RxOptions, load_node_config
+    from brdct_hil.params import CONFIG_DIR, LAWS, load_controller, read_yaml
+    from brdct_hil.safety.config import load_safety
 
     if law is not None and law not in LAWS:
         raise UserError(f"--law {law!r}: must be one of {', '.join(LAWS)}")
-    node_law = None
-    if path is not None:
-        data = read_yaml(path)
-        if isinstance(data, dict) and "controller" in data and "powertrain" not in data:
-            ctrl = data.get("controller")
-            node_law = data.get("law")
-            if not isinstance(ctrl, str):
-                raise UserError(f"{path}: controller: expected a file name, got {shown(ctrl)}")
-            path = (path.parent / ctrl) if not Path(ctrl).is_absolute() else Path(ctrl)
-    cfg = load_controller(path)
-    chosen = law or node_law
+    node_path = CONFIG_DIR / "softhil.yaml" if path is None else path
+    data = read_yaml(node_path)
+    if isinstance(data, dict) and "controller" in data and "powertrain" not in data:
+        node = load_node_config(node_path)
+        cfg = load_controller(node.controller)
+        chosen, e2e = law or node.law, node.rx
+        safety_path = safety or node.path("safety")
+    else:
+        cfg, chosen, e2e, safety_path = load_controller(node_path), law, RxOptions(), safety
     if chosen is not None:
         if chosen not in LAWS:
             raise UserError(f"law {chosen!r}: must be one of {', '.join(LAWS)}")
         cfg = replace(cfg, law=chosen)
-    return cfg
+    return RerunSetup(cfg, load_safety(safety_path), e2e, str(node_path))
 
 
 def write_summary(path: Path, summary: dict[str, Any]) -> None:
@@ -190,8 +204,9 @@ def _sinks(opts: ReplayOptions, codec: BusCodec, decoder: VectorDecoder, names: 
     if do_rerun:
         from brdct_hil.replay.rerun import RerunEngine
 
-        cfg = load_rerun_config(opts.config, opts.law)
-        rerun = RerunEngine(codec, cfg, time_base=opts.time_base, csv_path=out / "rerun.csv" if out else None)
+        setup = load_rerun_config(opts.config, opts.law, opts.safety)
+        rerun = RerunEngine(codec, setup.ctrl, time_base=opts.time_base, csv_path=out / "rerun.csv" if out else None,
+                            safety=setup.safety, e2e=setup.e2e)
 
     writer = plots = None
     if out is not None:

@@ -4,22 +4,33 @@ The re-run mirrors what the online service (:mod:`brdct_hil.service`, lockstep) 
 the same frames, taken in log order (the run log records frames in the order the service
 handled them):
 
-* ``BENCH_SPEED``, ``BENCH_ACTUATOR``, ``BENCH_TORQUE``, ``BENCH_STATUS`` and
-  ``SUPERVISOR_REQ`` go through an :class:`~brdct_hil.bus.freshness.RxMonitor` (good CRC
-  and DLC, counter check); only accepted frames count;
+* every received frame goes through the service's RX checks
+  (:class:`~brdct_hil.safety.rx_checks.RxChecks` with the run's safety file and the node
+  config's E2E/freshness, judged at the same times as in lockstep): E2E, freshness, ranges,
+  gradients, stuck-at, speeds vs. gear ratios, unknown IDs and bad frames; only E2E-accepted
+  frames count for the sensor set;
 * a sensor set is complete when all three 1 ms frames were accepted with one counter
   ``c``; its cycle index is ``k = c`` for the first set, then ``k += (c - c_prev) mod 16``
   (a lost set still advances ``k``): the service's own :class:`~brdct_hil.bus.timing.LockstepSet`
   and :class:`~brdct_hil.bus.timing.CycleCount`;
-* the controller input is :func:`~brdct_hil.bus.measure.measurement_from_frames` of the
-  latest accepted values (through :class:`~brdct_hil.bus.measure.MeasurementBuilder`:
-  clutch-1 speed carried forward with clutch-2 speed) with ``t_s = k * sample_time_s`` (``time_base="cycle"``; or the
-  log time since the first set with ``"log"``), built the moment the set completes;
+* the controller input is the RX checks' verdict the moment the set completes
+  (:meth:`~brdct_hil.safety.rx_checks.RxChecks.evaluate`, with the shift phase's
+  :class:`~brdct_hil.safety.LockExpectation`): the Measurement of the last *usable* values
+  (implausible values are not used; a message is held at most ``hold_max_cycles``), clutch-1
+  speed carried forward with clutch-2 speed, ``t_s = k * sample_time_s`` (``time_base="cycle"``;
+  or the log time since the first set with ``"log"``);
 * the service steps the controller only while armed: the recorded ``CTRL_CMD`` answering
   set ``k`` (same counter, the next CTRL_CMD in the log) tells which. ``CtrlMode`` lockstep
   or armed: the re-run steps ``ShiftController`` with the set's measurement and compares;
   ``safe``: no step, nothing compared (the safety layer chose those values). Armed again
   after a safe period means the service reset its controller: the re-run starts a fresh one;
+* an RX fault the re-run finds in a live set is a trip of the service's safety layer (the same
+  checks on the same frames): from that set the recorded commands are its fault ramp, not the
+  law's, and are not compared (``fault_ramp_cycles``; the first in ``first_rx_fault``) until a
+  safe period. The service's ``CTRL_STATUS`` (every 10 ms) checks this view: ``Armed = 1`` after
+  such a trip is ``rx_verdict_mismatch`` (a divergence: the service did not see the fault), and
+  ``Armed = 0`` while the re-run still steps is a trip the re-run cannot see (TX gate, bus
+  health, realtime clock; ``service_faults``): the re-run stops stepping there too;
 * ``SUPERVISOR_REQ`` ``ShiftRequest = upshift_1_2`` calls ``request_shift()`` (idempotent, so
   level and edge triggering agree); a request logged after a set completed is applied after
   that set's step, as online.
@@ -47,34 +58,44 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from dataclasses import replace
+
 from brdct_hil.bus.codec import BusCodec, DecodedFrame, FrameStatus
 from brdct_hil.bus.contract import SENSOR_SET, CtrlMode, ShiftRequest
+from brdct_hil.bus.interfaces import RxOptions
+from brdct_hil.bus.measure import (
+    COMMAND_FRAME,
+    COMMAND_SIGNALS,
+    STATUS_FRAME,
+    SUPERVISOR_FRAME,
+    command_signals,
+    sensor_set_time_s,
+)
 from brdct_hil.bus.timing import CycleCount, LockstepSet
-from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.control.controller import ShiftController
 from brdct_hil.control.design import FeedbackDesign, design_feedback
 from brdct_hil.model.signals import Command, Measurement, Phase
 from brdct_hil.params import ControllerConfig
-from brdct_hil.replay.decode import DecodedChunk
+from brdct_hil.replay.decode import ERROR_FRAME, OK, STATUS_NAMES, DecodedChunk
+from brdct_hil.replay.reader import FLAG_EXT
 from brdct_hil.replay.series import Decimator
-from brdct_hil.bus.measure import (
-    COMMAND_FRAME,
-    COMMAND_SIGNALS,
-    MEASUREMENT_FRAMES,
-    STATUS_FRAME,
-    SUPERVISOR_FRAME,
-    MeasurementBuilder,
-    command_signals,
-    sensor_set_time_s,
-)
+from brdct_hil.safety import LockExpectation
+from brdct_hil.safety.config import SafetyParams, check_against_codec, load_safety
+from brdct_hil.safety.rx_checks import RxChecks, RxResult
 
 __all__ = ["RERUN_COLUMNS", "Decimator", "RerunEngine"]
 
 _SENSORS = tuple(SENSOR_SET)
-_NAMES = (*_SENSORS, STATUS_FRAME, SUPERVISOR_FRAME, COMMAND_FRAME)
+CTRL_STATUS_FRAME = "CTRL_STATUS"
+_NAMES = (*_SENSORS, STATUS_FRAME, SUPERVISOR_FRAME, COMMAND_FRAME, CTRL_STATUS_FRAME)
 _CODES = {name: i for i, name in enumerate(_NAMES)}
 _SUP_CODE = _CODES[SUPERVISOR_FRAME]
 _CMD_CODE = _CODES[COMMAND_FRAME]
+_CST_CODE = _CODES[CTRL_STATUS_FRAME]
+_TX_CODES = (_CMD_CODE, _CST_CODE)  # the service's own frames: what it sent, never RX inputs
+_UNKNOWN_CODE = -1
+_STATUSES = tuple(FrameStatus(name) for name in STATUS_NAMES)
+_NO_NAME = frozenset({FrameStatus.REMOTE_FRAME, FrameStatus.FD_MISMATCH})  # no data frame of the DBC message
 _CMD_SIGNALS = tuple(COMMAND_SIGNALS)
 
 #: Columns of ``rerun.csv`` (one row per stepped sensor set).
@@ -91,10 +112,12 @@ RERUN_COLUMNS: tuple[str, ...] = (
 class _Pending:
     """A complete sensor set waiting for the recorded CTRL_CMD that answered it."""
 
-    __slots__ = ("cmd", "counter", "k", "m", "requests", "t_ctrl", "t_log")
+    __slots__ = ("cmd", "counter", "k", "m", "requests", "rx", "t_ctrl", "t_log")
 
-    def __init__(self, k: int, t_ctrl: float, t_log: float, counter: int, m: Measurement | None) -> None:
-        self.k, self.t_ctrl, self.t_log, self.counter, self.m = k, t_ctrl, t_log, counter, m
+    def __init__(self, k: int, t_ctrl: float, t_log: float, counter: int, rx: RxResult) -> None:
+        self.k, self.t_ctrl, self.t_log, self.counter, self.rx = k, t_ctrl, t_log, counter, rx
+        m = rx.measurement
+        self.m: Measurement | None = m if m is None or m.t_s == t_ctrl else replace(m, t_s=t_ctrl)
         self.cmd: Command | None = None
         self.requests = 0  # shift requests logged after the set completed
 
@@ -108,7 +131,12 @@ def _fmt(v: float | None) -> str:
 
 
 class RerunEngine:
-    """Feed decoded chunks in log order; :meth:`finish`, then :meth:`summary`."""
+    """Feed decoded chunks in log order; :meth:`finish`, then :meth:`summary`.
+
+    ``safety``: the run's safety parameters (default the shipped ``config/safety.yaml``);
+    ``e2e``: the node config's ``rx`` section (E2E and freshness; default
+    :class:`~brdct_hil.bus.interfaces.RxOptions`), as :class:`~brdct_hil.service.ControllerService` uses them.
+    """
 
     def __init__(
         self,
@@ -118,6 +146,8 @@ class RerunEngine:
         time_base: str = "cycle",
         csv_path: Path | None = None,
         feedback: FeedbackDesign | None = None,
+        safety: SafetyParams | None = None,
+        e2e: RxOptions | None = None,
     ) -> None:
         if time_base not in ("cycle", "log"):
             raise ValueError(f"time_base {time_base!r} must be 'cycle' or 'log'")
@@ -128,8 +158,16 @@ class RerunEngine:
         self.design = feedback or design_feedback(cfg)
         self.ctrl = ShiftController(cfg, self.design)
         self.cmd_id = codec.frame_id(COMMAND_FRAME)
-        self.monitor = RxMonitor(codec, (*MEASUREMENT_FRAMES, SUPERVISOR_FRAME))
-        self.builder = MeasurementBuilder.from_config(cfg)
+        self.safety = safety or load_safety()
+        check_against_codec(self.safety, codec, "safety config")
+        self.rx = RxChecks(codec, self.safety, cfg.powertrain, dt_s=self.dt, e2e=e2e)  # the service's RX checks
+        self.monitor = self.rx.monitor
+        self.expect_locked = LockExpectation(self.safety.plausibility.expect_locked_after_s)
+        self._armed = False  # the service's core ran in the last resolved set (as the re-run sees it)
+        self._rx_trip_pending_check = False  # a CTRL_STATUS after an RX trip must say not armed
+        self._tripped: str | None = None  # why the service is in its fault ramp (live, not the law's commands)
+        self._trip_k = 0
+        self._t_prev: float | None = None  # log time of the previous frame (unknown-ID leak before the first set)
         self._ids = {name: codec.frame_id(name) for name in _CODES}
         self.t0: float | None = None  # log time origin (first frame of the log)
         self._t_first_set: float | None = None
@@ -143,6 +181,8 @@ class RerunEngine:
         self.safe_mode = self.missing_command = self.unmatched_commands = 0
         self.no_measurement = self.encode_errors = self.shift_requests = self.resets = 0
         self.rx_rejected = 0
+        self.fault_ramp = self.rx_faults = self.service_faults = self.rx_mismatch = 0
+        self.first_rx_fault: dict[str, Any] | None = None
         self.controller_error: str | None = None  # the core raised (a divergence; the re-run stops)
         self.controller_fault: str | None = None  # the core's first fault (it aborted the shift)
         self.not_rerun = 0  # armed sets after controller_error
@@ -166,38 +206,61 @@ class RerunEngine:
         rows_parts, codes_parts, pos_parts = [], [], []
         cols: dict[int, dict[str, list[float]]] = {}
         counters: dict[int, list[int]] = {}
+        statuses: dict[int, list[int]] = {}
         for name, code in _CODES.items():
             block = dec.blocks.get(name)
             if block is None:
                 continue
-            ok = block.ok
-            rows = block.rows[ok]
+            keep = block.ok if code in _TX_CODES else np.ones(block.rows.size, dtype=bool)  # bad frames: RX inputs only
+            rows = block.rows[keep]
             if not rows.size:
                 continue
             rows_parts.append(rows)
             codes_parts.append(np.full(rows.size, code, dtype=np.int8))
             pos_parts.append(np.arange(rows.size))
-            cols[code] = {s: v[ok].tolist() for s, v in block.values.items()}
-            counters[code] = block.counter[ok].tolist()
+            cols[code] = {s: v[keep].tolist() for s, v in block.values.items()}
+            counters[code] = block.counter[keep].tolist()
+            statuses[code] = block.status[keep].tolist()
+        if dec.unknown_rows.size:  # foreign IDs: the unknown-ID level of the RX checks
+            rows_parts.append(dec.unknown_rows)
+            codes_parts.append(np.full(dec.unknown_rows.size, _UNKNOWN_CODE, dtype=np.int8))
+            pos_parts.append(np.arange(dec.unknown_rows.size))
         if not rows_parts:
             return
         rows = np.concatenate(rows_parts)
         order = np.argsort(rows, kind="stable")
         t = chunk.t
-        update = self.monitor.update
+        update = self.rx.update
+        cycle_base = self.time_base == "cycle"
         for r, code, j in zip(rows[order].tolist(), np.concatenate(codes_parts)[order].tolist(),
                               np.concatenate(pos_parts)[order].tolist()):
-            c = counters[code][j]
+            t_r = float(t[r])
+            if cycle_base and self._t_first_set is None and self._t_prev is not None:
+                self.rx.leak_idle(t_r - self._t_prev)  # as the service does on its clock before the first set
+            self._t_prev = t_r
+            t_mon = self.cycles.next * self.dt if cycle_base else t_r - (self.t0 or 0.0)
+            if code == _UNKNOWN_CODE:
+                ident = int(chunk.can_id[r])
+                update(DecodedFrame(None, ident, FrameStatus.UNKNOWN_ID, {}, None, bool(chunk.flags[r] & FLAG_EXT)), t_mon)
+                continue
+            st = statuses[code][j]
             values = {s: v[j] for s, v in cols[code].items()}
+            c = counters[code][j]
             if code == _CMD_CODE:
-                self._command(c, values, chunk.payload(r), float(t[r]), int(chunk.rec[r]))
+                self._command(c, values, chunk.payload(r), t_r, int(chunk.rec[r]))
+                continue
+            if code == _CST_CODE:
+                self._status(values)
                 continue
             name = _NAMES[code]
-            t_mon = self.cycles.next * self.dt if self.time_base == "cycle" else float(t[r]) - (self.t0 or 0.0)
+            if st != OK:  # bad CRC/DLC fill the bad-frame window; remote/FD-mismatched frames the unknown-ID level
+                if st != ERROR_FRAME:
+                    status = _STATUSES[st]
+                    update(DecodedFrame(None if status in _NO_NAME else name, self._ids[name], status, {}, None), t_mon)
+                continue
             if not update(DecodedFrame(name, self._ids[name], FrameStatus.OK, values, None if c < 0 else c), t_mon):
                 self.rx_rejected += 1
                 continue
-            self.builder.accept(name, values)
             if code == _SUP_CODE:
                 if int(values.get("ShiftRequest", 0)) == ShiftRequest.UPSHIFT_1_2:
                     self.shift_requests += 1
@@ -206,7 +269,7 @@ class RerunEngine:
                     else:
                         self.ctrl.request_shift()
             elif code < 3 and self.sensor_set.add(name, None if c < 0 else c):
-                self._complete(c, float(t[r]))
+                self._complete(c, t_r)
 
     def _complete(self, c: int, t_log: float) -> None:
         if self._pending is not None:  # no CTRL_CMD answered the previous set
@@ -216,16 +279,34 @@ class RerunEngine:
         if self._t_first_set is None:
             self._t_first_set = t_log
         if self.time_base == "cycle":
-            t_ctrl = sensor_set_time_s(k, self.dt)
+            t_ctrl = t_chk = sensor_set_time_s(k, self.dt)
         else:
-            assert self._t_first_set is not None
-            t_ctrl = t_log - self._t_first_set
-        v = self.monitor.values
-        try:
-            m: Measurement | None = self.builder.measurement({name: v(name) for name in MEASUREMENT_FRAMES}, t_ctrl)
-        except KeyError:  # a frame never accepted yet (the service is not armed then)
-            m = None
-        self._pending = _Pending(k, t_ctrl, t_log, c, m)
+            t_ctrl, t_chk = t_log - self._t_first_set, t_log - (self.t0 or 0.0)
+        rx = self.rx.evaluate(t_chk, self.expect_locked(t_chk, self.ctrl.phase, armed=self._armed))
+        self._pending = _Pending(k, t_ctrl, t_log, c, rx)
+
+    def _status(self, values: dict[str, float]) -> None:
+        """The service's CTRL_STATUS (sent after the gate of the pending set's cycle): its armed state."""
+        e = self._pending
+        if e is None or self._last_mode in (None, CtrlMode.SAFE):
+            return
+        armed = bool(int(values.get("Armed", 0)))
+        if self._tripped is not None and armed and self._rx_trip_pending_check:
+            self._rx_trip_pending_check = False
+            self.rx_mismatch += 1
+            self.diverged += 1
+            if self.first_divergence is None:
+                self.first_divergence = {**self._where(e, e.t_log, None), "rx_verdict_mismatch": (
+                    f"the re-run's RX checks faulted at cycle {self._trip_k} ({self._tripped}) but the service "
+                    f"stayed armed (CTRL_STATUS cycle {int(values.get('CycleCounter', -1))})")}
+        elif self._tripped is None and not armed and self._armed and e.rx.ok:  # (not ok: the RX trip of this set)
+            bits = int(values.get("FaultBits", 0))
+            self._trip(e.k, f"service fault (CTRL_STATUS FaultBits 0x{bits:04X}), not seen by the re-run")
+            self.service_faults += 1
+
+    def _trip(self, k: int, reason: str) -> None:
+        self._tripped, self._trip_k = reason, k
+        self._armed = False
 
     def _command(self, c: int, rec_values: dict[str, float], payload: bytes, t_log: float, rec: int) -> None:
         entry = self._pending
@@ -242,20 +323,36 @@ class RerunEngine:
             self.missing_command += 1
             mode = self._last_mode if self._last_mode is not None else int(CtrlMode.SAFE)
         self._last_mode = mode
+        rec_values = recorded[0] if recorded else None
         if mode == CtrlMode.SAFE:
             self.safe_mode += 1
             if self._armed_before:
                 self._disarmed = True
-            self._row(e, mode, recorded[0] if recorded else None, None, False, False)
+            self._armed, self._tripped = False, None
+            self._row(e, mode, rec_values, None, False, False)
+        elif self._tripped is not None:  # the service's fault ramp: live, not the law's command
+            self.fault_ramp += 1
+            self._row(e, mode, rec_values, None, False, False)
+        elif not e.rx.ok:  # the same RX checks fault: the service tripped here (or could not arm)
+            self.rx_faults += 1
+            self.fault_ramp += 1
+            reasons = "; ".join(f"{k}: {v}" for k, v in e.rx.reasons.items()) or "inputs not usable"
+            if self.first_rx_fault is None:
+                self.first_rx_fault = {**self._where(e, e.t_log, None), "fault_bits": e.rx.fault_bits, "reason": reasons}
+            self._trip(e.k, reasons)
+            self._rx_trip_pending_check = True
+            self._row(e, mode, rec_values, None, False, False)
         elif e.m is None:
             self.no_measurement += 1
-            self._row(e, mode, recorded[0] if recorded else None, None, False, False)
+            self._row(e, mode, rec_values, None, False, False)
         elif self.controller_error is None:
             if self._disarmed:  # re-armed after a safe period: the service reset its core
                 self.ctrl = ShiftController(self.cfg, self.design)
                 self._disarmed = False
                 self.resets += 1
-            self._armed_before = True
+            if not self._armed:
+                self.expect_locked.armed_at(e.t_ctrl if self.time_base == "cycle" else e.t_log - (self.t0 or 0.0))
+            self._armed = self._armed_before = True
             try:
                 e.cmd = self.ctrl.step(e.m)
             except Exception as exc:  # noqa: BLE001 - a garbage log must not crash the replay
@@ -272,6 +369,11 @@ class RerunEngine:
                     self._compare(e, mode, *recorded)
         else:
             self.not_rerun += 1
+        # the stuck-at excitation: the forces the bench applies while the core runs (SafetyLayer.end_cycle)
+        if self._armed and e.cmd is not None:
+            self.rx.note_command(e.cmd.force1_n, e.cmd.force2_n)
+        else:
+            self.rx.note_command(None)
         for _ in range(e.requests):
             self.ctrl.request_shift()
 
@@ -392,6 +494,12 @@ class RerunEngine:
             "unmatched_commands": self.unmatched_commands,
             "no_measurement": self.no_measurement,
             "rx_rejected": self.rx_rejected,
+            "rx_faults": self.rx_faults,
+            "first_rx_fault": self.first_rx_fault,
+            "fault_ramp_cycles": self.fault_ramp,
+            "service_faults": self.service_faults,
+            "rx_verdict_mismatch": self.rx_mismatch,
+            "rx_checks": self.rx.stats(),
             "encode_errors": self.encode_errors,
             "shift_requests": self.shift_requests,
             "controller_resets": self.resets,

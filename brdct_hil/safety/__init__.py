@@ -46,6 +46,7 @@ import can
 
 from brdct_hil.bus.codec import BusCodec, DecodedFrame
 from brdct_hil.bus.contract import FaultBit
+from brdct_hil.bus.interfaces import RxOptions
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.signals import Command, Measurement, Phase
 from brdct_hil.params import ControllerConfig
@@ -83,6 +84,7 @@ __all__ = [
     "ErrorFrame",
     "FaultStateMachine",
     "GateResult",
+    "LockExpectation",
     "RxChecks",
     "RxResult",
     "SafeSender",
@@ -128,21 +130,52 @@ class TxCommand:
     gate: GateResult
 
 
+class LockExpectation:
+    """Which clutch the shift phase says is closed, for :meth:`RxChecks.evaluate`'s ``expect_locked``.
+
+    While armed in first gear clutch 1 must be locked, in second gear clutch 2, each from
+    ``after_s`` after arming or entering the phase (a re-armed clutch may need that long to
+    close); None otherwise. One rule for the service's safety layer and the replay re-run.
+    """
+
+    __slots__ = ("after_s", "_armed_since", "_phase", "_phase_since")
+
+    def __init__(self, after_s: float) -> None:
+        self.after_s = after_s
+        self._phase: int | None = None
+        self._phase_since = 0.0
+        self._armed_since = 0.0
+
+    def armed_at(self, t_s: float) -> None:
+        """The controller armed in the cycle at ``t_s``."""
+        self._armed_since = t_s
+
+    def __call__(self, t_s: float, phase: int, *, armed: bool) -> int | None:
+        """The clutch (1, 2) that must be locked at ``t_s`` in ``phase``; ``armed``: armed before this cycle."""
+        if phase != self._phase:
+            self._phase = phase
+            self._phase_since = t_s
+        if not armed:
+            return None
+        if t_s - max(self._phase_since, self._armed_since) < self.after_s - 1e-12:
+            return None
+        return 1 if phase == Phase.FIRST_GEAR else 2 if phase == Phase.SECOND_GEAR else None
+
+
 class SafetyLayer:
     """RX stage -> fault state machine -> TX gate for one controller (see the module docstring)."""
 
-    def __init__(self, codec: BusCodec, params: SafetyParams, ctrl_cfg: ControllerConfig, *, t0_s: float | None = None, source: str = "safety config") -> None:
+    def __init__(self, codec: BusCodec, params: SafetyParams, ctrl_cfg: ControllerConfig, *, t0_s: float | None = None,
+                 source: str = "safety config", e2e: RxOptions | None = None) -> None:
         check_against_codec(params, codec, source)
         dt = ctrl_cfg.sample_time_s
         self.params = params
         self.dt_s = dt
-        self.rx = RxChecks(codec, params, ctrl_cfg.powertrain, dt_s=dt, t0_s=t0_s)
+        self.rx = RxChecks(codec, params, ctrl_cfg.powertrain, dt_s=dt, t0_s=t0_s, e2e=e2e)
         self.gate = TxGate(codec, params.tx, BallRamp(ctrl_cfg.ballramp), dt_s=dt, safe_force_n=params.safe_state.safe_force_n)
         self.sm = FaultStateMachine(params.safe_state, dt_s=dt, t0_s=0.0 if t0_s is None else t0_s)
         self.health = BusHealth(params.bus)
-        self._phase: int | None = None
-        self._phase_since = 0.0
-        self._armed_since = 0.0
+        self.expect_locked = LockExpectation(params.plausibility.expect_locked_after_s)
         self.arm_refused_cycles = 0  # cycles with run requested, not armed, inputs not usable
         self.arm_refused_reason: str | None = None
         self._arm_wait_since: float | None = None
@@ -164,25 +197,15 @@ class SafetyLayer:
 
     # -- cycle --------------------------------------------------------------------------------
 
-    def _expect_locked(self, t_s: float, phase: int) -> int | None:
-        if phase != self._phase:
-            self._phase = phase
-            self._phase_since = t_s
-        if not self.sm.armed:
-            return None
-        if t_s - max(self._phase_since, self._armed_since) < self.params.plausibility.expect_locked_after_s - 1e-12:
-            return None
-        return 1 if phase == Phase.FIRST_GEAR else 2 if phase == Phase.SECOND_GEAR else None
-
     def begin_cycle(self, t_s: float, *, run: bool, reset: bool = False, phase: int = Phase.FIRST_GEAR) -> CyclePlan:
-        rx = self.rx.evaluate(t_s, self._expect_locked(t_s, phase))
+        rx = self.rx.evaluate(t_s, self.expect_locked(t_s, phase, armed=self.sm.armed))
         bus_fault, bus_warn = self.health.bits(t_s)
         fault = rx.fault_bits | bus_fault
         reason = "; ".join(f"{k}: {v}" for k, v in rx.reasons.items()) if rx.reasons else (describe_bits(fault) if fault else "")
         out = self.sm.update(t_s, inputs_ok=rx.ok, fault_bits=fault, run=run, reset=reset, last_sent=self.gate.last, reason=reason)
         self._events = rx.warn_bits | bus_warn | (fault if not out.armed else 0)
         if out.armed_now:
-            self._armed_since = t_s
+            self.expect_locked.armed_at(t_s)
             m = rx.measurement
             if m is not None:
                 self.gate.reset_reference(t_s - self.dt_s, m.t_ps_nm, m.force1_n, m.force2_n)

@@ -11,18 +11,20 @@ Units are in the field names (``_s``, ``_n``, ``_nm``, ``_rad_s``, ``_per_s``).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from brdct_hil.errors import ConfigError, shown
-from brdct_hil.params import CONFIG_DIR, join_errors, load_yaml, spec
+from brdct_hil.params import CONFIG_DIR, from_mapping, join_errors, read_yaml, spec
 
 if TYPE_CHECKING:
     from brdct_hil.bus.codec import BusCodec
 
 __all__ = [
     "COMMAND_REFERENCES",
+    "NODE_RX_KEYS",
     "BusErrorParams",
     "PlausibilityParams",
     "RxCheckParams",
@@ -51,23 +53,21 @@ def split_signal_key(key: str) -> tuple[str, str] | None:
 
 @dataclass(frozen=True)
 class RxCheckParams:
-    """Freshness, E2E and hold-last-value rules of the receive stage."""
+    """Hold-last-value, supervisor and unknown-ID rules of the receive stage.
 
-    timeout_factor: float = spec("positive", within=(0.0, 10.0), why="stale after a few periods; 10 cycle times is 10 ms for the sensor set")  # stale when the last good frame is older than this many cycle times
-    max_delta_counter: int = spec("positive")  # largest accepted counter jump (2 = one lost frame tolerated)
-    bad_counter_limit: int = spec("positive", within=(1, 100), why="a window deeper than 100 bad frames no longer detects a broken sender within a shift")  # leaky bad-frame window level that invalidates a message
+    E2E and freshness (``timeout_factor``, ``max_delta_counter``, ``bad_counter_limit``) are the
+    node config's ``rx`` section (:class:`~brdct_hil.bus.interfaces.RxOptions`): both nodes judge
+    their inputs with them, and each threshold has one home (:data:`NODE_RX_KEYS`).
+    """
+
     hold_max_cycles: int = spec("nonneg", within=(0, 100), why="hold-last-value only for a bounded number of cycles: at most 0.1 s at 1 ms")  # controller cycles a message may be held (last usable values) before a fault
     supervisor_required: bool = spec()  # SUPERVISOR_REQ must stay fresh while armed (the stop button must reach us)
     unknown_id_limit: float = spec("positive", within=(1.0, 1e4), why="a level above 10^4 frames never trips on a babbling node within a shift")  # leaky level of unknown-ID frames that is a fault (foreign/babbling node)
     unknown_id_leak_per_s: float = spec("nonneg", within=(0.0, 1e4), why="beyond the frame rate of a 1 Mbit/s bus (about 7400/s) the level could never rise")  # the unknown-ID level leaks this much per second
 
-    def check(self) -> list[tuple[str, str]]:
-        errors = []
-        if self.timeout_factor < 1.0:
-            errors.append(("timeout_factor", "must be >= 1 (a timeout below one cycle time is always stale)"))
-        if not 1 <= self.max_delta_counter <= 14:
-            errors.append(("max_delta_counter", "must be within 1..14 (4-bit counter: a repeat must stay distinguishable)"))
-        return errors
+
+#: ``rx`` keys whose home is the node config (``config/softhil.yaml`` ``rx:``), not the safety file.
+NODE_RX_KEYS = ("timeout_factor", "max_delta_counter", "bad_counter_limit")
 
 
 @dataclass(frozen=True)
@@ -220,7 +220,14 @@ class SafetyParams:
 def load_safety(path: str | Path | None = None, codec: BusCodec | None = None) -> SafetyParams:
     """Safety parameters (default ``config/safety.yaml``); with ``codec`` also the DBC rules."""
     source = Path(path) if path is not None else CONFIG_DIR / "safety.yaml"
-    params = load_yaml(SafetyParams, source)
+    data = read_yaml(source)
+    rx = data.get("rx") if isinstance(data, Mapping) else None
+    moved = [k for k in NODE_RX_KEYS if isinstance(rx, Mapping) and k in rx]
+    if moved:
+        raise ConfigError(f"{source}: " + join_errors([
+            f"rx.{k}: set in the node config's rx section (E2E and freshness of both nodes), not in the safety file"
+            for k in moved]))
+    params = from_mapping(SafetyParams, data, str(source))
     if codec is not None:
         check_against_codec(params, codec, source)
     return params

@@ -69,6 +69,7 @@ from brdct_hil.bus.codec import NOT_DATA_FRAME, BusCodec, DecodedFrame, FrameSta
 from brdct_hil.bus.contract import SENSOR_SET, BenchState, FaultBit
 from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta
 from brdct_hil.bus.freshness import RxMonitor
+from brdct_hil.bus.interfaces import RxOptions
 from brdct_hil.bus.measure import MEASUREMENT_FRAMES, MeasurementBuilder
 from brdct_hil.model.signals import Measurement
 from brdct_hil.params import PowertrainParams
@@ -237,7 +238,8 @@ class RxChecks:
     """The receive stage of the controller for ``codec``'s bench frames.
 
     ``dt_s`` is the controller period (for the detection bound). The monitor is built from
-    ``params.rx`` and is available as :attr:`monitor` (statistics, ``rx_stats.json``).
+    ``e2e`` (the node config's ``rx`` section; default :class:`~brdct_hil.bus.interfaces.RxOptions`)
+    and is available as :attr:`monitor` (statistics, ``rx_stats.json``).
     """
 
     def __init__(
@@ -248,19 +250,21 @@ class RxChecks:
         *,
         dt_s: float,
         t0_s: float | None = None,
+        e2e: RxOptions | None = None,
     ) -> None:
         self.codec = codec
         self.params = params
         self.dt_s = dt_s
+        self.e2e = e2e = e2e or RxOptions()
         rx = params.rx
         # SUPERVISOR_REQ is always monitored (its requests); required fresh only with supervisor_required
         names = (*REQUIRED_INPUTS, SUPERVISOR_FRAME)
         self._required = names if rx.supervisor_required else REQUIRED_INPUTS
         self.monitor = RxMonitor(
-            codec, names, timeout_factor=rx.timeout_factor, max_delta_counter=rx.max_delta_counter,
-            bad_counter_limit=rx.bad_counter_limit, t0_s=t0_s,
+            codec, names, timeout_factor=e2e.timeout_factor, max_delta_counter=e2e.max_delta_counter,
+            bad_counter_limit=e2e.bad_counter_limit, t0_s=t0_s,
         )  # fmt: skip
-        self._msgs: dict[str, _Msg] = {n: _Msg(n, rx.timeout_factor * codec.cycle_time_s(n)) for n in names}
+        self._msgs: dict[str, _Msg] = {n: _Msg(n, e2e.timeout_factor * codec.cycle_time_s(n)) for n in names}
         for key, (lo, hi) in params.plausibility.ranges.items():
             frame, signal = split_signal_key(key) or ("", "")
             if frame in self._msgs:
@@ -567,8 +571,7 @@ class RxChecks:
         ``timeout_factor * cycle`` until stale, ``hold_max_cycles`` held cycles, the faulting cycle,
         and one cycle of quantisation (the check runs once per controller period).
         """
-        rx = self.params.rx
-        return rx.timeout_factor * self.codec.cycle_time_s(name) + (rx.hold_max_cycles + 2) * self.dt_s
+        return self.e2e.timeout_factor * self.codec.cycle_time_s(name) + (self.params.rx.hold_max_cycles + 2) * self.dt_s
 
     def stats(self) -> dict[str, Any]:
         doc: dict[str, Any] = self.monitor.stats().as_dict()
