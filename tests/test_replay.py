@@ -3,6 +3,7 @@ path equals cantools, bad input is counted (never a traceback), frames go onto a
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import json
 import math
@@ -61,10 +62,18 @@ def lockstep_messages(codec, ctrl_cfg, plant_cfg, duration_s: float, *, safe_cyc
     sample per 1 ms. Each cycle the bench's frames are encoded with the codec (values
     clipped to the DBC ranges), the controller steps on the *decoded* frames through
     :class:`MeasurementBuilder` at ``t = k * dt`` and its command is encoded as CTRL_CMD
-    (counter ``k mod 16``); the plant then applies the quantised command. The first
+    (counter ``k mod 16``) after the service's TX gate (bumpless from the measured state at
+    arming: rate limits, tie-up guard); the plant then applies the quantised command. The first
     ``safe_cycles`` cycles the controller is not armed and sends CtrlMode safe.
     """
+    from brdct_hil.model.ballramp import BallRamp
+    from brdct_hil.safety.config import load_safety
+    from brdct_hil.safety.tx_gate import TxGate
     from sim_ecu.plant import BrdctPlant, PlantCommand, SensorModel
+
+    safety = load_safety()
+    gate = TxGate(codec, safety.tx, BallRamp(ctrl_cfg.ballramp), dt_s=ctrl_cfg.sample_time_s,
+                  safe_force_n=safety.safe_state.safe_force_n)
 
     ctrl = ShiftController(ctrl_cfg)
     builder = MeasurementBuilder.from_config(ctrl_cfg)
@@ -111,7 +120,13 @@ def lockstep_messages(codec, ctrl_cfg, plant_cfg, duration_s: float, *, safe_cyc
              counter_of(k), tk + 60e-6, True)
         armed = k >= safe_cycles
         if armed:
-            cmd = ctrl.step(builder.measurement(latest, sensor_set_time_s(k, dt)))
+            m = builder.measurement(latest, sensor_set_time_s(k, dt))
+            if k == safe_cycles:
+                gate.reset_reference(k * dt - dt, m.t_ps_nm, m.force1_n, m.force2_n)
+            cmd = ctrl.step(m)
+            g = gate.check(k * dt, cmd.t_ps_nm, cmd.force1_n, cmd.force2_n, armed=True, phase=cmd.phase)
+            assert not g.hard, g
+            cmd = dataclasses.replace(cmd, t_ps_nm=g.t_ps_nm, force1_n=g.force1_n, force2_n=g.force2_n)
             sig = command_signals(cmd, CtrlMode.LOCKSTEP)
         else:
             sig = {"PmsmTorqueCmd": 0.0, "Act1ForceCmd": sh.open_force_n, "Act2ForceCmd": sh.open_force_n, "CtrlMode": 0}
@@ -1402,6 +1417,9 @@ def test_rerun_with_other_rx_rules_says_so(tmp_path, capsys) -> None:
     assert code == 0 and rr["rx_verdict_mismatch"] == 1 and rr["diverged"] >= 1
     assert "rx_verdict_mismatch" in rr["first_divergence"] and "RX verdict mismatch" in text_out
     assert rr["first_rx_fault"]["t_ctrl_s"] < 0.3  # the noise-free PsSpeed already changes by > 0.02 per frame
+    # the service's core kept stepping while the re-run's did not: no common state, the re-run stops comparing
+    # (the armed cycles after it are not re-run, not "fault ramp")
+    assert "stayed armed" in rr["stopped"] and rr["not_rerun_after_error"] > 100 and rr["fault_ramp_cycles"] <= 10
     code, _, _ = replay(capsys, out / "runlog.blf", "--config", cfg, "--safety", loose, "--out", tmp_path / "l", "--no-plots")
     rr = summary(tmp_path / "l")["rerun"]
     assert code == 0 and rr["rx_faults"] == 0 and rr["service_faults"] == 1 and rr["fault_ramp_cycles"] > 0
@@ -1410,3 +1428,64 @@ def test_rerun_with_other_rx_rules_says_so(tmp_path, capsys) -> None:
     # cycles in between (the ramp against the law) count as diverged, not as equal
     assert round(trip_s / 1e-3) <= rr["steps"] <= round(trip_s / 1e-3) + 10
     assert rr["equal"] == round(trip_s / 1e-3) and rr["diverged"] == rr["steps"] - rr["equal"]
+
+
+def test_rerun_reproduces_the_services_tx_gate(tmp_path, capsys) -> None:
+    """The TX gate is the service's too: a tie-up trip (a stricter torque-phase rule in the run's own
+    safety file) is found at the service's cycle and the ramp after it is not compared; with the
+    shipped rules a rate-limit clamp at the IP start is reproduced (the re-run without the gate
+    compared the unclamped command: one false divergence with --law none)."""
+    import yaml
+
+    from brdct_hil.bus.interfaces import load_node_config
+    from brdct_hil.params import CONFIG_DIR
+    from brdct_hil.softhil import run_softhil
+
+    text = (CONFIG_DIR / "safety.yaml").read_text()
+    assert "tp_gain: 2.0 " in text and "tp_margin_nm: 10.0" in text
+    strict = tmp_path / "safety_tie.yaml"
+    strict.write_text(text.replace("tp_gain: 2.0 ", "tp_gain: 0.5 ").replace("tp_margin_nm: 10.0", "tp_margin_nm: 0.0"))
+    node = dataclasses.replace(load_node_config(), safety=str(strict))
+    out = tmp_path / "tie"
+    run_softhil(node, out_dir=out, plot=False)
+    stats = json.loads((out / "rx_stats.json").read_text())["safety"]
+    trip = stats["transitions"][1]
+    assert trip["to"] == "fault" and "TIE_UP" in trip["reason"]
+    assert yaml.safe_load((out / "softhil_config.yaml").read_text())["safety"] == str(strict)
+    code, _, _ = replay(capsys, out / "runlog.blf", "--config", out / "softhil_config.yaml", "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    rr = s["rerun"]
+    assert code == 0 and rr["gate_faults"] == 1 and rr["rx_faults"] == 0
+    assert rr["first_rx_fault"]["t_ctrl_s"] == pytest.approx(trip["t_s"], abs=1e-9) and rr["first_rx_fault"]["reason"] == "TX gate: TIE_UP"
+    assert_bit_identical(s, rr["compared"])
+    assert rr["compared"] == round(trip["t_s"] / 1e-3) and rr["config"]["safety"] == str(strict)
+
+    out2 = tmp_path / "none"
+    run_softhil(out_dir=out2, plot=False, law="none")
+    gate = json.loads((out2 / "rx_stats.json").read_text())["safety"]["gate"]
+    code, _, _ = replay(capsys, out2 / "runlog.blf", "--config", out2 / "softhil_config.yaml", "--out", tmp_path / "o2", "--no-plots")
+    s2 = summary(tmp_path / "o2")
+    assert code == 0 and s2["rerun"]["gate_clamped_cycles"] >= 1
+    assert gate["violations"].get("rate_limit", 0) >= 1  # the service's gate clamped too
+    assert_bit_identical(s2, s2["rerun"]["steps"])
+
+
+def test_realtime_log_is_not_paired_and_says_why(tmp_path, capsys) -> None:
+    """A realtime run (two processes, the service on its own clock): CTRL_CMD counters answer no sensor
+    set, so nothing is compared (before, coincidentally equal counters were compared: 138 'divergences'
+    on a run with a dropped frame), the summary says it is a realtime log, and the service's trip is
+    taken from its own CTRL_STATUS."""
+    from brdct_hil.softhil import run_softhil
+
+    out = tmp_path / "rt"
+    run_softhil(out_dir=out, plot=False, inject=["drop:BENCH_SPEED:rate=1.0@1.2s+0.05s"])
+    stats = json.loads((out / "rx_stats.json").read_text())["safety"]
+    code, text, _ = replay(capsys, out / "runlog.blf", "--config", out / "softhil_config.yaml", "--out", tmp_path / "o", "--no-plots")
+    s = summary(tmp_path / "o")
+    rr = s["rerun"]
+    assert code == 0 and rr["realtime_log"] is True
+    assert rr["compared"] == 0 and rr["diverged"] == 0 and 0 < rr["steps"] <= rr["sets"]  # stepped while armed (internals)
+    assert any("realtime log" in n for n in s["notes"])
+    if stats["trips"]:  # the drop tripped the service (it does on this machine; a trip is reported either way)
+        assert rr["service_first_trip"] is not None and "RX_TIMEOUT" in rr["service_first_trip"]["fault"]
+        assert "the service tripped" in text

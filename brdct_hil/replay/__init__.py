@@ -111,7 +111,12 @@ def _print_report(summary: dict, out: Path | None) -> None:
             first = rr.get("first_rx_fault") or {}
             where = f"; first RX fault at cycle {first['cycle']}: {first['reason']}" if first else ""
             print(f"  fault ramp: {rr['fault_ramp_cycles']:,} live cycles after a trip not compared "
-                  f"({rr['rx_faults']:,} RX faults, {rr['service_faults']:,} service faults{where})")
+                  f"({rr['rx_faults']:,} RX faults, {rr['gate_faults']:,} TX-gate faults, {rr['service_faults']:,} "
+                  f"service faults{where})")
+        trip = rr.get("service_first_trip")
+        if trip:
+            print(f"  the service tripped (its CTRL_STATUS): cycle {trip['cycle_counter']}, t_log {trip['t_log_s']:.3f} s, "
+                  f"{trip['fault']}")
         if rr.get("rx_verdict_mismatch"):
             print(f"  RX verdict mismatch: {rr['rx_verdict_mismatch']:,} (the re-run's RX checks faulted, the service stayed armed)")
         print(f"  max |recomputed - recorded|: {_fmt_diff(summary['command_max_abs_diff'])}")

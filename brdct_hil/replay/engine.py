@@ -142,6 +142,14 @@ class RerunSetup:
     safety: Any  # SafetyParams
     e2e: Any  # RxOptions: the node config's rx section
     source: str  # where they came from (for the summary)
+    safety_source: str = "config/safety.yaml"
+
+    def describe(self) -> dict[str, Any]:
+        """The re-run's configuration, for ``rerun.config`` in the summary."""
+        e2e = self.e2e
+        return {"source": self.source, "safety": self.safety_source, "law": self.ctrl.law,
+                "rx": {"timeout_factor": e2e.timeout_factor, "max_delta_counter": e2e.max_delta_counter,
+                       "bad_counter_limit": e2e.bad_counter_limit}}
 
 
 def load_rerun_config(path: Path | None, law: str | None = None, safety: Path | None = None) -> RerunSetup:
@@ -171,7 +179,8 @@ def load_rerun_config(path: Path | None, law: str | None = None, safety: Path | 
         if chosen not in LAWS:
             raise UserError(f"law {chosen!r}: must be one of {', '.join(LAWS)}")
         cfg = replace(cfg, law=chosen)
-    return RerunSetup(cfg, load_safety(safety_path), e2e, str(node_path))
+    return RerunSetup(cfg, load_safety(safety_path), e2e, str(node_path),
+                      str(safety_path) if safety_path is not None else str(CONFIG_DIR / "safety.yaml"))
 
 
 def write_summary(path: Path, summary: dict[str, Any]) -> None:
@@ -207,6 +216,7 @@ def _sinks(opts: ReplayOptions, codec: BusCodec, decoder: VectorDecoder, names: 
         setup = load_rerun_config(opts.config, opts.law, opts.safety)
         rerun = RerunEngine(codec, setup.ctrl, time_base=opts.time_base, csv_path=out / "rerun.csv" if out else None,
                             safety=setup.safety, e2e=setup.e2e)
+        rerun.config = setup.describe()
 
     writer = plots = None
     if out is not None:
@@ -238,6 +248,15 @@ def _close_outputs(opts: ReplayOptions, rerun: Any, writer: Any, plots: Any, not
             notes.append(f"re-run stopped: controller raised at {rerun.controller_error} (counted as divergence)")
         if rerun.controller_fault:
             notes.append(f"re-run: controller core fault at {rerun.controller_fault}")
+        if rerun.realtime_log:
+            notes.append("re-run: a realtime log (CtrlMode armed): the service ran on its own clock, so no CTRL_CMD answers a "
+                         "sensor set and nothing is compared; the re-run steps the controller on each complete set for its "
+                         "internals (rerun.csv), and judges freshness only when a set completes")
+        elif rerun.lockstep_log and opts.time_base == "log":
+            notes.append("re-run: --time-base log on a lockstep log: the service judged freshness and stepped its core in "
+                         "cycle time (k * sample time); use --time-base cycle to reproduce it")
+        if rerun.stopped:
+            notes.append(f"re-run stopped comparing: {rerun.stopped}")
         if rerun.steps == 0:
             notes.append("re-run: no complete sensor set (BENCH_SPEED + BENCH_ACTUATOR + BENCH_TORQUE with one counter, after a BENCH_STATUS)")
         if out is not None:

@@ -79,9 +79,12 @@ from brdct_hil.params import ControllerConfig
 from brdct_hil.replay.decode import ERROR_FRAME, OK, STATUS_NAMES, DecodedChunk
 from brdct_hil.replay.reader import FLAG_EXT
 from brdct_hil.replay.series import Decimator
+from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.safety import LockExpectation
 from brdct_hil.safety.config import SafetyParams, check_against_codec, load_safety
+from brdct_hil.safety.faults import describe_bits
 from brdct_hil.safety.rx_checks import RxChecks, RxResult
+from brdct_hil.safety.tx_gate import TxGate
 
 __all__ = ["RERUN_COLUMNS", "Decimator", "RerunEngine"]
 
@@ -112,10 +115,11 @@ RERUN_COLUMNS: tuple[str, ...] = (
 class _Pending:
     """A complete sensor set waiting for the recorded CTRL_CMD that answered it."""
 
-    __slots__ = ("cmd", "counter", "k", "m", "requests", "rx", "t_ctrl", "t_log")
+    __slots__ = ("cmd", "counter", "k", "m", "requests", "rx", "t_chk", "t_ctrl", "t_log", "tx")
 
-    def __init__(self, k: int, t_ctrl: float, t_log: float, counter: int, rx: RxResult) -> None:
-        self.k, self.t_ctrl, self.t_log, self.counter, self.rx = k, t_ctrl, t_log, counter, rx
+    def __init__(self, k: int, t_ctrl: float, t_log: float, counter: int, rx: RxResult, t_chk: float) -> None:
+        self.k, self.t_ctrl, self.t_log, self.counter, self.rx, self.t_chk = k, t_ctrl, t_log, counter, rx, t_chk
+        self.tx: Command | None = None  # the core's command after the TX gate (what the service sent)
         m = rx.measurement
         self.m: Measurement | None = m if m is None or m.t_s == t_ctrl else replace(m, t_s=t_ctrl)
         self.cmd: Command | None = None
@@ -163,6 +167,12 @@ class RerunEngine:
         self.rx = RxChecks(codec, self.safety, cfg.powertrain, dt_s=self.dt, e2e=e2e)  # the service's RX checks
         self.monitor = self.rx.monitor
         self.expect_locked = LockExpectation(self.safety.plausibility.expect_locked_after_s)
+        self.gate = TxGate(codec, self.safety.tx, BallRamp(cfg.ballramp), dt_s=self.dt,
+                           safe_force_n=self.safety.safe_state.safe_force_n)  # the service's TX gate (limits, rates, tie-up)
+        self.realtime_log = False  # CTRL_CMD in CtrlMode armed: the service ran on its own clock
+        self.lockstep_log = False  # CTRL_CMD in CtrlMode lockstep
+        self._stopped: str | None = None  # why the re-run stopped stepping (its view and the service's parted)
+        self._first_stop: str | None = None  # the first such reason (kept after a re-arm resumes the comparison)
         self._armed = False  # the service's core ran in the last resolved set (as the re-run sees it)
         self._rx_trip_pending_check = False  # a CTRL_STATUS after an RX trip must say not armed
         self._tripped: str | None = None  # why the service is in its fault ramp (live, not the law's commands)
@@ -181,7 +191,11 @@ class RerunEngine:
         self.safe_mode = self.missing_command = self.unmatched_commands = 0
         self.no_measurement = self.encode_errors = self.shift_requests = self.resets = 0
         self.rx_rejected = 0
-        self.fault_ramp = self.rx_faults = self.service_faults = self.rx_mismatch = 0
+        self.fault_ramp = self.rx_faults = self.service_faults = self.rx_mismatch = self.gate_faults = 0
+        self.gate_clamped = 0
+        self.config: dict[str, Any] = {}  # what the re-run was configured with (set by the caller)
+        self.service_first_trip: dict[str, Any] | None = None  # the first CTRL_STATUS Armed 1 -> 0 (any log, realtime too)
+        self._status_armed = False
         self.first_rx_fault: dict[str, Any] | None = None
         self.controller_error: str | None = None  # the core raised (a divergence; the re-run stops)
         self.controller_fault: str | None = None  # the core's first fault (it aborted the shift)
@@ -250,7 +264,7 @@ class RerunEngine:
                 self._command(c, values, chunk.payload(r), t_r, int(chunk.rec[r]))
                 continue
             if code == _CST_CODE:
-                self._status(values)
+                self._status(values, t_r)
                 continue
             name = _NAMES[code]
             if st != OK:  # bad CRC/DLC fill the bad-frame window; remote/FD-mismatched frames the unknown-ID level
@@ -283,25 +297,34 @@ class RerunEngine:
         else:
             t_ctrl, t_chk = t_log - self._t_first_set, t_log - (self.t0 or 0.0)
         rx = self.rx.evaluate(t_chk, self.expect_locked(t_chk, self.ctrl.phase, armed=self._armed))
-        self._pending = _Pending(k, t_ctrl, t_log, c, rx)
+        self._pending = _Pending(k, t_ctrl, t_log, c, rx, t_chk)
 
-    def _status(self, values: dict[str, float]) -> None:
+    def _status(self, values: dict[str, float], t_log: float) -> None:
         """The service's CTRL_STATUS (sent after the gate of the pending set's cycle): its armed state."""
+        bits = int(values.get("FaultBits", 0))
+        status_armed = bool(int(values.get("Armed", 0)))
+        if self._status_armed and not status_armed and self.service_first_trip is None:  # the service said so itself
+            self.service_first_trip = {"t_log_s": t_log - (self.t0 or 0.0), "cycle_counter": int(values.get("CycleCounter", -1)),
+                                       "fault_bits": bits, "fault": describe_bits(bits)}
+        self._status_armed = status_armed
         e = self._pending
-        if e is None or self._last_mode in (None, CtrlMode.SAFE):
+        if e is None or self.realtime_log or self._stopped is not None or self._last_mode in (None, CtrlMode.SAFE):
             return
         armed = bool(int(values.get("Armed", 0)))
         if self._tripped is not None and armed and self._rx_trip_pending_check:
             self._rx_trip_pending_check = False
             self.rx_mismatch += 1
             self.diverged += 1
+            why = (f"the re-run's safety checks faulted at cycle {self._trip_k} ({self._tripped}) but the service "
+                   f"stayed armed (CTRL_STATUS cycle {int(values.get('CycleCounter', -1))})")
             if self.first_divergence is None:
-                self.first_divergence = {**self._where(e, e.t_log, None), "rx_verdict_mismatch": (
-                    f"the re-run's RX checks faulted at cycle {self._trip_k} ({self._tripped}) but the service "
-                    f"stayed armed (CTRL_STATUS cycle {int(values.get('CycleCounter', -1))})")}
+                self.first_divergence = {**self._where(e, e.t_log, None), "rx_verdict_mismatch": why}
+            self._stopped = why  # the service's core kept stepping while the re-run's did not: no common state any more
+            self._first_stop = self._first_stop or why
+            self._tripped = None
         elif self._tripped is None and not armed and self._armed and e.rx.ok:  # (not ok: the RX trip of this set)
             bits = int(values.get("FaultBits", 0))
-            self._trip(e.k, f"service fault (CTRL_STATUS FaultBits 0x{bits:04X}), not seen by the re-run")
+            self._trip(e.k, f"service fault (CTRL_STATUS FaultBits 0x{bits:04X}: {describe_bits(bits)}), not seen by the re-run")
             self.service_faults += 1
 
     def _trip(self, k: int, reason: str) -> None:
@@ -309,8 +332,14 @@ class RerunEngine:
         self._armed = False
 
     def _command(self, c: int, rec_values: dict[str, float], payload: bytes, t_log: float, rec: int) -> None:
+        if int(rec_values.get("CtrlMode", 0)) == CtrlMode.ARMED:
+            self.realtime_log = True  # realtime: CTRL_CMD counters are the service's own, no reply to a set
+        if self.realtime_log:  # the latest recorded mode says whether the service's core ran
+            self._last_mode = int(rec_values.get("CtrlMode", 0))
+        elif int(rec_values.get("CtrlMode", 0)) == CtrlMode.LOCKSTEP:
+            self.lockstep_log = True
         entry = self._pending
-        if entry is None or entry.counter != c:
+        if self.realtime_log or entry is None or entry.counter != c:
             self.unmatched_commands += 1
             return
         self._resolve(entry, (rec_values, payload, t_log, rec))
@@ -320,20 +349,24 @@ class RerunEngine:
         if recorded is not None:
             mode = int(recorded[0].get("CtrlMode", 0))
         else:
-            self.missing_command += 1
+            if not self.realtime_log:  # realtime: no CTRL_CMD answers a set (counted in unmatched_commands)
+                self.missing_command += 1
             mode = self._last_mode if self._last_mode is not None else int(CtrlMode.SAFE)
         self._last_mode = mode
         rec_values = recorded[0] if recorded else None
-        if mode == CtrlMode.SAFE:
+        if self._stopped is not None and mode != CtrlMode.SAFE:
+            self.not_rerun += 1
+            self._row(e, mode, rec_values, None, False, False)
+        elif mode == CtrlMode.SAFE:
             self.safe_mode += 1
             if self._armed_before:
                 self._disarmed = True
-            self._armed, self._tripped = False, None
+            self._armed, self._tripped, self._stopped = False, None, None  # re-armed later: a fresh core on both sides
             self._row(e, mode, rec_values, None, False, False)
         elif self._tripped is not None:  # the service's fault ramp: live, not the law's command
             self.fault_ramp += 1
             self._row(e, mode, rec_values, None, False, False)
-        elif not e.rx.ok:  # the same RX checks fault: the service tripped here (or could not arm)
+        elif not e.rx.ok and not self.realtime_log:  # the same RX checks fault: the service tripped here (or could not arm)
             self.rx_faults += 1
             self.fault_ramp += 1
             reasons = "; ".join(f"{k}: {v}" for k, v in e.rx.reasons.items()) or "inputs not usable"
@@ -350,8 +383,11 @@ class RerunEngine:
                 self.ctrl = ShiftController(self.cfg, self.design)
                 self._disarmed = False
                 self.resets += 1
-            if not self._armed:
-                self.expect_locked.armed_at(e.t_ctrl if self.time_base == "cycle" else e.t_log - (self.t0 or 0.0))
+            if not self._armed:  # arming: as SafetyLayer.begin_cycle (bumpless gate reference, expect-locked clock)
+                self.expect_locked.armed_at(e.t_chk)
+                m0 = e.rx.measurement
+                assert m0 is not None
+                self.gate.reset_reference(e.t_chk - self.dt, m0.t_ps_nm, m0.force1_n, m0.force2_n)
             self._armed = self._armed_before = True
             try:
                 e.cmd = self.ctrl.step(e.m)
@@ -363,26 +399,39 @@ class RerunEngine:
                 if self.ctrl.fault is not None and self.controller_fault is None:
                     self.controller_fault = f"cycle {e.k}: {self.ctrl.fault}"
                 self.phase_start.setdefault(Phase(e.cmd.phase).name.lower(), e.t_ctrl)
-                if recorded is None:
-                    self._row(e, mode, None, None, False, False)
+                cmd = e.cmd
+                g = self.gate.check(e.t_chk, cmd.t_ps_nm, cmd.force1_n, cmd.force2_n, armed=True, phase=cmd.phase)
+                if g.hard and not self.realtime_log:  # (realtime: the service's gate ran on its own clock)  # the service's gate trips here: what it sent is its fault ramp
+                    self.gate_faults += 1
+                    self.fault_ramp += 1
+                    reason = f"TX gate: {describe_bits(g.bits)}"
+                    if self.first_rx_fault is None:
+                        self.first_rx_fault = {**self._where(e, e.t_log, None), "fault_bits": g.bits, "reason": reason}
+                    self._trip(e.k, reason)
+                    self._row(e, mode, rec_values, None, False, False)
                 else:
-                    self._compare(e, mode, *recorded)
+                    self.gate_clamped += int(g.clamped)
+                    e.tx = replace(cmd, t_ps_nm=g.t_ps_nm, force1_n=g.force1_n, force2_n=g.force2_n)
+                    if recorded is None:
+                        self._row(e, mode, None, None, False, False)
+                    else:
+                        self._compare(e, mode, *recorded)
         else:
             self.not_rerun += 1
         # the stuck-at excitation: the forces the bench applies while the core runs (SafetyLayer.end_cycle)
-        if self._armed and e.cmd is not None:
-            self.rx.note_command(e.cmd.force1_n, e.cmd.force2_n)
+        if self._armed and e.tx is not None:
+            self.rx.note_command(e.tx.force1_n, e.tx.force2_n)
         else:
             self.rx.note_command(None)
         for _ in range(e.requests):
             self.ctrl.request_shift()
 
     def _compare(self, e: _Pending, mode: int, rec_values: dict[str, float], payload: bytes, t_log: float, rec: int) -> None:
-        assert e.cmd is not None
+        assert e.cmd is not None and e.tx is not None
         self.compared += 1
         err = None
         try:
-            payload_re = self.codec.encode(COMMAND_FRAME, command_signals(e.cmd, mode), e.counter)
+            payload_re = self.codec.encode(COMMAND_FRAME, command_signals(e.tx, mode), e.counter)
             re_values = self.codec.decode(self.cmd_id, payload_re, self.codec.is_extended(COMMAND_FRAME)).signals
         except ValueError as exc:
             self.encode_errors += 1
@@ -409,7 +458,7 @@ class RerunEngine:
                     "recomputed_hex": payload_re.hex(),
                     "recorded": {s: rec_values[s] for s in (*_CMD_SIGNALS, "CtrlMode")},
                     "recomputed": {s: re_values[s] for s in _CMD_SIGNALS},
-                    "recomputed_unquantised": {s: getattr(e.cmd, a) for s, a in COMMAND_SIGNALS.items()},
+                    "recomputed_unquantised": {s: getattr(e.tx, a) for s, a in COMMAND_SIGNALS.items()},
                     **({"encode_error": err} if err else {}),
                 }
         self._row(e, mode, rec_values, re_values, True, equal)
@@ -469,6 +518,11 @@ class RerunEngine:
             self._csv.close()
             self._csv = None
 
+    @property
+    def stopped(self) -> str | None:
+        """Why the re-run first stopped comparing (its view and the service's parted), or None."""
+        return self._first_stop
+
     def rms(self) -> dict[str, float] | None:
         if not self.compared:
             return None
@@ -499,6 +553,12 @@ class RerunEngine:
             "fault_ramp_cycles": self.fault_ramp,
             "service_faults": self.service_faults,
             "rx_verdict_mismatch": self.rx_mismatch,
+            "service_first_trip": self.service_first_trip,
+            "gate_faults": self.gate_faults,
+            "gate_clamped_cycles": self.gate_clamped,
+            "realtime_log": self.realtime_log,
+            "stopped": self._first_stop,
+            "config": self.config,
             "rx_checks": self.rx.stats(),
             "encode_errors": self.encode_errors,
             "shift_requests": self.shift_requests,
