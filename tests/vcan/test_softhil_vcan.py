@@ -771,7 +771,32 @@ def test_cansend_shift_request_and_bad_crc(vcan_channel, vcan_work_dir, vcan_slo
 
 def test_cangen_flood_during_shift(vcan_channel, vcan_work_dir, vcan_slowdown, in_process):
     """cangen floods random standard IDs (random DLC and data, 1 ms gap) for the whole shift."""
-    out = vcan_work_dir
+    _cangen_flood_shift(vcan_work_dir, vcan_channel, vcan_slowdown, in_process)
+
+
+def test_cangen_flood_campaign(vcan_channel, vcan_out_dir, vcan_slowdown, in_process):
+    """The foreign-ID flood of :func:`test_cangen_flood_during_shift`, ``BRDCT_VCAN_FLOOD_RUNS`` times
+    (opt-in: ``BRDCT_VCAN_FLOOD_RUNS=10 scripts/vcan-run python -m pytest -m vcan tests/vcan -k campaign``;
+    not part of CI's vcan stage). Every shift must complete and none abort; ``flood_campaign.json``
+    in the test's output folder has each run's figures."""
+    runs = int(os.environ.get("BRDCT_VCAN_FLOOD_RUNS", "0"))
+    if runs <= 0:
+        pytest.skip("opt-in: set BRDCT_VCAN_FLOOD_RUNS=N to repeat the cangen flood N times")
+    results = []
+    for i in range(runs):
+        with workdir(vcan_out_dir / f"run{i:02d}", f"flood{i}") as work:
+            t0 = time.monotonic()
+            summary = _cangen_flood_shift(work, vcan_channel, vcan_slowdown, in_process)
+            summary["wall_s"] = time.monotonic() - t0
+        results.append(summary)
+        _write_json(vcan_out_dir / "flood_campaign.json", {"runs": results, "aborted": sum(r["aborted"] for r in results)})
+    aborted = [i for i, r in enumerate(results) if r["aborted"]]
+    assert not aborted, f"runs {aborted} of {runs} aborted under the flood: see flood_campaign.json"
+
+
+def _cangen_flood_shift(out: Path, vcan_channel: str, vcan_slowdown: float, in_process: dict[str, Any]) -> dict[str, Any]:
+    """One two-process shift under a cangen flood of random standard IDs; asserts what the flood
+    test asserts and returns its figures (``aborted``: the safety layer tripped, reported as designed)."""
     cangen = _need_tool("cangen")
     config = _node_config(out, vcan_channel)
     codec = BusCodec(default_dbc_path())
@@ -829,14 +854,15 @@ def test_cangen_flood_during_shift(vcan_channel, vcan_work_dir, vcan_slowdown, i
             for n in contract.SENSOR_SET if (m := stats["messages"][n])
         },
     }  # fmt: skip
+    rows = _read_trace(out / "ctrl_trace.csv")
+    phases = _phases_before_abort(rows)
+    summary["aborted"] = Phase.ABORTED in phases
     _write_json(out / "flood_summary.json", summary)
     assert len(unknown) >= 20 and during >= 100, summary
     assert sum(ecu_stats["unknown_ids"].values()) >= 100, summary
     # the controller kept working: it survived the flood and ended normally on the stop request
     assert ctrl["end_reason"] == "supervisor stop", ctrl
     assert ecu["end_reason"] == "scenario complete" and ecu["cycles"] == in_process["ecu"]["cycles"], ecu
-    rows = _read_trace(out / "ctrl_trace.csv")
-    phases = _phases_before_abort(rows)
     rc = {n: timings[n]["rc"] for n in ("run", "sim-ecu")}
     if Phase.ABORTED in phases:  # the safety layer tripped (as designed): the abort must be reported
         _assert_flood_trip_reported(out, rows, ctrl, stats, codec)
@@ -846,7 +872,7 @@ def test_cangen_flood_during_shift(vcan_channel, vcan_work_dir, vcan_slowdown, i
         # bench then waits lockstep_reply_s and goes to its own safe state: also as designed.
         if ecu["state"] != "normal":
             assert ecu["safe_reason"].startswith(("no CTRL_CMD for cycle", "controller heartbeat lost")), ecu
-        return
+        return summary
     assert ctrl["cycles"] == ecu["cycles"], (ctrl, ecu)
     assert ecu["state"] == "normal", ecu
     assert rc == {"run": 0, "sim-ecu": 0}, rc
@@ -854,6 +880,106 @@ def test_cangen_flood_during_shift(vcan_channel, vcan_work_dir, vcan_slowdown, i
     assert ctrl["armed_cycles"] == in_process["ctrl"]["armed_cycles"]
     metrics = _score(out, config, in_process["metrics"]["max_sensitivity_db"])
     _assert_metrics_match(metrics, in_process["metrics"], out)
+    summary["metrics"] = {k: metrics.get(k) for k in ("rms_slip_error_rad_s", "rms_drive_torque_error_nm", "locked_up")}
+    return summary
+
+
+def _wait_armed_cycles(bus: can.BusABC, codec: BusCodec, cycles: int, timeout_s: float, nodes: Nodes) -> None:
+    """Block until ``cycles`` CTRL_CMD frames in CtrlMode lockstep (armed) were on the bus."""
+    cmd_id = codec.frame_id("CTRL_CMD")
+    seen = 0
+    deadline = time.monotonic() + timeout_s
+    while seen < cycles:
+        if time.monotonic() > deadline:
+            nodes.fail(f"only {seen} of {cycles} armed CTRL_CMD frames within {timeout_s:.0f} s")
+        msg = bus.recv(timeout=0.5)
+        if msg is None:
+            nodes.check_alive()
+            continue
+        if msg.arbitration_id == cmd_id and not msg.is_extended_id:
+            dec = codec.decode(cmd_id, msg.data)
+            if dec.status is FrameStatus.OK and int(dec.signals["CtrlMode"]) == CtrlMode.LOCKSTEP:
+                seen += 1
+
+
+def test_id_collision_flood_is_a_bus_fault(vcan_channel, vcan_work_dir, vcan_slowdown, can_bus):
+    """A foreign node floods random payloads on BENCH_SPEED's own ID (an ID collision) during the shift:
+    a bus fault. The controller trips for an E2E reason within its bound, reports it, ends in the safe
+    state, and no foreign frame reaches the core: every armed cycle's measured PS speed is one the bench
+    sent (its own run log), although CRC8 alone lets about 1 flood frame in 256 through."""
+    out = vcan_work_dir
+    cangen = _need_tool("cangen")
+    config = _node_config(out, vcan_channel, "node_config_collision", ecu={"runlog": True})
+    codec = BusCodec(default_dbc_path())
+    target = codec.frame_id("BENCH_SPEED")
+    watch = can_bus(can_filters=[{"can_id": codec.frame_id("CTRL_CMD"), "can_mask": 0x7FF, "extended": False}])
+    max_frames = int(300 * 1000 * vcan_slowdown / 10)
+    gen_cmd = [cangen, vcan_channel, "-g", "1", "-I", f"{target:03X}", "-L", "8", "-D", "r", "-n", str(max_frames)]
+    gen = None
+    t0 = time.monotonic()
+    gen_log = (out / "cangen.stderr.txt").open("wb")
+    try:
+        with nodes_of(out, _launch_mode()) as nodes:
+            nodes.start("sim-ecu", _node_argv("sim-ecu", config, out))
+            nodes.start("run", _node_argv("run", config, out))
+            _wait_armed_cycles(watch, codec, 300, 120.0 * vcan_slowdown, nodes)  # into the shift sequence
+            gen = subprocess.Popen(gen_cmd, stdout=subprocess.DEVNULL, stderr=gen_log)
+            nodes.wait(["sim-ecu", "run"], 90.0 * vcan_slowdown, "(shift under an ID-collision flood)", ok=(0, 1))
+            timings = nodes.timings()
+    finally:
+        if gen is not None and gen.poll() is None:
+            gen.send_signal(signal.SIGINT)
+            try:
+                gen.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                gen.kill()
+                gen.wait()
+        gen_log.close()
+    timings["total_s"] = time.monotonic() - t0
+    _write_json(out / "timings.json", timings)
+
+    ctrl = json.loads((out / "ctrl_result.json").read_text())
+    stats = json.loads((out / "rx_stats.json").read_text())
+    safety = stats["safety"]
+    sent = {bytes(m.data) for m in can.CanutilsLogReader(out / "ecu_runlog.log") if m.arbitration_id == target and not m.is_rx}
+    assert len(sent) > 300, len(sent)
+    # the controller's log: the flood's frames on the collided ID, and which of them passed the CRC
+    cmd_id = codec.frame_id("CTRL_CMD")
+    k = first_flood_k = None
+    flood = crc_ok = 0
+    for m in can.CanutilsLogReader(out / "runlog.log"):
+        if m.arbitration_id == cmd_id and not m.is_rx:
+            k = (k or 0) + 1
+        elif m.arbitration_id == target and m.is_rx and bytes(m.data) not in sent:
+            flood += 1
+            first_flood_k = k if first_flood_k is None else first_flood_k
+            crc_ok += codec.decode(target, bytes(m.data)).status is FrameStatus.OK
+    trip = next((t for t in safety["transitions"] if t["to"] == "fault"), None)
+    dt = 1e-3
+    summary = {
+        "flood_frames_seen": flood, "flood_frames_crc_ok": crc_ok, "bench_frames_sent": len(sent),
+        "first_flood_cycle": first_flood_k, "trip": trip, "state": safety["state"],
+        "first_fault": safety["first_fault"], "ctrl": {k2: ctrl[k2] for k2 in ("end_reason", "phase", "fault_bits")},
+        "bench_speed": stats["messages"]["BENCH_SPEED"],
+    }
+    _write_json(out / "collision_summary.json", summary)
+    assert flood >= 20 and trip is not None, summary
+    bits = FaultBit(trip["bits"])
+    assert bits & (FaultBit.RX_CRC | FaultBit.RX_COUNTER | FaultBit.RX_DLC_OR_UNKNOWN), summary  # an E2E reason
+    assert safety["state"] == "safe" and ctrl["phase"] == "ABORTED" and timings["run"]["rc"] == 1, summary
+    # within the bound: the bad-frame window (bad_counter_limit frames) + hold_max_cycles + 2 cycles after the
+    # flood began; in the VM the flood's 1 ms gap is ~10 frames per lockstep cycle, natively ~1 (then the window
+    # is a random walk of +1 bad / -1 good): 50 cycles covers both
+    trip_k = round(trip["t_s"] / dt)
+    assert first_flood_k is not None and 0 <= trip_k - first_flood_k <= 50, summary
+    # no foreign frame reached the core: every armed cycle's PS speed is a value the bench sent
+    bench_ps = {round(codec.decode(target, d).signals["PsSpeed"], 6) for d in sent}
+    rows = _read_trace(out / "ctrl_trace.csv")
+    armed = [r for r in rows if r["armed"] == 1.0]
+    foreign = [r for r in armed if round(r["m_w_ps_rad_s"], 6) not in bench_ps]
+    assert len(armed) > 300 and not foreign, (len(armed), foreign[:3], summary)
+    print(f"note: ID collision on 0x{target:03X}: {flood} flood frames seen ({crc_ok} passed CRC8), trip at cycle {trip_k} "
+          f"({trip_k - first_flood_k} cycles after the flood's first frame): {safety['first_fault']}")
 
 
 #: FaultBits a flood of random frames may legitimately raise (babbling/foreign node, E2E failures).
