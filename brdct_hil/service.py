@@ -276,7 +276,8 @@ class ControllerService(BusNode):
             return
         if dec.name is not None and dec.name in contract.SENSOR_SET or dec.name == "BENCH_STATUS":
             self._last_bench_mono = self.clock()
-        if not self.safety.receive(dec, t_s):  # E2E failed: counted by the RX checks, reported in CTRL_STATUS
+        # lockstep: the receive stamp too (a foreign node's rate is judged per cycle or per wall second, the longer)
+        if not self.safety.receive(dec, t_s, msg.timestamp if self.lockstep else None):  # E2E failed: counted, in CTRL_STATUS
             return
         name = dec.name
         if name == "SUPERVISOR_REQ":

@@ -13,8 +13,9 @@ rx:                               # receive stage: hold-last-value, supervisor, 
   supervisor_required: true       # armed needs a fresh SUPERVISOR_REQ: a stop request must be able to reach us
   unknown_id_limit: 15.0          # unknown-ID frames: +1 each, leaking 2000/s; level 15 = a babbling node. The leak is
   unknown_id_leak_per_s: 2000.0   # foreign traffic that still fits beside our 556 kbit/s on 1 Mbit/s (2000 frames of
-                                  # 135 bits a second = 270 kbit/s), judged on the monotonic clock (realtime) or per
-                                  # cycle (lockstep: 2 frames a cycle): such a flood (own frames on time) is counted
+                                  # 135 bits a second = 270 kbit/s), judged on the monotonic clock (realtime) or, in
+                                  # lockstep, per cycle (2 frames a cycle) or per wall second, whichever clock ran longer
+                                  # (a lockstep slower than real time, e.g. in a VM): such a flood (own frames on time) is counted
                                   # and reported, never a fault; a 5 kHz babble trips in ~11 ms; a stray frame never.
                                   # On SocketCAN the kernel filters foreign IDs out anyway (bus.kernel_filters).
 

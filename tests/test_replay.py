@@ -1486,6 +1486,8 @@ def test_realtime_log_is_not_paired_and_says_why(tmp_path, capsys) -> None:
     assert code == 0 and rr["realtime_log"] is True
     assert rr["compared"] == 0 and rr["diverged"] == 0 and 0 < rr["steps"] <= rr["sets"]  # stepped while armed (internals)
     assert any("realtime log" in n for n in s["notes"])
-    if stats["trips"]:  # the drop tripped the service (it does on this machine; a trip is reported either way)
-        assert rr["service_first_trip"] is not None and "RX_TIMEOUT" in rr["service_first_trip"]["fault"]
+    arm = next((t["t_s"] for t in stats["transitions"] if t["to"] == "armed"), None)
+    trip = next((t for t in stats["transitions"] if t["to"] == "fault" and t["from"] == "armed"), None)
+    if arm is not None and trip is not None and trip["t_s"] - arm > 0.05:  # armed long enough for a CTRL_STATUS Armed 1
+        assert rr["service_first_trip"] is not None and rr["service_first_trip"]["fault_bits"] & trip["bits"] == trip["bits"]
         assert "the service tripped" in text

@@ -400,6 +400,40 @@ def test_unknown_id_flood_faults_but_strays_do_not(codec: BusCodec, params: Safe
     assert rx.stats()["unknown_ids"] == {"0x001": 100 + 30 * 5}
 
 
+@pytest.mark.parametrize(("wall_per_cycle_s", "per_cycle", "trips"), [
+    (0.018, 18, False),   # a 1 kHz flood while the lockstep cycle takes 18 ms (emulated VM): 1000/s < 2000/s
+    (0.018, 60, True),    # 3.3 kHz on the wall clock: a babbling node however slow the lockstep
+    (0.0001, 5, True),    # lockstep 10x faster than real time: 5 frames per cycle is 5 kHz of bus time
+    (0.0001, 1, False),   # ... 1 per cycle is within the per-cycle leak
+], ids=["slow-1kHz", "slow-3kHz", "fast-5-per-cycle", "fast-1-per-cycle"])  # fmt: skip
+def test_lockstep_unknown_id_rate_is_judged_on_the_longer_clock(codec: BusCodec, params: SafetyParams,
+                                                                wall_per_cycle_s: float, per_cycle: int, trips: bool) -> None:
+    """In lockstep the cycle clock (t_s) and the wall clock (the receive stamps) run at different
+    speeds; the unknown-ID level leaks by the one that ran longer. Without the stamps a 1 kHz cangen
+    flood in the TCG VM (18 ms per lockstep cycle) was 18 frames per cycle and tripped every shift."""
+    rx = make_rx(codec, params)
+    bench = Bench(codec, rx)
+    stray = DecodedFrame(None, 0x7E5, FrameStatus.UNKNOWN_ID, {}, None)
+    wall0 = 1.7e9
+    faulted = False
+    for k in range(400):
+        bench.cycle(k)
+        for i in range(per_cycle):
+            rx.update(stray, k * MS, wall0 + (k + i / per_cycle) * wall_per_cycle_s)
+        faulted |= bool(rx.evaluate(k * MS).fault_bits & FaultBit.RX_DLC_OR_UNKNOWN)
+    assert faulted is trips
+    if wall_per_cycle_s > MS and not trips:  # the same traffic judged on the cycle clock alone: a babble
+        rx2 = make_rx(codec, params)
+        bench2 = Bench(codec, rx2)
+        old_rule = False
+        for k in range(400):
+            bench2.cycle(k)
+            for _ in range(per_cycle):
+                rx2.update(stray, k * MS)
+            old_rule |= bool(rx2.evaluate(k * MS).fault_bits & FaultBit.RX_DLC_OR_UNKNOWN)
+        assert old_rule
+
+
 # -- config against the DBC -------------------------------------------------------------------------
 
 

@@ -255,7 +255,8 @@ class RerunEngine:
             t_mon = self.cycles.next * self.dt if cycle_base else t_r - (self.t0 or 0.0)
             if code == _UNKNOWN_CODE:
                 ident = int(chunk.can_id[r])
-                update(DecodedFrame(None, ident, FrameStatus.UNKNOWN_ID, {}, None, bool(chunk.flags[r] & FLAG_EXT)), t_mon)
+                update(DecodedFrame(None, ident, FrameStatus.UNKNOWN_ID, {}, None, bool(chunk.flags[r] & FLAG_EXT)), t_mon,
+                       t_r if cycle_base else None)  # the receive stamp, as the lockstep service
                 continue
             st = statuses[code][j]
             values = {s: v[j] for s, v in cols[code].items()}
@@ -270,7 +271,8 @@ class RerunEngine:
             if st != OK:  # bad CRC/DLC fill the bad-frame window; remote/FD-mismatched frames the unknown-ID level
                 if st != ERROR_FRAME:
                     status = _STATUSES[st]
-                    update(DecodedFrame(None if status in _NO_NAME else name, self._ids[name], status, {}, None), t_mon)
+                    update(DecodedFrame(None if status in _NO_NAME else name, self._ids[name], status, {}, None), t_mon,
+                           t_r if cycle_base else None)
                 continue
             if not update(DecodedFrame(name, self._ids[name], FrameStatus.OK, values, None if c < 0 else c), t_mon):
                 self.rx_rejected += 1

@@ -185,8 +185,9 @@ class SafetyLayer:
 
     # -- rx -----------------------------------------------------------------------------------
 
-    def receive(self, decoded: DecodedFrame, t_s: float) -> bool:
-        return self.rx.update(decoded, t_s)
+    def receive(self, decoded: DecodedFrame, t_s: float, wall_s: float | None = None) -> bool:
+        """One received frame at ``t_s`` (``wall_s``: its receive stamp, lockstep; see :meth:`RxChecks.update`)."""
+        return self.rx.update(decoded, t_s, wall_s)
 
     def receive_error_frame(self, frame: ErrorFrame, t_s: float) -> None:
         self.health.error_frame(frame, t_s)

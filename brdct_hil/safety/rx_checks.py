@@ -293,6 +293,8 @@ class RxChecks:
         self._bench_reason: str | None = None
         self._unknown_level = 0.0
         self._unknown_t: float | None = None
+        self._unknown_wall: float | None = None  # receive stamp [s] of the last foreign frame (lockstep)
+        self._leaked_since_wall = 0.0  # nominal leak applied since then (cycle time, idle wall time)
         self.unknown_frames = 0
         self.plausibility_rejects: dict[str, int] = {}
         self.last_plausible = False
@@ -305,12 +307,16 @@ class RxChecks:
         self._cmd["Act1ForceCmd"] = force1_n
         self._cmd["Act2ForceCmd"] = force2_n if force1_n is not None else None
 
-    def update(self, decoded: DecodedFrame, t_s: float) -> bool:
+    def update(self, decoded: DecodedFrame, t_s: float, wall_s: float | None = None) -> bool:
         """Account one received frame at ``t_s``; True when it passed E2E (DLC, CRC, counter).
 
         Plausibility is judged here too but only decides whether the values become *usable*
         (:attr:`last_plausible`); :meth:`evaluate` reports it. An E2E-accepted frame counts for
-        the lockstep sensor set either way (the cycle must run to judge it).
+        the lockstep sensor set either way (the cycle must run to judge it). ``wall_s``: the
+        frame's receive stamp (lockstep, where ``t_s`` is cycle time): the unknown-ID level then
+        leaks by whichever clock ran longer, so a foreign node's rate is judged per cycle when
+        the lockstep runs faster than real time and per wall second when it runs slower (a
+        1 kHz flood is 18 frames per cycle of an 18 ms lockstep cycle in an emulated VM: no babble).
         """
         self.last_plausible = False
         status = decoded.status
@@ -320,7 +326,7 @@ class RxChecks:
                 return False
             if status is FrameStatus.UNKNOWN_ID:
                 self.unknown_frames += 1
-            self._foreign(t_s)
+            self._foreign(t_s, wall_s)
             self._events |= FaultBit.RX_DLC_OR_UNKNOWN
             return False
         st = self._msgs.get(decoded.name)  # type: ignore[arg-type]
@@ -401,22 +407,33 @@ class RxChecks:
     def _count(self, kind: str) -> None:
         self.plausibility_rejects[kind] = self.plausibility_rejects.get(kind, 0) + 1
 
-    def _foreign(self, t_s: float) -> None:
+    def _foreign(self, t_s: float, wall_s: float | None = None) -> None:
         """A frame of no DBC message (unknown ID, remote, CAN FD-mismatched): fills the unknown-ID level."""
         self._leak_unknown(t_s)
+        if wall_s is not None:
+            last, self._unknown_wall = self._unknown_wall, wall_s
+            if last is not None and wall_s > last:  # the wall clock ran longer than the cycle clock: leak the rest
+                extra = self.params.rx.unknown_id_leak_per_s * (wall_s - last) - self._leaked_since_wall
+                if extra > 0.0:
+                    self._unknown_level = max(0.0, self._unknown_level - extra)
+            self._leaked_since_wall = 0.0
         self._unknown_level += 1.0
 
     def leak_idle(self, elapsed_s: float) -> None:
         """Leak the unknown-ID level by ``elapsed_s`` of wall time while no cycle runs (lockstep,
         before the first sensor set: the cycle clock stands still)."""
         if elapsed_s > 0.0:
-            self._unknown_level = max(0.0, self._unknown_level - self.params.rx.unknown_id_leak_per_s * elapsed_s)
+            self._leak(self.params.rx.unknown_id_leak_per_s * elapsed_s)
 
     def _leak_unknown(self, t_s: float) -> None:
         last = self._unknown_t
         self._unknown_t = t_s
         if last is not None and t_s > last:
-            self._unknown_level = max(0.0, self._unknown_level - self.params.rx.unknown_id_leak_per_s * (t_s - last))
+            self._leak(self.params.rx.unknown_id_leak_per_s * (t_s - last))
+
+    def _leak(self, amount: float) -> None:
+        self._unknown_level = max(0.0, self._unknown_level - amount)
+        self._leaked_since_wall += amount
 
     def _bench_state(self, sig: Mapping[str, float]) -> None:
         state = int(sig["BenchState"])
