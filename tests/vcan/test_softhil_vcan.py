@@ -775,10 +775,14 @@ def test_cangen_flood_during_shift(vcan_channel, vcan_work_dir, vcan_slowdown, i
 
 
 def test_cangen_flood_campaign(vcan_channel, vcan_out_dir, vcan_slowdown, in_process):
-    """The foreign-ID flood of :func:`test_cangen_flood_during_shift`, ``BRDCT_VCAN_FLOOD_RUNS`` times
-    (opt-in: ``BRDCT_VCAN_FLOOD_RUNS=10 scripts/vcan-run python -m pytest -m vcan tests/vcan -k campaign``;
-    not part of CI's vcan stage). Every shift must complete and none abort; ``flood_campaign.json``
-    in the test's output folder has each run's figures."""
+    """A flood of foreign IDs, ``BRDCT_VCAN_FLOOD_RUNS`` times (opt-in: ``BRDCT_VCAN_FLOOD_RUNS=10
+    scripts/vcan-run python -m pytest -m vcan tests/vcan -k campaign``; not part of CI's vcan stage).
+    Every shift must complete and none abort; ``flood_campaign.json`` in the test's output folder
+    has each run's figures. The IDs are random 29-bit ones (``cangen -e``): foreign by construction
+    for the 11-bit contract. (The random 11-bit flood of :func:`test_cangen_flood_during_shift`
+    also hits the contract's own 7 IDs, one frame in ~290: an ID collision. In the VM's lockstep,
+    18x slower than real time, those hit SUPERVISOR_REQ almost as often as its own 10 Hz frame and
+    fill its bad-frame window: measured, the first campaign run tripped so at 1.62 s.)"""
     runs = int(os.environ.get("BRDCT_VCAN_FLOOD_RUNS", "0"))
     if runs <= 0:
         pytest.skip("opt-in: set BRDCT_VCAN_FLOOD_RUNS=N to repeat the cangen flood N times")
@@ -786,7 +790,7 @@ def test_cangen_flood_campaign(vcan_channel, vcan_out_dir, vcan_slowdown, in_pro
     for i in range(runs):
         with workdir(vcan_out_dir / f"run{i:02d}", f"flood{i}") as work:
             t0 = time.monotonic()
-            summary = _cangen_flood_shift(work, vcan_channel, vcan_slowdown, in_process)
+            summary = _cangen_flood_shift(work, vcan_channel, vcan_slowdown, in_process, extended=True)
             summary["wall_s"] = time.monotonic() - t0
         results.append(summary)
         _write_json(vcan_out_dir / "flood_campaign.json", {"runs": results, "aborted": sum(r["aborted"] for r in results)})
@@ -794,15 +798,16 @@ def test_cangen_flood_campaign(vcan_channel, vcan_out_dir, vcan_slowdown, in_pro
     assert not aborted, f"runs {aborted} of {runs} aborted under the flood: see flood_campaign.json"
 
 
-def _cangen_flood_shift(out: Path, vcan_channel: str, vcan_slowdown: float, in_process: dict[str, Any]) -> dict[str, Any]:
-    """One two-process shift under a cangen flood of random standard IDs; asserts what the flood
-    test asserts and returns its figures (``aborted``: the safety layer tripped, reported as designed)."""
+def _cangen_flood_shift(out: Path, vcan_channel: str, vcan_slowdown: float, in_process: dict[str, Any],
+                        extended: bool = False) -> dict[str, Any]:
+    """One two-process shift under a cangen flood of random standard (``extended``: 29-bit) IDs; asserts
+    what the flood test asserts and returns its figures (``aborted``: the safety layer tripped, reported)."""
     cangen = _need_tool("cangen")
     config = _node_config(out, vcan_channel)
     codec = BusCodec(default_dbc_path())
     # bounded: at most 1 frame/ms and at most this many frames, stopped when the shift ends
     max_frames = int(600 * 1000 * vcan_slowdown / 10)
-    gen_cmd = [cangen, vcan_channel, "-g", "1", "-I", "r", "-L", "r", "-D", "r", "-n", str(max_frames)]
+    gen_cmd = [cangen, vcan_channel, "-g", "1", "-I", "r", "-L", "r", "-D", "r", "-n", str(max_frames), *(["-e"] if extended else [])]
     t0 = time.monotonic()
     gen_log = (out / "cangen.stderr.txt").open("wb")
     gen = subprocess.Popen(gen_cmd, stdout=subprocess.DEVNULL, stderr=gen_log)
@@ -965,7 +970,12 @@ def test_id_collision_flood_is_a_bus_fault(vcan_channel, vcan_work_dir, vcan_slo
     _write_json(out / "collision_summary.json", summary)
     assert flood >= 20 and trip is not None, summary
     bits = FaultBit(trip["bits"])
-    assert bits & (FaultBit.RX_CRC | FaultBit.RX_COUNTER | FaultBit.RX_DLC_OR_UNKNOWN), summary  # an E2E reason
+    # an E2E reason on the collided frame; or the bench's own safe state in the same cycle, with the
+    # collided frame's bad-frame window in the reason: a flood frame that passed CRC8 with a counter
+    # 1-2 ahead was accepted, the bench's genuine frame then failed the counter check, that lockstep
+    # set never completed and the bench left after timeouts.lockstep_reply_s (seen in one VM run)
+    e2e = bits & (FaultBit.RX_CRC | FaultBit.RX_COUNTER | FaultBit.RX_DLC_OR_UNKNOWN)
+    assert e2e or (bits & FaultBit.BENCH_SAFE_STATE and "BENCH_SPEED: bad-frame window" in trip["reason"]), summary
     assert safety["state"] == "safe" and ctrl["phase"] == "ABORTED" and timings["run"]["rc"] == 1, summary
     # within the bound: the bad-frame window (bad_counter_limit frames) + hold_max_cycles + 2 cycles after the
     # flood began; in the VM the flood's 1 ms gap is ~10 frames per lockstep cycle, natively ~1 (then the window
