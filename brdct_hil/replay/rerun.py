@@ -24,13 +24,18 @@ handled them):
   or armed: the re-run steps ``ShiftController`` with the set's measurement and compares;
   ``safe``: no step, nothing compared (the safety layer chose those values). Armed again
   after a safe period means the service reset its controller: the re-run starts a fresh one;
-* an RX fault the re-run finds in a live set is a trip of the service's safety layer (the same
-  checks on the same frames): from that set the recorded commands are its fault ramp, not the
-  law's, and are not compared (``fault_ramp_cycles``; the first in ``first_rx_fault``) until a
-  safe period. The service's ``CTRL_STATUS`` (every 10 ms) checks this view: ``Armed = 1`` after
-  such a trip is ``rx_verdict_mismatch`` (a divergence: the service did not see the fault), and
-  ``Armed = 0`` while the re-run still steps is a trip the re-run cannot see (TX gate, bus
-  health, realtime clock; ``service_faults``): the re-run stops stepping there too;
+* the core's command goes through the service's :class:`~brdct_hil.safety.tx_gate.TxGate`
+  (limits, rates, tie-up guard; its reference set from the measurement at arming, as
+  :meth:`SafetyLayer.begin_cycle <brdct_hil.safety.SafetyLayer.begin_cycle>` does): the gated
+  command is what is encoded and compared;
+* an RX or gate fault the re-run finds in a live set is a trip of the service's safety layer (the
+  same checks on the same frames): from that set the recorded commands are its fault ramp, not
+  the law's, and are not compared (``fault_ramp_cycles``; the first in ``first_rx_fault``) until
+  a safe period. The service's ``CTRL_STATUS`` (every 10 ms) checks this view: ``Armed = 1``
+  after such a trip is ``rx_verdict_mismatch`` (a divergence: the service did not see the fault;
+  the re-run stops comparing, ``stopped``, until a safe period), and ``Armed = 0`` while the
+  re-run still steps is a trip the re-run cannot see (bus health, other rules;
+  ``service_faults``): the re-run stops stepping there too;
 * ``SUPERVISOR_REQ`` ``ShiftRequest = upshift_1_2`` calls ``request_shift()`` (idempotent, so
   level and edge triggering agree); a request logged after a set completed is applied after
   that set's step, as online.
@@ -45,9 +50,12 @@ raising (``controller_error``; the re-run stops there, later armed sets are coun
 ``not_rerun_after_error``) diverges at that set, with the reason in ``first_divergence``. A
 core fault (``controller_fault``, the core aborts the shift) is compared like any command.
 
-Realtime-mode logs: the service then ticks on its own clock with the freshest samples and
-numbers CTRL_CMD with its own counter, so commands cannot be paired with sets exactly;
-``unmatched_commands`` says how many were not compared.
+Realtime-mode logs (``CtrlMode`` armed; ``realtime_log``): the service then ticks on its own
+clock with the freshest samples and numbers CTRL_CMD with its own counter, so no command answers
+a set: nothing is compared (``unmatched_commands``), the re-run steps the core on each complete
+set while the recorded mode is live for its internals (``rerun.csv``), and its RX verdicts (judged
+when a set completes) are not taken for the service's; ``service_first_trip`` is the service's
+own report (its first ``CTRL_STATUS`` going from armed to not armed).
 """
 
 from __future__ import annotations
@@ -56,9 +64,9 @@ import math
 from pathlib import Path
 from typing import Any, TextIO
 
-import numpy as np
-
 from dataclasses import replace
+
+import numpy as np
 
 from brdct_hil.bus.codec import BusCodec, DecodedFrame, FrameStatus
 from brdct_hil.bus.contract import SENSOR_SET, CtrlMode, ShiftRequest
@@ -74,12 +82,12 @@ from brdct_hil.bus.measure import (
 from brdct_hil.bus.timing import CycleCount, LockstepSet
 from brdct_hil.control.controller import ShiftController
 from brdct_hil.control.design import FeedbackDesign, design_feedback
+from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.signals import Command, Measurement, Phase
 from brdct_hil.params import ControllerConfig
 from brdct_hil.replay.decode import ERROR_FRAME, OK, STATUS_NAMES, DecodedChunk
 from brdct_hil.replay.reader import FLAG_EXT
 from brdct_hil.replay.series import Decimator
-from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.safety import LockExpectation
 from brdct_hil.safety.config import SafetyParams, check_against_codec, load_safety
 from brdct_hil.safety.faults import describe_bits
