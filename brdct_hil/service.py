@@ -574,8 +574,15 @@ class ControllerService(BusNode):
             return False
         missing = sorted(self.sensor_set.names - pending)
         k = self.cycles.next
-        cause = (f"the receive queue overflowed ({self.rxq.drops} frames dropped by the kernel)" if self.rxq.drops
-                 else "never received (lost on the bus or not sent)")  # fmt: skip
+        msgs = self.monitor.stats().messages
+        refused = {n: (m.bad_crc, m.bad_counter, m.bad_dlc) for n in missing if (m := msgs.get(n)) is not None}
+        if self.rxq.drops:
+            cause = f"the receive queue overflowed ({self.rxq.drops} frames dropped by the kernel)"
+        elif any(sum(v) for v in refused.values()):  # its frame came but failed E2E (a corrupted sender, an ID collision)
+            cause = "received but refused by the E2E checks (so far: " + "; ".join(
+                f"{n} {crc} bad CRC, {cnt} bad counter, {dlc} bad DLC" for n, (crc, cnt, dlc) in refused.items()) + ")"
+        else:
+            cause = "never received (lost on the bus or not sent)"
         reason = (f"lockstep: sensor set of cycle {k} incomplete for {now - self._set_progress:.2f} s: "
                   f"{', '.join(missing)} lost; cause: {cause}")  # fmt: skip
         LOG.error("brdct-hil run: error: %s", reason)

@@ -106,3 +106,31 @@ def test_issue13_lockstep_lost_frame_is_reported_with_its_cause(tmp_path: Path, 
     assert "cause: never received" in res.end_reason
     assert res.fault_bits & FaultBit.RX_TIMEOUT
     assert res.rx_stats["rx_queue"]["lost_frame"] == res.end_reason
+
+
+def test_lockstep_set_lost_to_an_e2e_failure_names_it(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """The frame of the incomplete set came but failed E2E (here a bad CRC; on vcan an ID collision: a
+    foreign frame took its counter and the genuine one failed the counter check): the cause says so."""
+    codec = BusCodec.default()
+    node = load_node_config()
+    node = replace(node, bus=replace(node.bus, channel=f"lost-{uuid.uuid4()}"),
+                   timeouts=replace(node.timeouts, lockstep_reply_s=0.2, idle_s=5.0))  # fmt: skip
+    bus, peer = open_bus(node.bus), open_bus(node.bus)
+    bench = Bench(codec, peer)
+    try:
+        with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
+            for k in range(5):
+                bench.cycle(k)
+            bench.status()
+            bench.send("BENCH_SPEED", {"PsSpeed": bench.w, "Clutch2Speed": bench.w * 8.34 / 15.4, "WheelSpeed": bench.w / 15.4}, 5)
+            bench.send("BENCH_ACTUATOR", {"Act1Angle": 0.05, "Act2Angle": 0.0, "Act1Force": 250.0, "Act2Force": 0.0}, 5)
+            data = bytearray(codec.encode("BENCH_TORQUE", {"PsTorque": 17.0, "DriveTorque": 150.0}, 5))
+            data[-1] ^= 0xFF
+            peer.send(can.Message(arbitration_id=codec.frame_id("BENCH_TORQUE"), data=bytes(data), is_extended_id=False))
+            res = svc.run()
+    finally:
+        bus.shutdown()
+        peer.shutdown()
+    assert res.cycles == 5 and "BENCH_TORQUE lost" in res.end_reason
+    assert "cause: received but refused by the E2E checks (so far: BENCH_TORQUE 1 bad CRC, 0 bad counter, 0 bad DLC)" in res.end_reason
+    assert res.fault_bits & FaultBit.RX_TIMEOUT

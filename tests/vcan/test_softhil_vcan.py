@@ -974,8 +974,10 @@ def test_id_collision_flood_is_a_bus_fault(vcan_channel, vcan_work_dir, vcan_slo
     # collided frame's bad-frame window in the reason: a flood frame that passed CRC8 with a counter
     # 1-2 ahead was accepted, the bench's genuine frame then failed the counter check, that lockstep
     # set never completed and the bench left after timeouts.lockstep_reply_s (seen in one VM run)
+    # (or the controller's own lost-set detector first: "received but refused by the E2E checks")
     e2e = bits & (FaultBit.RX_CRC | FaultBit.RX_COUNTER | FaultBit.RX_DLC_OR_UNKNOWN)
-    assert e2e or (bits & FaultBit.BENCH_SAFE_STATE and "BENCH_SPEED: bad-frame window" in trip["reason"]), summary
+    assert (e2e or (bits & FaultBit.BENCH_SAFE_STATE and "BENCH_SPEED: bad-frame window" in trip["reason"])
+            or (bits & FaultBit.RX_TIMEOUT and "BENCH_SPEED lost; cause: received but refused by the E2E" in trip["reason"])), summary
     assert safety["state"] == "safe" and ctrl["phase"] == "ABORTED" and timings["run"]["rc"] == 1, summary
     # within the bound: the bad-frame window (bad_counter_limit frames) + hold_max_cycles + 2 cycles after the
     # flood began; in the VM the flood's 1 ms gap is ~10 frames per lockstep cycle, natively ~1 (then the window
