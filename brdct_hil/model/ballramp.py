@@ -91,6 +91,8 @@ class BallRamp:
         "k1",
         "k2",
         "c",
+        "_f1_at",
+        "_f2_at",
     )
 
     def __init__(self, p: BallRampParams) -> None:
@@ -119,6 +121,10 @@ class BallRamp:
                   R_A: self.r_a, R_S: self.r_s, FS0: self.fs0, KS: self.ks, BETA0: self.beta0,
                   KBETA: self.kbeta, THETA_MAX: self.theta_max, N: self.n, R_C: self.r_c}  # fmt: skip
         self.c = tuple(float(consts[i]) for i in range(len(consts)))
+        # f1/f2 of the last angle asked for: one controller step asks for them at the measured
+        # angle up to three times (eq. 14, 15 and the law); pure functions, so a repeat is free
+        self._f1_at: tuple[float, float] = (math.nan, math.nan)
+        self._f2_at: tuple[float, float] = (math.nan, math.nan)
 
     # -- lever (eq. 10-11) ----------------------------------------------------------------
     def lever_arm_a(self, theta: float) -> float:
@@ -181,13 +187,22 @@ class BallRamp:
 
     def f1(self, theta: float) -> float:
         """``f1(theta)`` of eq. 18 [m] (generalised to ``surfaces`` interfaces)."""
-        return self.n * self.g_force(theta)
+        at, value = self._f1_at
+        if theta == at:
+            return value
+        value = self.n * g_force_of(theta, self.c)
+        self._f1_at = (theta, value)
+        return value
 
     def f2(self, theta: float) -> float:
         """``f2(theta)`` of eq. 19 [N m]."""
-        return self.n * (
-            self.spring_force(theta) * self.g_spring(theta) + self.rbt * self.normal_force(theta)
-        )
+        at, value = self._f2_at
+        if theta == at:
+            return value
+        c = self.c
+        value = self.n * (spring_force_of(theta, c) * g_spring_of(theta, c) + self.rbt * normal_force_of(theta, c))
+        self._f2_at = (theta, value)
+        return value
 
     def clutch_torque(self, theta: float, force_n: float) -> float:
         """Clutch torque from angle and actuator force, eq. 15/18-19: ``f2 - f1 F_a``."""

@@ -1005,7 +1005,9 @@ def _assert_flood_trip_reported(out: Path, rows: list[dict[str, float]], ctrl: d
     tripped = next(r for r in rows if int(r["phase"]) == Phase.ABORTED)
     bits = int(tripped["fault_bits"])
     assert bits != 0 and tripped["armed"] == 0.0, tripped
-    assert bits & ~int(_FLOOD_FAULTS) == 0, f"tripped for a reason that is not the flood: {FaultBit(bits)!r}"
+    # HOLD_LIMIT comes with a flood reason: a contract ID hit by the random IDs (bad DLC/CRC) held past its bound
+    assert bits & _FLOOD_FAULTS and bits & ~int(_FLOOD_FAULTS | FaultBit.HOLD_LIMIT) == 0, \
+        f"tripped for a reason that is not the flood: {FaultBit(bits)!r}"
     assert ctrl["fault_bits"] & bits == bits and ctrl["phase"] == "ABORTED", ctrl
     safety = stats.get("safety")
     if safety is not None:  # the safety layer's own account
