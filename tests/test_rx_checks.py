@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import random
 from collections.abc import Mapping
 
@@ -432,6 +433,21 @@ def test_lockstep_unknown_id_rate_is_judged_on_the_longer_clock(codec: BusCodec,
                 rx2.update(stray, k * MS)
             old_rule |= bool(rx2.evaluate(k * MS).fault_bits & FaultBit.RX_DLC_OR_UNKNOWN)
         assert old_rule
+
+
+def test_a_non_finite_receive_stamp_does_not_drain_the_unknown_id_level(codec: BusCodec, params: SafetyParams) -> None:
+    """An infinite stamp would leak the level by an infinite wall time once: a babbling node on a bus whose
+    stamps come from the sender (udp_multicast) could reset it. Non-finite stamps are ignored."""
+    rx = make_rx(codec, params)
+    bench = Bench(codec, rx)
+    stray = DecodedFrame(None, 0x7E5, FrameStatus.UNKNOWN_ID, {}, None)
+    faulted = False
+    for k in range(100):
+        bench.cycle(k)
+        for i in range(10):  # 10 per cycle: a babble by either clock
+            rx.update(stray, k * MS, math.inf if i == 9 else 1.7e9 + (k + i / 10) * MS)
+        faulted |= bool(rx.evaluate(k * MS).fault_bits & FaultBit.RX_DLC_OR_UNKNOWN)
+    assert faulted
 
 
 # -- config against the DBC -------------------------------------------------------------------------

@@ -60,6 +60,8 @@ message goes stale and :meth:`evaluate` faults within ``timeout_factor * cycle +
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -410,7 +412,7 @@ class RxChecks:
     def _foreign(self, t_s: float, wall_s: float | None = None) -> None:
         """A frame of no DBC message (unknown ID, remote, CAN FD-mismatched): fills the unknown-ID level."""
         self._leak_unknown(t_s)
-        if wall_s is not None:
+        if wall_s is not None and math.isfinite(wall_s):  # (a stamp is the receiver's; never trust a non-finite one)
             last, self._unknown_wall = self._unknown_wall, wall_s
             if last is not None and wall_s > last:  # the wall clock ran longer than the cycle clock: leak the rest
                 extra = self.params.rx.unknown_id_leak_per_s * (wall_s - last) - self._leaked_since_wall
