@@ -870,7 +870,7 @@ def _cangen_flood_shift(out: Path, vcan_channel: str, vcan_slowdown: float, in_p
     assert ecu["end_reason"] == "scenario complete" and ecu["cycles"] == in_process["ecu"]["cycles"], ecu
     rc = {n: timings[n]["rc"] for n in ("run", "sim-ecu")}
     if Phase.ABORTED in phases:  # the safety layer tripped (as designed): the abort must be reported
-        _assert_flood_trip_reported(out, rows, ctrl, stats, codec)
+        _assert_flood_trip_reported(out, rows, ctrl, stats, codec, ecu, ecu_stats)
         assert rc["run"] == 1 and rc["sim-ecu"] == (0 if ecu["state"] == "normal" else 1), rc  # the exit codes say so too
         # After the trip the controller only commands safe values. Frames the flood made its socket
         # drop (receive queue full while the process stalled) leave lockstep sets incomplete; the
@@ -998,16 +998,23 @@ def test_id_collision_flood_is_a_bus_fault(vcan_channel, vcan_work_dir, vcan_slo
 _FLOOD_FAULTS = FaultBit.RX_DLC_OR_UNKNOWN | FaultBit.RX_CRC | FaultBit.RX_COUNTER
 
 
-def _assert_flood_trip_reported(out: Path, rows: list[dict[str, float]], ctrl: dict[str, Any], stats: dict[str, Any], codec: BusCodec) -> None:
+def _assert_flood_trip_reported(out: Path, rows: list[dict[str, float]], ctrl: dict[str, Any], stats: dict[str, Any], codec: BusCodec,
+                                ecu: dict[str, Any], ecu_stats: dict[str, Any]) -> None:
     """The safety layer aborted the shift under the flood: for a flood reason, and reported in the
     trace, the result, rx_stats.json, on the bus (CTRL_STATUS FaultBits, Armed 0) and to the bench
     (CtrlMode safe)."""
     tripped = next(r for r in rows if int(r["phase"]) == Phase.ABORTED)
     bits = int(tripped["fault_bits"])
     assert bits != 0 and tripped["armed"] == 0.0, tripped
-    # HOLD_LIMIT comes with a flood reason: a contract ID hit by the random IDs (bad DLC/CRC) held past its bound
-    assert bits & _FLOOD_FAULTS and bits & ~int(_FLOOD_FAULTS | FaultBit.HOLD_LIMIT) == 0, \
-        f"tripped for a reason that is not the flood: {FaultBit(bits)!r}"
+    # HOLD_LIMIT comes with a flood reason: a contract ID hit by the random IDs (bad DLC/CRC) held past its bound.
+    # BENCH_SAFE_STATE: the random IDs hit the bench's input CTRL_CMD (0x100): a flood frame passed CRC8 with a
+    # counter ahead, the genuine reply then failed the counter check, the bench waited lockstep_reply_s and went
+    # to its safe state (seen in CI's vcan stage) -- a flood reason when the bench counted bad CTRL_CMD frames
+    cmd_bad = sum(ecu_stats["messages"]["CTRL_CMD"][k] for k in ("bad_crc", "bad_counter", "bad_dlc"))
+    bench_collision = (bits == FaultBit.BENCH_SAFE_STATE and cmd_bad > 0
+                       and str(ecu.get("safe_reason")).startswith("no CTRL_CMD for cycle"))
+    assert bench_collision or (bits & _FLOOD_FAULTS and bits & ~int(_FLOOD_FAULTS | FaultBit.HOLD_LIMIT) == 0), \
+        f"tripped for a reason that is not the flood: {FaultBit(bits)!r} (bench: {ecu.get('safe_reason')}, bad CTRL_CMD {cmd_bad})"
     assert ctrl["fault_bits"] & bits == bits and ctrl["phase"] == "ABORTED", ctrl
     safety = stats.get("safety")
     if safety is not None:  # the safety layer's own account
@@ -1020,7 +1027,8 @@ def _assert_flood_trip_reported(out: Path, rows: list[dict[str, float]], ctrl: d
     ]  # fmt: skip
     assert reported, "no CTRL_STATUS with the fault bits and Armed 0 on the bus after the trip"
     truth = _read_trace(out / "ecu_truth.csv")
-    assert truth[-1]["cmd_mode"] == CtrlMode.SAFE, truth[-1]  # the bench was commanded safe
+    # the bench was commanded safe, or (its CTRL_CMD hit by the flood) is in its own safe state
+    assert truth[-1]["cmd_mode"] == CtrlMode.SAFE or (bench_collision and truth[-1]["bench_state"] == 1), truth[-1]
     first = next((t for t in (safety or {}).get("transitions", []) if t.get("to") == "fault"), None)
     print(f"note: the safety layer tripped under the flood at k={int(tripped['k'])}, fault bits 0x{bits:04X} "
           f"({first['reason'] if first else FaultBit(bits)!r}); reported in trace, result, CTRL_STATUS and to the bench")
