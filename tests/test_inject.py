@@ -579,11 +579,14 @@ def test_sigkill_controller_in_the_inertia_phase_bench_goes_safe(tmp_path, udp_p
     inertia phase; the bench must enter its own safe state within its heartbeat bound."""
     codec = BusCodec.default()
     plant = load_plant()
-    for attempt in range(3):
+    # a start may trip before the inertia phase (not this test's subject): measured ~1 start in 4 on this
+    # machine, the controller's cold first realtime cycles judging 10 ms freshness (armed at 6-27 ms of the
+    # loop, tripped 2-7 ms later); up to 6 starts
+    for attempt in range(6):
         got = _sigkill_run(tmp_path / f"run{attempt}", udp_pair_config)
         if got is not None:
             break
-    assert got is not None, "the controller never reached the inertia phase armed in 3 attempts"
+    assert got is not None, "the controller never reached the inertia phase armed in 6 attempts"
     t_kill, rows = got
     # the bench's heartbeat bound: its timeout + one CTRL_STATUS period (the last heartbeat may be
     # that old at the kill) + 20 ms for two processes on a shared desktop (both on CLOCK_MONOTONIC)
