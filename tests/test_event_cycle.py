@@ -182,7 +182,10 @@ def test_a_late_set_after_its_fallback_is_no_second_cycle(tmp_path: Path, ctrl_c
     steady, _ = _scripted_run(tmp_path / "phase", ctrl_cfg, late_ms={k: 0.7 for k in range(100, 300)})
     assert steady.timing()["fallbacks"] <= 3  # a lasting phase shift: one fallback, then triggered again
     on_time, _ = _scripted_run(tmp_path / "ok", ctrl_cfg, late_ms={})
-    assert on_time.timing()["fallbacks"] <= 2 and on_time.fault & ~FaultBit.SUPERVISOR_STOP == 0 and on_time.armed_cycles > 250
+    from brdct_hil.service import _ARM_SETTLE_S  # the first arming waits for the loop to settle
+
+    assert on_time.timing()["fallbacks"] <= 2 and on_time.fault & ~FaultBit.SUPERVISOR_STOP == 0
+    assert on_time.armed_cycles > 250 - round(_ARM_SETTLE_S / 0.001)
 
 
 def test_freshness_counts_the_time_a_frame_waited_in_the_socket(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
@@ -190,10 +193,15 @@ def test_freshness_counts_the_time_a_frame_waited_in_the_socket(tmp_path: Path, 
     freshness bound must trip, as it would have to on the bench. Judged at reading time, it never did."""
     from brdct_hil.bus.contract import FaultBit
 
+    from brdct_hil.service import _ARM_SETTLE_S
+
     svc, _ = _scripted_run(tmp_path / "old", ctrl_cfg, late_ms={}, age_s=0.030)
-    assert svc.fault & FaultBit.RX_TIMEOUT and not svc.armed
+    # stale by their receive time: a trip, or (the first arming waits for the loop to settle) no arming at all,
+    # refused for the timeout
+    refused = svc.safety.arm_refused_reason or ""
+    assert (svc.fault & FaultBit.RX_TIMEOUT or "timeout" in refused) and not svc.armed and svc.armed_cycles == 0, refused
     fresh, _ = _scripted_run(tmp_path / "new", ctrl_cfg, late_ms={}, age_s=0.002)  # 2 ms in the socket: fine
-    assert fresh.fault & ~FaultBit.SUPERVISOR_STOP == 0 and fresh.armed_cycles > 250
+    assert fresh.fault & ~FaultBit.SUPERVISOR_STOP == 0 and fresh.armed_cycles > 250 - round(_ARM_SETTLE_S / 0.001)
 
 
 def _lockstep_after_foreign_traffic(tmp_path: Path, ctrl_cfg, rate_hz: float, wait_s: float = 1.5):  # type: ignore[no-untyped-def]
