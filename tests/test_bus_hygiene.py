@@ -81,7 +81,9 @@ def test_issue13_flood_of_foreign_ids_that_fits_does_not_abort_the_shift(tmp_pat
     assert _sha(res.files["trace"]) == _sha(clean.files["trace"])
 
 
-def test_issue13_lockstep_lost_frame_is_reported_with_its_cause(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+def _set_5_incomplete(tmp_path: Path, ctrl_cfg, torque_frame: can.Message | None = None):  # type: ignore[no-untyped-def]
+    """Lockstep, 5 complete sensor sets, then BENCH_SPEED and BENCH_ACTUATOR of cycle 5 and instead of its
+    BENCH_TORQUE ``torque_frame`` (None: nothing); ``(result, seconds run() waited)``."""
     codec = BusCodec.default()
     node = load_node_config()
     node = replace(node, bus=replace(node.bus, channel=f"lost-{uuid.uuid4()}"),
@@ -95,12 +97,18 @@ def test_issue13_lockstep_lost_frame_is_reported_with_its_cause(tmp_path: Path, 
             bench.status()
             bench.send("BENCH_SPEED", {"PsSpeed": bench.w, "Clutch2Speed": bench.w * 8.34 / 15.4, "WheelSpeed": bench.w / 15.4}, 5)
             bench.send("BENCH_ACTUATOR", {"Act1Angle": 0.05, "Act2Angle": 0.0, "Act1Force": 250.0, "Act2Force": 0.0}, 5)
+            if torque_frame is not None:
+                peer.send(torque_frame)
             t = time.monotonic()
-            res = svc.run()  # BENCH_TORQUE of cycle 5 never comes
-            waited = time.monotonic() - t
+            res = svc.run()
+            return res, time.monotonic() - t
     finally:
         bus.shutdown()
         peer.shutdown()
+
+
+def test_issue13_lockstep_lost_frame_is_reported_with_its_cause(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    res, waited = _set_5_incomplete(tmp_path, ctrl_cfg)  # BENCH_TORQUE of cycle 5 never comes
     assert res.cycles == 5 and waited < 2.0  # detected after lockstep_reply_s, long before idle_s
     assert "sensor set of cycle 5 incomplete" in res.end_reason and "BENCH_TORQUE lost" in res.end_reason
     assert "cause: never received" in res.end_reason
@@ -112,25 +120,9 @@ def test_lockstep_set_lost_to_an_e2e_failure_names_it(tmp_path: Path, ctrl_cfg) 
     """The frame of the incomplete set came but failed E2E (here a bad CRC; on vcan an ID collision: a
     foreign frame took its counter and the genuine one failed the counter check): the cause says so."""
     codec = BusCodec.default()
-    node = load_node_config()
-    node = replace(node, bus=replace(node.bus, channel=f"lost-{uuid.uuid4()}"),
-                   timeouts=replace(node.timeouts, lockstep_reply_s=0.2, idle_s=5.0))  # fmt: skip
-    bus, peer = open_bus(node.bus), open_bus(node.bus)
-    bench = Bench(codec, peer)
-    try:
-        with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
-            for k in range(5):
-                bench.cycle(k)
-            bench.status()
-            bench.send("BENCH_SPEED", {"PsSpeed": bench.w, "Clutch2Speed": bench.w * 8.34 / 15.4, "WheelSpeed": bench.w / 15.4}, 5)
-            bench.send("BENCH_ACTUATOR", {"Act1Angle": 0.05, "Act2Angle": 0.0, "Act1Force": 250.0, "Act2Force": 0.0}, 5)
-            data = bytearray(codec.encode("BENCH_TORQUE", {"PsTorque": 17.0, "DriveTorque": 150.0}, 5))
-            data[-1] ^= 0xFF
-            peer.send(can.Message(arbitration_id=codec.frame_id("BENCH_TORQUE"), data=bytes(data), is_extended_id=False))
-            res = svc.run()
-    finally:
-        bus.shutdown()
-        peer.shutdown()
+    data = bytearray(codec.encode("BENCH_TORQUE", {"PsTorque": 17.0, "DriveTorque": 150.0}, 5))
+    data[-1] ^= 0xFF
+    res, _ = _set_5_incomplete(tmp_path, ctrl_cfg, can.Message(arbitration_id=codec.frame_id("BENCH_TORQUE"), data=bytes(data), is_extended_id=False))
     assert res.cycles == 5 and "BENCH_TORQUE lost" in res.end_reason
     assert "cause: received but refused by the E2E checks (so far: BENCH_TORQUE 1 bad CRC, 0 bad counter, 0 bad DLC)" in res.end_reason
     assert res.fault_bits & FaultBit.RX_TIMEOUT
