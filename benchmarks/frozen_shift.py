@@ -5,7 +5,9 @@ against this copy in the same process and load: the plant truth stepped in Pytho
 (``ClutchTruth``/``BrdctPlant`` with the ``BallRamp`` methods of that version), ten 0.1 ms plant
 steps per 1 ms controller sample, one dict row per sample and the loop-shaping design synthesised
 for every shift. Do not edit: it is the yardstick, not the model (``tests/test_plant_kernel.py``
-checks that today's plant still reproduces its trajectory bit for bit).
+checks that today's plant still reproduces its trajectory bit for bit). The sensor chain is
+frozen beside it (``benchmarks/frozen_sensors.py``, since the sensor kernel); the controller is
+today's, so a faster controller shortens the yardstick as much as the measured shift.
 """
 
 # ruff: noqa
@@ -19,8 +21,10 @@ from brdct_hil.control.controller import ShiftController
 from brdct_hil.control.design import FeedbackDesign
 from brdct_hil.params import BallRampParams, ControllerConfig
 from brdct_hil.simulate import Trace, effective_d
-from sim_ecu.plant import PlantCommand, SensorModel, SensorSample, Truth
+from sim_ecu.plant import PlantCommand, SensorSample, Truth
 from sim_ecu.plant_params import PlantConfig
+
+from frozen_sensors import sensor_model as SensorModel  # the sensor chain frozen with it (benchmarks/)
 
 RPM = 2.0 * math.pi / 60.0
 

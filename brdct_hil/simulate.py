@@ -158,17 +158,19 @@ def run_offline(
 ) -> Trace:
     """Run the default up-shift offline and return its trace (one row per controller sample).
 
-    ``compiled``: the plant's integration compiled by numba (``None``: when installed, see
-    :class:`~sim_ecu.plant.BrdctPlant`); the trace is the same either way.
+    ``compiled``: the plant's integration, the bench sensor chain and the estimator's product
+    compiled by numba (``None``: when installed; ``False``: the reference path of all three, see
+    :class:`~sim_ecu.plant.BrdctPlant`, :class:`~sim_ecu.sensors.BenchSensors`,
+    :class:`~brdct_hil.control.estimator.DisturbanceKalman`); the trace is the same either way.
     """
     if law is not None:
         ctrl_cfg = replace(ctrl_cfg, law=law)
     overrides = {"integration_step_s": integration_step_s, "duration_s": duration_s}
     if any(v is not None for v in overrides.values()):
         plant_cfg = with_overrides(plant_cfg, overrides, "run_offline override")
-    ctrl = ShiftController(ctrl_cfg, feedback or cached_design_feedback(ctrl_cfg))
+    ctrl = ShiftController(ctrl_cfg, feedback or cached_design_feedback(ctrl_cfg), compiled=compiled)
     plant = BrdctPlant(plant_cfg, compiled=compiled)
-    sensors = SensorModel(plant_cfg)
+    sensors = SensorModel(plant_cfg, compiled=compiled)
     nominal = BallRamp(ctrl_cfg.ballramp)
     shift = ctrl_cfg.shift
     plant.preload(PlantCommand(shift.t_ps_nm, shift.clamp_force_n, shift.open_force_n))

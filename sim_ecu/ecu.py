@@ -169,8 +169,9 @@ class BenchEcu(BusNode):
         # numba when installed (the bench's whole period is one kernel call, ~10 us instead of ~330 us
         # interpreted: a 1 kHz bench and controller sharing one interpreter need that budget); compiled
         # here (or loaded from numba's cache: ~0.4 s), before the bus opens and any loop starts; every
-        # plant of this process then uses the compiled kernel
+        # plant of this process then uses the compiled kernel; the same for the bench sensor chain
         BrdctPlant(pc, compiled=None)
+        SensorModel(pc)
         return EcuSetup(pc, codec, injector)
 
     def __init__(

@@ -15,11 +15,8 @@ and speeds with the clutch torques and lock state frozen over a step.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
-import os
-from pathlib import Path
 from typing import Any
 
 from brdct_hil.model import ballramp as _br
@@ -33,6 +30,7 @@ from brdct_hil.model.ballramp import (
     spring_force_of,
     torque_capacity_of,
 )
+from brdct_hil.jit import compile_kernel
 
 LOG = logging.getLogger(__name__)
 
@@ -311,43 +309,12 @@ _JITABLE = (
 _compiled: dict[str, Any] | None = None
 
 
-def _cache_dir() -> Path:
-    """numba's on-disk cache keyed by the source of every compiled function (never stale)."""
-    digest = hashlib.sha256()
-    for src in (Path(__file__), Path(_br.__file__)):
-        digest.update(src.read_bytes())
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return base / "brdct-hil" / "numba" / digest.hexdigest()[:16]
-
-
-def jit_requested() -> bool:
-    return os.environ.get("BRDCT_HIL_JIT", "1").strip().lower() not in ("0", "false", "no", "off")
-
-
 def compiled() -> dict[str, Any] | None:
-    """The compiled entry points (``advance``, ``clutch_torques``) or ``None`` without numba."""
+    """The compiled entry points (``advance``, ``clutch_torques``) or ``None`` without numba
+    (built once per process, see :mod:`brdct_hil.jit`)."""
     global _compiled
-    if _compiled is not None:
-        return _compiled or None
-    _compiled = {}
-    if not jit_requested():
-        return None
-    try:
-        import numba
-        from numba.extending import register_jitable
-    except ImportError:
-        LOG.debug("numba not installed: the plant runs its reference (pure-Python) path")
-        return None
-    try:
-        numba.config.CACHE_DIR = str(_cache_dir())
-        for f in _JITABLE:
-            register_jitable(f)
-        _compiled = {
-            "advance": numba.njit(cache=True)(advance),
-            "clutch_torques": numba.njit(cache=True)(clutch_torques),
-        }
-    except Exception as exc:  # noqa: BLE001 - numba failing to build is a slower run, never a failed one
-        LOG.warning("numba could not compile the plant (%s): using the reference path", exc)
-        _compiled = {}
-        return None
-    return _compiled
+    if _compiled is None:
+        _compiled = compile_kernel(
+            "plant", (__file__, _br.__file__), _JITABLE, {"advance": advance, "clutch_torques": clutch_torques}
+        ) or {}
+    return _compiled or None

@@ -29,12 +29,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import random
-from collections import deque
 from collections.abc import Callable
 
 import numpy as np
 
 from brdct_hil.model.sensors import SensorSet
+from sim_ecu import sensor_kernel as SK
 
 TWO_PI = 2.0 * math.pi
 
@@ -64,27 +64,22 @@ class IdealSensors:
         )
 
 
-class _Delay:
-    """A latency of ``n`` cycles (``n = 0``: none); filled with the first value."""
+class _Channel:
+    """A latency of ``latency_samples`` cycles in front of a channel (:func:`sim_ecu.sensor_kernel.delayed`)."""
 
-    def __init__(self, n: int) -> None:
-        self.n = n
-        self.q: deque[float] = deque()
-
-    def __call__(self, v: float) -> float:
-        if self.n == 0:
-            return v
-        if not self.q:
-            self.q.extend([v] * self.n)
-        self.q.append(v)
-        return self.q.popleft()
+    def _init_delay(self, latency_samples: int) -> None:
+        self.latency = int(latency_samples)
+        self.buf = [0.0] * self.latency
+        self.ds = [0.0] * SK.N_DELAY_STATE
+        self.ds[SK.DS_N] = float(self.latency)
 
 
-class QuantisedSensor:
-    """``quantise(value + bias + noise)`` delayed by ``latency_samples`` cycles.
+class QuantisedSensor(_Channel):
+    """``quantise(value + bias + noise)`` delayed by ``latency_samples`` cycles (:func:`sim_ecu.sensor_kernel.quantised`).
 
     Parameters come from :class:`sim_ecu.plant_params.AnalogSensorParams`: ``resolution``
     (converter step in SI; 0 = none), ``noise`` (1 sigma), ``bias``, ``latency_samples``.
+    The noise is drawn from ``rng`` (``rng.gauss``, one value per cycle while ``noise > 0``).
     """
 
     def __init__(self, p, rng: random.Random, noise_scale: float = 1.0) -> None:  # type: ignore[no-untyped-def]
@@ -92,17 +87,44 @@ class QuantisedSensor:
         self.noise = p.noise * noise_scale
         self.bias = p.bias
         self.rng = rng
-        self.delay = _Delay(p.latency_samples)
+        self.ap = [0.0] * SK.N_AN_PARAM
+        self.ap[SK.AP_RES], self.ap[SK.AP_BIAS] = float(p.resolution), float(p.bias)
+        self._init_delay(p.latency_samples)
+
+    def draw(self, n: int) -> list[float]:
+        """The noise of the next ``n`` cycles (the sequence ``__call__`` would draw)."""
+        if self.noise > 0.0:
+            g, s = self.rng.gauss, self.noise
+            return [g(0.0, s) for _ in range(n)]
+        return [0.0] * n
+
+    def compiled_draw(self, gauss_block):  # type: ignore[no-untyped-def]
+        """A ``draw(n) -> array`` giving the same sequence from the compiled ``gauss_block``
+        (:func:`sim_ecu.sensor_kernel.gauss_block`); ``rng`` is not to be used after this."""
+        if not self.noise > 0.0:
+            return lambda n: np.zeros(n)
+        state = self.rng.getstate()
+        if state[2] is not None:  # a Box-Muller value pending: the block would start mid-pair
+            raise ValueError("the compiled noise must start from a generator with no pending gauss value")
+        mt = np.random.MT19937()
+        mt.state = {"bit_generator": "MT19937", "state": {"key": np.array(state[1][:624], dtype=np.uint32), "pos": state[1][624]}}
+        sigma = self.noise
+
+        def draw(n: int) -> np.ndarray:
+            out = np.empty(n)
+            gauss_block(mt.random_raw(2 * n), sigma, out)
+            return out
+
+        return draw
 
     def __call__(self, v: float) -> float:
-        y = v + self.bias + (self.rng.gauss(0.0, self.noise) if self.noise > 0.0 else 0.0)
-        if self.res > 0.0:
-            y = round(y / self.res) * self.res
-        return self.delay(y)
+        z = self.rng.gauss(0.0, self.noise) if self.noise > 0.0 else 0.0
+        return SK.delayed(self.buf, self.ds, SK.quantised(v, self.ap, z))
 
 
-class EncoderSpeed:
-    """Speed of one shaft from an incremental encoder, computed by the ECU once per cycle.
+class EncoderSpeed(_Channel):
+    """Speed of one shaft from an incremental encoder, computed by the ECU once per cycle
+    (:func:`sim_ecu.sensor_kernel.encoder_speed`).
 
     The shaft angle is integrated from the true speed (trapezoidal rule over the cycle). Edge
     ``n`` of the disk sits at ``(n + e_n)`` counts, ``e_n`` a fixed Gaussian graduation error
@@ -127,64 +149,16 @@ class EncoderSpeed:
         self.phase = rng.random()  # where the disk's first line sits at t = 0 (counts)
         self.period = p.method == "period"
         self.clk = p.timer_clock_hz
-        self.scale = 1.0 + p.scale_error_ppm * 1e-6
-        self.delay = _Delay(p.latency_samples)
-        self._t: float | None = None
-        self._w = 0.0
-        self._c = self.phase  # continuous count position
-        self._n = 0  # counts seen
-        self._edge: tuple[int, float] | None = None  # (count, time) of the last edge
-        self._est = 0.0
-
-    def _counted(self, c: float) -> int:
-        """Edges passed at position ``c``: the largest ``n`` with ``n + e_n <= c``."""
-        n = math.floor(c)
-        e = self.edge_err
-        nr = self.n_rev
-        while n + e[n % nr] > c:
-            n -= 1
-        while n + 1 + e[(n + 1) % nr] <= c:
-            n += 1
-        return n
+        ep = [0.0] * SK.N_ENC_PARAM
+        ep[SK.EP_NREV], ep[SK.EP_Q], ep[SK.EP_PERIOD] = float(self.n_rev), self.q, 1.0 if self.period else 0.0
+        ep[SK.EP_CLK], ep[SK.EP_SCALE] = float(p.timer_clock_hz), 1.0 + p.scale_error_ppm * 1e-6
+        self.ep = ep
+        self.e = [0.0] * SK.N_ENC_STATE  # the counters (the encoder owns them)
+        self.e[SK.E_C] = self.phase  # continuous count position
+        self._init_delay(p.latency_samples)
 
     def __call__(self, t_s: float, w_rad_s: float) -> float:
-        if self._t is None:  # first cycle: the shaft has been turning at w for a while
-            self._t, self._w = t_s, w_rad_s
-            self._n = self._counted(self._c)
-            if w_rad_s != 0.0:
-                self._edge = (self._n, self._edge_time(self._n, self._c, t_s, w_rad_s))
-            self._est = w_rad_s
-            return self.delay(w_rad_s * self.scale)
-        dt = t_s - self._t
-        c = self._c + 0.5 * (self._w + w_rad_s) * dt / self.q
-        n = self._counted(c)
-        if self.period:
-            est = self._period_estimate(n, c, t_s, w_rad_s)
-        else:
-            est = (n - self._n) * self.q / dt if dt > 0.0 else self._est
-        self._t, self._w, self._c, self._n, self._est = t_s, w_rad_s, c, n, est
-        return self.delay(est * self.scale)
-
-    def _edge_time(self, n: int, c: float, t_s: float, w_rad_s: float) -> float:
-        """Time stamp of the last edge passed (count ``n``, position ``c`` at ``t_s``), floored to the clock."""
-        nr, e = self.n_rev, self.edge_err
-        pos = n + e[n % nr] if w_rad_s >= 0.0 else n + 1 + e[(n + 1) % nr]
-        back = (c - pos) * self.q / w_rad_s if w_rad_s != 0.0 else 0.0
-        t = t_s - max(0.0, back)
-        return math.floor(t * self.clk) / self.clk
-
-    def _period_estimate(self, n: int, c: float, t_s: float, w_rad_s: float) -> float:
-        if n == self._n or w_rad_s == 0.0:
-            if self._edge is None:
-                return 0.0
-            bound = self.q / max(t_s - self._edge[1], 1e-9)
-            return math.copysign(min(abs(self._est), bound), self._est)
-        t_e = self._edge_time(n, c, t_s, w_rad_s)
-        prev = self._edge
-        self._edge = (n, t_e)
-        if prev is None or t_e <= prev[1]:
-            return self._est
-        return (n - prev[0]) * self.q / (t_e - prev[1])
+        return SK.delayed(self.buf, self.ds, SK.encoder_speed(self.e, self.ep, self.edge_err, t_s, w_rad_s))
 
     def resolution_rad_s(self, w_rad_s: float, cycle_s: float) -> float:
         """Step of the estimate at speed ``w`` for the ECU cycle ``cycle_s``."""
@@ -201,9 +175,18 @@ _NOISE_SCALE = {"realistic": 1.0, "realistic_x3": 3.0}
 
 
 class BenchSensors:
-    """The ``realistic`` sensor chain (or ``realistic_x3``): see the module doc."""
+    """The ``realistic`` sensor chain (or ``realistic_x3``): see the module doc.
 
-    def __init__(self, cfg, noise_scale: float = 1.0) -> None:  # type: ignore[no-untyped-def]
+    All ten channels step in one call of :func:`sim_ecu.sensor_kernel.bench_step`, compiled by
+    numba when installed (``compiled=None``; ``True`` requires it, ``False`` runs the reference
+    path); both give the same values bit for bit. The converters' noise is drawn ``_BLOCK``
+    cycles ahead from each sensor's own generator (the same sequence as one draw per cycle;
+    compiled: :func:`sim_ecu.sensor_kernel.gauss_block` from the generator's state).
+    """
+
+    _BLOCK = 1024
+
+    def __init__(self, cfg, noise_scale: float = 1.0, *, compiled: bool | None = None) -> None:  # type: ignore[no-untyped-def]
         p = cfg.sensors.realistic
         base = random.Random(cfg.sensors.seed)
         seeds = [base.getrandbits(32) for _ in range(10)]
@@ -219,31 +202,77 @@ class BenchSensors:
         self.force2 = QuantisedSensor(p.actuator_force, rngs[7], k)
         self.t_ps = QuantisedSensor(p.ps_torque, rngs[8], k)
         self.t_d = QuantisedSensor(p.drive_torque, rngs[9], k)
+        encs = (self.w_ps, self.w_c1, self.w_c2, self.w_v)
+        # SensorSet order: theta1, force1, theta2, force2, T_ps, T_d
+        self._analog = (self.theta1, self.force1, self.theta2, self.force2, self.t_ps, self.t_d)
+        kernel = SK.compiled() if compiled is not False else None
+        if compiled and kernel is None:
+            raise RuntimeError("the compiled sensor chain needs numba (pip install brdct-hil[fast]) and BRDCT_HIL_JIT not 0")
+        chans = (*encs, *self._analog)
+        width = max(1, max(ch.latency for ch in chans))
+        n_edges = max(e.n_rev for e in encs)
+        if kernel is not None:
+            self._enc = np.array([e.e for e in encs])
+            self._enc_p = np.array([e.ep for e in encs])
+            self._err = np.zeros((SK.N_ENC, n_edges))
+            for i, e in enumerate(encs):
+                self._err[i, : e.n_rev] = e.edge_err
+            self._an_p = np.array([a.ap for a in self._analog])
+            self._buf = np.zeros((len(chans), width))
+            self._ds = np.array([ch.ds for ch in chans])
+            self._x, self._out = np.zeros(len(chans)), np.zeros(len(chans))
+            self._noise = np.zeros((SK.N_AN, self._BLOCK))
+            self._draws = [a.compiled_draw(kernel["gauss_block"]) for a in self._analog]
+        else:  # the channels' own state, stepped in place
+            self._enc = [e.e for e in encs]
+            self._enc_p = [e.ep for e in encs]
+            self._err = [e.edge_err for e in encs]
+            self._an_p = [a.ap for a in self._analog]
+            self._buf = [ch.buf for ch in chans]
+            self._ds = [ch.ds for ch in chans]
+            self._x, self._out = [0.0] * len(chans), [0.0] * len(chans)
+            self._noise = [[0.0] * self._BLOCK for _ in range(SK.N_AN)]
+            self._draws = [a.draw for a in self._analog]
+        self._step = kernel["bench_step"] if kernel is not None else SK.bench_step
+        self.compiled = kernel is not None
+        self._k = self._BLOCK  # noise block used up: draw at the first cycle
+        if kernel is not None:  # compile (or load numba's cache) now, not in the first cycle of a run
+            self._step(0.0, self._x.copy(), self._out.copy(), self._enc.copy(), self._enc_p, self._err, self._an_p,
+                       self._noise, 0, self._buf.copy(), self._ds.copy())  # fmt: skip
+
+    def _refill(self) -> None:
+        for j, draw in enumerate(self._draws):
+            self._noise[j][:] = draw(self._BLOCK)
+        self._k = 0
 
     def __call__(self, x: SensorSet) -> SensorSet:
-        t = x.t_s
-        return SensorSet(
-            t_s=t,
-            w_ps_rad_s=self.w_ps(t, x.w_ps_rad_s),
-            w_c1_rad_s=self.w_c1(t, x.w_c1_rad_s),
-            w_c2_rad_s=self.w_c2(t, x.w_c2_rad_s),
-            w_v_rad_s=self.w_v(t, x.w_v_rad_s),
-            theta1_rad=self.theta1(x.theta1_rad),
-            force1_n=self.force1(x.force1_n),
-            theta2_rad=self.theta2(x.theta2_rad),
-            force2_n=self.force2(x.force2_n),
-            t_ps_nm=self.t_ps(x.t_ps_nm),
-            t_d_nm=self.t_d(x.t_d_nm),
-        )
+        if self._k >= self._BLOCK:
+            self._refill()
+        xin = self._x
+        (xin[0], xin[1], xin[2], xin[3], xin[4], xin[5], xin[6], xin[7], xin[8], xin[9]) = (
+            x.w_ps_rad_s, x.w_c1_rad_s, x.w_c2_rad_s, x.w_v_rad_s,
+            x.theta1_rad, x.force1_n, x.theta2_rad, x.force2_n, x.t_ps_nm, x.t_d_nm,
+        )  # fmt: skip
+        self._step(x.t_s, xin, self._out, self._enc, self._enc_p, self._err, self._an_p, self._noise, self._k,
+                   self._buf, self._ds)  # fmt: skip
+        self._k += 1
+        out = self._out.tolist() if self.compiled else self._out
+        return SensorSet(x.t_s, *out)
 
 
-def sensor_model(cfg, sensor_set: str | None = None) -> Callable[[SensorSet], SensorSet]:  # type: ignore[no-untyped-def]
-    """The sensor chain of the plant config ``cfg`` (its ``sensors.set`` unless ``sensor_set`` is given)."""
+def sensor_model(  # type: ignore[no-untyped-def]
+    cfg, sensor_set: str | None = None, *, compiled: bool | None = None
+) -> Callable[[SensorSet], SensorSet]:
+    """The sensor chain of the plant config ``cfg`` (its ``sensors.set`` unless ``sensor_set`` is given).
+
+    ``compiled``: the bench sets' kernel compiled by numba (``None``: when installed; see
+    :class:`BenchSensors`); the values are the same either way.
+    """
     name = sensor_set or cfg.sensors.set
     if name == "ideal":
         return IdealSensors(cfg)
     if name in _NOISE_SCALE:
-        return BenchSensors(cfg, _NOISE_SCALE[name])
+        return BenchSensors(cfg, _NOISE_SCALE[name], compiled=compiled)
     raise ValueError(f"unknown sensor set {name!r} (one of {', '.join(SENSOR_SETS)})")
 
 

@@ -69,7 +69,11 @@ def _clamp(v: float, lo: float, hi: float) -> float:
 class ShiftController:
     """EH-DOB + composite law + shift logic for the 1->2 up-shift of a BR-DCT."""
 
-    def __init__(self, cfg: ControllerConfig, feedback: FeedbackDesign | None = None) -> None:
+    def __init__(
+        self, cfg: ControllerConfig, feedback: FeedbackDesign | None = None, *, compiled: bool | None = None
+    ) -> None:
+        """``compiled``: the Kalman filter's one-step product compiled by numba (``None``: when
+        installed; :class:`~brdct_hil.control.estimator.DisturbanceKalman`); same values either way."""
         self.cfg = cfg
         self.dt = cfg.sample_time_s
         self.model = LinearPowertrain.from_params(cfg.powertrain)
@@ -80,12 +84,12 @@ class ShiftController:
         kp = cfg.observer.kalman
         self._late_inputs = self._kalman and kp is not None and kp.input_latency_samples == 1
         self._theta2_prev = 0.0
-        self.observer: EHDOB | DisturbanceKalman = (DisturbanceKalman if self._kalman else EHDOB)(
-            [self.model, LinearPowertrain.clutch1_locked(cfg.powertrain)],
-            self.ramp,
-            cfg.observer,
-            self.dt,
-            history_samples=max(1, round(_BREAKAWAY_ROLLBACK_S / self.dt)),
+        models = [self.model, LinearPowertrain.clutch1_locked(cfg.powertrain)]
+        history = max(1, round(_BREAKAWAY_ROLLBACK_S / self.dt))
+        self.observer: EHDOB | DisturbanceKalman = (
+            DisturbanceKalman(models, self.ramp, cfg.observer, self.dt, history_samples=history, compiled=compiled)
+            if self._kalman
+            else EHDOB(models, self.ramp, cfg.observer, self.dt, history_samples=history)
         )
         self.beta = CompensationGain(self.model, cfg.law)
         self.design = feedback or design_feedback(cfg)

@@ -33,7 +33,7 @@ eq. 3 (``J_v`` uncertain) puts a pole pair near ``(q_v / (J_v^2 m_w))^(1/4)``; t
 encoder's noise ``s_v^2 dt`` would set ``(q_v / (J_v^2 s_v^2 dt))^(1/6)`` if it were the larger
 (with the realistic encoder it is not; ``tests/test_estimator.py``).
 
-Per sample (no scipy, no numpy: one 9 x 16 product in plain floats, in a fixed order):
+Per sample (no scipy: one 9 x 16 product in a fixed order, plain floats or its compiled twin):
 ``s_k = (I - K H) Phi s_k-1 + (I - K H) Gamma u_k-1 + K y_k``. Error dynamics ``e_k = (I - K H) Phi e_k-1``: its eigenvalues are
 :attr:`DisturbanceKalman.error_poles`.
 
@@ -50,6 +50,7 @@ from operator import mul
 
 import numpy as np
 
+from brdct_hil.control.kernel import compiled_matvec
 from brdct_hil.errors import ConfigError
 from brdct_hil.model.powertrain import LinearPowertrain
 from brdct_hil.params import KalmanParams, ObserverParams
@@ -186,7 +187,11 @@ class DisturbanceKalman:
         params: ObserverParams,
         dt: float,
         history_samples: int = 0,
+        *,
+        compiled: bool | None = None,
     ) -> None:
+        """``compiled``: the one-step product compiled by numba (:mod:`brdct_hil.control.kernel`;
+        ``None``: when installed, ``True`` requires it); the estimates are the same bit for bit."""
         models = [model] if isinstance(model, LinearPowertrain) else list(model)
         if params.kalman is None:
             raise ValueError("observer.kalman parameters are required")
@@ -198,6 +203,13 @@ class DisturbanceKalman:
         # and the replay re-runs the controller bit for bit)
         self._steps = [tuple(tuple(float(v) for v in row) for row in d.step) for d in self.designs]
         self.n = n = self.designs[0].phi.shape[0]
+        self._matvec = compiled_matvec() if compiled is not False else None
+        if compiled and self._matvec is None:
+            raise RuntimeError("the compiled estimator needs numba (pip install brdct-hil[fast]) and BRDCT_HIL_JIT not 0")
+        if self._matvec is not None:
+            self._step_arrays = [np.array(rows, dtype=np.float64) for rows in self._steps]
+            self._va, self._sa = np.zeros(n + N_IN + N_MEAS), np.zeros(n)
+            self._matvec(self._step_arrays[0], self._va, self._sa)  # compile (or load the cache) now
         self._s = [0.0] * n
         self._v = [0.0] * (n + N_IN + N_MEAS)
         self._mode = 0
@@ -292,7 +304,13 @@ class DisturbanceKalman:
         v, n = self._v, self.n
         v[:n] = self._s
         v[n + N_IN :] = [float(x[0]), float(x[1]), float(x[2]), float(x[3])]
-        self._s = [sum(map(mul, row, v)) for row in self._steps[self._mode]]  # the elapsed sample's model
+        if self._matvec is None:  # the elapsed sample's model
+            self._s = [sum(map(mul, row, v)) for row in self._steps[self._mode]]
+        else:  # the same product compiled (brdct_hil.control.kernel)
+            va = self._va
+            va[:] = v
+            self._matvec(self._step_arrays[self._mode], va, self._sa)
+            self._s = self._sa.tolist()
         self._f1, self._mode = f1, mode
         self._inputs_set = False
         if self._history.maxlen:

@@ -35,8 +35,18 @@ import pytest
 # The VM emulates its CPU (TCG): numba's LLVM compile of the bench plant took minutes there (the
 # in-process reference 30-70 s -> 293 s, the cangen flood scenario's start long enough to matter).
 # Every vcan scenario runs lockstep, where the interpreted plant (the same source, bit-identical)
-# costs nothing that matters; the nodes this stage starts inherit the setting.
-os.environ.setdefault("BRDCT_HIL_JIT", "0")
+# costs nothing that matters; the nodes this stage starts inherit the setting. Set for this
+# directory's tests only: at module level it leaked into the whole of stage 1, which imports this
+# file while deselecting its tests (every in-process run there went interpreted).
+@pytest.fixture(autouse=True, scope="session")
+def _interpreted_kernels():  # type: ignore[no-untyped-def]
+    before = os.environ.get("BRDCT_HIL_JIT")
+    os.environ.setdefault("BRDCT_HIL_JIT", "0")
+    yield
+    if before is None:
+        os.environ.pop("BRDCT_HIL_JIT", None)
+    else:
+        os.environ["BRDCT_HIL_JIT"] = before
 
 VCAN_IFACE_DEFAULT = "vcan0"
 _HERE = Path(__file__).resolve().parent

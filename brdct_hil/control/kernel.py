@@ -1,0 +1,36 @@
+"""The estimator's one-step product, compiled by numba when installed (optional extra ``[fast]``).
+
+:class:`brdct_hil.control.estimator.DisturbanceKalman` advances its state by one ``9 x 16``
+product per sample. In plain floats that is ``[sum(map(mul, row, v)) for row in m]``: each row
+summed left to right from zero. :func:`matvec` is the same product, written so that numba can
+compile it (:mod:`brdct_hil.jit`): the same multiplications and additions in the same order, no
+fused multiply-add, so both give the same floats bit for bit (``tests/test_estimator.py``); the
+compiled one takes about a quarter of the time on this machine's 1 kHz path.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from brdct_hil.jit import compile_kernel
+
+
+def matvec(m: Any, v: Any, out: Any) -> None:
+    """``out[i] = sum_j m[i][j] v[j]``, each row summed left to right starting from zero."""
+    for i in range(len(m)):
+        row = m[i]
+        acc = 0.0
+        for j in range(len(row)):
+            acc += row[j] * v[j]
+        out[i] = acc
+
+
+_compiled: dict[str, Any] | None = None
+
+
+def compiled_matvec() -> Any:
+    """The compiled :func:`matvec`, or ``None`` (no numba, ``BRDCT_HIL_JIT=0``)."""
+    global _compiled
+    if _compiled is None:
+        _compiled = compile_kernel("estimator product", (__file__,), (), {"matvec": matvec}) or {}
+    return _compiled.get("matvec")

@@ -1,0 +1,62 @@
+"""Compiling plain-function kernels with numba (optional extra ``[fast]``).
+
+A kernel (:mod:`sim_ecu.plant_kernel`, :mod:`sim_ecu.sensor_kernel`, the estimator product of
+:mod:`brdct_hil.control.estimator`) is written once as
+plain Python functions over flat sequences; it runs as it is (the reference path) or compiled
+from that very source. :func:`compile_kernel` does the compiling for every kernel: the helper
+functions are registered as jitable (inlined into the entry points), the entry points are
+compiled with numba's on-disk cache, keyed by the source files so it is never stale.
+``BRDCT_HIL_JIT=0`` forces the reference path. A failure to build is a slower run, never a
+failed one (logged, ``None``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+LOG = logging.getLogger(__name__)
+
+
+def jit_requested() -> bool:
+    """``False`` when ``BRDCT_HIL_JIT`` is 0 / false / no / off."""
+    return os.environ.get("BRDCT_HIL_JIT", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def cache_dir(sources: Iterable[str | Path]) -> Path:
+    """numba's on-disk cache directory for a kernel, keyed by the bytes of its source files."""
+    digest = hashlib.sha256()
+    for src in sources:
+        digest.update(Path(src).read_bytes())
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "brdct-hil" / "numba" / digest.hexdigest()[:16]
+
+
+def compile_kernel(
+    name: str,
+    sources: Iterable[str | Path],
+    jitable: Iterable[Callable[..., Any]],
+    entries: dict[str, Callable[..., Any]],
+) -> dict[str, Any] | None:
+    """The compiled ``entries`` (name -> dispatcher) of kernel ``name``, or ``None`` (no numba,
+    ``BRDCT_HIL_JIT=0``, or numba failing to build: logged)."""
+    if not jit_requested():
+        return None
+    try:
+        import numba
+        from numba.extending import register_jitable
+    except ImportError:
+        LOG.debug("numba not installed: the %s runs its reference (pure-Python) path", name)
+        return None
+    try:
+        numba.config.CACHE_DIR = str(cache_dir(sources))  # read by numba when each entry is decorated
+        for f in jitable:
+            register_jitable(f)
+        return {key: numba.njit(cache=True)(f) for key, f in entries.items()}
+    except Exception as exc:  # noqa: BLE001 - numba failing to build is a slower run, never a failed one
+        LOG.warning("numba could not compile the %s (%s): using the reference path", name, exc)
+        return None

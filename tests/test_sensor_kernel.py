@@ -1,0 +1,186 @@
+"""The bench sensor chain as one kernel (sim_ecu/sensor_kernel.py) and the estimator's compiled
+product (brdct_hil/control/kernel.py): the compiled and reference paths give the values of the
+chain and the filter as they were before the kernels, bit for bit (tolerance 0: the same IEEE
+operations in the same order; numba fuses no multiply-add without fastmath)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import random
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from brdct_hil.control import kernel as control_kernel
+from brdct_hil.control.controller import ShiftController
+from brdct_hil.model.sensors import SensorSet
+from brdct_hil.params import load_controller
+from sim_ecu import sensor_kernel as SK
+from sim_ecu.plant_params import load_plant
+from sim_ecu.sensors import _NOISE_SCALE, BenchSensors, QuantisedSensor, with_sensor_set
+
+ROOT = Path(__file__).resolve().parents[1]
+needs_numba = pytest.mark.skipif(SK.compiled() is None, reason="numba not installed (extra [fast])")
+
+
+def _frozen_sensors():  # type: ignore[no-untyped-def]
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import frozen_sensors
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    return frozen_sensors
+
+
+def _hostile_inputs(n: int = 4000, seed: int = 7) -> list[SensorSet]:
+    """Speeds that wander, stop, reverse and jump; analog values across many converter steps."""
+    rng = random.Random(seed)
+    w = [30.0, 20.0, 15.0, 2.0]
+    out = []
+    for k in range(n):
+        w = [v + rng.gauss(0.0, 0.3) for v in w]
+        if 1500 < k < 1600:
+            w[3] = 0.0  # a stopped wheel: the M/T estimate decays to the one-count bound
+        if 2500 < k < 2550:
+            w[1] = -abs(w[1])  # a reversing shaft
+        if k == 3000:
+            w[0] += 40.0  # a speed step
+        out.append(SensorSet(k * 1e-3, *w, 0.01 + 1e-4 * rng.random(), 100 * rng.random(), 0.02 + 1e-3 * rng.random(),
+                             200 + rng.gauss(0, 30), 17 + rng.gauss(0, 1), 150 + rng.gauss(0, 5)))  # fmt: skip
+    return out
+
+
+def _variant_plants():  # type: ignore[no-untyped-def]
+    base = load_plant()
+    r = base.sensors.realistic
+    latent = dataclasses.replace(
+        r,
+        ps_speed=dataclasses.replace(r.ps_speed, latency_samples=2, method="count_difference"),
+        wheel_speed=dataclasses.replace(r.wheel_speed, edge_error_counts=0.7, latency_samples=1),
+        actuator_angle=dataclasses.replace(r.actuator_angle, latency_samples=3, noise=0.0),
+        drive_torque=dataclasses.replace(r.drive_torque, resolution=0.0),
+    )
+    return {
+        "realistic": with_sensor_set(base, "realistic"),
+        "realistic_x3": with_sensor_set(base, "realistic_x3"),
+        "variant": dataclasses.replace(base, sensors=dataclasses.replace(base.sensors, realistic=latent, seed=99)),
+    }
+
+
+@pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=needs_numba)], ids=["reference", "compiled"])
+@pytest.mark.parametrize("case", ["realistic", "realistic_x3", "variant"])
+def test_sensor_chain_reproduces_the_frozen_chain_bit_for_bit(case: str, compiled: bool) -> None:
+    cfg = _variant_plants()[case]
+    scale = _NOISE_SCALE.get(cfg.sensors.set, 1.0)
+    old = _frozen_sensors().BenchSensors(cfg, scale)
+    new = BenchSensors(cfg, scale, compiled=compiled)
+    assert new.compiled is compiled
+    xs = _hostile_inputs()
+    pairs = [(old(x), new(x)) for x in xs]
+    diff = [k for k, (a, b) in enumerate(pairs) if a != b]
+    assert not diff, f"first difference at cycle {diff[0]}: {pairs[diff[0]][0]} vs {pairs[diff[0]][1]}"
+    # not a constant: the chain publishes noisy, quantised, moving values past the 1024-cycle noise block
+    assert len({b.force2_n for _, b in pairs}) > 50 and len({b.w_c2_rad_s for _, b in pairs}) > 1000
+
+
+@pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=needs_numba)], ids=["reference", "compiled"])
+def test_a_non_finite_truth_reads_nan_on_an_encoder_and_the_chain_recovers(compiled: bool) -> None:
+    cfg = load_plant()
+    chain = BenchSensors(cfg, compiled=compiled)
+    xs = _hostile_inputs(60)
+    for x in xs[:20]:
+        chain(x)
+    bad = dataclasses.replace(xs[20], w_c1_rad_s=math.nan, force2_n=math.inf, t_s=xs[20].t_s)
+    y = chain(bad)
+    assert math.isnan(y.w_c1_rad_s)  # nothing to count: NaN, not a plausible number
+    assert math.isfinite(y.w_ps_rad_s)  # the other channels are unaffected
+    after = [chain(x) for x in xs[21:40]]
+    assert all(math.isfinite(v.w_c1_rad_s) for v in after[1:])  # the encoder kept its state
+    assert any(math.isinf(v.force2_n) for v in after[:2])  # the load cell's latency carries the inf through
+    assert all(math.isfinite(v.force2_n) for v in after[2:])
+
+
+@needs_numba
+def test_compiled_and_reference_chains_agree_on_non_finite_input() -> None:
+    cfg = load_plant()
+    a, b = BenchSensors(cfg, compiled=False), BenchSensors(cfg, compiled=True)
+    xs = _hostile_inputs(200)
+    xs[50] = dataclasses.replace(xs[50], w_v_rad_s=math.nan, t_d_nm=math.nan, theta2_rad=-math.inf)
+    for x in xs:
+        ya, yb = a(x), b(x)
+        assert all(u == v or (math.isnan(u) and math.isnan(v)) for u, v in zip(dataclasses.astuple(ya), dataclasses.astuple(yb)))
+
+
+def test_round_half_even_is_pythons_round() -> None:
+    rng = random.Random(3)
+    values = [k + 0.5 for k in range(-6, 7)] + [rng.uniform(-1e6, 1e6) for _ in range(2000)]
+    values += [0.49999999999999994, -0.49999999999999994, 2.5000000000000004, 1e15 + 0.5, -0.0]
+    for v in values:
+        assert SK.round_half_even(v) == float(round(v)), v
+
+
+@needs_numba
+@pytest.mark.parametrize("sigma", [0.03, 1e-5, 2.0])
+def test_compiled_noise_is_the_random_gauss_sequence(sigma: float) -> None:
+    p = dataclasses.replace(load_plant().sensors.realistic.actuator_force, noise=sigma)
+    draw = QuantisedSensor(p, random.Random(11)).compiled_draw(SK.compiled()["gauss_block"])
+    ref = random.Random(11)
+    got = np.concatenate([draw(1024) for _ in range(20)]).tolist()
+    assert got == [ref.gauss(0.0, sigma) for _ in range(len(got))]
+
+
+def test_compiled_noise_refuses_a_generator_mid_pair() -> None:
+    rng = random.Random(1)
+    rng.gauss(0.0, 1.0)  # one value taken: the sine half of the pair is pending
+    s = QuantisedSensor(load_plant().sensors.realistic.actuator_force, rng)
+    with pytest.raises(ValueError, match="pending"):
+        s.compiled_draw(lambda raw, sigma, out: None)
+
+
+def test_compiled_chain_without_numba_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("BRDCT_HIL_JIT", "0")
+    monkeypatch.setattr(SK, "_compiled", None)
+    with pytest.raises(RuntimeError, match="numba"):
+        BenchSensors(load_plant(), compiled=True)
+    assert not BenchSensors(load_plant(), compiled=None).compiled
+
+
+def test_matvec_reference_is_the_row_sum_of_the_filter() -> None:
+    rng = random.Random(5)
+    m = [[rng.uniform(-2, 2) for _ in range(16)] for _ in range(9)]
+    v = [rng.uniform(-1e3, 1e3) for _ in range(16)]
+    out = [0.0] * 9
+    control_kernel.matvec(m, v, out)
+    assert out == [sum(a * b for a, b in zip(row, v)) for row in m]
+
+
+@pytest.mark.skipif(control_kernel.compiled_matvec() is None, reason="numba not installed (extra [fast])")
+def test_compiled_estimator_gives_the_reference_estimates_bit_for_bit() -> None:
+    """A whole default shift closed on the reference controller; its measurements through a
+    compiled controller: every command and estimate equal."""
+    from sim_ecu.plant import BrdctPlant, PlantCommand
+
+    cfg, plant_cfg = load_controller(), load_plant()
+    assert cfg.observer.kind == "kalman"
+    slow, fast = ShiftController(cfg, compiled=False), ShiftController(cfg, compiled=True)
+    assert fast.observer._matvec is not None and slow.observer._matvec is None
+    plant, chain = BrdctPlant(plant_cfg), BenchSensors(plant_cfg, compiled=False)
+    s = cfg.shift
+    plant.preload(PlantCommand(s.t_ps_nm, s.clamp_force_n, s.open_force_n))
+    for c in (slow, fast):
+        c.request_shift()
+    n_sub = round(cfg.sample_time_s / plant_cfg.integration_step_s)
+    phases = set()
+    for k in range(int(plant_cfg.duration_s / cfg.sample_time_s)):
+        m = chain(plant.sensors())
+        a, b = slow.step(m), fast.step(m)
+        assert (a.phase, a.t_ps_nm, a.force1_n, a.force2_n, a.t_v_hat_nm, a.d_hat_n) == (
+            b.phase, b.t_ps_nm, b.force1_n, b.force2_n, b.t_v_hat_nm, b.d_hat_n
+        ), k  # fmt: skip
+        phases.add(a.phase)
+        plant.set_command(PlantCommand(a.t_ps_nm, a.force1_n, a.force2_n))
+        plant.advance(n_sub)
+    assert len(phases) >= 5 and slow.fault is None  # a whole shift, first gear to second
