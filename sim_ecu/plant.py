@@ -163,7 +163,7 @@ class BrdctPlant:
         self._params = [float(params[i]) for i in range(K.N_PARAM)]  # Python floats for the outputs
         self._brake_t, self._brake_nm = [a for a, _ in brake], [b for _, b in brake]
         self.p = seq(self._params)
-        self.c = seq(self.ramp.c)
+        self.c = seq(K.with_end_stops(self.ramp.c))
         self._qt, self._qf1, self._qf2 = seq([0.0] * n_tps), seq([0.0] * n_force), seq([0.0] * n_force)
         self._bt, self._bb = seq([a for a, _ in brake]), seq([b for _, b in brake])
         self._advance = self._kernel["advance"] if self._kernel is not None else K.advance

@@ -1,7 +1,8 @@
 """Integration step of the plant truth as plain functions over flat state (one implementation).
 
 :class:`sim_ecu.plant.BrdctPlant` keeps its state in one flat sequence ``x`` (indices below),
-its parameters in ``p`` and the ball-ramp constants in ``c`` (:attr:`BallRamp.c`). These
+its parameters in ``p`` and the ball-ramp constants in ``c`` (:attr:`BallRamp.c` and the end-stop terms of
+:func:`with_end_stops`). These
 functions are the physics; they run as they are (the reference path, ``x`` a list of floats)
 or, with the optional extra ``[fast]`` (numba), compiled from this very source: numba compiles
 the same functions (``register_jitable``), nothing is written twice. ``BRDCT_HIL_JIT=0`` forces
@@ -72,7 +73,7 @@ def mu_of(x: Any, b: int, slip_rad_s: float, p: Any) -> float:
     return base * (1.0 + p[TEMP_COEFF] * (x[b + TEMP] - p[TEMP_REF]))
 
 
-def update_force(x: Any, b: int, command_n: float, dt: float, p: Any) -> None:
+def update_force(x: Any, b: int, command_n: float, lag: float, p: Any) -> None:
     """Force loop lag and the sensor-to-ramp friction ``d`` (Dahl hysteresis) of clutch ``b``.
 
     The parts between sensor and ramp slide when the applied force changes (the quasi-static
@@ -83,7 +84,7 @@ def update_force(x: Any, b: int, command_n: float, dt: float, p: Any) -> None:
     reaching the ramp never falls while the applied force rises (``kappa = 1`` is pure stick).
     Using the force state (not the angle, which itself depends on ``d``) avoids an algebraic loop.
     """
-    step = (command_n - x[b + FS]) * (1.0 - math.exp(-dt / p[FORCE_LAG]))
+    step = (command_n - x[b + FS]) * lag  # lag = 1 - exp(-dt / T_force), see lag_factors
     x[b + FS] += step
     f_c = p[SF_N] + p[SF_REL] * abs(x[b + FS])
     if step != 0.0 and f_c > 0.0:
@@ -92,24 +93,44 @@ def update_force(x: Any, b: int, command_n: float, dt: float, p: Any) -> None:
         x[b + DN] += (target - x[b + DN]) * frac
 
 
+def balance(g: float, sg: float, n: float, force: float, torque_per_surface: float, locked: bool, s_mu: float,
+            c: Any) -> float:  # fmt: skip
+    """:func:`residual` from the angle's ramp terms ``g = L R_a + R_b tan a``, ``sg = F_s g_s``, ``n = N``."""
+    t = torque_per_surface if locked else s_mu * c[R_C] * n
+    return force * g - sg - n * c[_br.RBT] + t
+
+
 def residual(theta: float, force: float, torque_per_surface: float, locked: bool, s_mu: float, c: Any) -> float:
     """Static balance of eq. 4-5 (inertia dropped), per interface.
 
     ``F (L R_a + R_b tan a) - F_s g_s - N R_b tan a + T/n``, where ``T/n = s mu R_c N`` when
     slipping (``s`` the slip sign) or the transmitted torque when locked.
     """
-    n = normal_force_of(theta, c)
-    t = torque_per_surface if locked else s_mu * c[R_C] * n
-    return force * g_force_of(theta, c) - spring_force_of(theta, c) * g_spring_of(theta, c) - n * c[_br.RBT] + t
+    sg = spring_force_of(theta, c) * g_spring_of(theta, c)
+    return balance(g_force_of(theta, c), sg, normal_force_of(theta, c), force, torque_per_surface, locked, s_mu, c)
+
+
+#: Ramp terms of :func:`balance` at the end stops (angle 0 and ``THETA_MAX``), appended by
+#: :func:`with_end_stops` to the ramp constants: every angle solve tests both stops first.
+G_LO, SG_LO, N_LO, G_HI, SG_HI, N_HI = range(_br.R_C + 1, _br.R_C + 7)
+
+
+def with_end_stops(c: Any) -> list[float]:
+    """The ramp constants ``c`` (:attr:`BallRamp.c`) with the end-stop terms appended."""
+    out = [float(v) for v in c]
+    for theta in (0.0, c[THETA_MAX]):
+        out += [g_force_of(theta, c), spring_force_of(theta, c) * g_spring_of(theta, c), normal_force_of(theta, c)]
+    return out
 
 
 def solve_angle(theta0: float, force: float, torque_per_surface: float, locked: bool, s_mu: float, c: Any) -> float:
-    """Ramp angle of the static balance: safeguarded Newton from the previous angle ``theta0``."""
+    """Ramp angle of the static balance: safeguarded Newton from the previous angle ``theta0``
+    (``c`` with the end-stop terms of :func:`with_end_stops`)."""
     lo, hi = 0.0, c[THETA_MAX]
-    f_lo = residual(lo, force, torque_per_surface, locked, s_mu, c)
+    f_lo = balance(c[G_LO], c[SG_LO], c[N_LO], force, torque_per_surface, locked, s_mu, c)
     if f_lo <= 0.0:
         return 0.0  # actuator cannot overcome the return spring preload: end stop
-    if residual(hi, force, torque_per_surface, locked, s_mu, c) >= 0.0:
+    if balance(c[G_HI], c[SG_HI], c[N_HI], force, torque_per_surface, locked, s_mu, c) >= 0.0:
         return hi  # against the end stop (a commanded force the disk cannot take)
     x = min(max(theta0, lo), hi)
     h = 1e-7
@@ -243,8 +264,20 @@ def delayed(queue: Any, x: Any, head: int, value: float) -> float:
     return out
 
 
+def lag_factors(dt: float, p: Any) -> tuple[float, float]:
+    """``1 - exp(-dt / T)`` of the PMSM torque lag and the actuator force lag (one step ``dt``)."""
+    return 1.0 - math.exp(-dt / p[PMSM_LAG]), 1.0 - math.exp(-dt / p[FORCE_LAG])
+
+
 def step(x: Any, p: Any, c: Any, qt: Any, qf1: Any, qf2: Any, bt: Any, bb: Any) -> None:
     """Advance one integration step ``x[DT]``."""
+    lag_t, lag_f = lag_factors(x[DT], p)
+    step_lagged(x, p, c, qt, qf1, qf2, bt, bb, lag_t, lag_f)
+
+
+def step_lagged(x: Any, p: Any, c: Any, qt: Any, qf1: Any, qf2: Any, bt: Any, bb: Any, lag_t: float,
+                lag_f: float) -> None:  # fmt: skip
+    """:func:`step` with the :func:`lag_factors` of ``x[DT]`` given (computed once per :func:`advance`)."""
     dt = x[DT]
     tps_cmd = delayed(qt, x, HEAD_T, x[CMD_TPS])
     f1 = delayed(qf1, x, HEAD_F, x[CMD_F1])
@@ -253,9 +286,9 @@ def step(x: Any, p: Any, c: Any, qt: Any, qf1: Any, qf2: Any, bt: Any, bb: Any) 
         x[HEAD_T] = float((int(x[HEAD_T]) + 1) % len(qt))
     if len(qf1) > 0:
         x[HEAD_F] = float((int(x[HEAD_F]) + 1) % len(qf1))
-    x[TPS] += (tps_cmd - x[TPS]) * (1.0 - math.exp(-dt / p[PMSM_LAG]))
-    update_force(x, C0, f1, dt, p)
-    update_force(x, C1, f2, dt, p)
+    x[TPS] += (tps_cmd - x[TPS]) * lag_t
+    update_force(x, C0, f1, lag_f, p)
+    update_force(x, C1, f2, lag_f, p)
     t_v = road_load(x[T], x[WV], bt, bb, p)
     tc0, tc1, locked = clutch_torques(x, t_v, p, c)
     w_ps, w_out, w_v, twist = x[WPS], x[WOUT], x[WV], x[TWIST]
@@ -294,8 +327,9 @@ def outputs(x: Any, p: Any, bt: Any, bb: Any) -> None:
 def advance(x: Any, p: Any, c: Any, qt: Any, qf1: Any, qf2: Any, bt: Any, bb: Any, n: int) -> None:
     """``n`` integration steps (one controller period of the zero-order-held command), then
     the :func:`outputs` of the new state."""
+    lag_t, lag_f = lag_factors(x[DT], p)
     for _ in range(n):
-        step(x, p, c, qt, qf1, qf2, bt, bb)
+        step_lagged(x, p, c, qt, qf1, qf2, bt, bb, lag_t, lag_f)
     outputs(x, p, bt, bb)
 
 
@@ -303,8 +337,8 @@ def advance(x: Any, p: Any, c: Any, qt: Any, qf1: Any, qf2: Any, bt: Any, bb: An
 #: Functions numba compiles inline into the entry points (the ramp relations included).
 _JITABLE = (
     _br.lever_ratio_of, spring_force_of, normal_force_of, g_force_of, g_spring_of, torque_capacity_of,
-    road_load, mu_of, update_force, residual, solve_angle, set_angle, slipping_torque, locked_angle, heat,
-    drive_torque, accel, locked_index, clutch_torques, try_lock, delayed, step, outputs,
+    road_load, mu_of, update_force, balance, residual, solve_angle, set_angle, slipping_torque, locked_angle, heat,
+    drive_torque, accel, locked_index, clutch_torques, try_lock, delayed, lag_factors, step_lagged, step, outputs,
 )  # fmt: skip
 _compiled: dict[str, Any] | None = None
 

@@ -26,6 +26,8 @@ from brdct_hil.params import BallRampParams
 
 #: Indices into :attr:`BallRamp.c`, the constants the plant's compiled step reads too.
 RBT, TOUCH, K1, K2, A0, A_SLOPE, MU_L, AF, B, BF, R_A, R_S, FS0, KS, BETA0, KBETA, THETA_MAX, N, R_C = range(19)
+#: Angles whose f1/f2 a BallRamp remembers (emptied when full: a step needs at most three).
+_MEMO_ANGLES = 8
 
 
 # The ramp relations used inside the plant's integration step, written once as plain functions
@@ -121,10 +123,11 @@ class BallRamp:
                   R_A: self.r_a, R_S: self.r_s, FS0: self.fs0, KS: self.ks, BETA0: self.beta0,
                   KBETA: self.kbeta, THETA_MAX: self.theta_max, N: self.n, R_C: self.r_c}  # fmt: skip
         self.c = tuple(float(consts[i]) for i in range(len(consts)))
-        # f1/f2 of the last angle asked for: one controller step asks for them at the measured
-        # angle up to three times (eq. 14, 15 and the law); pure functions, so a repeat is free
-        self._f1_at: tuple[float, float] = (math.nan, math.nan)
-        self._f2_at: tuple[float, float] = (math.nan, math.nan)
+        # f1/f2 of the last few angles asked for: one controller step asks for them at the measured
+        # angle (eq. 14, 15, the law), the previous sample's angle (the estimator's late inputs) and
+        # the law's target angle; pure functions, so a repeat is free
+        self._f1_at: dict[float, float] = {}
+        self._f2_at: dict[float, float] = {}
 
     # -- lever (eq. 10-11) ----------------------------------------------------------------
     def lever_arm_a(self, theta: float) -> float:
@@ -187,21 +190,25 @@ class BallRamp:
 
     def f1(self, theta: float) -> float:
         """``f1(theta)`` of eq. 18 [m] (generalised to ``surfaces`` interfaces)."""
-        at, value = self._f1_at
-        if theta == at:
-            return value
-        value = self.n * g_force_of(theta, self.c)
-        self._f1_at = (theta, value)
+        memo = self._f1_at
+        value = memo.get(theta)
+        if value is None:
+            value = self.n * g_force_of(theta, self.c)
+            if len(memo) >= _MEMO_ANGLES:
+                memo.clear()
+            memo[theta] = value
         return value
 
     def f2(self, theta: float) -> float:
         """``f2(theta)`` of eq. 19 [N m]."""
-        at, value = self._f2_at
-        if theta == at:
-            return value
-        c = self.c
-        value = self.n * (spring_force_of(theta, c) * g_spring_of(theta, c) + self.rbt * normal_force_of(theta, c))
-        self._f2_at = (theta, value)
+        memo = self._f2_at
+        value = memo.get(theta)
+        if value is None:
+            c = self.c
+            value = self.n * (spring_force_of(theta, c) * g_spring_of(theta, c) + self.rbt * normal_force_of(theta, c))
+            if len(memo) >= _MEMO_ANGLES:
+                memo.clear()
+            memo[theta] = value
         return value
 
     def clutch_torque(self, theta: float, force_n: float) -> float:
