@@ -144,8 +144,8 @@ class EncoderSpeed(_Channel):
         self.n_rev = int(p.counts_per_rev)
         self.q = TWO_PI / self.n_rev
         sigma = p.edge_error_counts * noise_scale
-        table = np.random.default_rng(rng.getrandbits(64)).standard_normal(self.n_rev) * sigma  # one error per line
-        self.edge_err = table.tolist()
+        self.edge_table = np.random.default_rng(rng.getrandbits(64)).standard_normal(self.n_rev) * sigma  # one per line
+        self._edge_list: list[float] | None = None
         self.phase = rng.random()  # where the disk's first line sits at t = 0 (counts)
         self.period = p.method == "period"
         self.clk = p.timer_clock_hz
@@ -156,6 +156,13 @@ class EncoderSpeed(_Channel):
         self.e = [0.0] * SK.N_ENC_STATE  # the counters (the encoder owns them)
         self.e[SK.E_C] = self.phase  # continuous count position
         self._init_delay(p.latency_samples)
+
+    @property
+    def edge_err(self) -> list[float]:
+        """The edge errors [counts] as Python floats (the reference path indexes them)."""
+        if self._edge_list is None:
+            self._edge_list = self.edge_table.tolist()
+        return self._edge_list
 
     def __call__(self, t_s: float, w_rad_s: float) -> float:
         return SK.delayed(self.buf, self.ds, SK.encoder_speed(self.e, self.ep, self.edge_err, t_s, w_rad_s))
@@ -216,7 +223,7 @@ class BenchSensors:
             self._enc_p = np.array([e.ep for e in encs])
             self._err = np.zeros((SK.N_ENC, n_edges))
             for i, e in enumerate(encs):
-                self._err[i, : e.n_rev] = e.edge_err
+                self._err[i, : e.n_rev] = e.edge_table
             self._an_p = np.array([a.ap for a in self._analog])
             self._buf = np.zeros((len(chans), width))
             self._ds = np.array([ch.ds for ch in chans])
