@@ -12,7 +12,9 @@ Measures, in one process on one core and interleaved so that all three share the
   the Python plant step, one dict row per sample, the design synthesised every shift).
 
 Times are the process's CPU seconds (what one core spends, robust to a loaded machine; the wall
-times are given too). Keys: ``shifts_per_s_per_core`` (1 / fast CPU s per shift), ``speedup``
+times are given too). BLAS runs one thread (``brdct_hil`` sets ``OPENBLAS_NUM_THREADS=1`` unless
+set): with OpenBLAS's default threads the baseline's per-shift design woke worker threads whose
+spinning counted as CPU (0.81 s CPU for 0.70 s wall), which flattered the speed-up by ~40 %. Keys: ``shifts_per_s_per_core`` (1 / fast CPU s per shift), ``speedup``
 (baseline / fast), ``speedup_vs_reference``, ``speedup_wall``, ``realtime_factor`` (simulated s
 per CPU s), ``cpu_s_per_shift`` / ``wall_s_per_shift`` (median of each), ``metrics_s_per_run`` (``compute_metrics`` of a campaign row after the first),
 ``metrics_max_rel_diff`` (fast vs baseline, over the default metrics), ``loadavg``.
@@ -107,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         "compiled": compiled,
         "jit_load_s": round(jit_load_s, 2),
         "metrics_max_rel_diff": max_rel_diff(base_m or {}, fast_m or {}),
+        "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
         "loadavg": [round(v, 2) for v in os.getloadavg()],
         "cpus": os.cpu_count(),
     }

@@ -17,4 +17,16 @@ them, checked by the test suite):
    :mod:`brdct_hil.campaign`, :mod:`brdct_hil.softhil`, and :mod:`brdct_hil.cli` on top.
 """
 
+import os as _os
+
+# One BLAS thread (unless the user set it): every matrix here is at most about 20 x 20, and
+# OpenBLAS's worker threads spin after each call. Measured (benchmarks/campaign.py): the frozen
+# shift, which synthesises its design every run, spent 0.81 s CPU for 0.70 s wall with the default
+# threads, 0.56 s for 0.56 s with one; on a 2-core machine the spinning threads take a core from
+# the second campaign worker or from a pinned 1 kHz loop. Effective when numpy is imported after
+# this package (the brdct-hil commands and their worker processes).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    _os.environ.setdefault(_var, "1")
+del _var
+
 __version__ = "0.1.0"
