@@ -1470,6 +1470,29 @@ def test_rerun_reproduces_the_services_tx_gate(tmp_path, capsys) -> None:
     assert_bit_identical(s2, s2["rerun"]["steps"])
 
 
+def test_rerun_with_a_stricter_tx_gate_says_so(tmp_path, capsys) -> None:
+    """A gate trip only the re-run sees (a stricter tie-up rule given to the replay than the run had) is
+    an RX-verdict mismatch once the service's next CTRL_STATUS still says armed, and the comparison
+    stops there (before, the cycles after it were counted as fault ramp and nothing was reported)."""
+    from brdct_hil.params import CONFIG_DIR
+    from brdct_hil.softhil import run_softhil
+
+    text = (CONFIG_DIR / "safety.yaml").read_text()
+    strict = tmp_path / "safety_tie.yaml"
+    strict.write_text(text.replace("tp_gain: 2.0 ", "tp_gain: 0.5 ").replace("tp_margin_nm: 10.0", "tp_margin_nm: 0.0"))
+    out = tmp_path / "run"
+    run_softhil(out_dir=out, plot=False)  # the shipped rules: no trip
+    transitions = json.loads((out / "rx_stats.json").read_text())["safety"]["transitions"]
+    assert [t["reason"] for t in transitions if t["to"] == "fault"] == ["supervisor stop"]  # the end of the run only
+    code, text_out, _ = replay(capsys, out / "runlog.blf", "--config", out / "softhil_config.yaml", "--safety", strict,
+                               "--out", tmp_path / "o", "--no-plots")  # fmt: skip
+    rr = summary(tmp_path / "o")["rerun"]
+    assert code == 0 and rr["gate_faults"] == 1 and rr["rx_faults"] == 0
+    assert rr["first_rx_fault"]["reason"] == "TX gate: TIE_UP"
+    assert rr["rx_verdict_mismatch"] == 1 and "stayed armed" in rr["stopped"] and "RX verdict mismatch" in text_out
+    assert rr["fault_ramp_cycles"] <= 10 and rr["not_rerun_after_error"] > 100
+
+
 def test_realtime_log_is_not_paired_and_says_why(tmp_path, capsys) -> None:
     """A realtime run (two processes, the service on its own clock): CTRL_CMD counters answer no sensor
     set, so nothing is compared (before, coincidentally equal counters were compared: 138 'divergences'

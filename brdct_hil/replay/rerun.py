@@ -182,7 +182,7 @@ class RerunEngine:
         self._stopped: str | None = None  # why the re-run stopped stepping (its view and the service's parted)
         self._first_stop: str | None = None  # the first such reason (kept after a re-arm resumes the comparison)
         self._armed = False  # the service's core ran in the last resolved set (as the re-run sees it)
-        self._rx_trip_pending_check = False  # a CTRL_STATUS after an RX trip must say not armed
+        self._rx_trip_pending_check = False  # a CTRL_STATUS after an RX or gate trip must say not armed
         self._tripped: str | None = None  # why the service is in its fault ramp (live, not the law's commands)
         self._trip_k = 0
         self._t_prev: float | None = None  # log time of the previous frame (unknown-ID leak before the first set)
@@ -418,6 +418,7 @@ class RerunEngine:
                     if self.first_rx_fault is None:
                         self.first_rx_fault = {**self._where(e, e.t_log, None), "fault_bits": g.bits, "reason": reason}
                     self._trip(e.k, reason)
+                    self._rx_trip_pending_check = True  # as for an RX trip: the service's next CTRL_STATUS must say not armed
                     self._row(e, mode, rec_values, None, False, False)
                 else:
                     self.gate_clamped += int(g.clamped)
