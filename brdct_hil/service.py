@@ -87,8 +87,6 @@ LOG = logging.getLogger(__name__)
 #: Realtime: a sensor frame whose counter is 1 or 2 bench periods behind the next cycle's is late
 #: (its period was covered by a deadline fallback): a value, not a trigger.
 _LATE_PERIODS = 2
-#: Realtime start: the loop runs this long [s] before the controller may arm for the first time.
-_ARM_SETTLE_S = 0.1
 
 
 class ServiceError(UserError):
@@ -385,9 +383,9 @@ class ControllerService(BusNode):
 
     def rx_check(self, t_s: float) -> CyclePlan:
         """The safety layer's verdict at ``t_s``: usable inputs, faults, arming, reset (see :mod:`brdct_hil.safety`)."""
-        # realtime: no first arming in the loop's first _ARM_SETTLE_S: its cold first cycles run late, and inputs
+        # realtime: no first arming in the loop's first timing.arm_settle_s: its cold first cycles run late, and inputs
         # they judge fresh are stale a few ms later (two-process starts armed at 6-27 ms and tripped 2-7 ms after)
-        settled = self.lockstep or self.armed or t_s >= _ARM_SETTLE_S
+        settled = self.lockstep or self.armed or t_s >= self.node.timing.arm_settle_s
         plan = self.safety.begin_cycle(t_s, run=self.run_requested and not self.stop_requested and settled,
                                        reset=self._reset_requested, phase=self.ctrl.phase)  # fmt: skip
         self._reset_requested = False

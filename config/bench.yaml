@@ -21,6 +21,7 @@ timing:
   trigger: sensor_set         # realtime controller: a cycle when the sensor set is complete with new counters
                               # (lowest rx->tx latency) | deadline (a cycle per tick of its own 1 ms grid)
   fallback_s: 0.0005          # set not complete 1 period + 0.5 ms after the last cycle: run on the deadline, last values held
+  arm_settle_s: 0.1           # realtime controller: the loop runs 0.1 s before the first arming (cold first cycles run late)
 
 dbc: null                     # the shipped dbc/brdct_bench.dbc (the bench's contract)
 controller: controller.yaml

@@ -49,6 +49,9 @@ def test_issue13_bad_trigger_is_a_config_error() -> None:
 
     with pytest.raises(ConfigError, match="trigger"):
         from_mapping(TimingConfig, {"mode": "realtime", "trigger": "sometimes"}, "node.yaml: timing")
+    for bad in (-0.1, 11.0, float("nan")):
+        with pytest.raises(ConfigError, match="arm_settle_s"):
+            from_mapping(TimingConfig, {"mode": "realtime", "arm_settle_s": bad}, "node.yaml: timing")
 
 
 def _service_with_bench(tmp_path: Path, ctrl_cfg, trigger: str, sets: int):  # type: ignore[no-untyped-def]
@@ -135,7 +138,8 @@ class _ScriptBus:
         pass
 
 
-def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s: float = 0.0, sets: int = 300):  # type: ignore[no-untyped-def]
+def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s: float = 0.0, sets: int = 300,  # type: ignore[no-untyped-def]
+                  settle_s: float | None = None):  # fmt: skip
     """The service in realtime on a scripted bench: set k due at 1 ms * k (+ ``late_ms[k]``), BENCH_STATUS
     every 10th, a RUN request first. Returns the service after its run and the fake clock's elapsed time."""
     codec = BusCodec.default()
@@ -155,7 +159,8 @@ def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s:
         rec_t[0] = t0 + k * 0.001 + late_ms.get(k, 0.0) * 1e-3
         bench.cycle(k)
     node = load_node_config()
-    node = replace(node, timing=replace(node.timing, mode="realtime", trigger="sensor_set", fallback_s=0.0005),
+    settle = node.timing.arm_settle_s if settle_s is None else settle_s
+    node = replace(node, timing=replace(node.timing, mode="realtime", trigger="sensor_set", fallback_s=0.0005, arm_settle_s=settle),
                    service=replace(node.service, max_duration_s=(sets - 5) * 0.001, trace=True))  # fmt: skip
     bus = _ScriptBus(clk, frames, age_s)
     svc = ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY, clock=clk)  # type: ignore[arg-type]
@@ -182,10 +187,18 @@ def test_a_late_set_after_its_fallback_is_no_second_cycle(tmp_path: Path, ctrl_c
     steady, _ = _scripted_run(tmp_path / "phase", ctrl_cfg, late_ms={k: 0.7 for k in range(100, 300)})
     assert steady.timing()["fallbacks"] <= 3  # a lasting phase shift: one fallback, then triggered again
     on_time, _ = _scripted_run(tmp_path / "ok", ctrl_cfg, late_ms={})
-    from brdct_hil.service import _ARM_SETTLE_S  # the first arming waits for the loop to settle
-
+    settle = on_time.node.timing.arm_settle_s  # the first arming waits for the loop to settle
     assert on_time.timing()["fallbacks"] <= 2 and on_time.fault & ~FaultBit.SUPERVISOR_STOP == 0
-    assert on_time.armed_cycles > 250 - round(_ARM_SETTLE_S / 0.001)
+    assert on_time.armed_cycles > 250 - round(settle / 0.001)
+
+
+@pytest.mark.parametrize("settle_s", [0.0, 0.1, 0.2])
+def test_the_first_realtime_arming_waits_timing_arm_settle_s(tmp_path: Path, ctrl_cfg, settle_s: float) -> None:  # type: ignore[no-untyped-def]
+    """``timing.arm_settle_s``: no first arming before the loop ran that long; then it arms at once."""
+    svc, _ = _scripted_run(tmp_path, ctrl_cfg, late_ms={}, settle_s=settle_s)
+    arm = next(t for t in svc.safety.stats()["transitions"] if t["to"] == "armed")
+    assert settle_s <= arm["t_s"] <= settle_s + 0.005, arm
+    assert 295 - round(settle_s / 0.001) - 5 <= svc.armed_cycles <= 295 - round(settle_s / 0.001), svc.armed_cycles
 
 
 def test_freshness_counts_the_time_a_frame_waited_in_the_socket(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
@@ -193,15 +206,13 @@ def test_freshness_counts_the_time_a_frame_waited_in_the_socket(tmp_path: Path, 
     freshness bound must trip, as it would have to on the bench. Judged at reading time, it never did."""
     from brdct_hil.bus.contract import FaultBit
 
-    from brdct_hil.service import _ARM_SETTLE_S
-
     svc, _ = _scripted_run(tmp_path / "old", ctrl_cfg, late_ms={}, age_s=0.030)
     # stale by their receive time: a trip, or (the first arming waits for the loop to settle) no arming at all,
     # refused for the timeout
     refused = svc.safety.arm_refused_reason or ""
     assert (svc.fault & FaultBit.RX_TIMEOUT or "timeout" in refused) and not svc.armed and svc.armed_cycles == 0, refused
     fresh, _ = _scripted_run(tmp_path / "new", ctrl_cfg, late_ms={}, age_s=0.002)  # 2 ms in the socket: fine
-    assert fresh.fault & ~FaultBit.SUPERVISOR_STOP == 0 and fresh.armed_cycles > 250 - round(_ARM_SETTLE_S / 0.001)
+    assert fresh.fault & ~FaultBit.SUPERVISOR_STOP == 0 and fresh.armed_cycles > 250 - round(fresh.node.timing.arm_settle_s / 0.001)
 
 
 def _lockstep_after_foreign_traffic(tmp_path: Path, ctrl_cfg, rate_hz: float, wait_s: float = 1.5):  # type: ignore[no-untyped-def]

@@ -99,6 +99,9 @@ class TimingConfig:
     # bounded by the safety layer) when the set is not complete ``fallback_s`` after one period
     trigger: str = "deadline"
     fallback_s: float = 0.0005
+    # realtime controller: the loop runs this long before the first arming (its cold first cycles run late, and
+    # inputs they judge fresh are stale a few ms later; measured 2 of 6 two-process starts tripped without it)
+    arm_settle_s: float = 0.1
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
@@ -108,6 +111,8 @@ class TimingConfig:
             errors.append(("trigger", f"must be one of {', '.join(TRIGGERS)}, got {shown(self.trigger)}"))
         if not 0.0 <= self.fallback_s <= 0.1:
             errors.append(("fallback_s", "must be within 0..0.1 s"))
+        if not 0.0 <= self.arm_settle_s <= 10.0:
+            errors.append(("arm_settle_s", "must be within 0..10 s"))
         if not 0.0 < self.busload_limit_percent <= 100.0:
             errors.append(("busload_limit_percent", "must be within (0, 100]"))
         return errors
