@@ -212,3 +212,19 @@ def test_hold_coasts_the_wheel_speed_on_the_vehicle_equation(models, kp, ctrl_cf
     assert plain._s[3] == 2.5
     plain.coast((3.0, 0.0, 150.0, 2.5))  # not held: no effect
     assert plain._s[3] == 2.5
+
+
+def test_both_estimators_share_the_controller_interface(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """The controller drives either estimator through DisturbanceEstimator only (an estimator that lacked
+    one of its methods could not be constructed)."""
+    import dataclasses as dc
+
+    from brdct_hil.control.controller import ShiftController
+    from brdct_hil.control.disturbance import DisturbanceEstimator
+
+    with pytest.raises(TypeError):
+        DisturbanceEstimator()  # type: ignore[abstract]
+    for kind in ("kalman", "ehdob"):
+        c = ShiftController(dc.replace(ctrl_cfg, observer=dc.replace(ctrl_cfg.observer, kind=kind)))
+        obs = c.observer
+        assert isinstance(obs, DisturbanceEstimator) and not obs.started and not obs.held and obs.mode == 0

@@ -30,6 +30,7 @@ from collections import deque
 
 from brdct_hil.control.composite import CompensationGain, reference_feedforward
 from brdct_hil.control.design import FeedbackDesign, design_feedback
+from brdct_hil.control.disturbance import DisturbanceEstimator
 from brdct_hil.control.estimator import DisturbanceKalman
 from brdct_hil.control.reference import QuinticTransition, TorqueCrossing, quintic_blend
 from brdct_hil.control.shift import ShiftSequencer
@@ -86,7 +87,7 @@ class ShiftController:
         self._theta2_prev = 0.0
         models = [self.model, LinearPowertrain.clutch1_locked(cfg.powertrain)]
         history = max(1, round(_BREAKAWAY_ROLLBACK_S / self.dt))
-        self.observer: EHDOB | DisturbanceKalman = (
+        self.observer: DisturbanceEstimator = (
             DisturbanceKalman(models, self.ramp, cfg.observer, self.dt, history_samples=history, compiled=compiled)
             if self._kalman
             else EHDOB(models, self.ramp, cfg.observer, self.dt, history_samples=history)

@@ -37,8 +37,9 @@ Per sample (no scipy: one 9 x 16 product in a fixed order, plain floats or its c
 ``s_k = (I - K H) Phi s_k-1 + (I - K H) Gamma u_k-1 + K y_k``. Error dynamics ``e_k = (I - K H) Phi e_k-1``: its eigenvalues are
 :attr:`DisturbanceKalman.error_poles`.
 
-The API mirrors :class:`brdct_hil.control.observer.EHDOB` (reset, update, set_inputs, hold,
-reset_channel), with ``x`` extended by the wheel speed: ``[slip, twist, T_d, w_v]``.
+The interface is :class:`brdct_hil.control.disturbance.DisturbanceEstimator`'s, as the EH-DOB's
+(:class:`brdct_hil.control.observer.EHDOB`), with ``x`` extended by the wheel speed:
+``[slip, twist, T_d, w_v]``.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from operator import mul
 
 import numpy as np
 
+from brdct_hil.control.disturbance import DisturbanceEstimator
 from brdct_hil.control.kernel import compiled_matvec
 from brdct_hil.errors import ConfigError
 from brdct_hil.model.powertrain import LinearPowertrain
@@ -177,7 +179,7 @@ def cached_design(model: LinearPowertrain, p: KalmanParams, dt: float) -> Kalman
     return found
 
 
-class DisturbanceKalman:
+class DisturbanceKalman(DisturbanceEstimator):
     """Steady-state Kalman filter for ``[T_v, d]`` with one design per clutch state (``models``)."""
 
     def __init__(
@@ -225,18 +227,6 @@ class DisturbanceKalman:
     @property
     def error_poles(self) -> np.ndarray:
         return self.designs[0].error_poles
-
-    @property
-    def started(self) -> bool:
-        return self._started
-
-    @property
-    def held(self) -> bool:
-        return self._held
-
-    @property
-    def mode(self) -> int:
-        return self._mode
 
     def _publish(self) -> tuple[float, float]:
         s = self._s

@@ -31,6 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from brdct_hil.control.disturbance import DisturbanceEstimator
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.powertrain import LinearPowertrain
 from brdct_hil.params import ObserverParams
@@ -95,7 +96,7 @@ class _ModeRows:
         self.pa2 = [sum(self.p2[i] * self.a[i][j] for i in range(3)) for j in range(3)]
 
 
-class EHDOB:
+class EHDOB(DisturbanceEstimator):
     """Discrete EH-DOB of the BR-DCT powertrain (eq. 51-52) for ``D = [T_v, d]``.
 
     ``models[0]`` is the inertia-phase model of eq. 16 (clutch 1 open); further models (e.g.
@@ -205,16 +206,8 @@ class EHDOB:
         g[-1] = estimate / self.gains[channel][-1]
         self.d_hat[channel] = float(estimate)
 
-    @property
-    def started(self) -> bool:
-        return self._started
-
-    @property
-    def held(self) -> bool:
-        return self._held
-
     def coast(self, x: Sequence[float]) -> None:
-        """While held: nothing to carry (the EH-DOB has no wheel-speed state; the API mirrors
+        """While held: nothing to carry (the EH-DOB has no wheel-speed state; see
         :meth:`brdct_hil.control.estimator.DisturbanceKalman.coast`)."""
 
     def hold(self, rollback_samples: int = 0) -> None:
@@ -234,10 +227,6 @@ class EHDOB:
         self._history.clear()
         self._held = True
         self._fbr_proj = None
-
-    @property
-    def mode(self) -> int:
-        return self._mode
 
     def set_inputs(self, t_ps_nm: float, t_c2_model_nm: float, t_c1_nm: float) -> None:
         """Record the inputs acting over the coming sample (zero-order hold): ``F+ b_u u`` of eq. 51a."""
