@@ -798,6 +798,18 @@ def test_cangen_flood_campaign(vcan_channel, vcan_out_dir, vcan_slowdown, in_pro
     assert not aborted, f"runs {aborted} of {runs} aborted under the flood: see flood_campaign.json"
 
 
+def _stop_generator(gen: subprocess.Popen[bytes] | None) -> None:
+    """Stop a traffic generator: SIGINT first (cangen prints its summary), killed after 10 s."""
+    if gen is None or gen.poll() is not None:
+        return
+    gen.send_signal(signal.SIGINT)
+    try:
+        gen.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        gen.kill()
+        gen.wait()
+
+
 def _cangen_flood_shift(out: Path, vcan_channel: str, vcan_slowdown: float, in_process: dict[str, Any],
                         extended: bool = False) -> dict[str, Any]:
     """One two-process shift under a cangen flood of random standard (``extended``: 29-bit) IDs; asserts
@@ -821,13 +833,7 @@ def _cangen_flood_shift(out: Path, vcan_channel: str, vcan_slowdown: float, in_p
             timings = nodes.timings()
         flood_alive = gen.poll() is None
     finally:
-        if gen.poll() is None:
-            gen.send_signal(signal.SIGINT)
-            try:
-                gen.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                gen.kill()
-                gen.wait()
+        _stop_generator(gen)
         gen_log.close()
     timings["total_s"] = time.monotonic() - t0
     timings["cangen"] = " ".join(gen_cmd)
@@ -932,13 +938,7 @@ def test_id_collision_flood_is_a_bus_fault(vcan_channel, vcan_work_dir, vcan_slo
             nodes.wait(["sim-ecu", "run"], 90.0 * vcan_slowdown, "(shift under an ID-collision flood)", ok=(0, 1))
             timings = nodes.timings()
     finally:
-        if gen is not None and gen.poll() is None:
-            gen.send_signal(signal.SIGINT)
-            try:
-                gen.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                gen.kill()
-                gen.wait()
+        _stop_generator(gen)
         gen_log.close()
     timings["total_s"] = time.monotonic() - t0
     _write_json(out / "timings.json", timings)
