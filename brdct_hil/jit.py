@@ -6,8 +6,9 @@ plain Python functions over flat sequences; it runs as it is (the reference path
 from that very source. :func:`compile_kernel` does the compiling for every kernel: the helper
 functions are registered as jitable (inlined into the entry points), the entry points are
 compiled with numba's on-disk cache, keyed by the source files so it is never stale.
-``BRDCT_HIL_JIT=0`` forces the reference path. A failure to build is a slower run, never a
-failed one (logged, ``None``).
+``BRDCT_HIL_JIT=0`` forces the reference path. A failure to build (:func:`compile_kernel`) or to
+compile or load at the first call (:func:`warm_up`, e.g. a corrupted cache file) is a slower run,
+never a failed one (logged; the caller runs its reference path).
 """
 
 from __future__ import annotations
@@ -27,13 +28,18 @@ def jit_requested() -> bool:
     return os.environ.get("BRDCT_HIL_JIT", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
+def cache_root() -> Path:
+    """Where the kernels' numba caches live (``$XDG_CACHE_HOME`` or ``~/.cache``, ``brdct-hil/numba``)."""
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "brdct-hil" / "numba"
+
+
 def cache_dir(sources: Iterable[str | Path]) -> Path:
     """numba's on-disk cache directory for a kernel, keyed by the bytes of its source files."""
     digest = hashlib.sha256()
     for src in sources:
         digest.update(Path(src).read_bytes())
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return base / "brdct-hil" / "numba" / digest.hexdigest()[:16]
+    return cache_root() / digest.hexdigest()[:16]
 
 
 def compile_kernel(
@@ -52,6 +58,7 @@ def compile_kernel(
     except ImportError:
         LOG.debug("numba not installed: the %s runs its reference (pure-Python) path", name)
         return None
+    before = numba.config.CACHE_DIR
     try:
         numba.config.CACHE_DIR = str(cache_dir(sources))  # read by numba when each entry is decorated
         for f in jitable:
@@ -60,3 +67,18 @@ def compile_kernel(
     except Exception as exc:  # noqa: BLE001 - numba failing to build is a slower run, never a failed one
         LOG.warning("numba could not compile the %s (%s): using the reference path", name, exc)
         return None
+    finally:
+        numba.config.CACHE_DIR = before  # a user's own cached functions keep their NUMBA_CACHE_DIR
+
+
+def warm_up(name: str, fn: Callable[..., Any], *args: Any) -> bool:
+    """Call the compiled ``fn(*args)`` once (numba compiles, or loads its cache, at the first call):
+    False, logged, when that fails -- e.g. a corrupted cache file -- and the caller then runs its
+    reference path. ``args`` must be copies the call may change."""
+    try:
+        fn(*args)
+    except Exception as exc:  # noqa: BLE001 - a slower run, never a failed one
+        LOG.warning("numba could not load or compile the %s (%s: %s): using the reference path; deleting %s "
+                    "makes it compile anew", name, type(exc).__name__, exc, cache_root())  # fmt: skip
+        return False
+    return True

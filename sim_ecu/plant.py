@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 from sim_ecu import plant_kernel as K
 from brdct_hil.model.ballramp import BallRamp
+from brdct_hil.jit import warm_up
 from brdct_hil.model.sensors import SensorSet
 from sim_ecu.plant_params import PlantConfig
 from sim_ecu.sensors import sensor_model
@@ -155,22 +156,26 @@ class BrdctPlant:
         n_force = max(0, round(act.command_delay_s / dt))
         n_tps = max(0, round(cfg.pmsm.command_delay_s / dt))
         brake = [(float(a), float(b)) for a, b in road.brake_profile]
+        self._params = [float(params[i]) for i in range(K.N_PARAM)]  # Python floats for the outputs
+        self._brake_t, self._brake_nm = [a for a, _ in brake], [b for _, b in brake]
+        state = (x, self._params, K.with_end_stops(self.ramp.c), [0.0] * n_tps, [0.0] * n_force, [0.0] * n_force,
+                 list(self._brake_t), list(self._brake_nm))  # fmt: skip
         self._kernel = K.compiled() if compiled is not False else None
         if compiled and self._kernel is None:
             raise RuntimeError("the compiled plant needs numba (pip install brdct-hil[fast]) and BRDCT_HIL_JIT not 0")
+        if self._kernel is not None:  # compile (or load numba's cache) now, not in the first step of a run
+            trial = [_array(v) for v in state]
+            ok = warm_up("plant", self._kernel["advance"], *trial, 0) and warm_up(
+                "plant", self._kernel["clutch_torques"], trial[0], 0.0, trial[1], trial[2]
+            )
+            if not ok:
+                if compiled:
+                    raise RuntimeError("the compiled plant could not be loaded or compiled (see the warning above)")
+                self._kernel = None
         seq = _array if self._kernel is not None else list
-        self.x = seq(x)
-        self._params = [float(params[i]) for i in range(K.N_PARAM)]  # Python floats for the outputs
-        self._brake_t, self._brake_nm = [a for a, _ in brake], [b for _, b in brake]
-        self.p = seq(self._params)
-        self.c = seq(K.with_end_stops(self.ramp.c))
-        self._qt, self._qf1, self._qf2 = seq([0.0] * n_tps), seq([0.0] * n_force), seq([0.0] * n_force)
-        self._bt, self._bb = seq([a for a, _ in brake]), seq([b for _, b in brake])
+        self.x, self.p, self.c, self._qt, self._qf1, self._qf2, self._bt, self._bb = (seq(v) for v in state)
         self._advance = self._kernel["advance"] if self._kernel is not None else K.advance
         self._torques = self._kernel["clutch_torques"] if self._kernel is not None else K.clutch_torques
-        if self._kernel is not None:  # compile (or load numba's cache) now, not in the first step of a run
-            self._advance(self.x.copy(), self.p, self.c, self._qt.copy(), self._qf1.copy(), self._qf2.copy(),
-                          self._bt, self._bb, 0)  # fmt: skip
         self.clutch = (ClutchTruth(self, 0), ClutchTruth(self, 1))
         self._snap: list[float] | None = None
         self.cmd = PlantCommand(0.0, 0.0, 0.0)

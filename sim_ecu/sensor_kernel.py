@@ -16,8 +16,10 @@ Models (see :mod:`sim_ecu.sensors` for the hardware classes):
 * :func:`quantised`: ``quantise(value + bias + noise)`` to the converter's resolution;
 * :func:`delayed`: a latency of ``n`` cycles (a ring buffer filled with the first value).
 
-A non-finite true value reads as NaN on an encoder (nothing to count; its state is kept) and
-passes unquantised through a converter: the consumer's range checks see it.
+A non-finite true value reads as NaN on an encoder (nothing to count; its state is kept), as
+does a count position beyond 2^52 (no encoder counts that far; the float would no longer hold a
+whole count), and passes unquantised through a converter: the consumer's range checks see it.
+Every floor is taken in floats (:func:`floor_float`), so the compiled path cannot wrap an int64.
 """
 
 from __future__ import annotations
@@ -47,8 +49,20 @@ N_DELAY_STATE = 3
 N_ENC, N_AN = 4, 6
 
 
+#: 2^52: every double of at least this magnitude is a whole number (and a floor of it converted to an
+#: int64 would overflow long before the float runs out of range). A count position beyond it
+#: reads NaN: no encoder counts that far (2e11 revolutions of the finest disk here).
+_WHOLE = 4503599627370496.0
+
+
+def floor_float(x: float) -> float:
+    """``floor(x)`` as a float, for any double (NaN and +-inf pass through): the compiled
+    ``math.floor`` converts to int64, which wraps above 2^63."""
+    return float(math.floor(x)) if abs(x) < _WHOLE else x
+
+
 def counted(c: float, err: Any, nr: int) -> int:
-    """Edges passed at position ``c``: the largest ``n`` with ``n + e_n <= c`` (``c`` finite)."""
+    """Edges passed at position ``c``: the largest ``n`` with ``n + e_n <= c`` (``|c| < 2^52``)."""
     n = int(math.floor(c))
     while n + err[n % nr] > c:
         n -= 1
@@ -64,7 +78,7 @@ def edge_time(n: int, c: float, t_s: float, w_rad_s: float, err: Any, ep: Any) -
     back = (c - pos) * ep[EP_Q] / w_rad_s if w_rad_s != 0.0 else 0.0
     t = t_s - max(0.0, back)
     clk = ep[EP_CLK]
-    return math.floor(t * clk) / clk
+    return floor_float(t * clk) / clk
 
 
 def period_estimate(e: Any, ep: Any, err: Any, n: int, c: float, t_s: float, w_rad_s: float) -> float:
@@ -90,6 +104,8 @@ def encoder_speed(e: Any, ep: Any, err: Any, t_s: float, w_rad_s: float) -> floa
     if not (math.isfinite(t_s) and math.isfinite(w_rad_s)):
         return math.nan
     nr = int(ep[EP_NREV])
+    if not abs(e[E_C]) < _WHOLE:  # a count position no encoder reaches (see _WHOLE)
+        return math.nan
     if e[E_STARTED] == 0.0:  # first cycle: the shaft has been turning at w for a while
         e[E_STARTED], e[E_T], e[E_W] = 1.0, t_s, w_rad_s
         n = counted(e[E_C], err, nr)
@@ -100,7 +116,7 @@ def encoder_speed(e: Any, ep: Any, err: Any, t_s: float, w_rad_s: float) -> floa
         return w_rad_s * ep[EP_SCALE]
     dt = t_s - e[E_T]
     c = e[E_C] + 0.5 * (e[E_W] + w_rad_s) * dt / ep[EP_Q]
-    if not math.isfinite(c):
+    if not abs(c) < _WHOLE:  # non-finite, or a count position no encoder reaches: nothing to publish
         return math.nan
     n = counted(c, err, nr)
     if ep[EP_PERIOD] != 0.0:
@@ -113,8 +129,8 @@ def encoder_speed(e: Any, ep: Any, err: Any, t_s: float, w_rad_s: float) -> floa
 
 def round_half_even(x: float) -> float:
     """``round(x)`` of Python (ties to even) as a float, ``x`` finite."""
-    r = math.floor(x)
-    frac = x - r  # exact: r and x are within one unit
+    r = floor_float(x)
+    frac = x - r  # exact: r and x are within one unit (0 from 2^52 on)
     if frac > 0.5 or (frac == 0.5 and r % 2.0 != 0.0):
         r += 1.0
     return r
@@ -170,6 +186,8 @@ def gauss_block(raw: Any, sigma: float, out: Any) -> None:
     outputs are ``raw`` (``2 len(out)`` of them, ``len(out)`` even): CPython's ``random()``
     (53 bits from two outputs) and its Box-Muller pair (``gauss`` returns the cosine value and
     keeps the sine one for the next call), operation for operation."""
+    if len(out) % 2:
+        raise ValueError("gauss_block fills pairs: len(out) must be even")
     for i in range(len(out) // 2):
         u1 = ((raw[4 * i] >> 5) * 67108864.0 + (raw[4 * i + 1] >> 6)) * _RES53
         u2 = ((raw[4 * i + 2] >> 5) * 67108864.0 + (raw[4 * i + 3] >> 6)) * _RES53
@@ -180,7 +198,7 @@ def gauss_block(raw: Any, sigma: float, out: Any) -> None:
 
 
 # -- compiled path --------------------------------------------------------------------------------
-_JITABLE = (counted, edge_time, period_estimate, encoder_speed, round_half_even, quantised, delayed)
+_JITABLE = (floor_float, counted, edge_time, period_estimate, encoder_speed, round_half_even, quantised, delayed)
 _compiled: dict[str, Any] | None = None
 
 

@@ -34,6 +34,7 @@ from collections.abc import Callable
 import numpy as np
 
 from brdct_hil.model.sensors import SensorSet
+from brdct_hil.jit import warm_up
 from sim_ecu import sensor_kernel as SK
 
 TWO_PI = 2.0 * math.pi
@@ -188,7 +189,10 @@ class BenchSensors:
     numba when installed (``compiled=None``; ``True`` requires it, ``False`` runs the reference
     path); both give the same values bit for bit. The converters' noise is drawn ``_BLOCK``
     cycles ahead from each sensor's own generator (the same sequence as one draw per cycle;
-    compiled: :func:`sim_ecu.sensor_kernel.gauss_block` from the generator's state).
+    compiled: :func:`sim_ecu.sensor_kernel.gauss_block` from the generator's state). Compiled, the
+    state lives in packed arrays: the channel objects (``w_ps``, ...) keep their start state, and
+    the chain is not picklable (its noise draws are closures); the reference path steps the
+    channels' own state.
     """
 
     _BLOCK = 1024
@@ -212,9 +216,25 @@ class BenchSensors:
         encs = (self.w_ps, self.w_c1, self.w_c2, self.w_v)
         # SensorSet order: theta1, force1, theta2, force2, T_ps, T_d
         self._analog = (self.theta1, self.force1, self.theta2, self.force2, self.t_ps, self.t_d)
+        self._encs = encs
         kernel = SK.compiled() if compiled is not False else None
         if compiled and kernel is None:
             raise RuntimeError("the compiled sensor chain needs numba (pip install brdct-hil[fast]) and BRDCT_HIL_JIT not 0")
+        self._build(kernel)
+        if kernel is not None:  # compile (or load numba's cache) now, not in the first cycle of a run
+            ok = warm_up("sensor chain", kernel["bench_step"], 0.0, self._x.copy(), self._out.copy(), self._enc.copy(),
+                         self._enc_p, self._err, self._an_p, self._noise, 0, self._buf.copy(), self._ds.copy()) and warm_up(
+                "sensor chain", kernel["gauss_block"], np.zeros(4, dtype=np.uint64), 1.0, np.empty(2)
+            )  # fmt: skip
+            if not ok:
+                if compiled:
+                    raise RuntimeError("the compiled sensor chain could not be loaded or compiled (see the warning above)")
+                self._build(None)
+        self._k = self._BLOCK  # noise block used up: draw at the first cycle
+
+    def _build(self, kernel) -> None:  # type: ignore[no-untyped-def]
+        """The ten channels' state for ``kernel`` (compiled: packed arrays; ``None``: the channels' own lists)."""
+        encs = self._encs
         chans = (*encs, *self._analog)
         width = max(1, max(ch.latency for ch in chans))
         n_edges = max(e.n_rev for e in encs)
@@ -242,10 +262,6 @@ class BenchSensors:
             self._draws = [a.draw for a in self._analog]
         self._step = kernel["bench_step"] if kernel is not None else SK.bench_step
         self.compiled = kernel is not None
-        self._k = self._BLOCK  # noise block used up: draw at the first cycle
-        if kernel is not None:  # compile (or load numba's cache) now, not in the first cycle of a run
-            self._step(0.0, self._x.copy(), self._out.copy(), self._enc.copy(), self._enc_p, self._err, self._an_p,
-                       self._noise, 0, self._buf.copy(), self._ds.copy())  # fmt: skip
 
     def _refill(self) -> None:
         for j, draw in enumerate(self._draws):

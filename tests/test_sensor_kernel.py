@@ -149,12 +149,22 @@ def test_compiled_chain_without_numba_is_refused(monkeypatch: pytest.MonkeyPatch
 
 
 def test_matvec_reference_is_the_row_sum_of_the_filter() -> None:
+    from operator import mul
+
     rng = random.Random(5)
-    m = [[rng.uniform(-2, 2) for _ in range(16)] for _ in range(9)]
-    v = [rng.uniform(-1e3, 1e3) for _ in range(16)]
-    out = [0.0] * 9
-    control_kernel.matvec(m, v, out)
-    assert out == [sum(a * b for a, b in zip(row, v)) for row in m]
+    for _ in range(200):
+        m = [[rng.uniform(-2, 2) * 10 ** rng.randint(-8, 8) for _ in range(16)] for _ in range(9)]
+        v = [rng.uniform(-1e3, 1e3) for _ in range(16)]
+        out = [0.0] * 9
+        control_kernel.matvec(m, v, out)
+        assert out == [control_kernel.plain_sum(map(mul, row, v)) for row in m]
+
+
+def test_plain_sum_adds_left_to_right_on_every_python() -> None:
+    """From CPython 3.12 ``sum`` of floats compensates; the filter's reference product must not
+    (its compiled twin adds plainly): 1e16 + 1 rounds away before - 1e16."""
+    assert control_kernel.plain_sum([1e16, 1.0, -1e16]) == 0.0
+    assert control_kernel.plain_sum([]) == 0 and math.copysign(1.0, control_kernel.plain_sum([-0.0])) == 1.0  # as sum: 0 + -0.0
 
 
 @pytest.mark.skipif(control_kernel.compiled_matvec() is None, reason="numba not installed (extra [fast])")
@@ -184,3 +194,64 @@ def test_compiled_estimator_gives_the_reference_estimates_bit_for_bit() -> None:
         plant.set_command(PlantCommand(a.t_ps_nm, a.force1_n, a.force2_n))
         plant.advance(n_sub)
     assert len(phases) >= 5 and slow.fault is None  # a whole shift, first gear to second
+
+
+@needs_numba
+@pytest.mark.parametrize(
+    "case",
+    ["speed_1e18", "force_1e20", "time_1e13"],
+)
+def test_extreme_magnitudes_agree_and_never_hang(case: str) -> None:
+    """Every floor is taken in floats: the compiled path once converted to int64 and wrapped (a count past
+    2^63 stepped 2^63 times -- a hang SIGINT could not stop; a converter value of 1e20 read -9e18)."""
+    import time as _time
+
+    cfg = load_plant()
+    ref, fast = BenchSensors(cfg, compiled=False), BenchSensors(cfg, compiled=True)
+    xs = _hostile_inputs(50)
+    if case == "speed_1e18":
+        xs = [dataclasses.replace(x, w_ps_rad_s=1e18) for x in xs]
+    elif case == "force_1e20":
+        xs = [dataclasses.replace(x, force2_n=1e20) for x in xs]
+    else:
+        xs = [dataclasses.replace(x, t_s=1e13 + x.t_s) for x in xs]
+    t0 = _time.monotonic()
+    for x in xs:
+        a, b = ref(x), fast(x)
+        assert all(u == v or (math.isnan(u) and math.isnan(v)) for u, v in zip(dataclasses.astuple(a), dataclasses.astuple(b))), (a, b)
+    assert _time.monotonic() - t0 < 5.0
+    if case == "speed_1e18":
+        assert math.isnan(b.w_ps_rad_s) and math.isfinite(b.w_c2_rad_s)  # past 2^52 counts: nothing to publish
+    if case == "force_1e20":
+        assert b.force2_n == pytest.approx(1e20, rel=1e-9)
+
+
+@needs_numba
+def test_a_corrupted_kernel_cache_is_a_slower_run_not_a_failed_one(tmp_path: Path) -> None:
+    """numba compiles (or loads its cache) at the first call, in each constructor's warm-up: a truncated
+    cache file there (it raised UnpicklingError out of BenchSensors) now logs a warning and the object runs
+    its reference path with the same values."""
+    import os
+    import subprocess
+
+    script = (
+        "import logging; logging.basicConfig(level=logging.WARNING)\n"
+        "from sim_ecu.plant_params import load_plant\nfrom sim_ecu.sensors import BenchSensors\n"
+        "from brdct_hil.params import load_controller\nfrom brdct_hil.control.controller import ShiftController\n"
+        "b = BenchSensors(load_plant()); c = ShiftController(load_controller())\n"
+        "print('compiled', b.compiled, c.observer._matvec is not None)\n"
+    )
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT), "BRDCT_HIL_JIT": "1"}
+
+    def run() -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300)
+
+    first = run()
+    assert first.returncode == 0 and "compiled True True" in first.stdout, first.stderr[-2000:]
+    cached = list((tmp_path / "cache").rglob("*.nbc"))
+    assert cached, "numba wrote no cache"
+    for f in cached:
+        f.write_bytes(f.read_bytes()[:7])  # truncated
+    second = run()
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert "compiled False False" in second.stdout and "using the reference path" in second.stderr, second.stderr[-2000:]

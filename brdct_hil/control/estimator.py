@@ -52,8 +52,9 @@ from operator import mul
 import numpy as np
 
 from brdct_hil.control.disturbance import DisturbanceEstimator
-from brdct_hil.control.kernel import compiled_matvec
+from brdct_hil.control.kernel import compiled_matvec, plain_sum
 from brdct_hil.errors import ConfigError
+from brdct_hil.jit import warm_up
 from brdct_hil.model.powertrain import LinearPowertrain
 from brdct_hil.params import KalmanParams, ObserverParams
 
@@ -211,7 +212,11 @@ class DisturbanceKalman(DisturbanceEstimator):
         if self._matvec is not None:
             self._step_arrays = [np.array(rows, dtype=np.float64) for rows in self._steps]
             self._va, self._sa = np.zeros(n + N_IN + N_MEAS), np.zeros(n)
-            self._matvec(self._step_arrays[0], self._va, self._sa)  # compile (or load the cache) now
+            # compile (or load the cache) now, not in a cycle; a failure runs the plain-float product
+            if not warm_up("estimator product", self._matvec, self._step_arrays[0], self._va.copy(), self._sa.copy()):
+                if compiled:
+                    raise RuntimeError("the compiled estimator could not be loaded or compiled (see the warning above)")
+                self._matvec = None
         self._s = [0.0] * n
         self._v = [0.0] * (n + N_IN + N_MEAS)
         self._mode = 0
@@ -295,7 +300,7 @@ class DisturbanceKalman(DisturbanceEstimator):
         v[:n] = self._s
         v[n + N_IN :] = [float(x[0]), float(x[1]), float(x[2]), float(x[3])]
         if self._matvec is None:  # the elapsed sample's model
-            self._s = [sum(map(mul, row, v)) for row in self._steps[self._mode]]
+            self._s = [plain_sum(map(mul, row, v)) for row in self._steps[self._mode]]
         else:  # the same product compiled (brdct_hil.control.kernel)
             va = self._va
             va[:] = v

@@ -87,14 +87,15 @@ class QuinticTransition:
         return c0, c1, c2, c3, c4, c5
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "_c", self._coeffs())  # once: the 1 kHz law evaluates it every sample
+        # once: the 1 kHz law evaluates it every sample (none for a zero duration: only the end value exists)
+        object.__setattr__(self, "_c", self._coeffs() if self.duration_s > 0.0 else None)
 
     def __call__(self, t_s: float) -> tuple[float, float]:
         """Value and time derivative at ``t_s`` (held at the end value afterwards)."""
         tau = min(max(t_s - self.t0_s, 0.0), self.duration_s)
         if t_s - self.t0_s >= self.duration_s:
             return self.p1, 0.0
-        c0, c1, c2, c3, c4, c5 = self._c  # type: ignore[attr-defined]
+        c0, c1, c2, c3, c4, c5 = self._c if self._c is not None else self._coeffs()  # type: ignore[attr-defined]
         p = c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5))))
         v = c1 + tau * (2 * c2 + tau * (3 * c3 + tau * (4 * c4 + tau * 5 * c5)))
         return p, v

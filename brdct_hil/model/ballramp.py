@@ -68,6 +68,16 @@ def torque_capacity_of(theta: float, mu: float, c) -> float:  # type: ignore[no-
     return c[N] * mu * c[R_C] * normal_force_of(theta, c)
 
 
+def f1_of(theta: float, c) -> float:  # type: ignore[no-untyped-def]
+    """``f1(theta)`` of eq. 18 [m] (generalised to ``surfaces`` interfaces)."""
+    return c[N] * g_force_of(theta, c)
+
+
+def f2_of(theta: float, c) -> float:  # type: ignore[no-untyped-def]
+    """``f2(theta)`` of eq. 19 [N m]."""
+    return c[N] * (spring_force_of(theta, c) * g_spring_of(theta, c) + c[RBT] * normal_force_of(theta, c))
+
+
 class BallRamp:
     """Kinematics of one clutch actuator (eq. 6-19) with precomputed constants."""
 
@@ -191,9 +201,12 @@ class BallRamp:
     def f1(self, theta: float) -> float:
         """``f1(theta)`` of eq. 18 [m] (generalised to ``surfaces`` interfaces)."""
         memo = self._f1_at
-        value = memo.get(theta)
+        try:
+            value = memo.get(theta)
+        except TypeError:  # an unhashable angle (a 0-d array): computed, not remembered
+            return f1_of(theta, self.c)
         if value is None:
-            value = self.n * g_force_of(theta, self.c)
+            value = f1_of(theta, self.c)
             if len(memo) >= _MEMO_ANGLES:
                 memo.clear()
             memo[theta] = value
@@ -202,10 +215,12 @@ class BallRamp:
     def f2(self, theta: float) -> float:
         """``f2(theta)`` of eq. 19 [N m]."""
         memo = self._f2_at
-        value = memo.get(theta)
+        try:
+            value = memo.get(theta)
+        except TypeError:  # an unhashable angle (a 0-d array): computed, not remembered
+            return f2_of(theta, self.c)
         if value is None:
-            c = self.c
-            value = self.n * (spring_force_of(theta, c) * g_spring_of(theta, c) + self.rbt * normal_force_of(theta, c))
+            value = f2_of(theta, self.c)
             if len(memo) >= _MEMO_ANGLES:
                 memo.clear()
             memo[theta] = value
