@@ -3,7 +3,8 @@
 Layers (dependencies point down only; ``[tool.importlinter]`` in ``pyproject.toml`` holds
 them, checked by the test suite):
 
-1. config: :mod:`brdct_hil.errors`, :mod:`brdct_hil.resources`, :mod:`brdct_hil.params`;
+1. config: :mod:`brdct_hil.errors`, :mod:`brdct_hil.resources`, :mod:`brdct_hil.params`; beside them
+   :mod:`brdct_hil.jit` (numba for the plain-function kernels, optional);
 2. numerical core, no I/O: :mod:`brdct_hil.model` (with :mod:`brdct_hil.model.signals`, the
    ``Measurement`` / ``Command`` / ``Phase`` types every layer passes), :mod:`brdct_hil.control`
    (with the EH-DOB :mod:`brdct_hil.control.observer`); beside it, not importing it, the bus
