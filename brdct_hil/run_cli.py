@@ -30,7 +30,7 @@ def run_service(config: str | Path | None, out: str | Path | None, *, json_resul
     node = load_node_config(config)
     out_dir = prepare_out_dir(out, "--out") if out is not None else prepare_out_dir(node.out_dir, f"{config}: out_dir")
     stop = StopFlag()
-    with stop_on_signals(stop):  # until the results are written: a second signal only repeats the stop
+    with stop_on_signals(stop, until_exit=True):  # a second signal only repeats the stop, until the process exits
         setup = ControllerService.setup(node)  # config, DBC, bus load, feedback design checked before the bus opens
         with apply_realtime(node.realtime) as rt:  # not permitted: one line (exit 2 when required), before any frame
             bus = open_bus(node.bus, setup.reads())  # SocketCAN: kernel filters to the frames the controller reads

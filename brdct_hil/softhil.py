@@ -510,7 +510,7 @@ def _softhil_cmd(args: argparse.Namespace) -> int:
     params = load_metrics_config(args.metrics_config)
     sc = load_scenario(args.scenario) if args.scenario is not None else None  # a bad file: one line, before any bus
     stop = StopFlag()
-    with stop_on_signals(stop):
+    with stop_on_signals(stop, until_exit=True):
         try:
             res = run_softhil(node, args.out, interface=args.interface, mode=args.mode, law=args.law, plot=not args.no_plot, stop=stop,
                               inject=inject, scenario=args.scenario, metrics_params=params)  # fmt: skip

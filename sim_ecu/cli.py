@@ -24,7 +24,7 @@ def run_ecu(config: str | Path | None, out: str | Path | None, *, json_result: s
     codec = BusCodec(node.dbc or default_dbc_path())
     faults = Injector(inject, codec) if inject else None  # a bad SPEC: one line, before the bus opens
     stop = StopFlag()
-    with stop_on_signals(stop):  # until the results are written: a second signal only repeats the stop
+    with stop_on_signals(stop, until_exit=True):  # a second signal only repeats the stop, until the process exits
         setup = BenchEcu.setup(node, codec=codec, injector=faults)  # configs checked, plant compiled before the bus opens
         with apply_realtime(node.realtime) as rt:  # not permitted: one line (exit 2 when required), before any frame
             bus = open_bus(node.bus, setup.reads())

@@ -168,3 +168,36 @@ def test_issue9_review_interrupted_softhil_says_interrupted_not_cannot_shift(tmp
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["interrupted"] is True
     assert metrics["shift_started"] is False and "interrupted by SIGINT" in metrics["no_shift_reason"]
+
+
+def test_a_signal_repeated_during_a_commands_exit_only_repeats_the_stop() -> None:
+    """``stop_on_signals(until_exit=True)`` (the node and softhil commands): after a signal stopped the run,
+    the route stays, so a second SIGINT while the process exits (its group signalled and its parent
+    forwarding the signal too) is no KeyboardInterrupt in the interpreter's shutdown -- a traceback in a
+    node's stderr, seen in CI. Without a signal, and without ``until_exit``, the old handlers come back."""
+    import os
+
+    from brdct_hil.bus.timing import StopFlag, stop_on_signals
+
+    before = signal.getsignal(signal.SIGINT)
+    try:
+        flag = StopFlag()
+        with stop_on_signals(flag, until_exit=True):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+        assert flag.exit_code == 130
+        os.kill(os.getpid(), signal.SIGINT)  # after the block: still the stop route, no KeyboardInterrupt
+        time.sleep(0.05)
+        assert flag.exit_code == 130 and signal.getsignal(signal.SIGINT) is not before
+        signal.signal(signal.SIGINT, before)
+        for until_exit in (True, False):
+            with stop_on_signals(StopFlag(), until_exit=until_exit):
+                pass
+            assert signal.getsignal(signal.SIGINT) is before  # no signal came: restored
+        flag = StopFlag()
+        with stop_on_signals(flag):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+        assert flag.exit_code == 130 and signal.getsignal(signal.SIGINT) is before  # a library call restores
+    finally:
+        signal.signal(signal.SIGINT, before)

@@ -1493,6 +1493,36 @@ def test_rerun_with_a_stricter_tx_gate_says_so(tmp_path, capsys) -> None:
     assert rr["fault_ramp_cycles"] <= 10 and rr["not_rerun_after_error"] > 100
 
 
+def test_a_gate_trip_in_a_ctrl_status_cycle_is_the_reruns_to_reproduce(tmp_path, capsys) -> None:
+    """CTRL_STATUS goes every 10th cycle after the gate, before that cycle's CTRL_CMD: a service gate trip in
+    such a cycle was taken from the status as a fault the re-run did not see, before the re-run's own gate
+    had judged the cycle (a replay with looser rules gave the same summary). Now the gate decides first."""
+    import yaml
+
+    from brdct_hil.bus.interfaces import load_node_config
+    from brdct_hil.params import CONFIG_DIR
+    from brdct_hil.softhil import run_softhil
+
+    text = (CONFIG_DIR / "safety.yaml").read_text()
+    strict = tmp_path / "safety_tie.yaml"
+    strict.write_text(text.replace("tp_gain: 2.0 ", "tp_gain: 0.5 ").replace("tp_margin_nm: 10.0", "tp_margin_nm: 0.0"))
+    node = dataclasses.replace(load_node_config(), safety=str(strict))
+    out = tmp_path / "run"
+    run_softhil(node, out_dir=out, plot=False, scenario=CONFIG_DIR / "scenarios" / "tps_25.yaml")
+    trip = next(t for t in json.loads((out / "rx_stats.json").read_text())["safety"]["transitions"] if t["to"] == "fault")
+    k_trip = round(trip["t_s"] / 1e-3)
+    assert "TIE_UP" in trip["reason"] and k_trip % 10 == 0, trip  # a CTRL_STATUS cycle (the case of this test)
+    assert yaml.safe_load((out / "softhil_config.yaml").read_text())["safety"] == str(strict)
+    replay(capsys, out / "runlog.blf", "--config", out / "softhil_config.yaml", "--out", tmp_path / "same", "--no-plots")
+    rr = summary(tmp_path / "same")["rerun"]
+    assert rr["gate_faults"] == 1 and rr["service_faults"] == 0 and rr["diverged"] == 0, rr
+    assert round(rr["first_rx_fault"]["t_ctrl_s"] / 1e-3) == k_trip and rr["first_rx_fault"]["reason"] == "TX gate: TIE_UP"
+    replay(capsys, out / "runlog.blf", "--config", out / "softhil_config.yaml", "--safety", CONFIG_DIR / "safety.yaml",
+           "--out", tmp_path / "loose", "--no-plots")  # fmt: skip
+    rr = summary(tmp_path / "loose")["rerun"]
+    assert rr["gate_faults"] == 0 and rr["service_faults"] == 1, rr  # the shipped rules do not trip: the service's own
+
+
 def test_realtime_log_is_not_paired_and_says_why(tmp_path, capsys) -> None:
     """A realtime run (two processes, the service on its own clock): CTRL_CMD counters answer no sensor
     set, so nothing is compared (before, coincidentally equal counters were compared: 138 'divergences'

@@ -309,8 +309,15 @@ def exit_status(command: str, stop: StopFlag, failure: str | None) -> int:
 
 
 @contextlib.contextmanager
-def stop_on_signals(flag: StopFlag, signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)) -> Iterator[StopFlag]:
-    """Route SIGINT/SIGTERM to ``flag`` while inside the block (main thread only; elsewhere a no-op)."""
+def stop_on_signals(flag: StopFlag, signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM), *,
+                    until_exit: bool = False) -> Iterator[StopFlag]:  # fmt: skip
+    """Route SIGINT/SIGTERM to ``flag`` while inside the block (main thread only; elsewhere a no-op).
+
+    ``until_exit`` (a command's process, not a library call): once a signal has stopped the run, the
+    route stays after the block, so a repeated signal during the exit -- a process group signalled
+    while its parent forwards the signal too -- only repeats the stop instead of raising
+    KeyboardInterrupt in the interpreter's shutdown (a traceback on stderr, seen in CI).
+    """
     if threading.current_thread() is not threading.main_thread():
         yield flag
         return
@@ -324,5 +331,6 @@ def stop_on_signals(flag: StopFlag, signals: Iterable[int] = (signal.SIGINT, sig
     try:
         yield flag
     finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+        if not (until_exit and flag.exit_code is not None):
+            for s, h in previous.items():
+                signal.signal(s, h)

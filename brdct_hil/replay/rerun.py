@@ -123,7 +123,7 @@ RERUN_COLUMNS: tuple[str, ...] = (
 class _Pending:
     """A complete sensor set waiting for the recorded CTRL_CMD that answered it."""
 
-    __slots__ = ("cmd", "counter", "k", "m", "requests", "rx", "t_chk", "t_ctrl", "t_log", "tx")
+    __slots__ = ("cmd", "counter", "k", "m", "requests", "rx", "status_unarmed", "t_chk", "t_ctrl", "t_log", "tx")
 
     def __init__(self, k: int, t_ctrl: float, t_log: float, counter: int, rx: RxResult, t_chk: float) -> None:
         self.k, self.t_ctrl, self.t_log, self.counter, self.rx, self.t_chk = k, t_ctrl, t_log, counter, rx, t_chk
@@ -132,6 +132,9 @@ class _Pending:
         self.m: Measurement | None = m if m is None or m.t_s == t_ctrl else replace(m, t_s=t_ctrl)
         self.cmd: Command | None = None
         self.requests = 0  # shift requests logged after the set completed
+        # the service's CTRL_STATUS of this cycle (sent after its gate, before its CTRL_CMD) said not armed while
+        # the re-run was: its FaultBits; judged when the CTRL_CMD resolves the set, after the re-run's own gate
+        self.status_unarmed: int | None = None
 
 
 def _fmt(v: float | None) -> str:
@@ -333,9 +336,14 @@ class RerunEngine:
             self._first_stop = self._first_stop or why
             self._tripped = None
         elif self._tripped is None and not armed and self._armed and e.rx.ok:  # (not ok: the RX trip of this set)
-            bits = int(values.get("FaultBits", 0))
-            self._trip(e.k, f"service fault (CTRL_STATUS FaultBits 0x{bits:04X}: {describe_bits(bits)}), not seen by the re-run")
-            self.service_faults += 1
+            # the trip happened in this set's cycle or before: decided when its CTRL_CMD comes, after the re-run's
+            # gate has judged the cycle (a gate trip in a CTRL_STATUS cycle is the re-run's to reproduce)
+            e.status_unarmed = int(values.get("FaultBits", 0))
+
+    def _service_fault(self, k: int, bits: int) -> None:
+        """The service left the armed state for a reason the re-run did not find (its CTRL_STATUS said so)."""
+        self._trip(k, f"service fault (CTRL_STATUS FaultBits 0x{bits:04X}: {describe_bits(bits)}), not seen by the re-run")
+        self.service_faults += 1
 
     def _trip(self, k: int, reason: str) -> None:
         self._tripped, self._trip_k = reason, k
@@ -364,6 +372,8 @@ class RerunEngine:
             mode = self._last_mode if self._last_mode is not None else int(CtrlMode.SAFE)
         self._last_mode = mode
         rec_values = recorded[0] if recorded else None
+        if e.status_unarmed is not None and (mode == CtrlMode.SAFE or e.m is None or self.controller_error is not None):
+            self._service_fault(e.k, e.status_unarmed)  # the core does not step here: nothing of the re-run's to judge
         if self._stopped is not None and mode != CtrlMode.SAFE:
             self.not_rerun += 1
             self._row(e, mode, rec_values, None, False, False)
@@ -419,6 +429,11 @@ class RerunEngine:
                         self.first_rx_fault = {**self._where(e, e.t_log, None), "fault_bits": g.bits, "reason": reason}
                     self._trip(e.k, reason)
                     self._rx_trip_pending_check = True  # as for an RX trip: the service's next CTRL_STATUS must say not armed
+                    self._row(e, mode, rec_values, None, False, False)
+                elif e.status_unarmed is not None:  # the service tripped here, the re-run's checks did not
+                    self._service_fault(e.k, e.status_unarmed)
+                    self.steps -= 1  # stepped only to run the gate: a fault-ramp cycle, as before the gate ran here
+                    self.fault_ramp += 1
                     self._row(e, mode, rec_values, None, False, False)
                 else:
                     self.gate_clamped += int(g.clamped)
