@@ -384,7 +384,7 @@ class ControllerService(BusNode):
     def rx_check(self, t_s: float) -> CyclePlan:
         """The safety layer's verdict at ``t_s``: usable inputs, faults, arming, reset (see :mod:`brdct_hil.safety`)."""
         # realtime: no first arming in the loop's first timing.arm_settle_s: its cold first cycles run late, and inputs
-        # they judge fresh are stale a few ms later (two-process starts armed at 6-27 ms and tripped 2-7 ms after)
+        # they judge fresh are stale a few ms later (two-process starts armed at 6-38 ms and tripped 2-7 ms after)
         settled = self.lockstep or self.armed or t_s >= self.node.timing.arm_settle_s
         plan = self.safety.begin_cycle(t_s, run=self.run_requested and not self.stop_requested and settled,
                                        reset=self._reset_requested, phase=self.ctrl.phase)  # fmt: skip
