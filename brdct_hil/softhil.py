@@ -110,6 +110,7 @@ class SoftHilResult:
     timing: dict[str, Any]
     wall_s: float
     interface: str = "virtual"  # the bus the run used (``auto`` resolved)
+    mode: str = "lockstep"  # the timing mode the run used (a fault that breaks lockstep switched it to realtime)
 
 
 # -- configuration ------------------------------------------------------------------------
@@ -475,7 +476,8 @@ def run_softhil(
         png = _plot(trace, out / "shift.png", f"soft-HIL up-shift ({interface}, {node.timing.mode}), law = {ctrl_cfg.law}")
         if png is not None:
             files["plot"] = Path(png)
-    return SoftHilResult(metrics, trace, out, files, ctrl, ecu, timing, time.perf_counter() - t_wall, interface)
+    return SoftHilResult(metrics, trace, out, files, ctrl, ecu, timing, time.perf_counter() - t_wall, interface,
+                         node.timing.mode)  # fmt: skip
 
 
 # -- CLI ----------------------------------------------------------------------------------
@@ -532,8 +534,7 @@ def _softhil_cmd(args: argparse.Namespace) -> int:
         reference = compute_metrics(off.data, ctrl_cfg, law, params=params, scenario=res.metrics["scenario"],
                                     sensor_set=res.metrics["sensor_set"], max_sensitivity_db=res.metrics["max_sensitivity_db"])  # fmt: skip
         (res.out_dir / "offline_metrics.json").write_text(json.dumps(reference, indent=2) + "\n", encoding="utf-8")
-    mode = args.mode or node.timing.mode
-    print(f"soft-HIL up-shift on {res.interface} ({mode}): {res.controller['cycles']} controller cycles, "
+    print(f"soft-HIL up-shift on {res.interface} ({res.mode}): {res.controller['cycles']} controller cycles, "
           f"{res.ecu['cycles']} bench cycles, {res.wall_s:.1f} s wall")
     print(format_metrics_table(res.metrics, reference))
     for name in ("controller", "ecu"):

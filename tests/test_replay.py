@@ -1531,7 +1531,8 @@ def test_realtime_log_is_not_paired_and_says_why(tmp_path, capsys) -> None:
     from brdct_hil.softhil import run_softhil
 
     out = tmp_path / "rt"
-    run_softhil(out_dir=out, plot=False, inject=["drop:BENCH_SPEED:rate=1.0@1.2s+0.05s"])
+    res = run_softhil(out_dir=out, plot=False, inject=["drop:BENCH_SPEED:rate=1.0@1.2s+0.05s"])
+    assert res.mode == "realtime"  # the drop breaks lockstep sets: switched (the summary line said "lockstep")
     stats = json.loads((out / "rx_stats.json").read_text())["safety"]
     code, text, _ = replay(capsys, out / "runlog.blf", "--config", out / "softhil_config.yaml", "--out", tmp_path / "o", "--no-plots")
     s = summary(tmp_path / "o")
