@@ -252,9 +252,9 @@ def test_realtime_init_point_reads_live_sensors(tmp_path: Path, codec: BusCodec)
                    timeouts=replace(node.timeouts, start_s=0.12))  # fmt: skip
     buses = [open_bus(node.bus), open_bus(node.bus)]
     try:
-        ecu = BenchEcu(node, buses[0], tmp_path, plant_cfg=pc, codec=codec)
-        with pytest.raises(EcuError, match="no armed controller"):
-            ecu.run()
+        with BenchEcu(node, buses[0], tmp_path, plant_cfg=pc, codec=codec) as ecu:  # closed: its writer thread ends
+            with pytest.raises(EcuError, match="no armed controller"):
+                ecu.run()
         speeds = []
         while (m := buses[1].recv(0.0)) is not None:
             dec = codec.decode(m.arbitration_id, m.data)

@@ -97,13 +97,19 @@ def test_fifo_without_cap_sys_nice_is_refused_clearly():
 def test_fifo_applied_and_released():
     cfg = RealtimeConfig(enabled=True, policy="fifo", priority=1, cpus=sorted(os.sched_getaffinity(0))[-1:], mlockall=True, gc="freeze")
     affinity = os.sched_getaffinity(0)
-    with apply_realtime(cfg) as rt:
-        assert os.sched_getscheduler(0) == os.SCHED_FIFO and rt.rt_active
-        assert not gc.isenabled() and gc.get_freeze_count() > 0
-        assert {"SCHED_FIFO 1", "mlockall", "gc freeze"} <= set(rt.report.applied)
-        assert rt.safe_point(slack_s=1e-3) and not rt.safe_point(slack_s=1e-5)
-    os.sched_setaffinity(0, affinity)
-    assert os.sched_getscheduler(0) == os.SCHED_OTHER and gc.isenabled() and gc.get_freeze_count() == 0
+    try:
+        with apply_realtime(cfg) as rt:
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO and rt.rt_active
+            assert not gc.isenabled() and gc.get_freeze_count() > 0
+            assert {"SCHED_FIFO 1", "mlockall", "gc freeze"} <= set(rt.report.applied)
+            assert rt.safe_point(slack_s=1e-3) and not rt.safe_point(slack_s=1e-5)
+            assert os.sched_getaffinity(0) == set(cfg.cpus)
+        # the pinning is undone too: a pinned thread pins every process it starts (the soft-HIL's two nodes
+        # later shared one CPU in the test suite: overruns and RX timeouts)
+        assert os.sched_getaffinity(0) == affinity
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER and gc.isenabled() and gc.get_freeze_count() == 0
+    finally:
+        os.sched_setaffinity(0, affinity)
 
 
 @needs_rt

@@ -66,6 +66,7 @@ class RealtimeSession:
         self._gc_was_enabled = gc.isenabled()
         self._locked = "mlockall" in report.applied
         self._rttime: tuple[int, int] | None = None  # RLIMIT_RTTIME before apply_realtime, restored by close()
+        self._affinity: set[int] | None = None  # the CPUs before apply_realtime pinned the thread, restored by close()
 
     # ---------------------------------------------------------------- in the loop
     def end_cycle(self, work_s: float) -> bool:
@@ -110,6 +111,12 @@ class RealtimeSession:
             except (OSError, ValueError):
                 pass
             self._rttime = None
+        if self._affinity is not None:  # a pinned thread pins every process it starts (the two soft-HIL nodes
+            try:  # shared one CPU after an in-process realtime run in the test suite: overruns, RX timeouts)
+                os.sched_setaffinity(0, self._affinity)
+            except OSError:
+                pass
+            self._affinity = None
         if self._locked:
             _libc().munlockall()
             self._locked = False
@@ -153,6 +160,7 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
     report = RealtimeReport()
     if not cfg.enabled:
         return RealtimeSession(cfg, report, rt_active=False)
+    affinity_before: set[int] | None = None
     if cfg.cpus:
         available = os.sched_getaffinity(0)
         missing = sorted(set(cfg.cpus) - set(range(os.cpu_count() or 0)))
@@ -161,6 +169,7 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
         else:
             try:
                 os.sched_setaffinity(0, cfg.cpus)
+                affinity_before = set(available)
                 report.applied.append(f"affinity {cfg.cpus}")
             except OSError as exc:
                 _problem(report, cfg, f"CPU affinity {cfg.cpus} refused: {exc.strerror}")
@@ -205,6 +214,7 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
     if resource.getrlimit(resource.RLIMIT_RTTIME) != rttime_before:
         session._rttime = rttime_before
     session._gc_was_enabled = gc_was_enabled
+    session._affinity = affinity_before
     _SESSIONS.add(session)
     return session
 
