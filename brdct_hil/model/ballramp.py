@@ -21,6 +21,7 @@ carry a sign slip on the ``F_s`` term; eq. 15 is consistent with eq. 4-5.) With
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from brdct_hil.params import BallRampParams
 
@@ -198,33 +199,27 @@ class BallRamp:
         """``R_s sin(beta) + R_b cos(beta) tan(alpha)`` [m]: the spring lever of eq. 15."""
         return g_spring_of(theta, self.c)
 
-    def f1(self, theta: float) -> float:
-        """``f1(theta)`` of eq. 18 [m] (generalised to ``surfaces`` interfaces)."""
-        memo = self._f1_at
+    def _remembered(self, memo: dict[float, float], theta: float, of: Callable[[float, tuple[float, ...]], float]) -> float:
+        """``of(theta, c)``, remembered in ``memo`` for up to :data:`_MEMO_ANGLES` angles (an unhashable
+        angle, e.g. a 0-d array, is computed and not remembered)."""
         try:
             value = memo.get(theta)
-        except TypeError:  # an unhashable angle (a 0-d array): computed, not remembered
-            return f1_of(theta, self.c)
+        except TypeError:
+            return of(theta, self.c)
         if value is None:
-            value = f1_of(theta, self.c)
+            value = of(theta, self.c)
             if len(memo) >= _MEMO_ANGLES:
                 memo.clear()
             memo[theta] = value
         return value
 
+    def f1(self, theta: float) -> float:
+        """``f1(theta)`` of eq. 18 [m] (generalised to ``surfaces`` interfaces)."""
+        return self._remembered(self._f1_at, theta, f1_of)
+
     def f2(self, theta: float) -> float:
         """``f2(theta)`` of eq. 19 [N m]."""
-        memo = self._f2_at
-        try:
-            value = memo.get(theta)
-        except TypeError:  # an unhashable angle (a 0-d array): computed, not remembered
-            return f2_of(theta, self.c)
-        if value is None:
-            value = f2_of(theta, self.c)
-            if len(memo) >= _MEMO_ANGLES:
-                memo.clear()
-            memo[theta] = value
-        return value
+        return self._remembered(self._f2_at, theta, f2_of)
 
     def clutch_torque(self, theta: float, force_n: float) -> float:
         """Clutch torque from angle and actuator force, eq. 15/18-19: ``f2 - f1 F_a``."""
