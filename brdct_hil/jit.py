@@ -71,13 +71,27 @@ def compile_kernel(
         numba.config.CACHE_DIR = before  # a user's own cached functions keep their NUMBA_CACHE_DIR
 
 
-def warm_up(name: str, fn: Callable[..., Any], *args: Any) -> bool:
+def kernel_for(name: str, compiled_entries: Callable[[], dict[str, Any] | None], compiled: bool | None) -> dict[str, Any] | None:
+    """The compiled entries a constructor runs: ``None`` for ``compiled=False`` (numba not even imported)
+    or when they are not available (``compiled=None``); ``compiled=True`` without them is a RuntimeError."""
+    if compiled is False:
+        return None
+    kernel = compiled_entries()
+    if compiled and kernel is None:
+        raise RuntimeError(f"the compiled {name} needs numba (pip install brdct-hil[fast]) and BRDCT_HIL_JIT not 0")
+    return kernel
+
+
+def warm_up(name: str, fn: Callable[..., Any], *args: Any, required: bool = False) -> bool:
     """Call the compiled ``fn(*args)`` once (numba compiles, or loads its cache, at the first call):
     False, logged, when that fails -- e.g. a corrupted cache file -- and the caller then runs its
-    reference path. ``args`` must be copies the call may change."""
+    reference path; with ``required`` (``compiled=True``) a RuntimeError instead. ``args`` must be
+    copies the call may change."""
     try:
         fn(*args)
     except Exception as exc:  # noqa: BLE001 - a slower run, never a failed one
+        if required:
+            raise RuntimeError(f"the compiled {name} could not be loaded or compiled ({type(exc).__name__}: {exc})") from exc
         LOG.warning("numba could not load or compile the %s (%s: %s): using the reference path; deleting %s "
                     "makes it compile anew", name, type(exc).__name__, exc, cache_root())  # fmt: skip
         return False

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 from sim_ecu import plant_kernel as K
 from brdct_hil.model.ballramp import BallRamp
-from brdct_hil.jit import warm_up
+from brdct_hil.jit import kernel_for, warm_up
 from brdct_hil.model.sensors import SensorSet
 from sim_ecu.plant_params import PlantConfig
 from sim_ecu.sensors import sensor_model
@@ -160,17 +160,13 @@ class BrdctPlant:
         self._brake_t, self._brake_nm = [a for a, _ in brake], [b for _, b in brake]
         state = (x, self._params, K.with_end_stops(self.ramp.c), [0.0] * n_tps, [0.0] * n_force, [0.0] * n_force,
                  list(self._brake_t), list(self._brake_nm))  # fmt: skip
-        self._kernel = K.compiled() if compiled is not False else None
-        if compiled and self._kernel is None:
-            raise RuntimeError("the compiled plant needs numba (pip install brdct-hil[fast]) and BRDCT_HIL_JIT not 0")
+        self._kernel = kernel_for("plant", K.compiled, compiled)
         if self._kernel is not None:  # compile (or load numba's cache) now, not in the first step of a run
             trial = [_array(v) for v in state]
-            ok = warm_up("plant", self._kernel["advance"], *trial, 0) and warm_up(
-                "plant", self._kernel["clutch_torques"], trial[0], 0.0, trial[1], trial[2]
+            ok = warm_up("plant", self._kernel["advance"], *trial, 0, required=bool(compiled)) and warm_up(
+                "plant", self._kernel["clutch_torques"], trial[0], 0.0, trial[1], trial[2], required=bool(compiled)
             )
             if not ok:
-                if compiled:
-                    raise RuntimeError("the compiled plant could not be loaded or compiled (see the warning above)")
                 self._kernel = None
         seq = _array if self._kernel is not None else list
         self.x, self.p, self.c, self._qt, self._qf1, self._qf2, self._bt, self._bb = (seq(v) for v in state)

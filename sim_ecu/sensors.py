@@ -34,7 +34,7 @@ from collections.abc import Callable
 import numpy as np
 
 from brdct_hil.model.sensors import SensorSet
-from brdct_hil.jit import warm_up
+from brdct_hil.jit import kernel_for, warm_up
 from sim_ecu import sensor_kernel as SK
 
 TWO_PI = 2.0 * math.pi
@@ -84,13 +84,21 @@ class QuantisedSensor(_Channel):
     """
 
     def __init__(self, p, rng: random.Random, noise_scale: float = 1.0) -> None:  # type: ignore[no-untyped-def]
-        self.res = p.resolution
         self.noise = p.noise * noise_scale
-        self.bias = p.bias
         self.rng = rng
         self.ap = [0.0] * SK.N_AN_PARAM
         self.ap[SK.AP_RES], self.ap[SK.AP_BIAS] = float(p.resolution), float(p.bias)
         self._init_delay(p.latency_samples)
+
+    @property
+    def res(self) -> float:
+        """Converter step (SI unit of the value); 0 = none."""
+        return self.ap[SK.AP_RES]
+
+    @property
+    def bias(self) -> float:
+        """Zero-point error (SI unit of the value)."""
+        return self.ap[SK.AP_BIAS]
 
     def draw(self, n: int) -> list[float]:
         """The noise of the next ``n`` cycles (the sequence ``__call__`` would draw)."""
@@ -217,18 +225,16 @@ class BenchSensors:
         # SensorSet order: theta1, force1, theta2, force2, T_ps, T_d
         self._analog = (self.theta1, self.force1, self.theta2, self.force2, self.t_ps, self.t_d)
         self._encs = encs
-        kernel = SK.compiled() if compiled is not False else None
-        if compiled and kernel is None:
-            raise RuntimeError("the compiled sensor chain needs numba (pip install brdct-hil[fast]) and BRDCT_HIL_JIT not 0")
+        kernel = kernel_for("sensor chain", SK.compiled, compiled)
         self._build(kernel)
         if kernel is not None:  # compile (or load numba's cache) now, not in the first cycle of a run
+            need = bool(compiled)
             ok = warm_up("sensor chain", kernel["bench_step"], 0.0, self._x.copy(), self._out.copy(), self._enc.copy(),
-                         self._enc_p, self._err, self._an_p, self._noise, 0, self._buf.copy(), self._ds.copy()) and warm_up(
-                "sensor chain", kernel["gauss_block"], np.zeros(4, dtype=np.uint64), 1.0, np.empty(2)
+                         self._enc_p, self._err, self._an_p, self._noise, 0, self._buf.copy(), self._ds.copy(),
+                         required=need) and warm_up(
+                "sensor chain", kernel["gauss_block"], np.zeros(4, dtype=np.uint64), 1.0, np.empty(2), required=need
             )  # fmt: skip
             if not ok:
-                if compiled:
-                    raise RuntimeError("the compiled sensor chain could not be loaded or compiled (see the warning above)")
                 self._build(None)
         self._k = self._BLOCK  # noise block used up: draw at the first cycle
 

@@ -167,7 +167,7 @@ def test_plain_sum_adds_left_to_right_on_every_python() -> None:
     assert control_kernel.plain_sum([]) == 0 and math.copysign(1.0, control_kernel.plain_sum([-0.0])) == 1.0  # as sum: 0 + -0.0
 
 
-@pytest.mark.skipif(control_kernel.compiled_matvec() is None, reason="numba not installed (extra [fast])")
+@pytest.mark.skipif(control_kernel.compiled() is None, reason="numba not installed (extra [fast])")
 def test_compiled_estimator_gives_the_reference_estimates_bit_for_bit() -> None:
     """A whole default shift closed on the reference controller; its measurements through a
     compiled controller: every command and estimate equal."""

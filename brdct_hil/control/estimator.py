@@ -52,9 +52,10 @@ from operator import mul
 import numpy as np
 
 from brdct_hil.control.disturbance import DisturbanceEstimator
-from brdct_hil.control.kernel import compiled_matvec, plain_sum
+from brdct_hil.control import kernel as control_kernel
+from brdct_hil.control.kernel import plain_sum
 from brdct_hil.errors import ConfigError
-from brdct_hil.jit import warm_up
+from brdct_hil.jit import kernel_for, warm_up
 from brdct_hil.model.powertrain import LinearPowertrain
 from brdct_hil.params import KalmanParams, ObserverParams
 
@@ -206,16 +207,14 @@ class DisturbanceKalman(DisturbanceEstimator):
         # and the replay re-runs the controller bit for bit)
         self._steps = [tuple(tuple(float(v) for v in row) for row in d.step) for d in self.designs]
         self.n = n = self.designs[0].phi.shape[0]
-        self._matvec = compiled_matvec() if compiled is not False else None
-        if compiled and self._matvec is None:
-            raise RuntimeError("the compiled estimator needs numba (pip install brdct-hil[fast]) and BRDCT_HIL_JIT not 0")
+        kernel = kernel_for("estimator", control_kernel.compiled, compiled)
+        self._matvec = kernel["matvec"] if kernel is not None else None
         if self._matvec is not None:
             self._step_arrays = [np.array(rows, dtype=np.float64) for rows in self._steps]
             self._va, self._sa = np.zeros(n + N_IN + N_MEAS), np.zeros(n)
             # compile (or load the cache) now, not in a cycle; a failure runs the plain-float product
-            if not warm_up("estimator product", self._matvec, self._step_arrays[0], self._va.copy(), self._sa.copy()):
-                if compiled:
-                    raise RuntimeError("the compiled estimator could not be loaded or compiled (see the warning above)")
+            if not warm_up("estimator", self._matvec, self._step_arrays[0], self._va.copy(), self._sa.copy(),
+                           required=bool(compiled)):  # fmt: skip
                 self._matvec = None
         self._s = [0.0] * n
         self._v = [0.0] * (n + N_IN + N_MEAS)

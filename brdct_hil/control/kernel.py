@@ -41,9 +41,9 @@ def matvec(m: Any, v: Any, out: Any) -> None:
 _compiled: dict[str, Any] | None = None
 
 
-def compiled_matvec() -> Any:
-    """The compiled :func:`matvec`, or ``None`` (no numba, ``BRDCT_HIL_JIT=0``)."""
+def compiled() -> dict[str, Any] | None:
+    """The compiled entry point (``{"matvec": ...}``), or ``None`` (no numba, ``BRDCT_HIL_JIT=0``)."""
     global _compiled
     if _compiled is None:
         _compiled = compile_kernel("estimator product", (__file__,), (), {"matvec": matvec}) or {}
-    return _compiled.get("matvec")
+    return _compiled or None
