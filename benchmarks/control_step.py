@@ -79,6 +79,14 @@ def main() -> None:
             t0 = clock()
             obs.update(x, 0.43, 0)
             obs_only.append((clock() - t0) / 1e3)
+    ref_full: list[float] = []
+    for _ in range(max(1, args.repeat // 2)):  # the reference path (plain Python: no numba installed)
+        ctrl_ref = ShiftController(cfg, compiled=False)
+        ctrl_ref.request_shift()
+        for m, _phase in samples:
+            t0 = clock()
+            ctrl_ref.step(m)
+            ref_full.append((clock() - t0) / 1e3)
     gc.enable()
     res = {
         "benchmark": "control_step",
@@ -86,10 +94,15 @@ def main() -> None:
         "step_us": {"p50": pct(full, 0.5), "p99": pct(full, 0.99), "mean": statistics.fmean(full)},
         "inertia_phase_step_us": {"p50": pct(ip_full, 0.5), "p99": pct(ip_full, 0.99), "n": len(ip_full)},
         "observer_update_us": {"p50": pct(obs_only, 0.5), "p99": pct(obs_only, 0.99)},
+        "reference_step_us": {"p50": pct(ref_full, 0.5), "p99": pct(ref_full, 0.99), "mean": statistics.fmean(ref_full)},
+        "compiled": ctrl.compiled,
         "target_p99_us": 30.0,
         "meets_target": pct(ip_full, 0.99) <= 30.0,
         "observer": cfg.observer.kind,
-        "note": "step = estimator (observer.kind) + eq. 14 + phase logic + composite law + kinematics inversion",
+        "note": "step = estimator (observer.kind) + eq. 14 + phase logic + composite law + kinematics inversion; "
+        "compiled: the whole sample is one numba call (core_kernel.step_kalman); observer_update_us: the "
+        "estimator object's own update (its methods run the kernel's functions interpreted); "
+        "reference_step_us: compiled=False",
     }
     print(json.dumps(res, indent=2))
 

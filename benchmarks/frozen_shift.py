@@ -7,7 +7,9 @@ steps per 1 ms controller sample, one dict row per sample and the loop-shaping d
 for every shift. Do not edit: it is the yardstick, not the model (``tests/test_plant_kernel.py``
 checks that today's plant still reproduces its trajectory bit for bit). The sensor chain is
 frozen beside it (``benchmarks/frozen_sensors.py``, since the sensor kernel); the controller is
-today's, so a faster controller shortens the yardstick as much as the measured shift.
+today's on its reference path (``compiled=False``: plain Python, as every controller was when the
+campaign issue was filed), so the yardstick does not move with the compiled controller sample
+(``brdct_hil.control.core_kernel``); a faster reference controller still shortens it.
 """
 
 # ruff: noqa
@@ -584,7 +586,7 @@ def run_offline_frozen(
         ctrl_cfg = replace(ctrl_cfg, law=law)
     if integration_step_s is not None:
         plant_cfg = replace(plant_cfg, integration_step_s=integration_step_s)
-    ctrl = ShiftController(ctrl_cfg, feedback)
+    ctrl = ShiftController(ctrl_cfg, feedback, compiled=False)  # the controller's reference path (plain Python)
     plant = BrdctPlant(plant_cfg)
     sensors = SensorModel(plant_cfg)
     nominal = BallRamp(ctrl_cfg.ballramp)

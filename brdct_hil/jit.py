@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 LOG = logging.getLogger(__name__)
+_REGISTERED: set[Callable[..., Any]] = set()
 
 
 def jit_requested() -> bool:
@@ -62,7 +63,9 @@ def compile_kernel(
     try:
         numba.config.CACHE_DIR = str(cache_dir(sources))  # read by numba when each entry is decorated
         for f in jitable:
-            register_jitable(f)
+            if f not in _REGISTERED:  # kernels share helpers (the ramp relations): register each once
+                register_jitable(f)
+                _REGISTERED.add(f)
         return {key: numba.njit(cache=True)(f) for key, f in entries.items()}
     except Exception as exc:  # noqa: BLE001 - numba failing to build is a slower run, never a failed one
         LOG.warning("numba could not compile the %s (%s): using the reference path", name, exc)

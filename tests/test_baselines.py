@@ -37,13 +37,14 @@ def test_matched_beta_compensates_d_only(ctrl_cfg, f1):
 def _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, law, poison):
     real = controller_mod.ShiftController._observe
 
-    def observe(self, m, x, f1):
-        tv, d = real(self, m, x, f1)
+    def observe(self, m):
+        tv, d = real(self, m)
         return (poison[0] if poison[0] is not None else tv, poison[1] if poison[1] is not None else d)
 
     with monkeypatch.context() as mp:
         mp.setattr(controller_mod.ShiftController, "_observe", observe)
-        return run_offline(ctrl_cfg, plant_cfg, law=law, duration_s=2.2)
+        # the reference path drives the estimator through _observe (the compiled sample has it inside)
+        return run_offline(ctrl_cfg, plant_cfg, law=law, duration_s=2.2, compiled=False)
 
 
 @pytest.fixture(scope="module")

@@ -202,16 +202,16 @@ def test_hold_coasts_the_wheel_speed_on_the_vehicle_equation(models, kp, ctrl_cf
     for _ in range(40):  # 40 ms held, T_d 150 against T_v_hat 110: w_v' = 40 / J_v
         filt.coast((3.0, 0.0, 150.0, 9.99))
     expect = 2.0 + 0.040 * 40.0 / j_v
-    assert filt._s[3] == pytest.approx(expect, rel=1e-9)
+    assert filt.state[3] == pytest.approx(expect, rel=1e-9)
     filt.update((3.0, 0.0, 150.0, 2.5), 0.5)  # a noisy wheel sample at the resume is not taken
-    assert filt._s[3] == pytest.approx(expect, rel=1e-9) and filt._s[0] == 3.0 and not filt.held
+    assert filt.state[3] == pytest.approx(expect, rel=1e-9) and filt.state[0] == 3.0 and not filt.held
     plain = DisturbanceKalman(list(models), None, _observer_params(kp), DT)
     plain.reset((1.0, 0.0, 150.0, 2.0), 0.5, estimate=(110.0, 0.0))
     plain.hold()
     plain.update((3.0, 0.0, 150.0, 2.5), 0.5)
-    assert plain._s[3] == 2.5
+    assert plain.state[3] == 2.5
     plain.coast((3.0, 0.0, 150.0, 2.5))  # not held: no effect
-    assert plain._s[3] == 2.5
+    assert plain.state[3] == 2.5
 
 
 def test_both_estimators_share_the_controller_interface(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]

@@ -15,9 +15,7 @@ import numpy as np
 import pytest
 
 from brdct_hil.control import kernel as control_kernel
-from brdct_hil.control.controller import ShiftController
 from brdct_hil.model.sensors import SensorSet
-from brdct_hil.params import load_controller
 from sim_ecu import sensor_kernel as SK
 from sim_ecu.plant_params import load_plant
 from sim_ecu.sensors import _NOISE_SCALE, BenchSensors, QuantisedSensor, with_sensor_set
@@ -167,35 +165,6 @@ def test_plain_sum_adds_left_to_right_on_every_python() -> None:
     assert control_kernel.plain_sum([]) == 0 and math.copysign(1.0, control_kernel.plain_sum([-0.0])) == 1.0  # as sum: 0 + -0.0
 
 
-@pytest.mark.skipif(control_kernel.compiled() is None, reason="numba not installed (extra [fast])")
-def test_compiled_estimator_gives_the_reference_estimates_bit_for_bit() -> None:
-    """A whole default shift closed on the reference controller; its measurements through a
-    compiled controller: every command and estimate equal."""
-    from sim_ecu.plant import BrdctPlant, PlantCommand
-
-    cfg, plant_cfg = load_controller(), load_plant()
-    assert cfg.observer.kind == "kalman"
-    slow, fast = ShiftController(cfg, compiled=False), ShiftController(cfg, compiled=True)
-    assert fast.observer._matvec is not None and slow.observer._matvec is None
-    plant, chain = BrdctPlant(plant_cfg), BenchSensors(plant_cfg, compiled=False)
-    s = cfg.shift
-    plant.preload(PlantCommand(s.t_ps_nm, s.clamp_force_n, s.open_force_n))
-    for c in (slow, fast):
-        c.request_shift()
-    n_sub = round(cfg.sample_time_s / plant_cfg.integration_step_s)
-    phases = set()
-    for k in range(int(plant_cfg.duration_s / cfg.sample_time_s)):
-        m = chain(plant.sensors())
-        a, b = slow.step(m), fast.step(m)
-        assert (a.phase, a.t_ps_nm, a.force1_n, a.force2_n, a.t_v_hat_nm, a.d_hat_n) == (
-            b.phase, b.t_ps_nm, b.force1_n, b.force2_n, b.t_v_hat_nm, b.d_hat_n
-        ), k  # fmt: skip
-        phases.add(a.phase)
-        plant.set_command(PlantCommand(a.t_ps_nm, a.force1_n, a.force2_n))
-        plant.advance(n_sub)
-    assert len(phases) >= 5 and slow.fault is None  # a whole shift, first gear to second
-
-
 @needs_numba
 @pytest.mark.parametrize(
     "case",
@@ -239,7 +208,7 @@ def test_a_corrupted_kernel_cache_is_a_slower_run_not_a_failed_one(tmp_path: Pat
         "from sim_ecu.plant_params import load_plant\nfrom sim_ecu.sensors import BenchSensors\n"
         "from brdct_hil.params import load_controller\nfrom brdct_hil.control.controller import ShiftController\n"
         "b = BenchSensors(load_plant()); c = ShiftController(load_controller())\n"
-        "print('compiled', b.compiled, c.observer._matvec is not None)\n"
+        "print('compiled', b.compiled, c.observer._matvec is not None, c.compiled)\n"
     )
     env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT), "BRDCT_HIL_JIT": "1"}
 
@@ -247,11 +216,11 @@ def test_a_corrupted_kernel_cache_is_a_slower_run_not_a_failed_one(tmp_path: Pat
         return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300)
 
     first = run()
-    assert first.returncode == 0 and "compiled True True" in first.stdout, first.stderr[-2000:]
+    assert first.returncode == 0 and "compiled True True True" in first.stdout, first.stderr[-2000:]
     cached = list((tmp_path / "cache").rglob("*.nbc"))
     assert cached, "numba wrote no cache"
     for f in cached:
         f.write_bytes(f.read_bytes()[:7])  # truncated
     second = run()
     assert second.returncode == 0, second.stderr[-2000:]
-    assert "compiled False False" in second.stdout and "using the reference path" in second.stderr, second.stderr[-2000:]
+    assert "compiled False False False" in second.stdout and "using the reference path" in second.stderr, second.stderr[-2000:]

@@ -44,14 +44,15 @@ The interface is :class:`brdct_hil.control.disturbance.DisturbanceEstimator`'s, 
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from operator import mul
+from typing import Any
 
 import numpy as np
 
 from brdct_hil.control.disturbance import DisturbanceEstimator
+from brdct_hil.control import core_kernel as core
 from brdct_hil.control import kernel as control_kernel
 from brdct_hil.control.kernel import plain_sum
 from brdct_hil.errors import ConfigError
@@ -207,106 +208,101 @@ class DisturbanceKalman(DisturbanceEstimator):
         # and the replay re-runs the controller bit for bit)
         self._steps = [tuple(tuple(float(v) for v in row) for row in d.step) for d in self.designs]
         self.n = n = self.designs[0].phi.shape[0]
+        self.history_samples = history_samples
+        self._j_v = self.model.params.j_v_kg_m2
         kernel = kernel_for("estimator", control_kernel.compiled, compiled)
         self._matvec = kernel["matvec"] if kernel is not None else None
+        # the whole state in one flat sequence (brdct_hil.control.core_kernel: its kalman_* functions
+        # are these methods' bodies, and the controller's compiled sample runs them on this state)
+        size = core.kalman_length(n, history_samples)
+        self._e: Any = [0.0] * size
         if self._matvec is not None:
             self._step_arrays = [np.array(rows, dtype=np.float64) for rows in self._steps]
-            self._va, self._sa = np.zeros(n + N_IN + N_MEAS), np.zeros(n)
+            self._sa = np.zeros(n)
             # compile (or load the cache) now, not in a cycle; a failure runs the plain-float product
-            if not warm_up("estimator", self._matvec, self._step_arrays[0], self._va.copy(), self._sa.copy(),
+            if not warm_up("estimator", self._matvec, self._step_arrays[0], np.zeros(n + N_IN + N_MEAS), self._sa.copy(),
                            required=bool(compiled)):  # fmt: skip
                 self._matvec = None
-        self._s = [0.0] * n
-        self._v = [0.0] * (n + N_IN + N_MEAS)
-        self._mode = 0
-        self._f1 = 1.0
-        self._started = False
-        self._held = False
-        self._inputs_set = False
-        self._history: deque[np.ndarray] = deque(maxlen=history_samples)
-        self._j_v = self.model.params.j_v_kg_m2
-        self._coasted = False
-        self.d_hat = [0.0, 0.0]
+            else:
+                self._e = np.zeros(size)
+        self._e[n + 7 + core.K_F1] = 1.0
+
+    def bind(self, buffer: Any) -> None:
+        """Keep the state in ``buffer`` (a float64 array of :func:`core_kernel.kalman_length`: a view into
+        the controller's state, which its compiled sample updates in place); the state is copied there."""
+        buffer[:] = self._e
+        self._e = buffer
+
+    @property
+    def _b(self) -> int:
+        return self.n + 7
+
+    @property
+    def started(self) -> bool:
+        return bool(self._e[self._b + core.K_STARTED] != 0.0)
+
+    @property
+    def held(self) -> bool:
+        return bool(self._e[self._b + core.K_HELD] != 0.0)
+
+    @property
+    def mode(self) -> int:
+        return int(self._e[self._b + core.K_MODE])
+
+    @property
+    def d_hat(self) -> list[float]:  # type: ignore[override]
+        """``[T_v_hat N m, d_hat N]``: ``T_v`` and ``e_c / f1`` of the state."""
+        b = self._b
+        return [float(self._e[b + core.K_DH0]), float(self._e[b + core.K_DH1])]
+
+    @property
+    def state(self) -> list[float]:
+        """The filter's state ``s`` (module doc; the ``T_d`` delay states last)."""
+        return [float(v) for v in self._e[: self.n]]
 
     @property
     def error_poles(self) -> np.ndarray:
         return self.designs[0].error_poles
 
-    def _publish(self) -> tuple[float, float]:
-        s = self._s
-        self.d_hat = [s[I_TV], s[I_EC] / self._f1]
-        return self.d_hat[0], self.d_hat[1]
-
     def reset(self, x: Sequence[float], f1: float, estimate: Sequence[float] = (0.0, 0.0), mode: int = 0) -> None:
         """Start at the measurement ``x = [slip, twist, T_d, w_v]`` with ``D_hat = estimate``, rates 0."""
-        s = [float(x[2])] * self.n  # T_d delay states at the measured torque
-        s[:N_STATE] = [*(float(v) for v in x[:N_MEAS]), float(estimate[0]), 0.0, float(estimate[1]) * f1, 0.0]
-        self._s = s
-        self._f1, self._mode = f1, mode
-        self._started, self._held, self._inputs_set = True, False, False
-        self._history.clear()
-        self._publish()
+        core.kalman_reset(self._e, self.n, float(x[0]), float(x[1]), float(x[2]), float(x[3]), f1,
+                          float(estimate[0]), float(estimate[1]), float(mode))  # fmt: skip
 
     def reset_channel(self, channel: int, estimate: float = 0.0) -> None:
         """Restart one disturbance (``0``: T_v, ``1``: d) at ``estimate`` with zero rate."""
-        i = I_TV if channel == 0 else I_EC
-        self._s[i] = float(estimate) if channel == 0 else float(estimate) * self._f1
-        self._s[i + 1] = 0.0
-        self._publish()
+        core.kalman_reset_channel(self._e, self.n, channel, float(estimate))
 
     def hold(self, rollback_samples: int = 0) -> None:
         """Freeze ``D_hat`` (no model fits); optionally restore the estimate of ``rollback_samples`` ago."""
-        if rollback_samples > 0 and not self._held and self._history:
-            k = min(rollback_samples, len(self._history))
-            self._s[N_MEAS:N_STATE] = list(self._history[-k])
-            self._publish()
-        self._history.clear()
-        self._held = True
-        self._coasted = False
+        core.kalman_hold(self._e, self.n, self.history_samples, rollback_samples)
 
     def coast(self, x: Sequence[float]) -> None:
         """While held: carry the wheel-speed state by the vehicle equation (eq. 3, ``J_v w_v' = T_d - T_v``,
         ``T_d`` measured), which holds whatever the clutches do."""
-        if self._held:
-            self._s[3] += self.dt * (float(x[2]) - self._s[I_TV]) / self._j_v
-            self._coasted = True
+        core.kalman_coast(self._e, self.n, self.dt, self._j_v, float(x[2]))
 
     def set_inputs(self, t_ps_nm: float, t_c2_model_nm: float, t_c1_nm: float) -> None:
         """The inputs acting over the coming sample (zero-order hold)."""
-        v, n = self._v, self.n
-        v[n], v[n + 1], v[n + 2] = t_ps_nm, t_c2_model_nm, t_c1_nm
-        self._inputs_set = True
+        core.kalman_set_inputs(self._e, self.n, t_ps_nm, t_c2_model_nm, t_c1_nm)
 
     def update(self, x: Sequence[float], f1: float, mode: int = 0) -> tuple[float, float]:
-        """Advance one sample to ``x = [slip, twist, T_d, w_v]``; returns ``(T_v_hat, d_hat)``."""
-        if not self._started:
-            raise RuntimeError("DisturbanceKalman.update before reset")
-        if self._held:  # resume: physical states from the measurement, disturbances as frozen
-            # the wheel speed as coasted (filtered before the hold, then eq. 3): one raw encoder sample
-            # instead puts its noise into w_v, and J_v w_v' turns it into T_v -- +-80 N m for ~0.15 s at
-            # every IP start with the realistic wheel encoder (slip RMS 0.07-0.135 over shift points
-            # 296-302 rpm, T_v error 3.8-8.2 N m; with the coasted state 0.067-0.089, 3.0-3.2 N m)
-            w_v = self._s[3] if self._coasted else float(x[3])
-            self._s[:N_MEAS] = [float(v) for v in x[:N_MEAS]]
-            self._s[3] = w_v
-            self._s[N_STATE:] = [float(x[2])] * (self.n - N_STATE)
-            self._held, self._inputs_set = False, False
-            self._f1, self._mode = f1, mode
-            return self._publish()
-        if not self._inputs_set:
-            raise RuntimeError("DisturbanceKalman.update without set_inputs for the elapsed sample")
-        v, n = self._v, self.n
-        v[:n] = self._s
-        v[n + N_IN :] = [float(x[0]), float(x[1]), float(x[2]), float(x[3])]
-        if self._matvec is None:  # the elapsed sample's model
-            self._s = [plain_sum(map(mul, row, v)) for row in self._steps[self._mode]]
-        else:  # the same product compiled (brdct_hil.control.kernel)
-            va = self._va
-            va[:] = v
-            self._matvec(self._step_arrays[self._mode], va, self._sa)
-            self._s = self._sa.tolist()
-        self._f1, self._mode = f1, mode
-        self._inputs_set = False
-        if self._history.maxlen:
-            self._history.append(tuple(self._s[N_MEAS:N_STATE]))
-        return self._publish()
+        """Advance one sample to ``x = [slip, twist, T_d, w_v]``; returns ``(T_v_hat, d_hat)``.
+
+        Resuming from a hold, the physical states come from the measurement and the wheel speed
+        as coasted (filtered before the hold, then eq. 3): one raw encoder sample instead puts its
+        noise into ``w_v``, and ``J_v w_v'`` turns it into ``T_v`` -- +-80 N m for ~0.15 s at every
+        IP start with the realistic wheel encoder (slip RMS 0.07-0.135 over shift points 296-302 rpm,
+        T_v error 3.8-8.2 N m; with the coasted state 0.067-0.089, 3.0-3.2 N m).
+        """
+        e, n = self._e, self.n
+        if core.kalman_begin_update(e, n, float(x[0]), float(x[1]), float(x[2]), float(x[3]), f1, float(mode)):
+            old = int(e[n + 7 + core.K_MODE])  # the elapsed sample's model
+            if self._matvec is None:
+                new: Any = [plain_sum(map(mul, row, e)) for row in self._steps[old]]
+            else:  # the same product compiled (brdct_hil.control.kernel)
+                self._matvec(self._step_arrays[old], e, self._sa)
+                new = self._sa
+            core.kalman_end_update(e, n, self.history_samples, new, f1, float(mode))
+        b = n + 7
+        return float(e[b + core.K_DH0]), float(e[b + core.K_DH1])

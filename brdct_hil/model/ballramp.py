@@ -79,6 +79,40 @@ def f2_of(theta: float, c) -> float:  # type: ignore[no-untyped-def]
     return c[N] * (spring_force_of(theta, c) * g_spring_of(theta, c) + c[RBT] * normal_force_of(theta, c))
 
 
+def clutch_torque_of(theta: float, force_n: float, c) -> float:  # type: ignore[no-untyped-def]
+    """Clutch torque ``f2 - f1 F_a`` (eq. 15, 18-19) [N m]."""
+    return f2_of(theta, c) - f1_of(theta, c) * force_n
+
+
+def friction_coefficient_of(theta: float, force_n: float, c) -> float:  # type: ignore[no-untyped-def]
+    """``mu = T_c / (surfaces R_c N)`` of eq. 14; NaN where the clutch is open (``N <= 1 N``)."""
+    normal = normal_force_of(theta, c)
+    if normal <= 1.0:
+        return math.nan
+    return clutch_torque_of(theta, force_n, c) / (c[N] * c[R_C] * normal)
+
+
+def angle_for_normal_force_of(normal_n: float, c) -> float:  # type: ignore[no-untyped-def]
+    """Inverse of :func:`normal_force_of` for ``N > 0`` (the touch point for ``N <= 0``) [rad]."""
+    if normal_n <= 0.0:
+        return c[TOUCH]
+    k1, k2 = c[K1], c[K2]
+    if k2 > 0.0:
+        delta = (-k1 + math.sqrt(k1 * k1 + 4.0 * k2 * normal_n)) / (2.0 * k2)
+    else:
+        delta = normal_n / k1
+    return c[TOUCH] + delta / c[RBT]
+
+
+def force_for_torque_of(torque_nm: float, mu: float, c) -> float:  # type: ignore[no-untyped-def]
+    """Actuator force whose equilibrium gives the clutch torque ``torque_nm`` (eq. 7, 13, 15) [N];
+    see :meth:`BallRamp.force_for_torque`."""
+    if torque_nm <= 0.0:
+        torque_nm = 0.0
+    theta = angle_for_normal_force_of(torque_nm / (c[N] * mu * c[R_C]), c)
+    return (f2_of(theta, c) - torque_nm) / f1_of(theta, c)
+
+
 class BallRamp:
     """Kinematics of one clutch actuator (eq. 6-19) with precomputed constants."""
 
@@ -180,15 +214,7 @@ class BallRamp:
 
     def angle_for_normal_force(self, normal_n: float) -> float:
         """Inverse of :meth:`normal_force` for ``N > 0`` (touch point for ``N <= 0``)."""
-        if normal_n <= 0.0:
-            return self.theta_touch
-        if self.k2 > 0.0:
-            delta = (-self.k1 + math.sqrt(self.k1 * self.k1 + 4.0 * self.k2 * normal_n)) / (
-                2.0 * self.k2
-            )
-        else:
-            delta = normal_n / self.k1
-        return self.theta_touch + delta / self.rbt
+        return angle_for_normal_force_of(normal_n, self.c)
 
     # -- torque relations (eq. 15, 18, 19) -------------------------------------------------
     def g_force(self, theta: float) -> float:
@@ -231,10 +257,8 @@ class BallRamp:
         ``mu = T_c / (surfaces R_c N)`` with ``T_c`` from eq. 15; ``None`` where the clutch
         is open (``N = 0``) and the relation says nothing.
         """
-        normal = self.normal_force(theta)
-        if normal <= 1.0:
-            return None
-        return self.clutch_torque(theta, force_n) / (self.n * self.r_c * normal)
+        mu = friction_coefficient_of(theta, force_n, self.c)
+        return None if math.isnan(mu) else mu
 
     def equilibrium_force(self, theta: float, mu: float) -> float:
         """Actuator force that holds the ramp at ``theta`` while slipping with ``mu``, eq. 13.
@@ -254,10 +278,7 @@ class BallRamp:
         fixed *measured* angle eq. 15 has the opposite slope (``dT/dF_a = -f1``): inverting it
         there makes the quasi-static ramp run away, so the law inverts at the target angle.
         """
-        if torque_nm <= 0.0:
-            torque_nm = 0.0
-        theta = self.angle_for_normal_force(torque_nm / (self.n * mu * self.r_c))
-        return (self.f2(theta) - torque_nm) / self.f1(theta)
+        return force_for_torque_of(torque_nm, mu, self.c)
 
     def torque_capacity(self, theta: float, mu: float) -> float:
         """Slipping clutch torque ``surfaces mu R_c N(theta)`` (eq. 7) [N m]."""
