@@ -215,9 +215,11 @@ class ShiftController:
                 raise _CoreFault(self._reason(code, m))
             tv_est, d_est = self._observe(m)
             obs = self.observer
-            code = core.post(s, p, tv_est, d_est, float(obs.mode), obs.held, obs.started)
-            if s[core.RESET_CH]:
-                obs.reset_channel(1)  # clutch 2 starts to engage: d becomes observable
+            try:
+                code = core.post(s, p, tv_est, d_est, float(obs.mode), obs.held, obs.started)
+            finally:
+                if s[core.RESET_CH]:
+                    obs.reset_channel(1)  # clutch 2 starts to engage: d becomes observable
             if code:
                 raise _CoreFault(self._reason(code, m))
             o = s[core.O_TPS : core.O_TPS + core.N_OUT]

@@ -25,6 +25,8 @@ import math
 from typing import Any
 
 from brdct_hil.jit import compile_kernel
+from brdct_hil.control.reference import py_max, py_min, quintic_at, quintic_blend, quintic_coefficients, torque_crossing
+from brdct_hil.control import reference as _ref
 from brdct_hil.model import ballramp as _br
 from brdct_hil.model.ballramp import f1_of, f2_of, force_for_torque_of, friction_coefficient_of, normal_force_of
 
@@ -114,16 +116,6 @@ def clamp(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else hi if v > hi else v
 
 
-def py_max(a: float, b: float) -> float:
-    """``max(a, b)`` as CPython's builtin picks (the first unless the second is greater)."""
-    return b if b > a else a
-
-
-def py_min(a: float, b: float) -> float:
-    """``min(a, b)`` as CPython's builtin picks."""
-    return b if b < a else a
-
-
 def ring_push(s: Any, o: int, cap: int, v: float) -> None:
     """Append ``v`` to the ring at ``s[o]`` (``cap`` values, count at ``o + cap``, head at ``o + cap + 1``)."""
     head = int(s[o + cap + 1])
@@ -205,32 +197,13 @@ def seq_advance(s: Any, p: Any, t_s: float, clutch1_speed_rad_s: float, slip_rad
 
 
 # -- references (brdct_hil.control.reference) ----------------------------------------------------
-def quintic_h(tau: float) -> float:
-    """``h(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` on [0, 1] (:func:`~brdct_hil.control.reference.quintic_blend`)."""
-    if tau <= 0.0:
-        return 0.0
-    if tau >= 1.0:
-        return 1.0
-    t2 = tau * tau
-    t3 = t2 * tau
-    return t3 * (10.0 - 15.0 * tau + 6.0 * t2)
-
-
 def quintic_start(s: Any, t0_s: float, duration_s: float, p0: float, v0: float) -> None:
-    """Coefficients of :class:`~brdct_hil.control.reference.QuinticTransition` ``(p0, v0, 0) -> (0, 0, 0)``."""
-    t = duration_s
-    c0, c1, c2 = p0, v0, 0.5 * 0.0
-    dp = 0.0 - (c0 + c1 * t + c2 * t * t)
-    dv = -(c1 + 2.0 * c2 * t)
-    da = -(2.0 * c2)
-    t2, t3 = t * t, t * t * t
+    """The IP slip reference: :func:`~brdct_hil.control.reference.quintic_coefficients` ``(p0, v0, 0) -> (0, 0, 0)``."""
     s[SR_T0] = t0_s
-    s[SR_C0] = c0
-    s[SR_C0 + 1] = c1
-    s[SR_C0 + 2] = c2
-    s[SR_C0 + 3] = (10.0 * dp - 4.0 * dv * t + 0.5 * da * t2) / t3
-    s[SR_C0 + 4] = (-15.0 * dp + 7.0 * dv * t - da * t2) / (t3 * t)
-    s[SR_C0 + 5] = (6.0 * dp - 3.0 * dv * t + 0.5 * da * t2) / (t3 * t2)
+    if not duration_s > 0.0:  # only the end value exists (quintic_at never reads the coefficients)
+        return
+    c0, c1, c2, c3, c4, c5 = quintic_coefficients(duration_s, p0, v0, 0.0, 0.0)
+    s[SR_C0], s[SR_C0 + 1], s[SR_C0 + 2], s[SR_C0 + 3], s[SR_C0 + 4], s[SR_C0 + 5] = c0, c1, c2, c3, c4, c5
 
 
 # -- the loop-shaping controller (brdct_hil.control.loopshaping.DiscreteController.step) ---------
@@ -302,7 +275,7 @@ def pre(s: Any, p: Any) -> int:
     s[F1V] = f1
     if not (0.0 < f1 < math.inf):
         return FAULT_F1
-    # which model fits the clutches (ShiftController._observer_mode)
+    # which model fits the clutches (see ShiftController._observe)
     ph = s[PHASE]
     mode = -1.0
     if ph == INERTIA_PHASE:
@@ -368,17 +341,12 @@ def inertia_phase(s: Any, p: Any, f1: float, tv_hat: float, d_hat: float) -> Non
     t = s[M_T]
     # slip reference (QuinticTransition) and its rate
     dur = p[SH_IP_DUR]
-    if t - s[SR_T0] >= dur:
-        s_ref, s_ref_dot = 0.0, 0.0
-    else:
-        tau = py_min(py_max(t - s[SR_T0], 0.0), dur)
-        c0, c1, c2, c3, c4, c5 = s[SR_C0], s[SR_C0 + 1], s[SR_C0 + 2], s[SR_C0 + 3], s[SR_C0 + 4], s[SR_C0 + 5]
-        s_ref = c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5))))
-        s_ref_dot = c1 + tau * (2 * c2 + tau * (3 * c3 + tau * (4 * c4 + tau * 5 * c5)))
+    o = SR_C0
+    s_ref, s_ref_dot = quintic_at(t - s[SR_T0], dur, 0.0, s[o], s[o + 1], s[o + 2], s[o + 3], s[o + 4], s[o + 5])
     # drive-torque reference: to the second-gear steady torque of the current load estimate
     td0 = s[TD_0]
     if p[USE_TV] != 0.0:
-        h = quintic_h((t - s[TD_T0]) / dur)
+        h, _, _ = quintic_blend((t - s[TD_T0]) / dur)
         r = p[RATIO2]
         td_end = tv_hat + p[SD_JV] * (r * p[SH_TPS] - tv_hat) / p[SD_JTOT]
         td_ref = td0 + (td_end - td0) * h
@@ -406,10 +374,7 @@ def phase_command(s: Any, p: Any, phase: float, f1: float, tv_hat: float, d_hat:
     if phase == FIRST_GEAR:
         set_command(s, p[SH_TPS], p[SH_CLAMP], p[SH_OPEN], phase, NAN, NAN, NAN)
     elif phase == TORQUE_PHASE:
-        frac = py_min(py_max((t - s[CR_T0]) / p[SH_TP_DUR], 0.0), 1.0)
-        tq0 = s[CR_TQ0]
-        cap1 = tq0 * (1.0 - frac) * (1.0 + p[SH_MARGIN])
-        t_c2 = tq0 * frac
+        cap1, t_c2 = torque_crossing(t, s[CR_T0], p[SH_TP_DUR], s[CR_TQ0], p[SH_MARGIN])
         force2 = force_for_torque_of(t_c2, p[MU_NOM], p)
         if p[SH_TP_FCOMP] != 0.0:
             force2 += p[BU11] * d_hat  # matched part of eq. 32: the actuator error
@@ -632,8 +597,8 @@ def step_kalman(
 _JITABLE = (
     _br.lever_ratio_of, _br.spring_force_of, normal_force_of, _br.g_force_of, _br.g_spring_of, f1_of, f2_of,
     _br.clutch_torque_of, friction_coefficient_of, _br.angle_for_normal_force_of, force_for_torque_of,
-    clamp, py_max, py_min, ring_push, ring_rate, ring_mean, enter_phase, elapsed, seq_advance, quintic_h,
-    quintic_start, fb_step, set_measurement, clutch2_torque_model, pre, limited, set_command, enter,
+    clamp, py_max, py_min, ring_push, ring_rate, ring_mean, enter_phase, elapsed, seq_advance, quintic_blend,
+    quintic_coefficients, quintic_at, torque_crossing, quintic_start, fb_step, set_measurement, clutch2_torque_model, pre, limited, set_command, enter,
     inertia_phase, phase_command, post, kalman_publish, kalman_reset, kalman_reset_channel, kalman_hold,
     kalman_coast, kalman_set_inputs, kalman_begin_update, kalman_end_update,
 )  # fmt: skip
@@ -644,6 +609,6 @@ def compiled() -> dict[str, Any] | None:
     """The compiled entry point (``step_kalman``) or ``None`` without numba (see :mod:`brdct_hil.jit`)."""
     global _compiled
     if _compiled is None:
-        _compiled = compile_kernel("controller core", (__file__, _br.__file__), _JITABLE,
+        _compiled = compile_kernel("controller core", (__file__, _br.__file__, _ref.__file__), _JITABLE,
                                    {"step_kalman": step_kalman}) or {}  # fmt: skip
     return _compiled or None
