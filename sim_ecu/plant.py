@@ -266,34 +266,17 @@ class BrdctPlant:
         x = self._snapshot()
         r1, r2 = self.r
         w_out = x[K.WOUT]
-        return SensorSample(
-            t_s=x[K.T],
-            w_ps_rad_s=x[K.WPS],
-            w_c1_rad_s=r1 * w_out,
-            w_c2_rad_s=r2 * w_out,
-            w_v_rad_s=x[K.WV],
-            theta1_rad=x[K.C0 + K.TH],
-            force1_n=x[K.C0 + K.FS],
-            theta2_rad=x[K.C1 + K.TH],
-            force2_n=x[K.C1 + K.FS],
-            t_ps_nm=x[K.TPS],
-            t_d_nm=x[K.OUT_TD],
-        )
+        return SensorSample(  # positional, in the field order (t_s, w_ps, w_c1, w_c2, w_v, theta1, force1, theta2, force2, t_ps, t_d)
+            x[K.T], x[K.WPS], r1 * w_out, r2 * w_out, x[K.WV], x[K.C0 + K.TH], x[K.C0 + K.FS],
+            x[K.C1 + K.TH], x[K.C1 + K.FS], x[K.TPS], x[K.OUT_TD],
+        )  # fmt: skip
 
     def truth(self) -> Truth:
         x = self._snapshot()
-        return Truth(
-            t_s=x[K.T],
-            t_v_nm=x[K.OUT_TV],
-            t_c1_nm=x[K.C0 + K.TQ],
-            t_c2_nm=x[K.C1 + K.TQ],
-            d1_n=x[K.C0 + K.DN],
-            d2_n=x[K.C1 + K.DN],
-            mu2=x[K.OUT_MU2],
-            temp2_c=x[K.C1 + K.TEMP],
-            locked1=x[K.C0 + K.LOCK] != 0.0,
-            locked2=x[K.C1 + K.LOCK] != 0.0,
-        )
+        return Truth(  # positional, in the field order (t_s, t_v, t_c1, t_c2, d1, d2, mu2, temp2, locked1, locked2)
+            x[K.T], x[K.OUT_TV], x[K.C0 + K.TQ], x[K.C1 + K.TQ], x[K.C0 + K.DN], x[K.C1 + K.DN], x[K.OUT_MU2],
+            x[K.C1 + K.TEMP], x[K.C0 + K.LOCK] != 0.0, x[K.C1 + K.LOCK] != 0.0,
+        )  # fmt: skip
 
 
 def _array(values: list[float]):  # type: ignore[no-untyped-def]
