@@ -259,8 +259,22 @@ def test_issue9_every_node_sends_the_id_format_the_dbc_gives(lockstep: dict, tmp
 def test_realtime_virtual_completes(tmp_path: Path) -> None:
     """1 kHz realtime on the virtual bus (bench thread + controller thread, each on its own
     absolute-deadline ticker, one interpreter). Overruns and period jitter are reported, not
-    bounded here (a shared machine); see benchmarks/realtime.py."""
-    res = run_softhil(out_dir=tmp_path, interface="virtual", mode="realtime", plot=False)
+    bounded here (a shared machine); see benchmarks/realtime.py. Two 1 kHz loops share one
+    interpreter lock here: on a loaded host the controller's inputs go stale before it can arm and
+    the bench gives up ("no armed controller within 10 s": 1 in 3 runs on 2026-12-15's host, with and
+    without that day's changes). That one failure is a host stall and is repeated, at most twice,
+    like the two-process test's RX_TIMEOUT; any other failure fails at once."""
+    from sim_ecu.ecu import EcuError
+
+    for attempt in range(3):
+        out = tmp_path / f"run{attempt}"
+        try:
+            res = run_softhil(out_dir=out, interface="virtual", mode="realtime", plot=False)
+            break
+        except EcuError as exc:
+            if "no armed controller" not in str(exc) or attempt == 2:
+                raise
+    tmp_path = out
     timing = json.loads((tmp_path / "timing.json").read_text())
     for node in ("controller", "ecu"):
         t = timing[node]
