@@ -89,6 +89,9 @@ LOG = logging.getLogger(__name__)
 _LATE_PERIODS = 2
 
 
+#: Lockstep: how often the lost-frame and silent-bench checks run while frames keep arriving [s].
+_PEER_CHECK_S = 0.05
+
 class ServiceError(UserError):
     """The service cannot go on (peer silent, start-up timeout); one line, exit 2."""
 
@@ -210,6 +213,8 @@ class ControllerService(BusNode):
         self.core_fault: str | None = None
         self.core_raised = False
         self._last_bench_mono: float | None = None
+        self._last_valid_bench_mono: float | None = None  # the last bench frame that passed E2E
+        self._peer_checked_mono = 0.0
         self._last_idle_hb: float | None = None
         self._idle_leak_t: float | None = None
         # realtime: the sensor-set frames accepted (with a new counter) since the last cycle, and when the set completed
@@ -280,6 +285,8 @@ class ControllerService(BusNode):
         if not self.safety.receive(dec, t_s, msg.timestamp if self.lockstep else None):  # E2E failed: counted, in CTRL_STATUS
             return
         name = dec.name
+        if name in contract.SENSOR_SET or name == "BENCH_STATUS":
+            self._last_valid_bench_mono = self.clock()  # a flood's frames on the bench's IDs fail E2E: no sign of life
         if name == "SUPERVISOR_REQ":
             self._supervisor(dec.signals)
         elif not self.lockstep:
@@ -563,8 +570,9 @@ class ControllerService(BusNode):
         if self._last_bench_mono is None:
             if now - self._t0 > to.start_s:
                 raise ServiceError(f"no frames from the bench within {to.start_s:g} s on {bus_label(self.node.bus)}")
-        elif now - self._last_bench_mono > to.idle_s:
-            raise ServiceError(f"the bench went silent for {to.idle_s:g} s on {bus_label(self.node.bus)} (last cycle {self.k})")
+        elif now - (self._last_valid_bench_mono or self._last_bench_mono) > to.idle_s:
+            raise ServiceError(f"the bench went silent for {to.idle_s:g} s on {bus_label(self.node.bus)} (no valid frame; "
+                               f"last cycle {self.k})")
 
     def _lost_set_frame(self, now: float) -> bool:
         """Lockstep: the pending sensor set stayed incomplete for ``timeouts.lockstep_reply_s``: a frame was lost.
@@ -573,6 +581,8 @@ class ControllerService(BusNode):
         shift aborted (RX_TIMEOUT), the service ended -- never a silent wait (the bench stops too: no reply).
         """
         pending = self.sensor_set.have
+        if len(pending) == len(self.sensor_set.names):  # the last set was complete (its cycle ran): nothing pending
+            return False
         if not pending or self._set_progress is None or now - self._set_progress <= self.node.timeouts.lockstep_reply_s:
             return False
         missing = sorted(self.sensor_set.names - pending)
@@ -629,7 +639,14 @@ class ControllerService(BusNode):
         return self.cycles.next * self.dt
 
     def _ls_after(self, msg: can.Message | None) -> None:
-        if msg is None and not self.done:
+        if self.done:
+            return
+        # after an empty wait, and every _PEER_CHECK_S while frames keep coming: a flood of foreign frames
+        # (cangen on vcan) kept recv from ever timing out, and a lost set frame or a bench that had ended
+        # was never noticed -- the controller waited for as long as the flood lasted
+        now = self.clock()
+        if msg is None or now - self._peer_checked_mono >= _PEER_CHECK_S:
+            self._peer_checked_mono = now
             self._check_peer()
 
     # realtime (the base's loop): absolute-deadline ticks; with ``timing.trigger: sensor_set`` a cycle starts

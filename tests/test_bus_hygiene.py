@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import socket
+import threading
 import time
 import uuid
 from dataclasses import replace
@@ -81,9 +82,10 @@ def test_issue13_flood_of_foreign_ids_that_fits_does_not_abort_the_shift(tmp_pat
     assert _sha(res.files["trace"]) == _sha(clean.files["trace"])
 
 
-def _set_5_incomplete(tmp_path: Path, ctrl_cfg, torque_frame: can.Message | None = None):  # type: ignore[no-untyped-def]
+def _set_5_incomplete(tmp_path: Path, ctrl_cfg, torque_frame: can.Message | None = None, flood_s: float = 0.0):  # type: ignore[no-untyped-def]
     """Lockstep, 5 complete sensor sets, then BENCH_SPEED and BENCH_ACTUATOR of cycle 5 and instead of its
-    BENCH_TORQUE ``torque_frame`` (None: nothing); ``(result, seconds run() waited)``."""
+    BENCH_TORQUE ``torque_frame`` (None: nothing); with ``flood_s`` a foreign frame every 1 ms for that long
+    while the service waits; ``(result, seconds run() waited)``."""
     codec = BusCodec.default()
     node = load_node_config()
     node = replace(node, bus=replace(node.bus, channel=f"lost-{uuid.uuid4()}"),
@@ -99,9 +101,24 @@ def _set_5_incomplete(tmp_path: Path, ctrl_cfg, torque_frame: can.Message | None
             bench.send("BENCH_ACTUATOR", {"Act1Angle": 0.05, "Act2Angle": 0.0, "Act1Force": 250.0, "Act2Force": 0.0}, 5)
             if torque_frame is not None:
                 peer.send(torque_frame)
+            stop = threading.Event()
+
+            def flood() -> None:
+                end = time.monotonic() + flood_s
+                while time.monotonic() < end and not stop.is_set():
+                    peer.send(can.Message(arbitration_id=0x333, data=bytes(8), is_extended_id=False))
+                    time.sleep(0.001)
+
+            flooder = threading.Thread(target=flood, daemon=True)
+            flooder.start()
             t = time.monotonic()
-            res = svc.run()
-            return res, time.monotonic() - t
+            try:
+                res = svc.run()
+            finally:
+                waited = time.monotonic() - t
+                stop.set()
+                flooder.join()
+            return res, waited
     finally:
         bus.shutdown()
         peer.shutdown()
@@ -114,6 +131,65 @@ def test_issue13_lockstep_lost_frame_is_reported_with_its_cause(tmp_path: Path, 
     assert "cause: never received" in res.end_reason
     assert res.fault_bits & FaultBit.RX_TIMEOUT
     assert res.rx_stats["rx_queue"]["lost_frame"] == res.end_reason
+
+
+def test_lockstep_lost_frame_is_found_under_a_flood_of_foreign_frames(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """Foreign frames every 1 ms keep the receive call from ever timing out: the lost-frame check ran only after
+    an empty wait, and the controller waited as long as the flood lasted (a cangen flood on vcan: 15 min). Now it
+    runs every 50 ms whatever arrives: found after lockstep_reply_s, while the 4 s flood still goes on."""
+    res, waited = _set_5_incomplete(tmp_path, ctrl_cfg, flood_s=4.0)
+    assert res.cycles == 5 and waited < 2.0, waited
+    assert "sensor set of cycle 5 incomplete" in res.end_reason and "BENCH_TORQUE lost" in res.end_reason
+    assert sum(res.rx_stats["unknown_ids"].values()) > 50  # the flood did arrive while it waited
+
+
+def test_a_flood_on_the_bench_ids_is_no_sign_of_life(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """The bench stops after 5 complete sets; frames with its IDs and random payloads go on (an ID
+    collision): they fail E2E, so the bench counts as silent and the service ends after idle_s instead of
+    waiting for the flood to end. (The completed last set is not a pending one: it was reported as
+    "sensor set incomplete: lost" with no frame named.)"""
+    import random
+
+    from brdct_hil.service import ServiceError
+
+    codec = BusCodec.default()
+    node = load_node_config()
+    node = replace(node, bus=replace(node.bus, channel=f"silent-{uuid.uuid4()}"),
+                   timeouts=replace(node.timeouts, lockstep_reply_s=0.2, idle_s=0.5))  # fmt: skip
+    bus, peer = open_bus(node.bus), open_bus(node.bus)
+    bench, rng, stop = Bench(codec, peer), random.Random(5), threading.Event()
+    ids = [codec.frame_id(n) for n in ("BENCH_SPEED", "BENCH_TORQUE", "BENCH_ACTUATOR", "BENCH_STATUS")]
+
+    def flood() -> None:
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and not stop.is_set():
+            peer.send(can.Message(arbitration_id=rng.choice(ids), data=rng.randbytes(8), is_extended_id=False))
+            time.sleep(0.001)
+
+    try:
+        with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
+            for k in range(5):
+                bench.cycle(k)
+            bench.status()
+            flooder = threading.Thread(target=flood, daemon=True)
+            flooder.start()
+            t = time.monotonic()
+            try:
+                res = svc.run()
+                reason = res.end_reason
+            except ServiceError as exc:
+                reason = str(exc)
+            finally:
+                waited = time.monotonic() - t
+                stop.set()
+                flooder.join()
+    finally:
+        bus.shutdown()
+        peer.shutdown()
+    assert waited < 3.0, (waited, reason)  # idle_s after the last valid frame, while the 5 s flood still went on
+    # silent (no valid frame), or a colliding frame that passed CRC8 by chance started a set the flood
+    # could not complete: a lost set whose cause names the E2E refusals -- never a set without a name
+    assert "went silent" in reason or "refused by the E2E checks" in reason, reason
 
 
 def test_lockstep_set_lost_to_an_e2e_failure_names_it(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
