@@ -871,6 +871,17 @@ def _cangen_flood_shift(out: Path, vcan_channel: str, vcan_slowdown: float, in_p
     _write_json(out / "flood_summary.json", summary)
     assert len(unknown) >= 20 and during >= 100, summary
     assert sum(ecu_stats["unknown_ids"].values()) >= 100, summary
+    if ctrl["end_reason"].startswith("lockstep: sensor set of cycle"):
+        # The random 11-bit IDs hit the contract's own 7 (one frame in ~290): a colliding frame that takes a set
+        # frame's counter makes the genuine one fail E2E, or the loaded VM's socket overflows -- the set is lost
+        # and lockstep cannot go on. Detected after lockstep_reply_s and reported with its cause (never a wait
+        # for as long as the flood lasts: a controller killed after 15 min in CI once), the bench goes safe.
+        assert "lost; cause: " in ctrl["end_reason"] and ctrl["fault_bits"] & FaultBit.RX_TIMEOUT, ctrl
+        assert timings["run"]["rc"] == 1 and ecu["safe_reason"].startswith("no CTRL_CMD for cycle"), (timings, ecu)
+        summary["lost_set"] = ctrl["end_reason"]
+        summary["aborted"] = True
+        _write_json(out / "flood_summary.json", summary)
+        return summary
     # the controller kept working: it survived the flood and ended normally on the stop request
     assert ctrl["end_reason"] == "supervisor stop", ctrl
     assert ecu["end_reason"] == "scenario complete" and ecu["cycles"] == in_process["ecu"]["cycles"], ecu
