@@ -877,7 +877,10 @@ def _cangen_flood_shift(out: Path, vcan_channel: str, vcan_slowdown: float, in_p
         # and lockstep cannot go on. Detected after lockstep_reply_s and reported with its cause (never a wait
         # for as long as the flood lasts: a controller killed after 15 min in CI once), the bench goes safe.
         assert "lost; cause: " in ctrl["end_reason"] and ctrl["fault_bits"] & FaultBit.RX_TIMEOUT, ctrl
-        assert timings["run"]["rc"] == 1 and ecu["safe_reason"].startswith("no CTRL_CMD for cycle"), (timings, ecu)
+        assert timings["run"]["rc"] == 1, timings
+        # the bench, without the CTRL_CMD it waits for, goes to its own safe state: on the missing command, or on the
+        # controller's heartbeat if that timeout comes first (the controller ended after lockstep_reply_s)
+        assert ecu["safe_reason"].startswith(("no CTRL_CMD for cycle", "controller heartbeat lost")), (timings, ecu)
         summary["lost_set"] = ctrl["end_reason"]
         summary["aborted"] = True
         _write_json(out / "flood_summary.json", summary)
@@ -989,7 +992,18 @@ def test_id_collision_flood_is_a_bus_fault(vcan_channel, vcan_work_dir, vcan_slo
     e2e = bits & (FaultBit.RX_CRC | FaultBit.RX_COUNTER | FaultBit.RX_DLC_OR_UNKNOWN)
     assert (e2e or (bits & FaultBit.BENCH_SAFE_STATE and "BENCH_SPEED: bad-frame window" in trip["reason"])
             or (bits & FaultBit.RX_TIMEOUT and "BENCH_SPEED lost; cause: received but refused by the E2E" in trip["reason"])), summary
-    assert safety["state"] == "safe" and ctrl["phase"] == "ABORTED" and timings["run"]["rc"] == 1, summary
+    assert ctrl["phase"] == "ABORTED" and timings["run"]["rc"] == 1, summary
+    if safety["state"] != "safe":
+        # A set lost during the safe ramp (a flood frame that passed CRC8 took BENCH_SPEED's counter, the genuine
+        # frame then failed the counter check): lockstep has no further cycle to ramp in. The controller ends on the
+        # lost-set reason with the trip latched; the bench, without the CTRL_CMD it waits for, goes to its own
+        # safe state -- the system is safe by the bench's reaction, reported on both sides.
+        ecu = json.loads((out / "ecu_result.json").read_text())
+        summary["ecu"] = {k2: ecu[k2] for k2 in ("end_reason", "state", "safe_reason")}
+        _write_json(out / "collision_summary.json", summary)
+        assert safety["state"] == "fault" and ctrl["end_reason"].startswith("lockstep: sensor set of cycle"), summary
+        assert "lost; cause: " in ctrl["end_reason"] and ecu["state"] != "normal", summary
+        assert ecu["safe_reason"].startswith(("no CTRL_CMD for cycle", "controller heartbeat lost")), summary
     # within the bound: the bad-frame window (bad_counter_limit frames) + hold_max_cycles + 2 cycles after the
     # flood began; in the VM the flood's 1 ms gap is ~10 frames per lockstep cycle, natively ~1 (then the window
     # is a random walk of +1 bad / -1 good): 50 cycles covers both
