@@ -249,7 +249,7 @@ class BallRamp:
 
     def clutch_torque(self, theta: float, force_n: float) -> float:
         """Clutch torque from angle and actuator force, eq. 15/18-19: ``f2 - f1 F_a``."""
-        return self.f2(theta) - self.f1(theta) * force_n
+        return clutch_torque_of(theta, force_n, self.c)
 
     def friction_coefficient(self, theta: float, force_n: float) -> float | None:
         """Friction coefficient from the measured angle and force, eq. 14.
