@@ -162,3 +162,31 @@ def test_close_restores_every_thread_and_the_rttime_limit():
     finally:
         gate.set()
         worker.join()
+
+
+@needs_rt
+def test_leave_loop_drops_only_the_calling_thread():
+    """After its loop a node's thread leaves SCHED_FIFO (the shutdown's slow work -- writer drain, run-log
+    decode -- ran into RLIMIT_RTTIME at FIFO); another node's loop thread in the process keeps it."""
+    import threading
+
+    seen: dict[str, int] = {}
+    go, done = threading.Event(), threading.Event()
+
+    def other_loop() -> None:
+        go.wait(5)
+        seen["other"] = os.sched_getscheduler(0)
+        done.set()
+
+    with apply_realtime(RealtimeConfig(enabled=True, priority=1, mlockall=False, gc="normal")) as rt:
+        assert rt.rt_active and os.sched_getscheduler(0) == os.SCHED_FIFO, rt.report
+        th = threading.Thread(target=other_loop)
+        th.start()  # inherits SCHED_FIFO
+        rt.leave_loop()
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER and rt.runaway is None
+        go.set()
+        assert done.wait(5)
+        th.join(5)
+        assert seen["other"] == os.SCHED_FIFO
+        rt.leave_loop()  # idempotent
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER

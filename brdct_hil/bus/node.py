@@ -271,6 +271,8 @@ class BusNode:
                 self._on_runaway(n, reason)
             if self._rt_after_cycle(n):
                 break
+        if self.rt is not None:
+            self.rt.leave_loop()  # the shutdown (writer drain, run-log decode) at normal priority
         self._rt_end()
 
     def receive(self, msg: can.Message, t_s: float) -> None:

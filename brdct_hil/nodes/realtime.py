@@ -96,6 +96,19 @@ class RealtimeSession:
         LOG.error("realtime: %s; dropped to SCHED_OTHER", reason)
 
     # ---------------------------------------------------------------- at the end
+    def leave_loop(self) -> None:
+        """The calling thread's loop is over: it goes back to SCHED_OTHER before the shutdown's slow work
+        (draining the writer, decoding the run log at close, the statistics: up to seconds of CPU after a
+        long run, which at SCHED_FIFO ran into RLIMIT_RTTIME and printed a false runaway error). Only this
+        thread: another node's loop in the same process (the in-process soft-HIL) keeps its priority."""
+        if not self.rt_active:
+            return
+        try:
+            if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError as exc:
+            LOG.debug("realtime: could not leave SCHED_FIFO after the loop (%s)", exc)
+
     def close(self) -> None:
         """Back to normal scheduling and garbage collection (the process may go on, e.g. tests)."""
         if self.rt_active:
@@ -194,9 +207,14 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
         rttime_before = (rttime_before[1], rttime_before[1])
     if cfg.policy != "other":
         limit_us = int(cfg.runaway_ms * 1e3)
+        soft, hard = limit_us, 4 * limit_us
+        cur_hard = resource.getrlimit(resource.RLIMIT_RTTIME)[1]
+        if cur_hard != resource.RLIM_INFINITY and hard > cur_hard:
+            # a lower hard limit (an earlier session's, not restorable without CAP_SYS_RESOURCE): kept, the guard within it
+            soft, hard = min(soft, cur_hard), cur_hard
         try:
             # kernel guard first: an RT thread that never blocks gets SIGXCPU, then SIGKILL at 4x
-            resource.setrlimit(resource.RLIMIT_RTTIME, (limit_us, 4 * limit_us))
+            resource.setrlimit(resource.RLIMIT_RTTIME, (soft, hard))
             if threading.current_thread() is threading.main_thread():
                 signal.signal(signal.SIGXCPU, _on_sigxcpu)
         except (OSError, ValueError) as exc:
