@@ -277,6 +277,7 @@ class RxChecks:
                 self._msgs[frame].gradients.append((signal, step))
         self._set = tuple(n for n in SENSOR_SET if n in self._msgs)
         self._set_offsets: tuple[int, ...] | None = None
+        self._set_recent_s = tuple(1.5 * codec.cycle_time_s(n) for n in self._set)  # a frame this young counts as recent
         self._set_max = params.plausibility.set_skew_max_frames
         self._set_reason: str | None = None
         if params.stuck.enabled:
@@ -549,16 +550,19 @@ class RxChecks:
                 c0 = counters[0]
                 self._set_offsets = tuple(counter_delta(c, c0) for c in counters)  # type: ignore[operator]
             return 0
+        age = mon.age_s
         recent = [
-            counter_delta(c, off)
-            for n, c, off in zip(names, counters, self._set_offsets)
-            if c is not None and mon.age_s(n, t_s) <= 1.5 * self.codec.cycle_time_s(n)
+            (c - off) % COUNTER_MODULO  # counter_delta(c, off)
+            for n, c, off, young in zip(names, counters, self._set_offsets, self._set_recent_s)
+            if c is not None and age(n, t_s) <= young
         ]
-        worst = 0
-        for a in recent:
-            for b in recent:
-                d = counter_delta(a, b)
-                worst = max(worst, min(d, COUNTER_MODULO - d))
+        worst = 0  # the largest circular distance of any two (min(d, M - d) is symmetric: each pair once)
+        for i, a in enumerate(recent):
+            for b in recent[i + 1:]:
+                d = (a - b) % COUNTER_MODULO
+                d = min(d, COUNTER_MODULO - d)
+                if d > worst:
+                    worst = d
         if worst <= self._set_max:
             return 0
         self._count("set_skew")
