@@ -8,7 +8,7 @@ virtual bench, realtime, SCHED_FIFO 70 on the other CPU) and ``brdct-hil run`` (
 ``--duration`` seconds of bench time (the up-shift in the first 2.6 s, then second gear):
 
 * ``quiet``: the controller with its realtime set-up (SCHED_FIFO 80, pinned to ``--cpu``,
-  ``mlockall``, GC frozen; ``required: true``);
+  ``mlockall``, GC frozen, ``cpu_dma_latency_us: 0``; ``required: true``);
 * ``stress``: the same while ``stress-ng --cpu 2`` runs (installed with apt-get when missing);
 * ``rt_off``: the same as quiet with the controller's realtime set-up off (SCHED_OTHER, no pinning).
 
@@ -70,7 +70,7 @@ def _configs(out: Path, duration_s: float, rt_on: bool, cpu: int, other_cpu: int
         timeouts=dataclasses.replace(node.timeouts, start_s=60.0),
     )  # fmt: skip
     ctrl = dataclasses.replace(node, realtime=RealtimeConfig(enabled=rt_on, policy="fifo", priority=80, cpus=[cpu], mlockall=True,
-                                                             gc="freeze", required=True))  # fmt: skip
+                                                             gc="freeze", required=True, cpu_dma_latency_us=0))  # fmt: skip
     ecu = dataclasses.replace(node, realtime=RealtimeConfig(enabled=True, policy="fifo", priority=70, cpus=[other_cpu], mlockall=True,
                                                             gc="freeze", required=False))  # fmt: skip
     paths = []

@@ -64,3 +64,5 @@ realtime:                     # process set-up at start (brdct_hil/nodes/realtim
   gc: freeze                  # start-up objects frozen, no automatic collection in the loop; safe points collect
   required: false             # true: a refused part (no CAP_SYS_NICE, no CPU 1) is an error, exit 2
   runaway_ms: 50.0            # a cycle (or a run without blocking) longer than this: SCHED_OTHER + DEADLINE_OVERRUN fault
+  cpu_dma_latency_us: 0       # PM QoS (/dev/cpu_dma_latency, root): no CPU idle state with a wake-up latency while
+                              # running (a cycle after an idle wait ran 2-3x slower here); system-wide, costs power

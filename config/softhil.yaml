@@ -73,3 +73,4 @@ realtime:                     # process set-up at start of `run` / `sim-ecu` / r
   gc: freeze                  # normal | freeze | disable
   required: false             # true: a part that cannot be applied is an error (exit 2)
   runaway_ms: 50.0            # a cycle longer than this drops to SCHED_OTHER with a DEADLINE_OVERRUN fault
+  cpu_dma_latency_us: null    # e.g. 0: hold /dev/cpu_dma_latency (root) so idle CPUs never sleep deep; null = leave

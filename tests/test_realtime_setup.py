@@ -9,6 +9,7 @@ from __future__ import annotations
 import gc
 import os
 import shutil
+import struct
 import subprocess
 import sys
 import textwrap
@@ -17,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from brdct_hil.errors import ConfigError, UserError
-from brdct_hil.nodes.realtime import RealtimeConfig, apply_realtime
+from brdct_hil.nodes.realtime import CPU_DMA_LATENCY, RealtimeConfig, apply_realtime
 from brdct_hil.params import from_mapping
 
 REPO = Path(__file__).resolve().parents[1]
@@ -44,6 +45,9 @@ needs_rt = pytest.mark.skipif(not _can_fifo(), reason="this process may not use 
         ({"gc": "sometimes"}, "gc"),
         ({"cpus": [-1]}, "cpus"),
         ({"runaway_ms": 0.0}, "runaway_ms"),
+        ({"cpu_dma_latency_us": -1}, "cpu_dma_latency_us"),
+        ({"cpu_dma_latency_us": 200_000}, "cpu_dma_latency_us"),
+        ({"cpu_dma_latency_us": True}, "cpu_dma_latency_us"),
         ({"bogus": 1}, "bogus"),
     ],
 )
@@ -190,3 +194,40 @@ def test_leave_loop_drops_only_the_calling_thread():
         assert seen["other"] == os.SCHED_FIFO
         rt.leave_loop()  # idempotent
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+def _qos_now() -> int | None:
+    """The machine's current PM QoS CPU latency bound [us] (reading the device gives the aggregate)."""
+    try:
+        with open(CPU_DMA_LATENCY, "rb") as f:
+            return int(struct.unpack("i", f.read(4))[0])
+    except OSError:
+        return None
+
+
+@pytest.mark.skipif(_qos_now() is None, reason=f"{CPU_DMA_LATENCY} not readable here")
+def test_cpu_dma_latency_is_held_while_the_session_lasts():
+    """``cpu_dma_latency_us: 0``: the request stands while the session is open (the aggregate reads 0) and
+    is withdrawn when it closes; None leaves the machine alone."""
+    before = _qos_now()
+    assert before != 0, "another process holds a 0 us request: cannot tell this session's apart"
+    with apply_realtime(RealtimeConfig(enabled=True, policy="other", mlockall=False, gc="normal", cpu_dma_latency_us=0)) as rt:
+        assert "cpu_dma_latency 0 us" in rt.report.applied and _qos_now() == 0
+    assert _qos_now() == before
+    with apply_realtime(RealtimeConfig(enabled=True, policy="other", mlockall=False, gc="normal")) as rt:
+        assert not any("cpu_dma_latency" in a for a in rt.report.applied) and _qos_now() == before
+
+
+def test_cpu_dma_latency_refused_is_one_line_or_an_error_when_required(caplog, tmp_path):
+    """No PM QoS device (a container) or no permission (not root): one line, the session goes on;
+    ``required: true``: the error."""
+    from brdct_hil.nodes.realtime import RealtimeReport, _cpu_dma_latency
+
+    missing = str(tmp_path / "no_such_device")
+    report = RealtimeReport()
+    cfg = RealtimeConfig(enabled=True, cpu_dma_latency_us=0)
+    assert _cpu_dma_latency(cfg, report, missing) is None
+    assert len(report.problems) == 1 and "cpu_dma_latency 0 us refused" in report.problems[0] and "needs root" in report.problems[0]
+    assert "cpu_dma_latency 0 us refused" in caplog.text
+    with pytest.raises(UserError, match=r"realtime \(required\): cpu_dma_latency 0 us refused"):
+        _cpu_dma_latency(RealtimeConfig(enabled=True, cpu_dma_latency_us=0, required=True), RealtimeReport(), missing)

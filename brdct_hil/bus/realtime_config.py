@@ -27,6 +27,9 @@ class RealtimeConfig:
     gc: str = "freeze"  # normal | freeze (gc.freeze + no automatic collection) | disable
     required: bool = False  # true: a part that cannot be applied is an error (exit 2)
     runaway_ms: float = 50.0  # a cycle (or RT run without blocking) longer than this -> SCHED_OTHER + fault
+    # PM QoS: hold /dev/cpu_dma_latency at this many us while the process runs (0: no CPU idle state with a
+    # wake-up latency, as cyclictest does); None: leave the machine's idle states alone. System-wide.
+    cpu_dma_latency_us: int | None = None
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
@@ -40,4 +43,7 @@ class RealtimeConfig:
             errors.append(("cpus", "must be a list of CPU numbers >= 0"))
         if not 1.0 <= self.runaway_ms <= 10_000.0:
             errors.append(("runaway_ms", "must be within 1..10000 ms"))
+        lat = self.cpu_dma_latency_us
+        if lat is not None and (not isinstance(lat, int) or isinstance(lat, bool) or not 0 <= lat <= 100_000):
+            errors.append(("cpu_dma_latency_us", f"must be null or an integer within 0..100000 us, got {lat!r}"))
         return errors

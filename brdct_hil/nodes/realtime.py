@@ -17,7 +17,13 @@ A SCHED_FIFO loop must never starve the machine. Three guards, from the outside 
    to SCHED_OTHER and records the fault; the node reports it and goes to its safe state.
 
 The loop never busy-waits: it sleeps until its deadline (a spin for the last 200 us
-measured worse on these machines). The garbage collector: ``freeze`` moves everything allocated at
+measured worse on these machines). Sleeping has a cost of its own: a CPU that goes idle between
+cycles runs the next cycle from cold (on these VMs the vCPU halts; the same service cycle took
+p50 211-257 us after a 0.8 ms sleep, 79-83 us without). ``cpu_dma_latency_us: 0`` holds the PM QoS
+request of ``/dev/cpu_dma_latency`` for the session (as ``cyclictest`` does): the idle CPU polls
+instead of entering a state with a wake-up latency (after a sleep then 94 us; the realtime
+benchmark's cycle work p99 halved, ``benchmarks/host_effect.py``, README). It is system-wide and
+costs power; the request ends when the session closes (or the process dies). The garbage collector: ``freeze`` moves everything allocated at
 start-up out of the collector's reach (``gc.freeze``) and disables automatic collection inside the
 loop; :meth:`RealtimeSession.safe_point` collects the youngest generation when a cycle has slack.
 """
@@ -29,6 +35,7 @@ import logging
 import os
 import resource
 import signal
+import struct
 import threading
 from dataclasses import dataclass, field
 from typing import Any
@@ -67,6 +74,7 @@ class RealtimeSession:
         self._locked = "mlockall" in report.applied
         self._rttime: tuple[int, int] | None = None  # RLIMIT_RTTIME before apply_realtime, restored by close()
         self._affinity: set[int] | None = None  # the CPUs before apply_realtime pinned the thread, restored by close()
+        self._qos_fd: int | None = None  # /dev/cpu_dma_latency, held open while the request stands
 
     # ---------------------------------------------------------------- in the loop
     def end_cycle(self, work_s: float) -> bool:
@@ -111,6 +119,12 @@ class RealtimeSession:
 
     def close(self) -> None:
         """Back to normal scheduling and garbage collection (the process may go on, e.g. tests)."""
+        if self._qos_fd is not None:  # closing the file withdraws the PM QoS request
+            try:
+                os.close(self._qos_fd)
+            except OSError:
+                pass
+            self._qos_fd = None
         if self.rt_active:
             for tid in _thread_ids():  # threads started while realtime inherited the policy
                 try:
@@ -168,6 +182,30 @@ def _problem(report: RealtimeReport, cfg: RealtimeConfig, text: str) -> None:
     LOG.warning("realtime: %s; continuing without it", text)
 
 
+#: The PM QoS device: an int32 written to it is a CPU wake-up latency bound [us] while the file is open.
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
+
+
+def _cpu_dma_latency(cfg: RealtimeConfig, report: RealtimeReport, device: str = CPU_DMA_LATENCY) -> int | None:
+    """Hold the PM QoS request ``cfg.cpu_dma_latency_us`` (the open file descriptor), or None."""
+    if cfg.cpu_dma_latency_us is None:
+        return None
+    try:
+        fd = os.open(device, os.O_WRONLY | os.O_CLOEXEC)
+    except OSError as exc:
+        _problem(report, cfg, f"cpu_dma_latency {cfg.cpu_dma_latency_us} us refused: {device}: {exc.strerror or exc}"
+                              " (needs root; CPU idle states left as they are)")  # fmt: skip
+        return None
+    try:
+        os.write(fd, struct.pack("i", cfg.cpu_dma_latency_us))
+    except OSError as exc:
+        os.close(fd)
+        _problem(report, cfg, f"cpu_dma_latency {cfg.cpu_dma_latency_us} us refused: {device}: {exc.strerror or exc}")
+        return None
+    report.applied.append(f"cpu_dma_latency {cfg.cpu_dma_latency_us} us")
+    return fd
+
+
 def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
     """Apply ``cfg`` to this process; UserError when ``required`` and a part is refused."""
     report = RealtimeReport()
@@ -200,35 +238,42 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
         gc.freeze()
         gc.disable()
         report.applied.append(f"gc {cfg.gc}")
+    qos_fd = _cpu_dma_latency(cfg, report)  # before the priority: a required refusal leaves no SCHED_FIFO behind
     rt_active = False
     rttime_before = resource.getrlimit(resource.RLIMIT_RTTIME)
     if rttime_before[1] != resource.RLIM_INFINITY and not 0 <= rttime_before[0] <= rttime_before[1]:
         # after a SIGXCPU the kernel raises the soft limit by 1 s, past the hard one: not restorable as is
         rttime_before = (rttime_before[1], rttime_before[1])
-    if cfg.policy != "other":
-        limit_us = int(cfg.runaway_ms * 1e3)
-        soft, hard = limit_us, 4 * limit_us
-        cur_hard = resource.getrlimit(resource.RLIMIT_RTTIME)[1]
-        if cur_hard != resource.RLIM_INFINITY and hard > cur_hard:
-            # a lower hard limit (an earlier session's, not restorable without CAP_SYS_RESOURCE): kept, the guard within it
-            soft, hard = min(soft, cur_hard), cur_hard
-        try:
-            # kernel guard first: an RT thread that never blocks gets SIGXCPU, then SIGKILL at 4x
-            resource.setrlimit(resource.RLIMIT_RTTIME, (soft, hard))
-            if threading.current_thread() is threading.main_thread():
-                signal.signal(signal.SIGXCPU, _on_sigxcpu)
-        except (OSError, ValueError) as exc:
-            _problem(report, cfg, f"RLIMIT_RTTIME refused ({exc}); not raising the priority without it")
-        else:
+    try:
+        if cfg.policy != "other":
+            limit_us = int(cfg.runaway_ms * 1e3)
+            soft, hard = limit_us, 4 * limit_us
+            cur_hard = resource.getrlimit(resource.RLIMIT_RTTIME)[1]
+            if cur_hard != resource.RLIM_INFINITY and hard > cur_hard:
+                # a lower hard limit (an earlier session's, not restorable without CAP_SYS_RESOURCE): kept, the guard within it
+                soft, hard = min(soft, cur_hard), cur_hard
             try:
-                os.sched_setscheduler(0, POLICIES[cfg.policy], os.sched_param(cfg.priority))
-                rt_active = True
-                report.applied.append(f"SCHED_{cfg.policy.upper()} {cfg.priority}")
-            except PermissionError:
-                _problem(report, cfg, f"SCHED_{cfg.policy.upper()} {cfg.priority} not permitted (needs root or CAP_SYS_NICE)")
-            except OSError as exc:
-                _problem(report, cfg, f"SCHED_{cfg.policy.upper()} {cfg.priority} refused: {exc.strerror}")
+                # kernel guard first: an RT thread that never blocks gets SIGXCPU, then SIGKILL at 4x
+                resource.setrlimit(resource.RLIMIT_RTTIME, (soft, hard))
+                if threading.current_thread() is threading.main_thread():
+                    signal.signal(signal.SIGXCPU, _on_sigxcpu)
+            except (OSError, ValueError) as exc:
+                _problem(report, cfg, f"RLIMIT_RTTIME refused ({exc}); not raising the priority without it")
+            else:
+                try:
+                    os.sched_setscheduler(0, POLICIES[cfg.policy], os.sched_param(cfg.priority))
+                    rt_active = True
+                    report.applied.append(f"SCHED_{cfg.policy.upper()} {cfg.priority}")
+                except PermissionError:
+                    _problem(report, cfg, f"SCHED_{cfg.policy.upper()} {cfg.priority} not permitted (needs root or CAP_SYS_NICE)")
+                except OSError as exc:
+                    _problem(report, cfg, f"SCHED_{cfg.policy.upper()} {cfg.priority} refused: {exc.strerror}")
+    except UserError:  # required and refused: the PM QoS request goes with the failed set-up
+        if qos_fd is not None:
+            os.close(qos_fd)
+        raise
     session = RealtimeSession(cfg, report, rt_active=rt_active)
+    session._qos_fd = qos_fd
     if resource.getrlimit(resource.RLIMIT_RTTIME) != rttime_before:
         session._rttime = rttime_before
     session._gc_was_enabled = gc_was_enabled
