@@ -1,7 +1,7 @@
 """How much of the realtime cycle is the host, not the code: the same service cycle timed under four
 patterns of the machine's activity, printed as JSON.
 
-    python benchmarks/host_effect.py [--cpu N] [--repeat R]
+    python benchmarks/host_effect.py [--cpu N] [--repeat R] [--qos]
 
 The controller's service cycle (:meth:`brdct_hil.service.ControllerService.cycle`: RX checks, core,
 TX gate, encode and send, trace row; run log off) is timed over the default lockstep soft-HIL on the
@@ -14,11 +14,13 @@ virtual bus (2600 cycles), the process pinned to ``--cpu``:
 * ``sleep_before_cycle``: the loop itself sleeps 0.8 ms before each cycle (the realtime loop's
   pattern: it waits for the next sensor set), the other CPU idle.
 
-On the 2-core VMs this project is measured on (three runs, p50): other_idle 79-83 us, other_busy
-81-124, other_periodic_1khz 87-125, sleep_before_cycle 211-257; with a ``cpu_dma_latency`` request
-of 0 us held meanwhile (the realtime set-up's ``cpu_dma_latency_us``) 72-75, 73-77, 73 and 94 us.
-A loop that sleeps between cycles runs them from cold (the vCPU halts when idle), which is most of
-why ``benchmarks/realtime.py``'s cycle work is 1.5-3x the lockstep figure. Each helper process has
+On the 2-core VMs this project is measured on (two runs each, p50): other_idle 72-78 us, other_busy
+73-77, other_periodic_1khz 82-127, sleep_before_cycle 149-176 (p99 477-512); with a
+``cpu_dma_latency`` request of 0 us held (``--qos``; the realtime set-up's ``cpu_dma_latency_us``)
+72-79, 72-80, 73-83 and 86-96 (p99 284-291). A loop that sleeps between cycles runs them from cold
+(the vCPU halts when idle): part of why ``benchmarks/realtime.py``'s cycle work is above the lockstep
+figure. ``--qos`` holds that request
+(0 us) through the realtime set-up for the whole run. Each helper process has
 a wall-clock limit and is killed when its condition ends.
 """
 
@@ -41,10 +43,17 @@ from brdct_hil.bus.timing import percentiles  # noqa: E402
 
 CONDITIONS = ("other_idle", "other_busy", "other_periodic_1khz", "sleep_before_cycle")
 
-_BUSY = "while True:\n    pass\n"
+#: Helper loops on the other CPU; each ends by itself after its limit (argv[1] seconds) and is killed when done.
+_BUSY = (
+    "import sys, time\n"
+    "end = time.monotonic() + float(sys.argv[1])\n"
+    "while time.monotonic() < end:\n"
+    "    pass\n"
+)
 _PERIODIC = (
-    "import time\n"
-    "while True:\n"
+    "import sys, time\n"
+    "stop = time.monotonic() + float(sys.argv[1])\n"
+    "while time.monotonic() < stop:\n"
     "    time.sleep(0.0008)\n"
     "    end = time.perf_counter() + 0.0002\n"
     "    while time.perf_counter() < end:\n"
@@ -53,8 +62,9 @@ _PERIODIC = (
 
 
 def _helper(code: str, cpu: int, limit_s: float) -> subprocess.Popen[bytes]:
-    return subprocess.Popen(["timeout", f"{limit_s:.0f}", sys.executable, "-c", code], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, preexec_fn=lambda: os.sched_setaffinity(0, {cpu}))  # fmt: skip
+    """``code`` in its own interpreter pinned to ``cpu`` (no wrapper process: killing it kills the loop)."""
+    return subprocess.Popen([sys.executable, "-c", code, str(limit_s)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            preexec_fn=lambda: os.sched_setaffinity(0, {cpu}))  # fmt: skip
 
 
 def time_cycles(sleep_s: float) -> list[float]:
@@ -93,11 +103,30 @@ def main(argv: list[str] | None = None) -> int:
     cpus = sorted(os.sched_getaffinity(0))
     ap.add_argument("--cpu", type=int, default=cpus[-1], help="the measured process's CPU (default the last one)")
     ap.add_argument("--repeat", type=int, default=2, help="shifts per condition (default 2)")
+    ap.add_argument("--qos", action="store_true", help="hold a 0 us /dev/cpu_dma_latency request meanwhile (needs root)")
     args = ap.parse_args(argv)
     if len(cpus) < 2:
         raise SystemExit("host_effect benchmark: needs two CPUs")
     other = next(c for c in cpus if c != args.cpu)
     os.sched_setaffinity(0, {args.cpu})
+    from brdct_hil.nodes.realtime import RealtimeConfig, apply_realtime
+
+    from brdct_hil.errors import UserError
+
+    try:
+        session = apply_realtime(RealtimeConfig(enabled=args.qos, policy="other", mlockall=False, gc="normal",
+                                                cpu_dma_latency_us=0, required=True))  # fmt: skip
+    except UserError as exc:
+        raise SystemExit(f"host_effect benchmark: --qos: {exc}") from None
+    with session:
+        doc = _measure(args.cpu, other, args.repeat)
+    doc["_meta"] = {"cpu": args.cpu, "other_cpu": other, "qos_0us": args.qos, "python": platform.python_version(),
+                    "loadavg": os.getloadavg()}  # fmt: skip
+    print(json.dumps(doc, indent=2))
+    return 0
+
+
+def _measure(cpu: int, other: int, repeat: int) -> dict[str, object]:
     time_cycles(0.0)  # warm-up: imports, the numba cache, the DBC
     doc: dict[str, object] = {}
     for cond in CONDITIONS:
@@ -108,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
             if proc is not None:
                 time.sleep(0.3)
             samples: list[float] = []
-            for _ in range(args.repeat):
+            for _ in range(repeat):
                 samples += time_cycles(0.0008 if cond == "sleep_before_cycle" else 0.0)
         finally:
             if proc is not None:
@@ -117,9 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         tail = percentiles([v * 1e6 for v in samples])
         doc[cond] = {"cycles": len(samples), "cycle_us": {k: None if tail.get(src) is None else round(tail[src], 1)
                                                           for k, src in (("p50", "p50"), ("p99", "p99"), ("max", "max"))}}  # fmt: skip
-    doc["_meta"] = {"cpu": args.cpu, "other_cpu": other, "python": platform.python_version(), "loadavg": os.getloadavg()}
-    print(json.dumps(doc, indent=2))
-    return 0
+    return doc
 
 
 if __name__ == "__main__":

@@ -279,14 +279,15 @@ class ControllerService(BusNode):
         if dec.status is FrameStatus.ERROR_FRAME:  # SocketCAN error frame: bus health (bus-off, error passive)
             self.safety.receive_error_frame(error_frame_of(msg), t_s)  # type: ignore[arg-type]
             return
-        if dec.name is not None and dec.name in contract.SENSOR_SET or dec.name == "BENCH_STATUS":
-            self._last_bench_mono = self.clock()
+        bench = dec.name is not None and dec.name in contract.SENSOR_SET or dec.name == "BENCH_STATUS"
+        if bench:
+            self._last_bench_mono = self._arrival_mono(msg)
         # lockstep: the receive stamp too (a foreign node's rate is judged per cycle or per wall second, the longer)
         if not self.safety.receive(dec, t_s, msg.timestamp if self.lockstep else None):  # E2E failed: counted, in CTRL_STATUS
             return
         name = dec.name
-        if name in contract.SENSOR_SET or name == "BENCH_STATUS":
-            self._last_valid_bench_mono = self.clock()  # a flood's frames on the bench's IDs fail E2E: no sign of life
+        if bench:
+            self._last_valid_bench_mono = self._last_bench_mono  # a flood's frames on the bench's IDs fail E2E: no sign of life
         if name == "SUPERVISOR_REQ":
             self._supervisor(dec.signals)
         elif not self.lockstep:
@@ -304,7 +305,7 @@ class ControllerService(BusNode):
                 if len(self._late) == len(self.sensor_set.names) and self.ticker is not None:
                     self.ticker.reanchor(t_s + self._t0, self.node.timing.fallback_s)  # t_s: its receive time
                     self._late.clear()
-        elif self.lockstep and (name in self.sensor_set.names) and self._note_set_frame() and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
+        elif self.lockstep and (name in self.sensor_set.names) and self._note_set_frame(msg) and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
             k = self.cycles.advance(dec.counter)  # type: ignore[arg-type]
             self.cycle(k * self.dt, k)
             if self.node.service.max_duration_s is not None and k * self.dt >= self.node.service.max_duration_s:
@@ -333,9 +334,22 @@ class ControllerService(BusNode):
         self._late.clear()  # frames of the covered period that came before this cycle
         self._set_counter = None
 
-    def _note_set_frame(self) -> bool:
-        self._set_progress = self.clock()
+    def _note_set_frame(self, msg: can.Message) -> bool:
+        self._set_progress = self._arrival_mono(msg)
         return True
+
+    def _arrival_mono(self, msg: can.Message) -> float:
+        """When ``msg`` reached the host, on the monotonic clock (from its receive stamp; the read time without one).
+
+        Frames are read in the order they arrived, so the arrival of the frame read last bounds what can still
+        be queued: the lost-set and silent-bench checks judge on it, not on when frames were read (a loop held
+        up behind a backlog read a set frame late and called its partners lost while they were queued).
+        """
+        now = self.clock()
+        ts = msg.timestamp
+        if not ts:
+            return now
+        return min(now, now - (self.wall_clock() - ts))
 
     def _supervisor(self, sig: Any) -> None:
         shift = int(sig["ShiftRequest"])
@@ -557,8 +571,10 @@ class ControllerService(BusNode):
 
     # -- loops ------------------------------------------------------------------------------
 
-    def _check_peer(self) -> None:
-        now = self.clock()
+    def _check_peer(self, now: float | None = None) -> None:
+        """The bench's sign of life and (lockstep) a lost set frame, judged at ``now``: the arrival time of the
+        frame read last, or the current time when the receive queue is empty (default)."""
+        now = self.clock() if now is None else now
         to = self.node.timeouts
         dropped = self.rxq.poll()
         if dropped:  # the kernel's receive queue overflowed: frames lost before we could read them
@@ -567,11 +583,14 @@ class ControllerService(BusNode):
                         bus_label(self.node.bus), dropped, self.rxq.buffer_bytes)
         if self.lockstep and self._lost_set_frame(now):
             return
-        if self._last_bench_mono is None:
+        if self._last_valid_bench_mono is None:
             if now - self._t0 > to.start_s:
-                raise ServiceError(f"no frames from the bench within {to.start_s:g} s on {bus_label(self.node.bus)}")
-        elif now - (self._last_valid_bench_mono or self._last_bench_mono) > to.idle_s:
-            raise ServiceError(f"the bench went silent for {to.idle_s:g} s on {bus_label(self.node.bus)} (no valid frame; "
+                if self._last_bench_mono is None:
+                    raise ServiceError(f"no frames from the bench within {to.start_s:g} s on {bus_label(self.node.bus)}")
+                raise ServiceError(f"no valid frames from the bench within {to.start_s:g} s on {bus_label(self.node.bus)} "
+                                   "(frames on its IDs came, every one refused by the E2E checks)")
+        elif now - self._last_valid_bench_mono > to.idle_s:
+            raise ServiceError(f"the bench went silent for {to.idle_s:g} s on {bus_label(self.node.bus)} (no E2E-valid frame; "
                                f"last cycle {self.k})")
 
     def _lost_set_frame(self, now: float) -> bool:
@@ -647,7 +666,7 @@ class ControllerService(BusNode):
         now = self.clock()
         if msg is None or now - self._peer_checked_mono >= _PEER_CHECK_S:
             self._peer_checked_mono = now
-            self._check_peer()
+            self._check_peer(None if msg is None else self._arrival_mono(msg))
 
     # realtime (the base's loop): absolute-deadline ticks; with ``timing.trigger: sensor_set`` a cycle starts
     # as soon as the sensor set is complete with new counters, and on the (re-anchored) deadline only when it

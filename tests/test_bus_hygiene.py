@@ -202,3 +202,78 @@ def test_lockstep_set_lost_to_an_e2e_failure_names_it(tmp_path: Path, ctrl_cfg) 
     assert res.cycles == 5 and "BENCH_TORQUE lost" in res.end_reason
     assert "cause: received but refused by the E2E checks (so far: BENCH_TORQUE 1 bad CRC, 0 bad counter, 0 bad DLC)" in res.end_reason
     assert res.fault_bits & FaultBit.RX_TIMEOUT
+
+
+def test_a_set_behind_a_backlog_is_not_called_lost(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """The controller is held up (0.3 s > lockstep_reply_s) on a foreign frame that came between set 5's
+    first frame and the other two, which are queued behind it: the check judges on when frames arrived,
+    not when they were read, so set 5 completes (it was reported "BENCH_ACTUATOR, BENCH_TORQUE lost;
+    cause: never received" while both sat in the queue); then the bench's silence ends the run."""
+    from brdct_hil.service import ServiceError
+
+    codec = BusCodec.default()
+    node = load_node_config()
+    node = replace(node, bus=replace(node.bus, channel=f"backlog-{uuid.uuid4()}"),
+                   timeouts=replace(node.timeouts, lockstep_reply_s=0.2, idle_s=1.0))  # fmt: skip
+    bus, peer = open_bus(node.bus), open_bus(node.bus)
+    bench = Bench(codec, peer)
+    try:
+        with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
+            orig = svc.receive
+
+            def held_up(msg: can.Message, t_s: float) -> None:
+                if msg.arbitration_id == 0x333:
+                    time.sleep(0.3)  # descheduled, or busy, while the rest of set 5 is queued
+                orig(msg, t_s)
+
+            svc.receive = held_up  # type: ignore[method-assign]
+            for k in range(5):
+                bench.cycle(k)
+            bench.status()
+            w = bench.w
+            bench.send("BENCH_SPEED", {"PsSpeed": w, "Clutch2Speed": w * 8.34 / 15.4, "WheelSpeed": w / 15.4}, 5)
+            peer.send(can.Message(arbitration_id=0x333, data=bytes(8), is_extended_id=False))
+            bench.send("BENCH_ACTUATOR", {"Act1Angle": 0.05, "Act2Angle": 0.0, "Act1Force": 250.0, "Act2Force": 0.0}, 5)
+            bench.send("BENCH_TORQUE", {"PsTorque": 17.0, "DriveTorque": 250.0}, 5)
+            with pytest.raises(ServiceError, match="went silent") as err:
+                svc.run()
+            assert svc.k == 5 and svc.lost_frame is None, (svc.k, svc.lost_frame, err.value)
+    finally:
+        bus.shutdown()
+        peer.shutdown()
+
+
+def test_a_bench_sending_only_invalid_frames_is_not_waited_for(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """Only bad-CRC BENCH_STATUS frames (a wrong CRC or data ID on the bench): they are no sign of life at
+    start either -- the service ends after start_s naming the E2E refusals, not after the flood."""
+    from brdct_hil.service import ServiceError
+
+    codec = BusCodec.default()
+    node = load_node_config()
+    node = replace(node, bus=replace(node.bus, channel=f"nostart-{uuid.uuid4()}"),
+                   timeouts=replace(node.timeouts, start_s=0.5, lockstep_reply_s=0.2, idle_s=0.5))  # fmt: skip
+    bus, peer = open_bus(node.bus), open_bus(node.bus)
+    fid, stop = codec.frame_id("BENCH_STATUS"), threading.Event()
+
+    def flood() -> None:
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end and not stop.is_set():
+            peer.send(can.Message(arbitration_id=fid, data=bytes(8), is_extended_id=False))  # CRC8 of zeros is not 0
+            time.sleep(0.001)
+
+    try:
+        with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
+            flooder = threading.Thread(target=flood, daemon=True)
+            flooder.start()
+            t = time.monotonic()
+            try:
+                with pytest.raises(ServiceError, match=r"no valid frames from the bench within 0.5 s .*refused by the E2E"):
+                    svc.run()
+            finally:
+                waited = time.monotonic() - t
+                stop.set()
+                flooder.join()
+    finally:
+        bus.shutdown()
+        peer.shutdown()
+    assert waited < 2.0, waited

@@ -231,3 +231,27 @@ def test_cpu_dma_latency_refused_is_one_line_or_an_error_when_required(caplog, t
     assert "cpu_dma_latency 0 us refused" in caplog.text
     with pytest.raises(UserError, match=r"realtime \(required\): cpu_dma_latency 0 us refused"):
         _cpu_dma_latency(RealtimeConfig(enabled=True, cpu_dma_latency_us=0, required=True), RealtimeReport(), missing)
+
+
+def test_rttime_guard_keeps_sigxcpu_before_sigkill_under_a_lower_hard_limit():
+    """A hard RLIMIT_RTTIME an earlier session lowered cannot be raised again without CAP_SYS_RESOURCE: the
+    guard stays within it with the soft limit at most half of it (SIGXCPU, the drop to SCHED_OTHER, comes
+    before SIGKILL; soft == hard killed a spinning loop with no safe command); too low: refused. In a child:
+    the limits it lowers stay lowered."""
+    code = """
+        import resource
+        from brdct_hil.nodes.realtime import _rttime_guard
+        print("free", _rttime_guard(50000))
+        resource.setrlimit(resource.RLIMIT_RTTIME, (30000, 30000))
+        print("lower", _rttime_guard(50000), resource.getrlimit(resource.RLIMIT_RTTIME))
+        resource.setrlimit(resource.RLIMIT_RTTIME, (1000, 1000))
+        try:
+            _rttime_guard(50000)
+        except ValueError:
+            print("refused")
+    """
+    res = _child(code)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.splitlines()
+    # the first: (50000, 200000), or within the hard limit the child inherited (earlier in-process sessions lowered it)
+    assert lines[0].startswith("free (") and lines[1] == "lower (15000, 30000) (15000, 30000)" and lines[2] == "refused", res.stdout

@@ -257,22 +257,24 @@ class BusNode:
         t0 = ticker.t0
         self._rt_begin(t0)
         recv, clock = self.bus.recv, self.clock
-        while self._rt_running():
-            while (left := ticker.remaining()) > 0 and not self._cycle_due():
-                msg = recv(left)
-                if msg is not None:
-                    self.receive(msg, self._rx_time_s(msg, t0))
-            n = self._rt_tick(ticker)
-            wake = clock()
-            self._rt_cycle(n, wake - t0)
-            ticker.end_cycle()
-            reason = self.realtime_check(clock() - wake, ticker.remaining(), n)
-            if reason is not None:
-                self._on_runaway(n, reason)
-            if self._rt_after_cycle(n):
-                break
-        if self.rt is not None:
-            self.rt.leave_loop()  # the shutdown (writer drain, run-log decode) at normal priority
+        try:
+            while self._rt_running():
+                while (left := ticker.remaining()) > 0 and not self._cycle_due():
+                    msg = recv(left)
+                    if msg is not None:
+                        self.receive(msg, self._rx_time_s(msg, t0))
+                n = self._rt_tick(ticker)
+                wake = clock()
+                self._rt_cycle(n, wake - t0)
+                ticker.end_cycle()
+                reason = self.realtime_check(clock() - wake, ticker.remaining(), n)
+                if reason is not None:
+                    self._on_runaway(n, reason)
+                if self._rt_after_cycle(n):
+                    break
+        finally:
+            if self.rt is not None:  # also when the loop raised (a silent bench: ServiceError)
+                self.rt.leave_loop()  # the shutdown (writer drain, run-log decode) at normal priority
         self._rt_end()
 
     def receive(self, msg: can.Message, t_s: float) -> None:

@@ -19,13 +19,15 @@ A SCHED_FIFO loop must never starve the machine. Three guards, from the outside 
 The loop never busy-waits: it sleeps until its deadline (a spin for the last 200 us
 measured worse on these machines). Sleeping has a cost of its own: a CPU that goes idle between
 cycles runs the next cycle from cold (on these VMs the vCPU halts; the same service cycle took
-p50 211-257 us after a 0.8 ms sleep, 79-83 us without). ``cpu_dma_latency_us: 0`` holds the PM QoS
+p50 149-176 us after a 0.8 ms sleep, 72-78 us without). ``cpu_dma_latency_us: 0`` holds the PM QoS
 request of ``/dev/cpu_dma_latency`` for the session (as ``cyclictest`` does): the idle CPU polls
-instead of entering a state with a wake-up latency (after a sleep then 94 us; the realtime
-benchmark's cycle work p99 halved, ``benchmarks/host_effect.py``, README). It is system-wide and
-costs power; the request ends when the session closes (or the process dies). The garbage collector: ``freeze`` moves everything allocated at
-start-up out of the collector's reach (``gc.freeze``) and disables automatic collection inside the
-loop; :meth:`RealtimeSession.safe_point` collects the youngest generation when a cycle has slack.
+instead of entering a state with a wake-up latency (after a sleep then 86-96 us,
+``benchmarks/host_effect.py``; the realtime benchmark's wake lateness and cycle work p99 drop by
+about 35-50 %, README). It is system-wide and costs power; the request ends when the session
+closes or the process dies (a child forked without exec keeps it until it exits).
+
+The garbage collector: ``freeze`` moves everything allocated at start-up out of the collector's
+reach (``gc.freeze``) and disables automatic collection inside the loop; :meth:`RealtimeSession.safe_point` collects the youngest generation when a cycle has slack.
 """
 
 from __future__ import annotations
@@ -198,12 +200,30 @@ def _cpu_dma_latency(cfg: RealtimeConfig, report: RealtimeReport, device: str = 
         return None
     try:
         os.write(fd, struct.pack("i", cfg.cpu_dma_latency_us))
-    except OSError as exc:
+    except (OSError, struct.error, OverflowError) as exc:  # struct.error: a value no config check limited
         os.close(fd)
-        _problem(report, cfg, f"cpu_dma_latency {cfg.cpu_dma_latency_us} us refused: {device}: {exc.strerror or exc}")
+        _problem(report, cfg, f"cpu_dma_latency {cfg.cpu_dma_latency_us} us refused: {device}: {getattr(exc, 'strerror', None) or exc}")
         return None
     report.applied.append(f"cpu_dma_latency {cfg.cpu_dma_latency_us} us")
     return fd
+
+
+def _rttime_guard(limit_us: int) -> tuple[int, int]:
+    """Set ``RLIMIT_RTTIME`` to ``(limit_us, 4 limit_us)``: SIGXCPU (the drop to SCHED_OTHER) at the limit,
+    SIGKILL only at 4x. A hard limit that cannot be raised (an earlier session lowered it and there is no
+    CAP_SYS_RESOURCE to restore it) is kept with the soft limit at most half of it, so SIGXCPU still comes
+    first; below 2 ms of hard limit there is no room for that: ValueError (the priority is not raised)."""
+    want = (limit_us, 4 * limit_us)
+    try:
+        resource.setrlimit(resource.RLIMIT_RTTIME, want)
+        return want
+    except ValueError:  # "not allowed to raise maximum limit"
+        hard = resource.getrlimit(resource.RLIMIT_RTTIME)[1]
+        if hard == resource.RLIM_INFINITY or hard < 2000:
+            raise
+    got = (min(limit_us, hard // 2), hard)
+    resource.setrlimit(resource.RLIMIT_RTTIME, got)
+    return got
 
 
 def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
@@ -246,15 +266,9 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
         rttime_before = (rttime_before[1], rttime_before[1])
     try:
         if cfg.policy != "other":
-            limit_us = int(cfg.runaway_ms * 1e3)
-            soft, hard = limit_us, 4 * limit_us
-            cur_hard = resource.getrlimit(resource.RLIMIT_RTTIME)[1]
-            if cur_hard != resource.RLIM_INFINITY and hard > cur_hard:
-                # a lower hard limit (an earlier session's, not restorable without CAP_SYS_RESOURCE): kept, the guard within it
-                soft, hard = min(soft, cur_hard), cur_hard
             try:
                 # kernel guard first: an RT thread that never blocks gets SIGXCPU, then SIGKILL at 4x
-                resource.setrlimit(resource.RLIMIT_RTTIME, (soft, hard))
+                _rttime_guard(int(cfg.runaway_ms * 1e3))
                 if threading.current_thread() is threading.main_thread():
                     signal.signal(signal.SIGXCPU, _on_sigxcpu)
             except (OSError, ValueError) as exc:

@@ -552,14 +552,14 @@ class RxChecks:
             return 0
         age = mon.age_s
         recent = [
-            (c - off) % COUNTER_MODULO  # counter_delta(c, off)
+            counter_delta(c, off)
             for n, c, off, young in zip(names, counters, self._set_offsets, self._set_recent_s)
             if c is not None and age(n, t_s) <= young
         ]
         worst = 0  # the largest circular distance of any two (min(d, M - d) is symmetric: each pair once)
         for i, a in enumerate(recent):
             for b in recent[i + 1:]:
-                d = (a - b) % COUNTER_MODULO
+                d = counter_delta(a, b)
                 d = min(d, COUNTER_MODULO - d)
                 if d > worst:
                     worst = d
