@@ -82,22 +82,32 @@ def test_issue13_flood_of_foreign_ids_that_fits_does_not_abort_the_shift(tmp_pat
     assert _sha(res.files["trace"]) == _sha(clean.files["trace"])
 
 
+def _node_pair(name: str, **timeouts: float):  # type: ignore[no-untyped-def]
+    """A lockstep node config on a fresh virtual channel with ``timeouts``; (node, the service's bus, a peer bus)."""
+    node = load_node_config()
+    node = replace(node, bus=replace(node.bus, channel=f"{name}-{uuid.uuid4()}"), timeouts=replace(node.timeouts, **timeouts))
+    return node, open_bus(node.bus), open_bus(node.bus)
+
+
+def _five_sets_and_speed_5(bench: Bench) -> None:
+    """Five complete lockstep sets, a BENCH_STATUS, then set 5's BENCH_SPEED alone."""
+    for k in range(5):
+        bench.cycle(k)
+    bench.status()
+    w = bench.w
+    bench.send("BENCH_SPEED", {"PsSpeed": w, "Clutch2Speed": w * 8.34 / 15.4, "WheelSpeed": w / 15.4}, 5)
+
+
 def _set_5_incomplete(tmp_path: Path, ctrl_cfg, torque_frame: can.Message | None = None, flood_s: float = 0.0):  # type: ignore[no-untyped-def]
     """Lockstep, 5 complete sensor sets, then BENCH_SPEED and BENCH_ACTUATOR of cycle 5 and instead of its
     BENCH_TORQUE ``torque_frame`` (None: nothing); with ``flood_s`` a foreign frame every 1 ms for that long
     while the service waits; ``(result, seconds run() waited)``."""
     codec = BusCodec.default()
-    node = load_node_config()
-    node = replace(node, bus=replace(node.bus, channel=f"lost-{uuid.uuid4()}"),
-                   timeouts=replace(node.timeouts, lockstep_reply_s=0.2, idle_s=5.0))  # fmt: skip
-    bus, peer = open_bus(node.bus), open_bus(node.bus)
+    node, bus, peer = _node_pair("lost", lockstep_reply_s=0.2, idle_s=5.0)
     bench = Bench(codec, peer)
     try:
         with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
-            for k in range(5):
-                bench.cycle(k)
-            bench.status()
-            bench.send("BENCH_SPEED", {"PsSpeed": bench.w, "Clutch2Speed": bench.w * 8.34 / 15.4, "WheelSpeed": bench.w / 15.4}, 5)
+            _five_sets_and_speed_5(bench)
             bench.send("BENCH_ACTUATOR", {"Act1Angle": 0.05, "Act2Angle": 0.0, "Act1Force": 250.0, "Act2Force": 0.0}, 5)
             if torque_frame is not None:
                 peer.send(torque_frame)
@@ -153,10 +163,7 @@ def test_a_flood_on_the_bench_ids_is_no_sign_of_life(tmp_path: Path, ctrl_cfg) -
     from brdct_hil.service import ServiceError
 
     codec = BusCodec.default()
-    node = load_node_config()
-    node = replace(node, bus=replace(node.bus, channel=f"silent-{uuid.uuid4()}"),
-                   timeouts=replace(node.timeouts, lockstep_reply_s=0.2, idle_s=0.5))  # fmt: skip
-    bus, peer = open_bus(node.bus), open_bus(node.bus)
+    node, bus, peer = _node_pair("silent", lockstep_reply_s=0.2, idle_s=0.5)
     bench, rng, stop = Bench(codec, peer), random.Random(5), threading.Event()
     ids = [codec.frame_id(n) for n in ("BENCH_SPEED", "BENCH_TORQUE", "BENCH_ACTUATOR", "BENCH_STATUS")]
 
@@ -212,10 +219,7 @@ def test_a_set_behind_a_backlog_is_not_called_lost(tmp_path: Path, ctrl_cfg) -> 
     from brdct_hil.service import ServiceError
 
     codec = BusCodec.default()
-    node = load_node_config()
-    node = replace(node, bus=replace(node.bus, channel=f"backlog-{uuid.uuid4()}"),
-                   timeouts=replace(node.timeouts, lockstep_reply_s=0.2, idle_s=1.0))  # fmt: skip
-    bus, peer = open_bus(node.bus), open_bus(node.bus)
+    node, bus, peer = _node_pair("backlog", lockstep_reply_s=0.2, idle_s=1.0)
     bench = Bench(codec, peer)
     try:
         with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
@@ -227,11 +231,7 @@ def test_a_set_behind_a_backlog_is_not_called_lost(tmp_path: Path, ctrl_cfg) -> 
                 orig(msg, t_s)
 
             svc.receive = held_up  # type: ignore[method-assign]
-            for k in range(5):
-                bench.cycle(k)
-            bench.status()
-            w = bench.w
-            bench.send("BENCH_SPEED", {"PsSpeed": w, "Clutch2Speed": w * 8.34 / 15.4, "WheelSpeed": w / 15.4}, 5)
+            _five_sets_and_speed_5(bench)
             peer.send(can.Message(arbitration_id=0x333, data=bytes(8), is_extended_id=False))
             bench.send("BENCH_ACTUATOR", {"Act1Angle": 0.05, "Act2Angle": 0.0, "Act1Force": 250.0, "Act2Force": 0.0}, 5)
             bench.send("BENCH_TORQUE", {"PsTorque": 17.0, "DriveTorque": 250.0}, 5)
@@ -249,10 +249,7 @@ def test_a_bench_sending_only_invalid_frames_is_not_waited_for(tmp_path: Path, c
     from brdct_hil.service import ServiceError
 
     codec = BusCodec.default()
-    node = load_node_config()
-    node = replace(node, bus=replace(node.bus, channel=f"nostart-{uuid.uuid4()}"),
-                   timeouts=replace(node.timeouts, start_s=0.5, lockstep_reply_s=0.2, idle_s=0.5))  # fmt: skip
-    bus, peer = open_bus(node.bus), open_bus(node.bus)
+    node, bus, peer = _node_pair("nostart", start_s=0.5, lockstep_reply_s=0.2, idle_s=0.5)
     fid, stop = codec.frame_id("BENCH_STATUS"), threading.Event()
 
     def flood() -> None:
