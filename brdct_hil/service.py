@@ -343,7 +343,9 @@ class ControllerService(BusNode):
 
         Frames are read in the order they arrived, so the arrival of the frame read last bounds what can still
         be queued: the lost-set and silent-bench checks judge on it, not on when frames were read (a loop held
-        up behind a backlog read a set frame late and called its partners lost while they were queued).
+        up behind a backlog read a set frame late and called its partners lost while they were queued). A
+        wall-clock step between a frame's stamp and its read shifts that frame's arrival by the step: at worst
+        a spurious lost-set or silent-bench end, which is the safe reaction.
         """
         now = self.clock()
         ts = msg.timestamp

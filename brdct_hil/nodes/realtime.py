@@ -27,7 +27,8 @@ about 35-50 %, README). It is system-wide and costs power; the request ends when
 closes or the process dies (a child forked without exec keeps it until it exits).
 
 The garbage collector: ``freeze`` moves everything allocated at start-up out of the collector's
-reach (``gc.freeze``) and disables automatic collection inside the loop; :meth:`RealtimeSession.safe_point` collects the youngest generation when a cycle has slack.
+reach (``gc.freeze``) and disables automatic collection inside the loop;
+:meth:`RealtimeSession.safe_point` collects the youngest generation when a cycle has slack.
 """
 
 from __future__ import annotations
