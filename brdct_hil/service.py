@@ -215,6 +215,7 @@ class ControllerService(BusNode):
         self._last_bench_mono: float | None = None
         self._last_valid_bench_mono: float | None = None  # the last bench frame that passed E2E
         self._peer_checked_mono = 0.0
+        self._overflow_said: float | None = None  # when a receive-queue overflow was last logged
         self._last_idle_hb: float | None = None
         self._idle_leak_t: float | None = None
         # realtime: the sensor-set frames accepted (with a new counter) since the last cycle, and when the set completed
@@ -581,8 +582,11 @@ class ControllerService(BusNode):
         dropped = self.rxq.poll()
         if dropped:  # the kernel's receive queue overflowed: frames lost before we could read them
             self.events |= FaultBit.BUS_ERROR
-            LOG.warning("brdct-hil run: warning: receive queue overflow on %s: %d frames dropped by the kernel (buffer %s bytes)",
-                        bus_label(self.node.bus), dropped, self.rxq.buffer_bytes)
+            clock = self.clock()
+            if self._overflow_said is None or clock - self._overflow_said >= 1.0:  # a line a second at most (checks every 50 ms)
+                self._overflow_said = clock
+                LOG.warning("brdct-hil run: warning: receive queue overflow on %s: %d frames dropped by the kernel so far "
+                            "(buffer %s bytes)", bus_label(self.node.bus), self.rxq.drops, self.rxq.buffer_bytes)  # fmt: skip
         if self.lockstep and self._lost_set_frame(now):
             return
         if self._last_valid_bench_mono is None:

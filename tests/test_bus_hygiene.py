@@ -274,3 +274,36 @@ def test_a_bench_sending_only_invalid_frames_is_not_waited_for(tmp_path: Path, c
         bus.shutdown()
         peer.shutdown()
     assert waited < 2.0, waited
+
+
+def test_a_continuous_overflow_is_said_once_a_second(tmp_path: Path, ctrl_cfg, caplog) -> None:  # type: ignore[no-untyped-def]
+    """The peer check runs every 50 ms under a flood: a receive queue that keeps overflowing is a BUS_ERROR
+    event every time, but one warning line a second (with the running total), not twenty."""
+    import logging
+
+    class Overflowing:
+        buffer_bytes = 4096
+        drops = 0
+
+        def poll(self) -> int:
+            self.drops += 5
+            return 5
+
+        def stats(self) -> dict:  # type: ignore[type-arg]
+            return {"overflow_drops": self.drops}
+
+    codec = BusCodec.default()
+    node, bus, peer = _node_pair("overflow")
+    try:
+        with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
+            svc.rxq = Overflowing()  # type: ignore[assignment]
+            with caplog.at_level(logging.WARNING, logger="brdct_hil.service"):
+                for _ in range(20):
+                    svc.events = 0
+                    svc._check_peer()
+                    assert svc.events & FaultBit.BUS_ERROR
+            lines = [r for r in caplog.records if "receive queue overflow" in r.getMessage()]
+            assert len(lines) == 1 and "5 frames dropped by the kernel so far" in lines[0].getMessage()
+    finally:
+        bus.shutdown()
+        peer.shutdown()
