@@ -14,8 +14,9 @@ virtual bus (2600 cycles), the process pinned to ``--cpu``:
 * ``sleep_before_cycle``: the loop itself sleeps 0.8 ms before each cycle (the realtime loop's
   pattern: it waits for the next sensor set), the other CPU idle.
 
-On the 2-core VMs this project is measured on (two runs each, p50): other_idle 72-78 us, other_busy
-73-77, other_periodic_1khz 82-127, sleep_before_cycle 149-176 (p99 477-512); with a
+On the 2-core VMs this project is measured on (p50; three runs without, two with): other_idle 72-78 us,
+other_busy 72-77, other_periodic_1khz 72-127, sleep_before_cycle 103-176 (the effect varies with the
+host; p99 477-512 in two of the runs); with a
 ``cpu_dma_latency`` request of 0 us held (``--qos``; the realtime set-up's ``cpu_dma_latency_us``)
 72-79, 72-80, 73-83 and 86-96 (p99 284-291). A loop that sleeps between cycles runs them from cold
 (the vCPU halts when idle): part of why ``benchmarks/realtime.py``'s cycle work is above the lockstep
@@ -119,14 +120,14 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         raise SystemExit(f"host_effect benchmark: --qos: {exc}") from None
     with session:
-        doc = _measure(args.cpu, other, args.repeat)
+        doc = _measure(other, args.repeat)
     doc["_meta"] = {"cpu": args.cpu, "other_cpu": other, "qos_0us": args.qos, "python": platform.python_version(),
                     "loadavg": os.getloadavg()}  # fmt: skip
     print(json.dumps(doc, indent=2))
     return 0
 
 
-def _measure(cpu: int, other: int, repeat: int) -> dict[str, object]:
+def _measure(other: int, repeat: int) -> dict[str, object]:
     time_cycles(0.0)  # warm-up: imports, the numba cache, the DBC
     doc: dict[str, object] = {}
     for cond in CONDITIONS:

@@ -5,12 +5,15 @@ node's own frames does not abort a shift; in lockstep a lost frame is reported w
 from __future__ import annotations
 
 import hashlib
+import re
 import socket
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -98,6 +101,33 @@ def _five_sets_and_speed_5(bench: Bench) -> None:
     bench.send("BENCH_SPEED", {"PsSpeed": w, "Clutch2Speed": w * 8.34 / 15.4, "WheelSpeed": w / 15.4}, 5)
 
 
+def _run_under_flood(svc: ControllerService, peer: can.BusABC, frame: Callable[[], can.Message], flood_s: float):  # type: ignore[no-untyped-def]
+    """``svc.run()`` while a thread sends ``frame()`` every 1 ms for at most ``flood_s`` (stopped when run ends);
+    ``(the result, or the ServiceError it raised; seconds run() took)``."""
+    from brdct_hil.service import ServiceError
+
+    stop = threading.Event()
+
+    def flood() -> None:
+        end = time.monotonic() + flood_s
+        while time.monotonic() < end and not stop.is_set():
+            peer.send(frame())
+            time.sleep(0.001)
+
+    flooder = threading.Thread(target=flood, daemon=True)
+    flooder.start()
+    t = time.monotonic()
+    try:
+        res: Any = svc.run()
+    except ServiceError as exc:
+        res = exc
+    finally:
+        waited = time.monotonic() - t
+        stop.set()
+        flooder.join()
+    return res, waited
+
+
 def _set_5_incomplete(tmp_path: Path, ctrl_cfg, torque_frame: can.Message | None = None, flood_s: float = 0.0):  # type: ignore[no-untyped-def]
     """Lockstep, 5 complete sensor sets, then BENCH_SPEED and BENCH_ACTUATOR of cycle 5 and instead of its
     BENCH_TORQUE ``torque_frame`` (None: nothing); with ``flood_s`` a foreign frame every 1 ms for that long
@@ -111,23 +141,8 @@ def _set_5_incomplete(tmp_path: Path, ctrl_cfg, torque_frame: can.Message | None
             bench.send("BENCH_ACTUATOR", {"Act1Angle": 0.05, "Act2Angle": 0.0, "Act1Force": 250.0, "Act2Force": 0.0}, 5)
             if torque_frame is not None:
                 peer.send(torque_frame)
-            stop = threading.Event()
-
-            def flood() -> None:
-                end = time.monotonic() + flood_s
-                while time.monotonic() < end and not stop.is_set():
-                    peer.send(can.Message(arbitration_id=0x333, data=bytes(8), is_extended_id=False))
-                    time.sleep(0.001)
-
-            flooder = threading.Thread(target=flood, daemon=True)
-            flooder.start()
-            t = time.monotonic()
-            try:
-                res = svc.run()
-            finally:
-                waited = time.monotonic() - t
-                stop.set()
-                flooder.join()
+            res, waited = _run_under_flood(svc, peer, lambda: can.Message(arbitration_id=0x333, data=bytes(8), is_extended_id=False), flood_s)
+            assert not isinstance(res, Exception), res
             return res, waited
     finally:
         bus.shutdown()
@@ -160,36 +175,18 @@ def test_a_flood_on_the_bench_ids_is_no_sign_of_life(tmp_path: Path, ctrl_cfg) -
     "sensor set incomplete: lost" with no frame named.)"""
     import random
 
-    from brdct_hil.service import ServiceError
-
     codec = BusCodec.default()
     node, bus, peer = _node_pair("silent", lockstep_reply_s=0.2, idle_s=0.5)
-    bench, rng, stop = Bench(codec, peer), random.Random(5), threading.Event()
+    bench, rng = Bench(codec, peer), random.Random(5)
     ids = [codec.frame_id(n) for n in ("BENCH_SPEED", "BENCH_TORQUE", "BENCH_ACTUATOR", "BENCH_STATUS")]
-
-    def flood() -> None:
-        end = time.monotonic() + 5.0
-        while time.monotonic() < end and not stop.is_set():
-            peer.send(can.Message(arbitration_id=rng.choice(ids), data=rng.randbytes(8), is_extended_id=False))
-            time.sleep(0.001)
-
     try:
         with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
             for k in range(5):
                 bench.cycle(k)
             bench.status()
-            flooder = threading.Thread(target=flood, daemon=True)
-            flooder.start()
-            t = time.monotonic()
-            try:
-                res = svc.run()
-                reason = res.end_reason
-            except ServiceError as exc:
-                reason = str(exc)
-            finally:
-                waited = time.monotonic() - t
-                stop.set()
-                flooder.join()
+            res, waited = _run_under_flood(
+                svc, peer, lambda: can.Message(arbitration_id=rng.choice(ids), data=rng.randbytes(8), is_extended_id=False), 5.0)
+            reason = str(res) if isinstance(res, Exception) else res.end_reason
     finally:
         bus.shutdown()
         peer.shutdown()
@@ -250,29 +247,16 @@ def test_a_bench_sending_only_invalid_frames_is_not_waited_for(tmp_path: Path, c
 
     codec = BusCodec.default()
     node, bus, peer = _node_pair("nostart", start_s=0.5, lockstep_reply_s=0.2, idle_s=0.5)
-    fid, stop = codec.frame_id("BENCH_STATUS"), threading.Event()
-
-    def flood() -> None:
-        end = time.monotonic() + 4.0
-        while time.monotonic() < end and not stop.is_set():
-            peer.send(can.Message(arbitration_id=fid, data=bytes(8), is_extended_id=False))  # CRC8 of zeros is not 0
-            time.sleep(0.001)
-
+    fid = codec.frame_id("BENCH_STATUS")
     try:
         with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
-            flooder = threading.Thread(target=flood, daemon=True)
-            flooder.start()
-            t = time.monotonic()
-            try:
-                with pytest.raises(ServiceError, match=r"no valid frames from the bench within 0.5 s .*refused by the E2E"):
-                    svc.run()
-            finally:
-                waited = time.monotonic() - t
-                stop.set()
-                flooder.join()
+            res, waited = _run_under_flood(  # CRC8 of zeros is not 0: every frame fails E2E
+                svc, peer, lambda: can.Message(arbitration_id=fid, data=bytes(8), is_extended_id=False), 4.0)
     finally:
         bus.shutdown()
         peer.shutdown()
+    assert isinstance(res, ServiceError), res
+    assert re.search(r"no valid frames from the bench within 0.5 s .*refused by the E2E", str(res)), res
     assert waited < 2.0, waited
 
 

@@ -19,7 +19,7 @@ A SCHED_FIFO loop must never starve the machine. Three guards, from the outside 
 The loop never busy-waits: it sleeps until its deadline (a spin for the last 200 us
 measured worse on these machines). Sleeping has a cost of its own: a CPU that goes idle between
 cycles runs the next cycle from cold (on these VMs the vCPU halts; the same service cycle took
-p50 149-176 us after a 0.8 ms sleep, 72-78 us without). ``cpu_dma_latency_us: 0`` holds the PM QoS
+p50 103-176 us after a 0.8 ms sleep, 72-78 us without). ``cpu_dma_latency_us: 0`` holds the PM QoS
 request of ``/dev/cpu_dma_latency`` for the session (as ``cyclictest`` does): the idle CPU polls
 instead of entering a state with a wake-up latency (after a sleep then 86-96 us,
 ``benchmarks/host_effect.py``; the realtime benchmark's wake lateness and cycle work p99 drop by
