@@ -30,6 +30,8 @@ COLUMNS = (
     ("rms_tv_error_nm", "T_v err [N m]", "{:.1f}"),
     ("skill_tv", "T_v skill", "{:.2f}"),
     ("d_error_pct_of_peak", "d err [% peak]", "{:.1f}"),
+    ("d_error_mean_n", "d err mean [N]", "{:+.2f}"),
+    ("d_error_std_pct_of_peak", "d err std [% peak]", "{:.1f}"),
     ("post_lockup_td_p2p_nm", "T_d p2p after lock-up [N m]", "{:.1f}"),
     ("locked_up", "locked up", "{}"),
     ("diverged", "diverged", "{}"),

@@ -27,6 +27,12 @@ Keys (:data:`METRIC_KEYS`; None, JSON ``null``, where a value cannot be computed
   constant, ``1 - RMS(err) / std(signal)`` over the same window (0: no better than the window
   mean, 1: exact; None when the signal is (nearly) constant there: std below 0.5 % of its peak
   magnitude, e.g. T_v of a constant road load). A large offset cannot flatter it.
+  ``d_error_mean_n`` / ``d_error_std_n`` (and ``tv_error_mean_nm`` / ``tv_error_std_nm``) split
+  that RMS into its mean and its standard deviation (``RMS^2 = mean^2 + std^2``),
+  ``d_error_std_pct_of_peak`` the std in % of the peak. The mean is where constant offsets the
+  estimator cannot tell from ``d`` land: a sensor's zero-point error moves ``d_hat`` one for one
+  (the load cell's: ``T_c2 = f2 - f1 (F_a + d)`` sees only ``F_a + d``), so ``d`` itself is
+  known only to the sensors' calibration; the std is the estimator's own error.
 * ``shift_started``: ``t_req`` exists; else ``no_shift_reason`` says why, e.g. "clutch-1 speed
   peaked at 257 rpm < 300 rpm shift point".
 * ``tp_duration_s`` = ``t_rel - t_req``, ``ip_duration_s`` = ``t_lock - t_rel``,
@@ -121,6 +127,11 @@ METRIC_KEYS = (
     "friction_energy_c2_j",
     "post_lockup_td_p2p_nm",
     "slip_accel_at_lockup_rad_s2",
+    "d_error_mean_n",
+    "d_error_std_n",
+    "d_error_std_pct_of_peak",
+    "tv_error_mean_nm",
+    "tv_error_std_nm",
 )
 
 #: Keys that are labels or reasons (text), never bounded by ``check``.
@@ -257,6 +268,14 @@ def _rms(x: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(x * x)))
 
 
+def _mean_std(x: np.ndarray) -> tuple[float | None, float | None]:
+    """Mean and standard deviation (``RMS^2 = mean^2 + std^2``) of the finite values, or Nones."""
+    x = x[~np.isnan(x)]
+    if x.size == 0:
+        return None, None
+    return float(np.mean(x)), float(np.std(x))
+
+
 def _peak(x: np.ndarray) -> float | None:
     x = x[~np.isnan(x)]
     return float(np.max(np.abs(x))) if x.size else None
@@ -386,6 +405,7 @@ def _estimation(trace: Any, win: np.ndarray) -> dict[str, Any]:
     tv, tv_hat = _col(trace, "t_v_nm")[win], _col(trace, "t_v_hat_nm")[win]
     rms_d, rms_tv = _rms(d_hat - d), _rms(tv_hat - tv)
     peak_d, peak_tv = _peak(d), _peak(tv)
+    (mean_d, std_d), (mean_tv, std_tv) = _mean_std(d_hat - d), _mean_std(tv_hat - tv)
     return {
         "rms_d_error_n": rms_d,
         "rms_tv_error_nm": rms_tv,
@@ -395,6 +415,11 @@ def _estimation(trace: Any, win: np.ndarray) -> dict[str, Any]:
         "tv_error_pct_of_peak": _pct(rms_tv, peak_tv),
         "skill_d": _skill(rms_d, d),
         "skill_tv": _skill(rms_tv, tv),
+        "d_error_mean_n": mean_d,
+        "d_error_std_n": std_d,
+        "d_error_std_pct_of_peak": _pct(std_d, peak_d),
+        "tv_error_mean_nm": mean_tv,
+        "tv_error_std_nm": std_tv,
     }
 
 
@@ -575,6 +600,11 @@ _UNITS = {
     "max_abs_drive_torque_error_nm": "N m",
     "d_error_pct_of_peak": "%",
     "tv_error_pct_of_peak": "%",
+    "d_error_mean_n": "N",
+    "d_error_std_n": "N",
+    "d_error_std_pct_of_peak": "%",
+    "tv_error_mean_nm": "N m",
+    "tv_error_std_nm": "N m",
     "peak_jerk_m_s3": "m/s^3",
     "rms_jerk_m_s3": "m/s^3",
     "friction_energy_c1_j": "J",

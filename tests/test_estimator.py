@@ -228,3 +228,46 @@ def test_both_estimators_share_the_controller_interface(ctrl_cfg) -> None:  # ty
         c = ShiftController(dc.replace(ctrl_cfg, observer=dc.replace(ctrl_cfg.observer, kind=kind)))
         obs = c.observer
         assert isinstance(obs, DisturbanceEstimator) and not obs.started and not obs.held and obs.mode == 0
+
+
+def _offsets(plant, force_bias_n: float, angle_bias_rad: float):  # type: ignore[no-untyped-def]
+    s = plant.sensors
+    r = dataclasses.replace(s.realistic, actuator_force=dataclasses.replace(s.realistic.actuator_force, bias=force_bias_n),
+                            actuator_angle=dataclasses.replace(s.realistic.actuator_angle, bias=angle_bias_rad))  # fmt: skip
+    return dataclasses.replace(plant, sensors=dataclasses.replace(s, realistic=r))
+
+
+def test_d_hat_carries_the_sensors_zero_errors_as_eq_15_says(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """``d_hat`` is the clutch-2 torque error of eq. 15 at the *measured* angle and force: a load-cell
+    zero error moves its mean one for one (``f1 (F_a + d)``: only the sum is seen), an angle zero error
+    by ``d/dtheta [(f2 - T_c2) / f1]`` of the nominal ball ramp; the estimator's own error (the std)
+    stays, and the law, which compensates ``d_hat``, still meets the acceptance. (The physical ``d`` is
+    known only to the sensors' calibration; ``benchmarks/sensor_offsets.py`` runs all signs.)"""
+    from brdct_hil.metrics import compute_metrics
+    from brdct_hil.simulate import run_offline
+    from sim_ecu.plant_params import load_plant
+
+    plant = load_plant()
+    f0 = plant.sensors.realistic.actuator_force.bias
+    a0 = plant.sensors.realistic.actuator_angle.bias
+    assert f0 != 0.0 and a0 != 0.0  # the realistic set has both
+
+    def metrics(fb: float, ab: float) -> dict:
+        tr = run_offline(ctrl_cfg, _offsets(plant, fb, ab), law="proposed")
+        return compute_metrics(tr.data, ctrl_cfg, "proposed", max_sensitivity_db=None)
+
+    base, no_force, no_angle = metrics(f0, a0), metrics(0.0, a0), metrics(f0, 0.0)
+    d_force = (base["d_error_mean_n"] - no_force["d_error_mean_n"]) / f0
+    assert d_force == pytest.approx(-1.0, abs=0.05)
+    ramp = BallRamp(ctrl_cfg.ballramp)
+    tr = run_offline(ctrl_cfg, plant, law="proposed")
+    ip_theta = float(np.median(np.array(tr["theta2_rad"])[np.array(tr["phase"]) == 2]))  # the inertia phase's angle
+    t_c2 = 20.0  # N m, the IP's clutch-2 torque (the derivative barely depends on it: f2 - T_c2 over f1)
+    h = 1e-6
+    slope = ((ramp.f2(ip_theta + h) - t_c2) / ramp.f1(ip_theta + h) - (ramp.f2(ip_theta - h) - t_c2) / ramp.f1(ip_theta - h)) / (2 * h)
+    d_angle = (base["d_error_mean_n"] - no_angle["d_error_mean_n"]) / a0
+    assert d_angle == pytest.approx(slope, rel=0.1)
+    for m in (base, no_force, no_angle):
+        assert m["d_error_std_n"] == pytest.approx(base["d_error_std_n"], rel=0.1)
+        assert m["locked_up"] and not m["diverged"]
+        assert m["rms_slip_error_rad_s"] <= 0.15 and m["rms_drive_torque_error_nm"] <= 4.0

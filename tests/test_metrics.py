@@ -228,6 +228,30 @@ def test_estimation_skill_against_a_constant(ctrl_cfg) -> None:  # type: ignore[
     assert m["skill_tv"] is None and m["rms_tv_error_nm"] == pytest.approx(2.0)
 
 
+def test_estimation_error_splits_into_mean_and_std(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """An offset and a fluctuation are told apart: RMS^2 = mean^2 + std^2, each in its own key."""
+    tr = synthetic()
+    t = tr["t_s"]
+    rng = np.random.default_rng(7)
+    noise = rng.normal(0.0, 0.5, t.size)
+    tr["d_hat_n"] = np.nan_to_num(tr["d_n"]) - 2.0 + noise  # a load cell reading 2 N high: d_hat 2 N low
+    win = (tr["phase"] == 2) & (t >= T_IP + 0.1 - 1e-9) & np.isfinite(tr["d_n"])
+    m = metrics(tr, ctrl_cfg)
+    e = noise[win] - 2.0
+    assert m["d_error_mean_n"] == pytest.approx(float(np.mean(e))) and m["d_error_mean_n"] == pytest.approx(-2.0, abs=0.1)
+    assert m["d_error_std_n"] == pytest.approx(float(np.std(e))) and m["d_error_std_n"] == pytest.approx(0.5, rel=0.15)
+    assert m["rms_d_error_n"] ** 2 == pytest.approx(m["d_error_mean_n"] ** 2 + m["d_error_std_n"] ** 2)
+    assert m["d_error_std_pct_of_peak"] == pytest.approx(100.0 * m["d_error_std_n"] / m["peak_abs_d_n"])
+    assert m["d_error_std_pct_of_peak"] < m["d_error_pct_of_peak"]  # the offset is in the RMS, not in the std
+    # T_v: a pure offset has no std; a pure fluctuation no mean
+    tr["t_v_hat_nm"] = tr["t_v_nm"] + 3.0
+    m = metrics(tr, ctrl_cfg)
+    assert m["tv_error_mean_nm"] == pytest.approx(3.0) and m["tv_error_std_nm"] == pytest.approx(0.0, abs=1e-9)
+    tr["t_v_hat_nm"] = tr["t_v_nm"] + np.where(np.arange(t.size) % 2 == 0, 1.0, -1.0)
+    m = metrics(tr, ctrl_cfg)
+    assert abs(m["tv_error_mean_nm"]) < 0.01 and m["tv_error_std_nm"] == pytest.approx(1.0, rel=0.01)
+
+
 # -- check bounds ----------------------------------------------------------------------------------
 
 
