@@ -271,3 +271,28 @@ def test_d_hat_carries_the_sensors_zero_errors_as_eq_15_says(ctrl_cfg) -> None: 
         assert m["d_error_std_n"] == pytest.approx(base["d_error_std_n"], rel=0.1)
         assert m["locked_up"] and not m["diverged"]
         assert m["rms_slip_error_rad_s"] <= 0.15 and m["rms_drive_torque_error_nm"] <= 4.0
+
+
+def test_a_load_step_is_followed_as_fast_as_its_information_allows(models, kp) -> None:  # type: ignore[no-untyped-def]
+    """A 40 N m T_v step (scenario ``load_step``): the filter follows half of it within 40 ms, and the
+    step's signature in the innovations it leaves carries a GLR statistic (known onset,
+    ``(sum_k rho_k' S^-1 rho_k) dT_v^2``) far below a usable 1 kHz detection threshold (~25): a jump
+    detector on this filter could not find the step before the filter has followed it."""
+    import scipy.linalg as la
+
+    d = design(models[0], kp, DT)
+    prior = la.solve_discrete_are(d.phi.T, d.h.T, d.q_d, d.r)
+    s_inv = np.linalg.inv(d.h @ prior @ d.h.T + d.r)
+    err = np.zeros(d.phi.shape[0])
+    err[4] = 1.0  # the truth's T_v stepped by 1 N m at k = 0, the filter's did not
+    followed, info = [], 0.0
+    for k in range(1000):
+        prior_err = err if k == 0 else d.phi @ err
+        nu = d.h @ prior_err
+        info += float(nu @ s_inv @ nu)
+        err = prior_err - d.gain @ nu
+        followed.append(1.0 - err[4])
+    assert followed[-1] == pytest.approx(1.0, abs=1e-3)  # no steady-state error on a step
+    half = next(k for k, f in enumerate(followed) if f >= 0.5)
+    assert 10 <= half <= 40
+    assert info * 40.0**2 < 25.0
