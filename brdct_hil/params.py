@@ -166,6 +166,10 @@ class BallRampParams:
         return errors
 
 
+#: Disturbance models of the Kalman filter's d channel (:mod:`brdct_hil.control.estimator`).
+D_MODELS = ("random_walk", "integrated")
+
+
 @dataclass(frozen=True)
 class KalmanParams:
     """Steady-state Kalman filter with disturbance states (:mod:`brdct_hil.control.estimator`).
@@ -177,13 +181,17 @@ class KalmanParams:
     speed_noise_rad_s: list[float] = spec(within=(1e-9, 100.0), why="a speed-estimate noise")  # [w_ps, w_c2, w_v]: 1 sigma per sample of the bench's speed estimates
     t_d_noise_nm: float = spec("positive", within=(1e-9, 1e3), why="a torque-flange noise")  # 1 sigma per sample of the drive-torque flange
     t_v_jerk_psd: float = spec("positive", within=(1e-9, 1e12), why="a jerk density the Riccati design can take")  # white jerk density of the road load, (N m)^2/s^3
-    t_c2_jerk_psd: float = spec("positive", within=(1e-9, 1e12), why="a jerk density the Riccati design can take")  # same for the clutch-2 torque error f1 d
+    t_c2_jerk_psd: float = spec("positive", within=(1e-9, 1e12), why="a jerk density the Riccati design can take")  # same for the clutch-2 torque error f1 d (d_model integrated)
+    t_c2_rate_psd: float = spec("positive", within=(1e-9, 1e12), why="a rate density the Riccati design can take")  # white rate density of f1 d, (N m)^2/s (d_model random_walk)
     model_psd: list[float] = spec(within=(0.0, 1e9), why="a model-error density the Riccati design can take")  # [slip, twist, T_d, w_v] white model-error densities (unit^2/s)
     t_d_latency_samples: int = spec("nonneg", default=0)  # the drive-torque flange publishes this late
     input_latency_samples: int = spec("nonneg", default=0)  # T_ps flange and load cell: 0 or 1 sample late
+    d_model: str = spec(default="random_walk")  # f1 d as a random walk (t_c2_rate_psd) or an integrated one (t_c2_jerk_psd)
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
+        if self.d_model not in D_MODELS:
+            errors.append(("d_model", f"must be one of {', '.join(D_MODELS)}"))
         if self.input_latency_samples > 1:
             errors.append(("input_latency_samples", "must be 0 or 1"))
         if self.t_d_latency_samples > 5:

@@ -50,8 +50,15 @@ observer:                     # disturbance estimator for D = [T_v, d]
     t_d_noise_nm: 0.31        # T40B 500 N m: 0.3 N m noise (+) 12-bit step 0.244/sqrt(12)
     t_v_jerk_psd: 4.0e+5      # load module (electro-hydraulic brake): its torque rate changes by
                               # ~200 N m/s within ~0.1 s -> jerk 2e3 N m/s^3 over 0.1 s: (2e3)^2 * 0.1
-    t_c2_jerk_psd: 1.0e+6     # clutch-2 torque error f1 d: Dahl friction reversals move d by ~20 N
-                              # (f1 d ~8 N m) over ~50 ms of force change: jerk ~1e4 N m/s^3 over 10 ms
+    d_model: random_walk      # f1 d: random walk (its Q never peaks above 1: robust to the actuator's
+                              # presliding friction and to inertia error) | integrated (a double integrator,
+                              # t_c2_jerk_psd; its Q peaks at 1.5 near 20 Hz), README design decision 10
+    t_c2_rate_psd: 80.0       # random walk of the clutch-2 torque error f1 d, (N m)^2/s = the variance it gains
+                              # per second: a Dahl reversal moves d by ~20 N (f1 d ~8 N m), about once per
+                              # inertia phase (the torque handover's force overshoot and return), IP ~0.8 s:
+                              # 8^2 / 0.8. (8^2 / 0.05 = 1280 would be the level during the 50 ms of a reversal;
+                              # the default run's true d moves at ~10-12 (N m)^2/s.)
+    t_c2_jerk_psd: 1.0e+6     # (d_model integrated) the reversal as a jerk: ~1e4 N m/s^3 over 10 ms
     model_psd: [0.16, 0.0144, 1.0, 1.0e-4]  # [slip, twist, T_d, w_v]: 10 % of each state's typical
                               # rate (40 rad/s^2, 12 rad/s^2, 100 N m/s, 1 rad/s^2) as white noise over
                               # a 10 ms correlation time (sigma^2 tau); biases go to the disturbances

@@ -5,8 +5,10 @@ converge_s: 0.1               # estimation errors over the IP after its first 0.
 tp_release_fraction: 0.05     # TP ends when |T_c1| falls to 5 % of the torque clutch 1 carried at the shift request
 ip_timeout_factor: 2.0        # diverged: clutch 2 not locked 2 x the planned IP (controller.yaml shift.ip_duration_s)
                               #   after the release
-max_abs_slip_error_rad_s: 4.0 # diverged: |slip - slip_ref| anywhere in the IP above 4 rad/s (a quarter of the
-                              #   ~16 rad/s slip at the IP start; the default run peaks at 0.5 rad/s)
+max_abs_slip_error_rad_s: 1.5 # diverged: |slip - slip_ref| anywhere in the IP above 1.5 rad/s (every case and law
+                              #   of the scenario matrix peaks below 0.8 rad/s, the default run at 0.34; a 20 Hz
+                              #   limit cycle of the d channel's former model reached 1.9-2.6 rad/s and was
+                              #   "not diverged" under the 4 rad/s bound before)
 max_abs_drive_torque_error_nm: 60.0 # diverged: |T_d - T_d_ref| in the IP above 60 N m (~40 % of the IP drive
                               #   torque; the default run peaks at 10 N m)
 wheel_radius_m: 0.30          # J_v = 1500 kg x (0.30 m)^2 (controller.yaml); vehicle jerk in m/s^3 at this radius

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from brdct_hil.control.controller import ShiftController
-from brdct_hil.control.estimator import N_STATE, DisturbanceKalman, continuous_model, design
+from brdct_hil.control.estimator import I_EC, N_STATE, DisturbanceKalman, continuous_model, design
 from brdct_hil.errors import ConfigError
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.powertrain import LinearPowertrain
@@ -71,15 +71,56 @@ def test_load_channel_bandwidth_follows_from_the_noise_densities(models, kp, ctr
     assert _slow_poles(design(models[0], w3, DT))[0] == pytest.approx(slow, rel=0.05)
 
 
+def _d_channel_pole(d) -> float:  # type: ignore[no-untyped-def]
+    """|s| of the complex error-pole pair whose eigenvector has the largest share of e_c = f1 d."""
+    w, v = np.linalg.eig(d.error_matrix)
+    share = [(abs(v[I_EC, i]) / np.linalg.norm(v[:, i]), i) for i in range(w.size) if abs(w[i].imag) > 1e-9]
+    i = max(share)[1]
+    return float(abs(np.log(complex(w[i]))) / DT)
+
+
 def test_actuator_channel_bandwidth_falls_with_the_sensor_noise(models, kp):
-    """d channel (the fast poles): set by the slip encoders and the torque flange; noisier sensors
-    give a slower channel."""
-    fast = _slow_poles(design(models[0], kp, DT), 8)[3]
+    """d channel (its complex pole pair): set by the slip encoders and the torque flange; noisier
+    sensors give a slower channel, a larger rate density a faster one."""
+    fast = _d_channel_pole(design(models[0], kp, DT))
+    assert 200.0 < fast < 1000.0
     for noisy in (
         dataclasses.replace(kp, t_d_noise_nm=3 * kp.t_d_noise_nm),
         dataclasses.replace(kp, speed_noise_rad_s=[3 * kp.speed_noise_rad_s[0], *kp.speed_noise_rad_s[1:]]),
     ):
-        assert _slow_poles(design(models[0], noisy, DT), 8)[3] < 0.9 * fast
+        assert _d_channel_pole(design(models[0], noisy, DT)) < 0.95 * fast
+    assert _d_channel_pole(design(models[0], dataclasses.replace(kp, t_c2_rate_psd=16 * kp.t_c2_rate_psd), DT)) > 1.2 * fast
+
+
+def _q_gain(d, f_hz: float, n: int = 2000) -> float:  # type: ignore[no-untyped-def]
+    """|Q| at ``f_hz``: RMS of the filter's e_c over that of a sinusoidal e_c in its own model,
+    noise-free, after the transient (the DOB's transfer from d to d_hat)."""
+    x = np.zeros(d.phi.shape[0])
+    s = np.zeros_like(x)
+    w = 2.0 * np.pi * f_hz * DT
+    out, inp = [], []
+    for k in range(n):
+        x[I_EC], x[I_EC + 1] = math.sin(w * k), 0.0
+        x = d.phi @ x
+        x[I_EC], x[I_EC + 1] = math.sin(w * (k + 1)), 0.0
+        s = d.step @ np.concatenate([s, np.zeros(3), d.h @ x])
+        if k >= n // 2:
+            out.append(s[I_EC])
+            inp.append(x[I_EC])
+    return float(np.sqrt(np.mean(np.square(out)) / np.mean(np.square(inp))))
+
+
+def test_d_channel_never_amplifies_but_the_integrated_model_does(models, kp):
+    """The DOB's Q (d -> d_hat) of the random-walk d channel stays <= 1 at every frequency, so the
+    compensation loop through an actuator whose gain is uncertain by up to 80 % (Dahl presliding
+    right after a reversal) or a lighter bench cannot close a small-gain loop above 1; the integrated
+    random walk's Q peaks near 1.5 at 20-25 Hz, where the bench with 16-20 % less inertia
+    limit-cycled (scenario inertia_minus_20)."""
+    freqs = (1.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 60.0, 100.0)
+    rw = [_q_gain(design(models[0], kp, DT), f) for f in freqs]
+    assert max(rw) <= 1.0 + 2e-3 and rw[0] == pytest.approx(1.0, abs=2e-3)
+    integ = [_q_gain(design(models[0], dataclasses.replace(kp, d_model="integrated"), DT), f) for f in freqs]
+    assert max(integ) > 1.4 and freqs[int(np.argmax(integ))] in (20.0, 25.0)
 
 
 def _simulate(model, kp, tv, ec, n_steps, sub=10):
@@ -126,11 +167,20 @@ def _observer_params(kp):
         ("ramp", lambda t: 60.0 + 114.0 * t, lambda t: -3.0 + 20.0 * t),
     ],
 )
-def test_zero_steady_state_error_on_constant_and_ramp_disturbances(models, kp, name, tv, ec):
-    err = _simulate(models[0], kp, tv, ec, 1500)
+@pytest.mark.parametrize("d_model", ["random_walk", "integrated"])
+def test_zero_steady_state_error_on_constant_and_ramp_disturbances(models, kp, name, tv, ec, d_model):
+    """T_v (a double integrator): no error on a constant or a ramp load. d: none on a constant; on a
+    ramp none with the integrated model, a constant lag with the random walk (type 1): here 20 N m/s
+    of e_c = f1 d (46 N/s of d, 4-5x the inertia phase's drift) followed 6.8 ms late (0.14 N m), and
+    T_v_hat off by 0.32 N m (d and T_v share T_d')."""
+    err = _simulate(models[0], dataclasses.replace(kp, d_model=d_model), tv, ec, 1500)
     late = err[-300:]  # after 1.2 s; the slowest pole is ~20 rad/s
-    assert np.max(np.abs(late[:, 0])) < 1e-3, name  # T_v [N m]
-    assert np.max(np.abs(late[:, 1])) < 1e-4, name  # e_c = f1 d [N m]
+    if name == "ramp" and d_model == "random_walk":  # a constant lag, which T_d' = ... + 47 T_c2 also shows in T_v
+        for col, hi in ((0, 1.0), (1, 0.3)):
+            assert 0.05 < np.mean(np.abs(late[:, col])) < hi and np.std(late[:, col]) < 1e-5, col
+    else:
+        assert np.max(np.abs(late[:, 0])) < 1e-3, name  # T_v [N m]
+        assert np.max(np.abs(late[:, 1])) < 1e-4, name  # e_c = f1 d [N m]
     assert np.max(np.abs(err[:50, 0])) > 1.0  # it did start from a wrong estimate
 
 

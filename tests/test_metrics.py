@@ -147,11 +147,11 @@ def test_nan_state_is_diverged_with_where(ctrl_cfg) -> None:  # type: ignore[no-
 def test_tracking_error_beyond_the_configured_bound_is_diverged(ctrl_cfg, params) -> None:  # type: ignore[no-untyped-def]
     tr = synthetic()
     ip = tr["phase"] == 2
-    tr["slip_rad_s"] = tr["slip_rad_s"] + np.where(ip, 3.0, 0.0)  # 3 rad/s off in the IP
-    assert metrics(tr, ctrl_cfg, params=params)["diverged"] is False  # bound 4 rad/s
-    tight = dataclasses.replace(params, max_abs_slip_error_rad_s=2.5)
-    m = metrics(tr, ctrl_cfg, params=tight)
-    assert m["diverged"] is True and m["diverged_reason"] == "max_abs_slip_error_rad_s 3 rad/s > bound 2.5 rad/s"
+    tr["slip_rad_s"] = tr["slip_rad_s"] + np.where(ip, 2.0, 0.0)  # 2 rad/s off in the IP (a limit cycle's size)
+    m = metrics(tr, ctrl_cfg, params=params)
+    assert m["diverged"] is True and m["diverged_reason"] == "max_abs_slip_error_rad_s 2 rad/s > bound 1.5 rad/s"
+    loose = dataclasses.replace(params, max_abs_slip_error_rad_s=2.5)
+    assert metrics(tr, ctrl_cfg, params=loose)["diverged"] is False
     tr2 = synthetic()
     tr2["t_d_nm"] = tr2["t_d_nm"] + np.where(tr2["phase"] == 2, 70.0, 0.0)
     m2 = metrics(tr2, ctrl_cfg, params=params)

@@ -43,18 +43,19 @@ GROUPS = {
     "shuffle": ("post_lockup_td_p2p_nm",),
 }
 
-_D = ("d error just above 5 % of its peak: d_hat noise from the realistic slip encoders and the 1 ms load-cell "
-      "latency (4.0 % with the ideal sensors; the figure moves by +-0.4 % with the noise sequence)")
-#: Measured misses of today's core (offline, default seed; Kalman estimator, realistic sensors), per (group, case).
+#: Measured misses of today's core (offline, default seed; Kalman estimator with the random-walk d channel,
+#: realistic sensors), per (group, case).
 KNOWN_MISSES: dict[tuple[str, str], str] = {
-    **{("estimation", c): f"{_D}: {e} %" for c, e in (("default", "5.19"), ("sensors_realistic", "5.19"),
-                                                     ("load_constant", "5.08"), ("mu_steeper_20", "5.42"),
-                                                     ("tps_8_at_295rpm", "5.62"))},
-    ("estimation", "inertia_minus_10"): "d error 6.3 % of its peak > 5 %: truth J_eq2 15 % below the nominal, lumped into d",
-    ("estimation", "inertia_plus_15"): "d error 9.3 % of its peak > 5 %: truth J_v 26 % and J_ps 24 % above the nominal, "
-                                       "lumped into d (T_v error 7.7 N m and skill 0.53 now within their bounds)",
-    ("estimation", "load_step"): "T_v error 8.3 N m > 8 (skill 0.54), d 5.3 %: the 40 N m step is followed by the T_v "
-                                 "channel (~21 rad/s, set by the model-error density of eq. 3) with a lag",
+    ("estimation", "inertia_minus_10"): "d error 5.6 % of its peak > 5 %: the truth's J_eq2 15 % below the nominal is "
+                                        "lumped into d (mean -0.75 N; the std, 3.5 %, is within)",
+    ("estimation", "inertia_minus_20"): "d error 8.6 % of its peak > 5 %: J_eq2 25 % below the nominal lumped into d "
+                                        "(mean -1.4 N, std 4.3 %)",
+    ("estimation", "inertia_plus_15"): "d error 9.2 % of its peak > 5 %: the truth's J_v 26 % and J_ps 24 % above the "
+                                       "nominal lumped into d (mean +1.0 N, std 7.0 %; T_v error 7.7 N m and skill 0.53 "
+                                       "within their bounds)",
+    ("estimation", "load_step"): "T_v error 8.4 N m > 8 (skill 0.54): the 40 N m step is followed by the T_v channel "
+                                 "(~21 rad/s, set by the model-error density of eq. 3) with a lag; a GLR jump detector "
+                                 "could not find it sooner (tests/test_estimator.py)",
 }
 
 

@@ -15,13 +15,23 @@ its clutch-1-locked twin)::
     s = [slip, twist, T_d, w_v, T_v, T_v', e_c, e_c']          e_c = f1(theta) d  [N m]
     [slip, twist, T_d]' = A x + B_1 T_ps + B_2 (T_c2,model - e_c) + E T_v + B_c1 T_c1 + w_x
     w_v' = (T_d - T_v) / J_v + w_w
-    T_v'' = w_v_jerk,   e_c'' = w_c_jerk                       (integrated random walks)
+    T_v'' = w_v_jerk                                           (integrated random walk)
+    e_c' = w_c_rate      (d_model random_walk, default; e_c' is then an inert state)
+    e_c'' = w_c_jerk     (d_model integrated)
     y = [slip, twist, T_d, w_v] = H s + v
 
 ``T_c2 = f2 - f1 (F_a + d) = T_c2,model - f1 d`` (eq. 15, 18-19) with ``T_c2,model`` from the
 measured angle and force, so the filter is linear time-invariant and ``d_hat = e_c_hat / f1``.
-Both disturbances are double integrators: constant and ramp disturbances are estimated
-without steady-state error (the internal model of eq. 50 with ``q = 1``).
+``T_v`` is a double integrator: constant and ramp loads are estimated without steady-state error
+(the internal model of eq. 50 with ``q = 1``). ``d`` is a random walk by default: constant ``d``
+without error, a ramp with a constant lag error (the rate times ~7 ms: ~0.07 N for the inertia
+phase's ~10 N/s drift). Why not a double integrator for ``d`` too: its transfer
+from ``d`` to ``d_hat`` (the DOB's Q) peaks at 1.5 near 20-25 Hz (type 2 always overshoots), and
+the compensation loop through the clutch actuator has an uncertain gain -- right after a
+reversal the sensor-to-ramp friction absorbs up to 80 % of a force change (Dahl presliding), a
+lighter bench makes the slip respond more than modelled -- so ``|Q| |Delta| < 1`` (small gain)
+fails: a 20-22 Hz limit cycle with the bench's inertias 13-16 % below the truth's. The random
+walk's Q stays at or below 1 at every frequency (``tests/test_estimator.py``).
 
 Design (offline, scipy, once per model): zero-order-hold discretisation with Van Loan's method
 for the process noise, the steady-state gain from the discrete algebraic Riccati equation,
@@ -90,8 +100,14 @@ class KalmanDesign:
         return np.linalg.eigvals(self.error_matrix)
 
 
-def continuous_model(model: LinearPowertrain) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(A_s, B_s, H)`` of the augmented model in the module doc."""
+#: With ``d_model: random_walk`` the state ``e_c'`` is inert: no noise, no coupling, this decay
+#: (it starts at 0 and stays 0), so that both models share one state layout.
+INERT_RATE_DECAY_PER_S = 100.0
+
+
+def continuous_model(model: LinearPowertrain, d_model: str = "random_walk") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A_s, B_s, H)`` of the augmented model in the module doc (``d_model``: how ``e_c = f1 d``
+    moves, ``"random_walk"`` ``e_c' = w`` or ``"integrated"`` ``e_c'' = w``)."""
     a = np.zeros((N_STATE, N_STATE))
     a[:3, :3] = model.a
     a[:3, I_TV] = model.e
@@ -99,7 +115,10 @@ def continuous_model(model: LinearPowertrain) -> tuple[np.ndarray, np.ndarray, n
     j_v = model.params.j_v_kg_m2
     a[3, 2], a[3, I_TV] = 1.0 / j_v, -1.0 / j_v
     a[I_TV, I_TV + 1] = 1.0
-    a[I_EC, I_EC + 1] = 1.0
+    if d_model == "integrated":
+        a[I_EC, I_EC + 1] = 1.0
+    else:
+        a[I_EC + 1, I_EC + 1] = -INERT_RATE_DECAY_PER_S
     b = np.zeros((N_STATE, N_IN))
     b[:3, 0], b[:3, 1], b[:3, 2] = model.b[:, 0], model.b[:, 1], model.b_c1
     h = np.hstack([np.eye(N_MEAS), np.zeros((N_MEAS, N_STATE - N_MEAS))])
@@ -149,9 +168,10 @@ def _design(model: LinearPowertrain, p: KalmanParams, dt: float) -> KalmanDesign
     """Discretise (ZOH, Van Loan) and solve the DARE for the steady-state gain (offline, scipy)."""
     import scipy.linalg as la
 
-    a, b, h = continuous_model(model)
+    a, b, h = continuous_model(model, p.d_model)
     n = N_STATE
-    qc = np.diag([*p.model_psd, 0.0, p.t_v_jerk_psd, 0.0, p.t_c2_jerk_psd])
+    d_noise = [p.t_c2_rate_psd, 0.0] if p.d_model == "random_walk" else [0.0, p.t_c2_jerk_psd]
+    qc = np.diag([*p.model_psd, 0.0, p.t_v_jerk_psd, *d_noise])
     # Van Loan: expm([[-A, Qc], [0, A^T]] dt) -> Phi and Q_d
     vl = la.expm(np.block([[-a, qc], [np.zeros((n, n)), a.T]]) * dt)
     phi = vl[n:, n:].T

@@ -14,6 +14,7 @@ grid:
     - ../scenarios/load_constant.yaml
     - ../scenarios/load_step.yaml
     - ../scenarios/inertia_minus_10.yaml
+    - ../scenarios/inertia_minus_20.yaml
     - ../scenarios/inertia_plus_15.yaml
     - ../scenarios/mu_steeper_20.yaml
     - ../scenarios/sensors_ideal.yaml
