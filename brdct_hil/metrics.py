@@ -20,9 +20,10 @@ Phases are measured on the plant truth, not read from the controller's timers:
 Keys (:data:`METRIC_KEYS`; None, JSON ``null``, where a value cannot be computed, never NaN):
 
 * ``rms_slip_error_rad_s``, ``rms_drive_torque_error_nm``: RMS of truth minus reference over the
-  controller's inertia phase (the rows where the references exist); ``max_abs_*`` their peaks.
-* ``rms_d_error_n``, ``rms_tv_error_nm``: RMS of estimate minus truth over that inertia phase
-  after the first ``converge_s``; ``peak_abs_d_n``, ``peak_abs_tv_nm`` the truth's peaks there,
+  IP measured on the truth, ``t_rel <= t < t_lock``, on the rows where the references exist (the
+  controller's inertia phase); ``max_abs_*`` their peaks.
+* ``rms_d_error_n``, ``rms_tv_error_nm``: RMS of estimate minus truth over that window after its
+  first ``converge_s``; ``peak_abs_d_n``, ``peak_abs_tv_nm`` the truth's peaks there,
   ``*_error_pct_of_peak`` the ratio in %, and ``skill_d``, ``skill_tv`` the skill against a
   constant, ``1 - RMS(err) / std(signal)`` over the same window (0: no better than the window
   mean, 1: exact; None when the signal is (nearly) constant there: std below 0.5 % of its peak
@@ -383,6 +384,19 @@ def _no_shift_reason(trace: Any, t: np.ndarray, cfg: Any) -> str:
 # -- the metrics -----------------------------------------------------------------------------
 
 
+def _ip_window(t: np.ndarray, ip: np.ndarray, ph: _Phases) -> np.ndarray:
+    """The rows the tracking and estimation figures cover: the controller's inertia-phase rows (where
+    the references exist) inside the IP measured on the truth, clutch-1 release to clutch-2 lock-up
+    (rows after the lock-up, where slip and its reference are both ~0, would flatter the RMS);
+    without a release or a lock-up the controller's rows from / up to there."""
+    win = ip.copy()
+    if ph.t_rel is not None:
+        win &= t >= ph.t_rel - 1e-9
+    if ph.t_lock is not None:
+        win &= t < ph.t_lock - 1e-9
+    return win
+
+
 def _tracking(trace: Any, ip: np.ndarray) -> dict[str, Any]:
     slip_err = _col(trace, "slip_rad_s") - _col(trace, "slip_ref_rad_s")
     td_err = _col(trace, "t_d_nm") - _col(trace, "t_d_ref_nm")
@@ -511,12 +525,13 @@ def compute_metrics(
     t = _col(trace, "t_s")
     phase = np.rint(np.nan_to_num(_col(trace, "phase"), nan=-1.0)).astype(int)
     ip = phase == int(Phase.INERTIA_PHASE)
-    t_ip = _first_time(t, phase, Phase.INERTIA_PHASE)
     ph = _measure_phases(trace, t, phase, p) if t.size else _Phases()
-    track = _tracking(trace, ip)
-    est = _estimation(trace, ip & (t >= t_ip + p.converge_s - 1e-9)) if t_ip is not None else {}
+    win = _ip_window(t, ip, ph)
+    t_win = float(t[win][0]) if win.any() else None
+    track = _tracking(trace, win)
+    est = _estimation(trace, win & (t >= t_win + p.converge_s - 1e-9)) if t_win is not None else {}
     quality = _shift_quality(trace, t, ph, p)
-    why = _divergence(trace, t, ph, track, ip, cfg, p) if t.size else None
+    why = _divergence(trace, t, ph, track, win, cfg, p) if t.size else None
     sens = _sensitivity(cfg, law) if max_sensitivity_db is _AUTO else max_sensitivity_db
     values: dict[str, Any] = {**{k: v for k, v in track.items() if k in METRIC_KEYS}, **est, **quality}
     out: dict[str, Any] = {k: _finite_or_none(values.get(k)) for k in _NUMERIC_KEYS}

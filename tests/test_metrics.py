@@ -32,6 +32,7 @@ OLD_KEYS = ("law", "rms_slip_error_rad_s", "rms_drive_torque_error_nm", "rms_d_e
 
 DT = 0.001
 T_REQ, T_IP, T_LOCK_CTRL, T_SECOND = 0.5, 1.0, 1.8, 1.9  # controller phase changes of the synthetic shift
+T_REL, T_LOCK = 1.05, 1.85  # its truth: clutch-1 release, clutch-2 lock-up (synthetic()'s defaults)
 
 
 def synthetic(t_end: float = 2.6, t_release: float = 1.05, t_lock: float = 1.85) -> dict[str, np.ndarray]:
@@ -210,7 +211,7 @@ def test_post_lockup_drive_torque_peak_to_peak_and_slip_slope(ctrl_cfg) -> None:
 def test_estimation_skill_against_a_constant(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
     tr = synthetic()
     t = tr["t_s"]
-    win = (tr["phase"] == 2) & (t >= T_IP + 0.1 - 1e-9)
+    win = (tr["phase"] == 2) & (t >= T_REL + 0.1 - 1e-9) & (t < T_LOCK - 1e-9)
     m = metrics(tr, ctrl_cfg)
     std_tv = float(np.std(tr["t_v_nm"][win]))
     assert m["rms_tv_error_nm"] == pytest.approx(2.0) and m["skill_tv"] == pytest.approx(1.0 - 2.0 / std_tv)
@@ -228,6 +229,25 @@ def test_estimation_skill_against_a_constant(ctrl_cfg) -> None:  # type: ignore[
     assert m["skill_tv"] is None and m["rms_tv_error_nm"] == pytest.approx(2.0)
 
 
+def test_tracking_and_estimation_cover_the_truths_ip_only(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """The window is the controller's inertia-phase rows inside release -> lock-up of the truth: an
+    error before the release or after the lock-up (still the controller's IP) counts nowhere."""
+    base = metrics(synthetic(t_lock=1.75), ctrl_cfg)
+    tr = synthetic(t_lock=1.75)
+    t = tr["t_s"]
+    outside = (tr["phase"] == 2) & ((t < T_REL - 1e-9) | (t >= 1.75 - 1e-9))
+    assert outside.sum() == 50 + 50  # 1.00-1.05 and 1.75-1.80
+    tr["slip_rad_s"] = tr["slip_rad_s"] + np.where(outside, 5.0, 0.0)
+    tr["t_v_hat_nm"] = tr["t_v_hat_nm"] + np.where(outside, 50.0, 0.0)
+    m = metrics(tr, ctrl_cfg)
+    for k in ("rms_slip_error_rad_s", "max_abs_slip_error_rad_s", "rms_tv_error_nm"):
+        assert m[k] == base[k], k
+    assert m["diverged"] is False  # 5 rad/s outside the IP is not a divergence of the IP
+    tr["slip_rad_s"][(t >= 1.5) & (t < 1.51)] += 2.0  # inside: counted
+    m = metrics(tr, ctrl_cfg)
+    assert m["max_abs_slip_error_rad_s"] == pytest.approx(2.0) and m["diverged"] is True
+
+
 def test_estimation_error_splits_into_mean_and_std(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
     """An offset and a fluctuation are told apart: RMS^2 = mean^2 + std^2, each in its own key."""
     tr = synthetic()
@@ -235,7 +255,7 @@ def test_estimation_error_splits_into_mean_and_std(ctrl_cfg) -> None:  # type: i
     rng = np.random.default_rng(7)
     noise = rng.normal(0.0, 0.5, t.size)
     tr["d_hat_n"] = np.nan_to_num(tr["d_n"]) - 2.0 + noise  # a load cell reading 2 N high: d_hat 2 N low
-    win = (tr["phase"] == 2) & (t >= T_IP + 0.1 - 1e-9) & np.isfinite(tr["d_n"])
+    win = (tr["phase"] == 2) & (t >= T_REL + 0.1 - 1e-9) & (t < T_LOCK - 1e-9) & np.isfinite(tr["d_n"])
     m = metrics(tr, ctrl_cfg)
     e = noise[win] - 2.0
     assert m["d_error_mean_n"] == pytest.approx(float(np.mean(e))) and m["d_error_mean_n"] == pytest.approx(-2.0, abs=0.1)

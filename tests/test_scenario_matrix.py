@@ -51,9 +51,9 @@ KNOWN_MISSES: dict[tuple[str, str], str] = {
     ("estimation", "inertia_minus_20"): "d error 8.6 % of its peak > 5 %: J_eq2 25 % below the nominal lumped into d "
                                         "(mean -1.4 N, std 4.3 %)",
     ("estimation", "inertia_plus_15"): "d error 9.2 % of its peak > 5 %: the truth's J_v 26 % and J_ps 24 % above the "
-                                       "nominal lumped into d (mean +1.0 N, std 7.0 %; T_v error 7.7 N m and skill 0.53 "
+                                       "nominal lumped into d (mean +1.0 N, std 6.7 %; T_v error 7.1 N m and skill 0.56 "
                                        "within their bounds)",
-    ("estimation", "load_step"): "T_v error 8.4 N m > 8 (skill 0.54): the 40 N m step is followed by the T_v channel "
+    ("estimation", "load_step"): "T_v error 8.5 N m > 8 (skill 0.53): the 40 N m step is followed by the T_v channel "
                                  "(~21 rad/s, set by the model-error density of eq. 3) with a lag; a GLR jump detector "
                                  "could not find it sooner (tests/test_estimator.py)",
 }
