@@ -201,7 +201,15 @@ class CheckOverride:
     drop: list[str] = spec(default=[])
 
     def check(self) -> list[tuple[str, str]]:
-        return CheckBounds(self.max, self.min, self.equal).check() + _check_keys("drop", self.drop, _NUMERIC_KEYS + _BOOL_KEYS)
+        errors = CheckBounds(self.max, self.min, self.equal).check() + _check_keys("drop", self.drop, _NUMERIC_KEYS + _BOOL_KEYS)
+        if any(k in _UNDROPPABLE for k in self.drop):
+            errors.append(("drop", f"cannot drop {', '.join(k for k in _UNDROPPABLE if k in self.drop)}: a diverged "
+                                   "shift always fails --check (a scenario expecting one says so with equal)"))
+        return errors
+
+
+#: Bounds a scenario may change (``equal``) but not remove.
+_UNDROPPABLE = ("diverged",)
 
 
 @dataclass(frozen=True)
