@@ -53,11 +53,13 @@ observer:                     # disturbance estimator for D = [T_v, d]
     d_model: random_walk      # f1 d: random walk (its Q never peaks above 1: robust to the actuator's
                               # presliding friction and to inertia error) | integrated (a double integrator,
                               # t_c2_jerk_psd; its Q peaks at 1.5 near 20 Hz), README design decision 10
-    t_c2_rate_psd: 80.0       # random walk of the clutch-2 torque error f1 d, (N m)^2/s = the variance it gains
-                              # per second: a Dahl reversal moves d by ~20 N (f1 d ~8 N m), about once per
-                              # inertia phase (the torque handover's force overshoot and return), IP ~0.8 s:
-                              # 8^2 / 0.8. (8^2 / 0.05 = 1280 would be the level during the 50 ms of a reversal;
-                              # the default run's true d moves at ~10-12 (N m)^2/s.)
+    t_c2_rate_psd: 10.0       # random walk of the clutch-2 torque error f1 d, (N m)^2/s = the variance it gains
+                              # per second. Chosen for the stability margin against a lighter bench (README
+                              # design decision 10): of 10-640, 10 is the one without a limit cycle at the
+                              # truth's inertias x 0.70 (20-640 limit-cycle there, 40-120 already at x 0.75).
+                              # It is also what the d of the virtual bench gains: the ~7 N (f1 d ~3 N m)
+                              # Dahl swing of the torque handover once per ~0.8 s IP, 3^2 / 0.8 = 11; the
+                              # default run's true d: 10-12. (A full ~20 N reversal per IP would be 8^2/0.8 = 80.)
     t_c2_jerk_psd: 1.0e+6     # (d_model integrated) the reversal as a jerk: ~1e4 N m/s^3 over 10 ms
     model_psd: [0.16, 0.0144, 1.0, 1.0e-4]  # [slip, twist, T_d, w_v]: 10 % of each state's typical
                               # rate (40 rad/s^2, 12 rad/s^2, 100 N m/s, 1 rad/s^2) as white noise over

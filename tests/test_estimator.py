@@ -118,7 +118,7 @@ def test_d_channel_never_amplifies_but_the_integrated_model_does(models, kp):
     limit-cycled (scenario inertia_minus_20)."""
     freqs = (1.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 60.0, 100.0)
     rw = [_q_gain(design(models[0], kp, DT), f) for f in freqs]
-    assert max(rw) <= 1.0 + 2e-3 and rw[0] == pytest.approx(1.0, abs=2e-3)
+    assert max(rw) <= 1.0 + 2e-3 and rw[0] == pytest.approx(1.0, abs=0.01)
     integ = [_q_gain(design(models[0], dataclasses.replace(kp, d_model="integrated"), DT), f) for f in freqs]
     assert max(integ) > 1.4 and freqs[int(np.argmax(integ))] in (20.0, 25.0)
 
@@ -171,12 +171,12 @@ def _observer_params(kp):
 def test_zero_steady_state_error_on_constant_and_ramp_disturbances(models, kp, name, tv, ec, d_model):
     """T_v (a double integrator): no error on a constant or a ramp load. d: none on a constant; on a
     ramp none with the integrated model, a constant lag with the random walk (type 1): here 20 N m/s
-    of e_c = f1 d (46 N/s of d, 4-5x the inertia phase's drift) followed 6.8 ms late (0.14 N m), and
-    T_v_hat off by 0.32 N m (d and T_v share T_d')."""
+    of e_c = f1 d (46 N/s of d, 4-5x the inertia phase's drift) followed 16 ms late (0.33 N m), and
+    T_v_hat off by 2.0 N m (d and T_v share T_d')."""
     err = _simulate(models[0], dataclasses.replace(kp, d_model=d_model), tv, ec, 1500)
     late = err[-300:]  # after 1.2 s; the slowest pole is ~20 rad/s
     if name == "ramp" and d_model == "random_walk":  # a constant lag, which T_d' = ... + 47 T_c2 also shows in T_v
-        for col, hi in ((0, 1.0), (1, 0.3)):
+        for col, hi in ((0, 3.0), (1, 0.6)):
             assert 0.05 < np.mean(np.abs(late[:, col])) < hi and np.std(late[:, col]) < 1e-5, col
     else:
         assert np.max(np.abs(late[:, 0])) < 1e-3, name  # T_v [N m]

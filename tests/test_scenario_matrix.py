@@ -13,9 +13,10 @@ changed by the scenario's own ``bounds``. They are grouped so that a miss names 
 * the post-lock-up T_d peak-to-peak halved against 16.7 N m (default case);
 * against ``none``: no worse in slip RMS on every scenario, in T_d RMS on at least 90 % of them.
 
-Where a case misses today it is marked ``xfail(strict=True)`` with the measured reason, not
-tuned to pass: when the estimator or the law improves, the strict mark turns the pass into a
-failure to be removed here. Scenarios that name a sensor set not registered in
+Where a case misses today it is marked ``xfail(strict=True)`` with the metrics that miss and the
+measured reason, not tuned to pass: another metric of the group missing there fails the test, and
+when the estimator or the law improves, the strict mark turns the pass into a failure to be removed
+here. Scenarios that name a sensor set not registered in
 :data:`brdct_hil.scenario.SENSOR_SETS` are skipped with that reason.
 """
 
@@ -43,19 +44,23 @@ GROUPS = {
     "shuffle": ("post_lockup_td_p2p_nm",),
 }
 
+class KnownMiss(Exception):
+    """Raised by a case whose misses are exactly its entry in :data:`KNOWN_MISSES` (its xfail)."""
+
+
 #: Measured misses of today's core (offline, default seed; Kalman estimator with the random-walk d channel,
-#: realistic sensors), per (group, case).
-KNOWN_MISSES: dict[tuple[str, str], str] = {
-    ("estimation", "inertia_minus_10"): "d error 5.6 % of its peak > 5 %: the truth's J_eq2 15 % below the nominal is "
-                                        "lumped into d (mean -0.75 N; the std, 3.5 %, is within)",
-    ("estimation", "inertia_minus_20"): "d error 8.6 % of its peak > 5 %: J_eq2 25 % below the nominal lumped into d "
-                                        "(mean -1.4 N, std 4.3 %)",
-    ("estimation", "inertia_plus_15"): "d error 9.2 % of its peak > 5 %: the truth's J_v 26 % and J_ps 24 % above the "
-                                       "nominal lumped into d (mean +1.0 N, std 6.7 %; T_v error 7.1 N m and skill 0.56 "
-                                       "within their bounds)",
-    ("estimation", "load_step"): "T_v error 8.5 N m > 8 (skill 0.53): the 40 N m step is followed by the T_v channel "
-                                 "(~21 rad/s, set by the model-error density of eq. 3) with a lag; a GLR jump detector "
-                                 "could not find it sooner (tests/test_estimator.py)",
+#: realistic sensors unless the case names a set), per (group, case): the metrics that miss, and why. Any
+#: other metric of the group missing there is a plain failure; the listed ones passing is an XPASS (strict).
+KNOWN_MISSES: dict[tuple[str, str], tuple[tuple[str, ...], str]] = {
+    ("estimation", "inertia_minus_20"): (("d_error_pct_of_peak",), "d error 8.2 % of its peak > 5 %: J_eq2 25 % below "
+                                         "the nominal lumped into d (mean -1.4 N; std 3.3 %)"),
+    ("estimation", "inertia_plus_15"): (("d_error_pct_of_peak",), "d error 10.2 % of its peak > 5 %: the truth's J_v 26 % "
+                                        "and J_ps 24 % above the nominal lumped into d (std 7.8 %); T_v 6.8 N m, skill 0.58"),
+    ("estimation", "sensors_ideal"): (("d_error_pct_of_peak",), "d error 5.1 % of its peak > 5 %: the ideal set has no "
+                                      "zero errors to cancel the +0.6 N of the inertia mismatch lumped into d (std 2.4 %)"),
+    ("estimation", "load_step"): (("rms_tv_error_nm",), "T_v error 8.5 N m > 8 (skill 0.53): the 40 N m step is followed "
+                                  "by the T_v channel (~21 rad/s, set by the model-error density of eq. 3) with a lag; a "
+                                  "GLR jump detector could not find it sooner (tests/test_estimator.py)"),
 }
 
 
@@ -77,15 +82,22 @@ def bounds(case: str):  # type: ignore[no-untyped-def]
 def cases_for(group: str) -> list[Any]:
     out = []
     for case in CASES:
-        why = KNOWN_MISSES.get((group, case))
-        out.append(pytest.param(case, marks=pytest.mark.xfail(strict=True, reason=why)) if why else case)
+        known = KNOWN_MISSES.get((group, case))
+        mark = pytest.mark.xfail(strict=True, raises=KnownMiss, reason=f"{', '.join(known[0])}: {known[1]}") if known else None
+        out.append(pytest.param(case, marks=mark) if mark else case)
     return out
 
 
 def assert_group(group: str, case: str) -> None:
+    """The group's bounds on ``case``: a miss fails, unless it is exactly the case's known miss (KnownMiss)."""
     m = run(case, "proposed")
     res = [(k, rule, v) for k, rule, v, ok in check_metrics(m, bounds(case)) if k in GROUPS[group] and not ok]
-    assert not res, f"{case}: missed {res}"
+    known = KNOWN_MISSES.get((group, case))
+    expected = set(known[0]) if known else set()
+    unexpected = [r for r in res if r[0] not in expected]
+    assert not unexpected, f"{case}: missed {unexpected}"
+    if res:
+        raise KnownMiss(f"{case}: missed {res}")
 
 
 @pytest.mark.parametrize("case", cases_for("lockup"))

@@ -1,0 +1,64 @@
+"""Robustness of the closed loop against a bench lighter than its own truth (scenario mismatch
+``inertia_scale``, all three inertias scaled), offline.
+
+A review on untuned cases found the proposed law limit-cycling at 16-22 Hz (slip error swinging by
+2 rad/s, slip RMS 5x ``none``'s) with the inertias x 0.84-0.86 and the d channel as a double
+integrator, and, with the first random-walk density (80 (N m)^2/s), again at x 0.75. The d channel
+is a random walk of density ``t_c2_rate_psd`` chosen for this margin (README design decision 10).
+Here: no limit cycle and no worse than ``none`` in slip at x 0.75 and x 0.80, ideal and realistic
+sensors; and the two former designs fail the same check where they did (so it can fail).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import pytest
+
+from brdct_hil.metrics import compute_metrics
+from brdct_hil.params import load_controller
+from brdct_hil.scenario import PlantMismatch, Scenario, apply_scenario
+from brdct_hil.simulate import run_offline
+from sim_ecu.plant_params import load_plant
+
+pytestmark = pytest.mark.slow
+
+#: a slip error this large is a limit cycle (every case and law of the scenario matrix peaks below 0.8)
+LIMIT_CYCLE_RAD_S = 1.0
+
+
+def _kalman(**changes: object):  # type: ignore[no-untyped-def]
+    ctrl = load_controller()
+    return dataclasses.replace(ctrl, observer=dataclasses.replace(ctrl.observer, kalman=dataclasses.replace(ctrl.observer.kalman, **changes)))
+
+
+@functools.cache
+def _run(scale: float, sensor_set: str, law: str, design: str = "default") -> dict:
+    ctrl = {"default": load_controller, "integrated": lambda: _kalman(d_model="integrated"),
+            "rw80": lambda: _kalman(t_c2_rate_psd=80.0)}[design]()  # fmt: skip
+    sc = Scenario(name=f"inertia x {scale}", sensor_set=sensor_set, mismatch=PlantMismatch(inertia_scale=scale))
+    ctrl, plant = apply_scenario(sc, ctrl, load_plant())
+    trace = run_offline(ctrl, plant, law=law)
+    return compute_metrics(trace.data, ctrl, law, max_sensitivity_db=None)
+
+
+def _limit_cycles(m: dict) -> bool:
+    return bool(m["diverged"]) or m["max_abs_slip_error_rad_s"] > LIMIT_CYCLE_RAD_S
+
+
+@pytest.mark.parametrize("sensor_set", ["ideal", "realistic"])
+@pytest.mark.parametrize("scale", [0.75, 0.80])
+def test_no_limit_cycle_on_a_lighter_bench(scale: float, sensor_set: str) -> None:
+    p, n = _run(scale, sensor_set, "proposed"), _run(scale, sensor_set, "none")
+    assert p["locked_up"] and not _limit_cycles(p), (p["max_abs_slip_error_rad_s"], p["diverged_reason"])
+    assert p["rms_slip_error_rad_s"] <= n["rms_slip_error_rad_s"]
+
+
+def test_the_former_d_channels_limit_cycle_where_they_did() -> None:
+    """The check above can fail: the double-integrator channel at x 0.80, the random walk of density
+    80 at x 0.75 (ideal sensors: nothing masks the oscillation) limit-cycle and lose to ``none``."""
+    for scale, design in ((0.80, "integrated"), (0.75, "rw80")):
+        p, n = _run(scale, "ideal", "proposed", design), _run(scale, "ideal", "none")
+        assert _limit_cycles(p), design
+        assert p["rms_slip_error_rad_s"] > 2.0 * n["rms_slip_error_rad_s"], design
