@@ -25,12 +25,12 @@ measured angle and force, so the filter is linear time-invariant and ``d_hat = e
 ``T_v`` is a double integrator: constant and ramp loads are estimated without steady-state error
 (the internal model of eq. 50 with ``q = 1``). ``d`` is a random walk by default: constant ``d``
 without error, a ramp with a constant lag error (the rate times ~16 ms: ~0.16 N for the inertia
-phase's ~10 N/s drift; T_v_hat then carries ~0.4 N m of it, as d and T_v share T_d'). Why not a double integrator for ``d`` too: its transfer
-from ``d`` to ``d_hat`` (the DOB's Q) peaks at 1.5 near 20-25 Hz (type 2 always overshoots), and
-the compensation loop through the clutch actuator has an uncertain gain -- right after a
-reversal the sensor-to-ramp friction absorbs up to 80 % of a force change (Dahl presliding), a
-lighter bench makes the slip respond more than modelled -- so ``|Q| |Delta| < 1`` (small gain)
-fails: a 20-22 Hz limit cycle with the bench's inertias 13-16 % below the truth's. The random
+phase's ~10 N/s drift; T_v_hat then carries ~0.4 N m of it, as d and T_v share ``T_d'``). Why not
+a double integrator for ``d`` too: its transfer from ``d`` to ``d_hat`` (the DOB's Q) peaks at
+1.5 near 20-25 Hz (type 2 always overshoots), and the compensation loop through the clutch
+actuator has an uncertain gain -- right after a reversal the sensor-to-ramp friction absorbs up
+to 80 % of a force change (Dahl presliding), a lighter bench makes the slip respond more than
+modelled: a 20-22 Hz limit cycle with the bench's inertias 13-16 % below the truth's. The random
 walk's Q stays at or below 1 at every frequency (``tests/test_estimator.py``); that removes the
 peak, it is no small-gain guarantee for the whole loop (the law and the actuator lag are in it too):
 the margin against a lighter bench still depends on the density, which is chosen for it
