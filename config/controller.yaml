@@ -50,13 +50,14 @@ observer:                     # disturbance estimator for D = [T_v, d]
     t_d_noise_nm: 0.31        # T40B 500 N m: 0.3 N m noise (+) 12-bit step 0.244/sqrt(12)
     t_v_jerk_psd: 4.0e+5      # load module (electro-hydraulic brake): its torque rate changes by
                               # ~200 N m/s within ~0.1 s -> jerk 2e3 N m/s^3 over 0.1 s: (2e3)^2 * 0.1
-    d_model: random_walk      # f1 d: random walk (its Q never peaks above 1: robust to the actuator's
-                              # presliding friction and to inertia error) | integrated (a double integrator,
-                              # t_c2_jerk_psd; its Q peaks at 1.5 near 20 Hz), README design decision 10
+    d_model: random_walk      # f1 d: random walk (its Q never peaks above 1; with the density below no limit
+                              # cycle down to the truth's inertias x 0.70) | integrated (a double integrator,
+                              # t_c2_jerk_psd; its Q peaks at 1.5 near 20 Hz, a limit cycle from x 0.86 down),
+                              # README design decision 10
     t_c2_rate_psd: 10.0       # random walk of the clutch-2 torque error f1 d, (N m)^2/s = the variance it gains
                               # per second. Chosen for the stability margin against a lighter bench (README
                               # design decision 10): of 10-640, 10 is the one without a limit cycle at the
-                              # truth's inertias x 0.70 (20-640 limit-cycle there, 40-120 already at x 0.75).
+                              # truth's inertias x 0.70 (20-640 limit-cycle there, 60-120 already at x 0.75).
                               # It is also what the d of the virtual bench gains: the ~7 N (f1 d ~3 N m)
                               # Dahl swing of the torque handover once per ~0.8 s IP, 3^2 / 0.8 = 11; the
                               # default run's true d: 10-12. (A full ~20 N reversal per IP would be 8^2/0.8 = 80.)
