@@ -354,7 +354,7 @@ def _convert(value: Any, tp: Any, where: str, errors: list[str]) -> Any:
         if not isinstance(value, Mapping):
             errors.append(f"{where}: expected a mapping for {_type_name(tp)}, got {type(value).__name__}")
             return None
-        return _build(tp, value, where, errors)
+        return _build(tp, value, f"{where}." if where else "", errors)
     if origin in (list, tuple):
         (item,) = typing.get_args(tp)[:1]
         if not isinstance(value, list):
@@ -424,8 +424,7 @@ def _build(cls: type[T], data: Mapping[str, Any], prefix: str, errors: list[str]
             if fld.default is dataclasses.MISSING and fld.default_factory is dataclasses.MISSING:
                 errors.append(f"{where}: missing key")
             continue
-        sub = f"{where}." if dataclasses.is_dataclass(hints[name]) else where
-        value = _convert(data[name], hints[name], sub if sub.endswith(".") else where, errors)
+        value = _convert(data[name], hints[name], where, errors)  # a nested dataclass, also an optional one, gets "where."
         if value is None:
             continue
         rule = fld.metadata.get("rule", "")

@@ -40,6 +40,20 @@ def test_unknown_key(tmp_path, base):
     assert "c.yaml" in msg and "powertrain.j_pss_kg_m2: unknown key" in msg
 
 
+def test_error_paths_of_nested_and_optional_blocks(tmp_path, base):
+    """Every key path is dotted, also inside an optional block (observer.kalman), and a block that is
+    not a mapping is named without a trailing dot."""
+    base["observer"]["kalman"]["t_c2_rate_psd"] = -1.0
+    base["observer"]["kalman"]["bogus"] = 1
+    msg = _err(tmp_path, base)
+    assert "observer.kalman.t_c2_rate_psd: must be > 0, got -1.0" in msg and "observer.kalman.bogus: unknown key" in msg
+    base["observer"]["kalman"] = 5
+    assert "observer.kalman: expected a mapping for KalmanParams, got int" in _err(tmp_path, base)
+    base["observer"] = 5
+    msg = _err(tmp_path, base)
+    assert "observer: expected a mapping for ObserverParams, got int" in msg and "observer.:" not in msg
+
+
 def test_missing_key(tmp_path, base):
     del base["ballramp"]["r_c_m"]
     assert "ballramp.r_c_m: missing key" in _err(tmp_path, base)
