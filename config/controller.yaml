@@ -56,8 +56,8 @@ observer:                     # disturbance estimator for D = [T_v, d]
                               # README design decision 10
     t_c2_rate_psd: 10.0       # random walk of the clutch-2 torque error f1 d, (N m)^2/s = the variance it gains
                               # per second. Chosen for the stability margin against a lighter bench (README
-                              # design decision 10): of 10-640, 10 is the one without a limit cycle at the
-                              # truth's inertias x 0.70 (20-640 limit-cycle there, 60-120 already at x 0.75).
+                              # design decision 10): of 10, 20, 40, 80 and 640, 10 is the one without a limit
+                              # cycle at the truth's inertias x 0.70 (60-120 limit-cycle already at x 0.75).
                               # It is also what the d of the virtual bench gains: the ~7 N (f1 d ~3 N m)
                               # Dahl swing of the torque handover once per ~0.8 s IP, 3^2 / 0.8 = 11; the
                               # default run's true d: 10-12. (A full ~20 N reversal per IP would be 8^2/0.8 = 80.)
