@@ -306,7 +306,7 @@ class ControllerService(BusNode):
                 if len(self._late) == len(self.sensor_set.names) and self.ticker is not None:
                     self.ticker.reanchor(t_s + self._t0, self.node.timing.fallback_s)  # t_s: its receive time
                     self._late.clear()
-        elif self.lockstep and (name in self.sensor_set.names) and self._note_set_frame(msg) and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
+        elif self.lockstep and (name in self.sensor_set.names) and self._note_set_frame() and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
             k = self.cycles.advance(dec.counter)  # type: ignore[arg-type]
             self.cycle(k * self.dt, k)
             if self.node.service.max_duration_s is not None and k * self.dt >= self.node.service.max_duration_s:
@@ -335,8 +335,8 @@ class ControllerService(BusNode):
         self._late.clear()  # frames of the covered period that came before this cycle
         self._set_counter = None
 
-    def _note_set_frame(self, msg: can.Message) -> bool:
-        self._set_progress = self._arrival_mono(msg)
+    def _note_set_frame(self) -> bool:
+        self._set_progress = self._last_bench_mono  # this frame's arrival: the set's names are bench frames
         return True
 
     def _arrival_mono(self, msg: can.Message) -> float:

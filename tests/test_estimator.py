@@ -5,6 +5,7 @@ disturbances, and the EH-DOB of the paper still selectable."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -280,11 +281,20 @@ def test_both_estimators_share_the_controller_interface(ctrl_cfg) -> None:  # ty
         assert isinstance(obs, DisturbanceEstimator) and not obs.started and not obs.held and obs.mode == 0
 
 
+@functools.cache
+def _sensor_offsets_bench():  # type: ignore[no-untyped-def]
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("brdct_sensor_offsets", Path(__file__).resolve().parents[1] / "benchmarks" / "sensor_offsets.py")
+    mod = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(mod)  # type: ignore[union-attr]
+    return mod
+
+
 def _offsets(plant, force_bias_n: float, angle_bias_rad: float):  # type: ignore[no-untyped-def]
-    s = plant.sensors
-    r = dataclasses.replace(s.realistic, actuator_force=dataclasses.replace(s.realistic.actuator_force, bias=force_bias_n),
-                            actuator_angle=dataclasses.replace(s.realistic.actuator_angle, bias=angle_bias_rad))  # fmt: skip
-    return dataclasses.replace(plant, sensors=dataclasses.replace(s, realistic=r))
+    """``benchmarks/sensor_offsets.py``'s ``with_offsets`` (the plant with those zero errors), same seed."""
+    return _sensor_offsets_bench().with_offsets(plant, force_bias_n, angle_bias_rad, plant.sensors.seed)
 
 
 def test_d_hat_carries_the_sensors_zero_errors_as_eq_15_says(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
