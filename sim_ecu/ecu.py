@@ -220,7 +220,11 @@ class BenchEcu(BusNode):
         self.safe_reason: str | None = None
         self.heartbeat_lost = False
         self.k = 0  # the cycle being published / awaited
-        self._held_s = 0.0  # time spent publishing the held INIT point (realtime): added to the sensors' clock
+        self._held_s = 0.0  # time spent publishing the held INIT point (realtime): the clock of its sensor chain
+        # the held INIT point is read by a sensor chain of its own (same seed and hardware): the run's chain starts
+        # at k = 0 as in lockstep, whatever the hold took, so a realtime run reads the lockstep run's noise sample
+        # for sample and their shift metrics differ by timing, not by the noise realisation (benchmarks/realtime.py)
+        self._held_sensors: SensorModel | None = None
         self.cmd = PlantCommand(ecu.preload_t_ps_nm, ecu.preload_force1_n, ecu.preload_force2_n)
         self.cmd_mode = -1
         self._latest_cmd: tuple[int, dict[str, float]] | None = None
@@ -336,9 +340,14 @@ class BenchEcu(BusNode):
             if req is not None:
                 self._send("SUPERVISOR_REQ", req)
         true_s = self.plant.sensors()
-        # while the plant is held (INIT) the shafts still turn and the sensors keep sampling: their
-        # clock runs on by the time held (an encoder would otherwise see no edge and read a frozen value)
-        s = self.sensors(dataclasses.replace(true_s, t_s=true_s.t_s + self._held_s) if self._held_s else true_s)
+        if self.state == BenchState.INIT:
+            # while the plant is held the shafts still turn and the sensors keep sampling: their clock runs on by
+            # the time held (an encoder would otherwise see no edge and read a frozen value); own chain, see __init__
+            if self._held_sensors is None:
+                self._held_sensors = SensorModel(self.plant_cfg)
+            s = self._held_sensors(dataclasses.replace(true_s, t_s=true_s.t_s + self._held_s))
+        else:
+            s = self.sensors(true_s)
         c1, c2 = self.plant.clutch
         if k % self.status_every == 0:
             self._send("BENCH_STATUS", self._clipped("BENCH_STATUS", {

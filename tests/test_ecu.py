@@ -270,3 +270,64 @@ def test_realtime_init_point_reads_live_sensors(tmp_path: Path, codec: BusCodec)
         longest = max(longest, run)
     assert len(set(speeds)) > 3 and longest < 20, (longest, sorted(set(speeds)))
     assert abs(sum(speeds) / len(speeds) - pc.initial_clutch1_rpm * 0.10471975511965977) < 0.5  # the held speed
+
+
+def _sensor_values(codec: BusCodec, bus) -> list[tuple[str, tuple[float, ...]]]:  # type: ignore[no-untyped-def]
+    out = []
+    while (m := bus.recv(0.0)) is not None:
+        dec = codec.decode(m.arbitration_id, m.data)
+        if dec.name in ("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE"):
+            out.append((dec.name, tuple(dec.signals.values())))
+    return out
+
+
+@pytest.mark.parametrize("held_cycles", [3, 40])
+def test_realtime_run_reads_the_lockstep_noise_whatever_the_hold_took(tmp_path: Path, codec: BusCodec, held_cycles: int) -> None:
+    """The held INIT point's readings come from a sensor chain of their own: from k = 0 a realtime bench publishes
+    the values a lockstep bench publishes (same plant, same commands), so benchmarks/realtime.py compares the
+    shifts' timing, not two noise realisations (the held readings used to advance the run's chain by however many
+    cycles the controller took to arm: the realtime shift started at another noise sample, its trigger crossed
+    300 rpm 25 ms later)."""
+    from sim_ecu.plant_params import load_plant
+
+    pc = load_plant()
+    assert pc.sensors.set == "realistic"
+    base = load_node_config()
+    n_run = 25
+    got: dict[str, list] = {}
+    for mode in ("lockstep", "realtime"):
+        node = replace(base, bus=replace(base.bus, channel=f"ecu-{uuid.uuid4()}"), timing=replace(base.timing, mode=mode))
+        buses = [open_bus(node.bus), open_bus(node.bus)]
+        try:
+            with BenchEcu(node, buses[0], tmp_path / mode, plant_cfg=pc, codec=codec) as ecu:
+                ecu.open()
+                if mode == "lockstep":
+                    ctrl = Ctrl(codec, buses[1])
+                    ctrl.heartbeat()
+                    assert ecu.poll()
+                    for k in range(1, n_run):
+                        ctrl.command(counter_of(k - 1))  # the preload command, as the realtime bench holds it
+                        if k % 10 == 1:
+                            ctrl.heartbeat()
+                        assert ecu.poll() and ecu.k == k
+                else:  # the base loop's hooks, driven tick by tick (the controller's frames handed over at each tick)
+                    ctrl = Ctrl(codec, buses[1])
+                    ecu._rt_begin(0.0)
+                    for n in range(held_cycles):
+                        ecu._rt_cycle(n, n * ecu.period)
+                    assert ecu.state == BenchState.INIT
+                    _sensor_values(codec, buses[1])  # the held point's frames
+                    for n in range(held_cycles, held_cycles + n_run):
+                        if (n - held_cycles) % 10 == 0:
+                            ctrl.heartbeat()
+                        ctrl.command(counter_of(n % 16), mode=CtrlMode.ARMED)  # the preload command
+                        while (m := buses[0].recv(0.0)) is not None:
+                            ecu.receive(m, n * ecu.period)
+                        ecu._rt_cycle(n, n * ecu.period)
+                    assert ecu.state == BenchState.NORMAL and ecu.k == n_run - 1
+                got[mode] = _sensor_values(codec, buses[1])
+        finally:
+            for b in buses:
+                b.shutdown()
+    assert len(got["lockstep"]) == 3 * n_run
+    assert got["realtime"] == got["lockstep"]
