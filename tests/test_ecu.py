@@ -320,7 +320,7 @@ def test_realtime_run_reads_the_lockstep_noise_whatever_the_hold_took(tmp_path: 
                     for n in range(held_cycles, held_cycles + n_run):
                         if (n - held_cycles) % 10 == 0:
                             ctrl.heartbeat()
-                        ctrl.command(counter_of(n % 16), mode=CtrlMode.ARMED)  # the preload command
+                        ctrl.command(counter_of(n), mode=CtrlMode.ARMED)  # the preload command
                         while (m := buses[0].recv(0.0)) is not None:
                             ecu.receive(m, n * ecu.period)
                         ecu._rt_cycle(n, n * ecu.period)

@@ -290,21 +290,44 @@ def test_ratio_inconsistency_faults_via_bench_status(codec: BusCodec, params: Sa
     off = {"BENCH_STATUS": {"Clutch1Speed": W_PS + 2.0}}  # |w_ps - w_c1| = 2 rad/s: clutch 1 slips...
     assert all(r.ok for r in run(bench, 20, 60, **off))  # ...clutch 2 does not lock either: nothing to check (inertia phase)
     results = []
-    for k in range(60, 80):  # armed in first gear: clutch 1 must be locked
+    for k in range(60, 100):  # armed in first gear: clutch 1 must be locked
         bench.cycle(k, **off)
         results.append(rx.evaluate(k * MS, expect_locked=1))
     first = next(i for i, r in enumerate(results) if not r.ok)
     assert results[first].fault_bits & FaultBit.PLAUSIBILITY and results[first].fault_bits & FaultBit.HOLD_LIMIT
     assert "should be locked" in results[first].reasons["BENCH_STATUS"]
-    # the expectation applies from the next frame on: judged at the BENCH_STATUS of k = 70, then held 3 cycles
-    assert first == 10 + params.rx.hold_max_cycles
+    # the expectation applies from the next frame on: judged at the BENCH_STATUS of k = 70 and confirmed at the
+    # ratio_confirm_checks-th one in a row (k = 80 with 2), then held 3 cycles
+    confirm = params.plausibility.ratio_confirm_checks
+    assert confirm == 2 and first == 10 * confirm + params.rx.hold_max_cycles
+    assert rx.plausibility_rejects["ratios_unconfirmed"] == confirm - 1 and rx.plausibility_rejects["ratios"] == 1
     # clutch 1 locked (w_ps = w_c1) but the output shaft disagrees: w_c2 off by 2 rad/s
     rx = make_rx(codec, params)
     bench = Bench(codec, rx)
     run(bench, 0, 20)
-    results = run(bench, 20, 40, BENCH_SPEED={"Clutch2Speed": bench.values["BENCH_SPEED"]["Clutch2Speed"] + 2.0})
+    results = run(bench, 20, 60, BENCH_SPEED={"Clutch2Speed": bench.values["BENCH_SPEED"]["Clutch2Speed"] + 2.0})
     assert any(r.fault_bits & FaultBit.PLAUSIBILITY for r in results)
     assert rx.plausibility_rejects["ratios"] >= 1
+
+
+def test_one_implausible_status_sample_is_no_verdict(codec: BusCodec, params: SafetyParams) -> None:
+    """A single BENCH_STATUS whose clutch-1 speed disagrees with the ratio (an encoder's noise tail near standstill) is
+    counted, not a fault; the next consistent one clears it. With ratio_confirm_checks 1 the same sample trips."""
+    for confirm in (2, 1):
+        p = dataclasses.replace(params, plausibility=dataclasses.replace(params.plausibility, ratio_confirm_checks=confirm))
+        rx = make_rx(codec, p)
+        bench = Bench(codec, rx)
+        run(bench, 0, 20)
+        results = []
+        for k in range(20, 60):  # one outlier at the status of k = 30; clutch 1 locked (first gear)
+            off = {"BENCH_STATUS": {"Clutch1Speed": W_PS + 0.7}} if k == 30 else {}
+            bench.cycle(k, **off)
+            results.append(rx.evaluate(k * MS, expect_locked=1))  # armed in first gear
+        if confirm == 2:
+            assert all(r.ok and not r.fault_bits for r in results)
+            assert rx.plausibility_rejects.get("ratios_unconfirmed") == 1 and "ratios" not in rx.plausibility_rejects
+        else:
+            assert any(r.fault_bits & FaultBit.PLAUSIBILITY for r in results)
 
 
 def test_sensor_set_skew_detects_a_delayed_frame(codec: BusCodec, params: SafetyParams) -> None:

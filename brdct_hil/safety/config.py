@@ -84,6 +84,7 @@ class PlausibilityParams:
     set_skew_max_frames: int = spec("nonneg", within=(0, 15), why="the 4-bit counter cannot tell a larger drift")  # sensor-set counters may drift this far from their first alignment
     ranges: dict[str, list[float]] = spec()  # "FRAME.Signal": [min, max] physical range (inside the DBC range)
     gradients: dict[str, float] = spec()  # "FRAME.Signal": largest change between consecutive frames
+    ratio_confirm_checks: int = spec("positive", default=2, within=(1, 10), why="one BENCH_STATUS every 10 ms: 10 checks is 0.1 s to detect a broken shaft")  # consecutive BENCH_STATUS checks that must find the speeds implausible before they are
 
     def check(self) -> list[tuple[str, str]]:
         errors = []

@@ -288,6 +288,8 @@ class RxChecks:
         self.speeds = SpeedCheck(powertrain, params)
         self._skew_s = params.plausibility.speed_skew_max_s
         self._cross_bits = 0  # speeds vs. ratios, judged at the latest BENCH_STATUS
+        self._cross_run = 0  # consecutive BENCH_STATUS checks that found the speeds implausible
+        self._cross_confirm = params.plausibility.ratio_confirm_checks
         self._cross_reason: str | None = None
         self._expect: int | None = None
         self._cmd: dict[str, float | None] = dict.fromkeys(COMMAND_REFERENCES)
@@ -456,13 +458,20 @@ class RxChecks:
         v = self.monitor.values("BENCH_SPEED")
         reason = self.speeds.ratios(v["PsSpeed"], w_c1, v["Clutch2Speed"], self._expect)
         if reason is None:
+            self._cross_run = 0
             self._cross_bits = 0
             self._cross_reason = None
-        else:
-            if not self._cross_bits:
-                self._count("ratios")
-            self._cross_bits = int(FaultBit.PLAUSIBILITY)
-            self._cross_reason = reason
+            return
+        self._cross_run += 1
+        if self._cross_run < self._cross_confirm:
+            # one sample pair: an encoder's noise tail near standstill (an M/T window of one or two edges) reaches
+            # the tolerance about once in a few thousand checks; a real mismatch persists. Counted, not a verdict.
+            self._count("ratios_unconfirmed")
+            return
+        if not self._cross_bits:
+            self._count("ratios")
+        self._cross_bits = int(FaultBit.PLAUSIBILITY)
+        self._cross_reason = reason if self._cross_confirm == 1 else f"{reason} ({self._cross_run} checks in a row)"
 
     # -- per cycle ---------------------------------------------------------------------------
 
