@@ -25,10 +25,11 @@ plausibility:
   expect_locked_after_s: 0.2      # ... from 0.2 s after arming or entering the phase (lets a re-armed clutch close)
   ratio_tol_rad_s: 0.5            # with a clutch locked: |w_c1 - r1 rf1 * w_c2 / (r2 rf2)| <= 0.5 + 2 % |w_c1|
   ratio_tol_rel: 0.02             #   (both input shafts ride the output shaft; ratios from controller.yaml powertrain)
-  ratio_confirm_checks: 2         # ... found on 2 BENCH_STATUS checks in a row (10 ms apart) before it is a verdict: near
-                                  # standstill the realistic encoders' M/T window holds one or two edges and a single
+  ratio_confirm_checks: 2         # ... found on 2 of the last 4 BENCH_STATUS checks (10 ms apart) before it is a verdict:
+  ratio_confirm_window: 4         # near standstill the realistic encoders' M/T window holds one or two edges and a single
                                   # clutch-2 reading errs by up to 0.3 rad/s (x 1.85 in the ratio): one such sample tripped
-                                  # a 60 s run at 1.3 rad/s (README, Safety); a broken shaft or encoder persists
+                                  # a 60 s run at 1.3 rad/s (README, Safety); a broken or intermittent sensor does it again.
+                                  # A single one: its values not used, counted (ratios_unconfirmed), a PLAUSIBILITY warning
   wheel_tol_rad_s: 3.0            # |w_c2/(r2 rf2) - w_v| <= 3 rad/s: drive-shaft twist rate (0.1 rad/s in the run [N])
   speed_skew_max_s: 0.0025        # BENCH_STATUS (10 ms, Clutch1Speed) is checked against a BENCH_SPEED at most 2.5 ms old
   set_skew_max_frames: 1          # BENCH_SPEED/ACTUATOR/TORQUE are sent together (counters k mod 16): their latest

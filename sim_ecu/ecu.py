@@ -224,7 +224,8 @@ class BenchEcu(BusNode):
         # the held INIT point is read by a sensor chain of its own (same seed and hardware): the run's chain starts
         # at k = 0 as in lockstep, whatever the hold took, so a realtime run reads the lockstep run's noise sample
         # for sample and their shift metrics differ by timing, not by the noise realisation (benchmarks/realtime.py)
-        self._held_sensors: SensorModel | None = None
+        # (built here: its construction takes ~3 ms, more than a tick; lockstep publishes no held point)
+        self._held_sensors: SensorModel | None = None if self.lockstep else SensorModel(pc)
         self.cmd = PlantCommand(ecu.preload_t_ps_nm, ecu.preload_force1_n, ecu.preload_force2_n)
         self.cmd_mode = -1
         self._latest_cmd: tuple[int, dict[str, float]] | None = None
@@ -343,9 +344,9 @@ class BenchEcu(BusNode):
         if self.state == BenchState.INIT:
             # while the plant is held the shafts still turn and the sensors keep sampling: their clock runs on by
             # the time held (an encoder would otherwise see no edge and read a frozen value); own chain, see __init__
-            if self._held_sensors is None:
-                self._held_sensors = SensorModel(self.plant_cfg)
-            s = self._held_sensors(dataclasses.replace(true_s, t_s=true_s.t_s + self._held_s))
+            held = self._held_sensors or SensorModel(self.plant_cfg)  # (a lockstep bench is never held)
+            self._held_sensors = held
+            s = held(dataclasses.replace(true_s, t_s=true_s.t_s + self._held_s))
         else:
             s = self.sensors(true_s)
         c1, c2 = self.plant.clutch

@@ -13,6 +13,8 @@ import can
 import pytest
 
 from brdct_hil.bus.codec import BusCodec
+from brdct_hil.bus.contract import SENSOR_SET
+from brdct_hil.bus.e2e import next_counter
 from brdct_hil.bus.interfaces import load_node_config, open_bus
 from brdct_hil.bus.timing import DeadlineTicker
 from brdct_hil.errors import ConfigError
@@ -139,9 +141,10 @@ class _ScriptBus:
 
 
 def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s: float = 0.0, sets: int = 300,  # type: ignore[no-untyped-def]
-                  settle_s: float | None = None):  # fmt: skip
-    """The service in realtime on a scripted bench: set k due at 1 ms * k (+ ``late_ms[k]``), BENCH_STATUS
-    every 10th, a RUN request first. Returns the service after its run and the fake clock's elapsed time."""
+                  settle_s: float | None = None, fallback_s: float | None = None, lost: frozenset[int] = frozenset()):  # fmt: skip
+    """The service in realtime on a scripted bench: set k due at 1 ms * k (+ ``late_ms[k]``; never for k in
+    ``lost``), BENCH_STATUS every 10th, a RUN request first; ``fallback_s`` None: the shipped default. Returns
+    the service after its run and the fake clock's elapsed time."""
     codec = BusCodec.default()
     clk = FakeClock()
     frames: list[tuple[float, can.Message]] = []
@@ -157,10 +160,15 @@ def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s:
     bench.supervisor()
     for k in range(sets):
         rec_t[0] = t0 + k * 0.001 + late_ms.get(k, 0.0) * 1e-3
-        bench.cycle(k)
+        if k not in lost:
+            bench.cycle(k)
+        else:
+            for name in SENSOR_SET:  # sent by the bench, lost on the way: its counters moved on
+                bench.counters[name] = next_counter(bench.counters.get(name, 0))
     node = load_node_config()
     settle = node.timing.arm_settle_s if settle_s is None else settle_s
-    node = replace(node, timing=replace(node.timing, mode="realtime", trigger="sensor_set", fallback_s=0.0005, arm_settle_s=settle),
+    fallback = node.timing.fallback_s if fallback_s is None else fallback_s
+    node = replace(node, timing=replace(node.timing, mode="realtime", trigger="sensor_set", fallback_s=fallback, arm_settle_s=settle),
                    service=replace(node.service, max_duration_s=(sets - 5) * 0.001, trace=True))  # fmt: skip
     bus = _ScriptBus(clk, frames, age_s)
     svc = ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY, clock=clk)  # type: ignore[arg-type]
@@ -179,17 +187,48 @@ def test_a_late_set_after_its_fallback_is_no_second_cycle(tmp_path: Path, ctrl_c
     from brdct_hil.bus.contract import FaultBit
 
     late = {k: 0.7 for k in range(100, 200, 2)}
-    svc, elapsed_s = _scripted_run(tmp_path / "late", ctrl_cfg, late_ms=late)
+    svc, elapsed_s = _scripted_run(tmp_path / "late", ctrl_cfg, late_ms=late, fallback_s=0.0005)
     t = svc.timing()
     assert t is not None and 45 <= t["fallbacks"] <= 60, t["fallbacks"]  # the late periods ran on their deadlines
     assert abs(svc.k - elapsed_s / 0.001) <= 3, (svc.k, elapsed_s)  # one core step per period of time
     assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0  # (the stop: the service closed at the end)
-    steady, _ = _scripted_run(tmp_path / "phase", ctrl_cfg, late_ms={k: 0.7 for k in range(100, 300)})
+    steady, _ = _scripted_run(tmp_path / "phase", ctrl_cfg, late_ms={k: 0.7 for k in range(100, 300)}, fallback_s=0.0005)
     assert steady.timing()["fallbacks"] <= 3  # a lasting phase shift: one fallback, then triggered again
     on_time, _ = _scripted_run(tmp_path / "ok", ctrl_cfg, late_ms={})
     settle = on_time.node.timing.arm_settle_s  # the first arming waits for the loop to settle
     assert on_time.timing()["fallbacks"] <= 2 and on_time.fault & ~FaultBit.SUPERVISOR_STOP == 0
     assert on_time.armed_cycles > 250 - round(settle / 0.001)
+
+
+@pytest.mark.parametrize("fallback_s, late_ms", [(None, 0.95), (None, 0.7), (0.0005, 0.7)])
+def test_late_sets_with_the_shipped_fallback(tmp_path: Path, ctrl_cfg, fallback_s, late_ms: float) -> None:  # type: ignore[no-untyped-def]
+    """Every other set of 100-199 late by ``late_ms``: past the fallback slack it gets its fallback cycle, within it
+    it is waited for; one core step per period either way, no fault."""
+    from brdct_hil.bus.contract import FaultBit
+
+    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, late_ms={k: late_ms for k in range(100, 200, 2)}, fallback_s=fallback_s)
+    slack_ms = 1e3 * svc.node.timing.fallback_s
+    t = svc.timing()
+    assert t is not None and (45 <= t["fallbacks"] <= 60 if late_ms > slack_ms else t["fallbacks"] <= 2), (t["fallbacks"], slack_ms)
+    assert abs(svc.k - elapsed_s / 0.001) <= 3 and t["lost_sets"] == 0, (svc.k, elapsed_s)
+    assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
+
+
+@pytest.mark.parametrize("fallback_s, late_ms", [(None, 0.3), (0.0005, 0.6)])
+def test_a_set_lost_after_a_late_one_still_gets_its_core_step(tmp_path: Path, ctrl_cfg, fallback_s, late_ms: float) -> None:  # type: ignore[no-untyped-def]
+    """Set k late by more than 1 ms - fallback_s, set k + 1 lost: set k + 2 completes before the fallback deadline of
+    period k + 1. It closes both periods: the lost one's core step runs first (counted in ``lost_sets``). It used to
+    be one step for two periods, uncounted: the core's time fell a period behind the plant's for good."""
+    from brdct_hil.bus.contract import FaultBit
+
+    events = range(103, 200, 10)  # never a BENCH_STATUS period (k % 10 == 0)
+    late = {k: late_ms for k in events}
+    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, late_ms=late, fallback_s=fallback_s, lost=frozenset(k + 1 for k in events))
+    t = svc.timing()
+    late_fallbacks = len(events) if late_ms > 1e3 * svc.node.timing.fallback_s else 0  # a set past the slack: its own
+    assert t is not None and t["lost_sets"] == len(events) and abs(t["fallbacks"] - late_fallbacks) <= 2, t
+    assert abs(svc.k - elapsed_s / 0.001) <= 3, (svc.k, elapsed_s)  # one core step per period of time
+    assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
 
 
 @pytest.mark.parametrize("settle_s", [0.0, 0.1, 0.2])

@@ -16,7 +16,7 @@ from brdct_hil.bus.e2e import counter_of, next_counter
 from brdct_hil.errors import ConfigError
 from brdct_hil.params import load_controller
 from brdct_hil.safety.config import SafetyParams, check_against_codec, load_safety
-from brdct_hil.safety.rx_checks import RxChecks, SpeedCheck, StuckDetector
+from brdct_hil.safety.rx_checks import RxChecks, RxResult, SpeedCheck, StuckDetector
 
 MS = 1e-3
 W_PS = 26.18  # 250 rpm, first gear
@@ -310,24 +310,63 @@ def test_ratio_inconsistency_faults_via_bench_status(codec: BusCodec, params: Sa
     assert rx.plausibility_rejects["ratios"] >= 1
 
 
-def test_one_implausible_status_sample_is_no_verdict(codec: BusCodec, params: SafetyParams) -> None:
+def _status_pattern(codec: BusCodec, params: SafetyParams, bad_checks: set[int], offset: float = 0.7,
+                    n_checks: int = 12, **plaus: int) -> list[RxResult]:  # fmt: skip
+    """Armed in first gear (clutch 1 must be locked); BENCH_STATUS check i (k = 20 + 10 i) off by ``offset``."""
+    p = dataclasses.replace(params, plausibility=dataclasses.replace(params.plausibility, **plaus)) if plaus else params
+    rx = make_rx(codec, p)
+    bench = Bench(codec, rx)
+    run(bench, 0, 20)
+    results = []
+    for k in range(20, 20 + 10 * n_checks):
+        i, on_status = divmod(k - 20, 10)
+        off = {"BENCH_STATUS": {"Clutch1Speed": W_PS + offset}} if on_status == 0 and i in bad_checks else {}
+        bench.cycle(k, **off)
+        results.append(rx.evaluate(k * MS, expect_locked=1))
+    results_rx.append(rx)
+    return results
+
+
+results_rx: list[RxChecks] = []
+
+
+def test_one_implausible_status_sample_is_no_verdict_and_not_used(codec: BusCodec, params: SafetyParams) -> None:
     """A single BENCH_STATUS whose clutch-1 speed disagrees with the ratio (an encoder's noise tail near standstill) is
-    counted, not a fault; the next consistent one clears it. With ratio_confirm_checks 1 the same sample trips."""
-    for confirm in (2, 1):
-        p = dataclasses.replace(params, plausibility=dataclasses.replace(params.plausibility, ratio_confirm_checks=confirm))
-        rx = make_rx(codec, p)
-        bench = Bench(codec, rx)
-        run(bench, 0, 20)
-        results = []
-        for k in range(20, 60):  # one outlier at the status of k = 30; clutch 1 locked (first gear)
-            off = {"BENCH_STATUS": {"Clutch1Speed": W_PS + 0.7}} if k == 30 else {}
-            bench.cycle(k, **off)
-            results.append(rx.evaluate(k * MS, expect_locked=1))  # armed in first gear
-        if confirm == 2:
-            assert all(r.ok and not r.fault_bits for r in results)
-            assert rx.plausibility_rejects.get("ratios_unconfirmed") == 1 and "ratios" not in rx.plausibility_rejects
-        else:
-            assert any(r.fault_bits & FaultBit.PLAUSIBILITY for r in results)
+    no fault: its values are not used (the clutch-1 speed stays carried forward), it is counted and warned. With
+    ratio_confirm_checks 1 the same sample trips."""
+    assert (params.plausibility.ratio_confirm_checks, params.plausibility.ratio_confirm_window) == (2, 4)
+    results = _status_pattern(codec, params, {1})  # the status of k = 30
+    rx = results_rx[-1]
+    assert all(r.ok and not r.fault_bits for r in results)
+    assert rx.plausibility_rejects.get("ratios_unconfirmed") == 1 and "ratios" not in rx.plausibility_rejects
+    w_c1 = [r.measurement.w_c1_rad_s for r in results]  # type: ignore[union-attr]
+    assert all(abs(v - W_PS) < 0.1 for v in w_c1), max(w_c1)  # the +0.7 rad/s sample never reached the core
+    assert results[10].warn_bits & FaultBit.PLAUSIBILITY and not results[11].warn_bits & FaultBit.PLAUSIBILITY
+    assert any(r.fault_bits & FaultBit.PLAUSIBILITY for r in _status_pattern(codec, params, {1}, ratio_confirm_checks=1))
+
+
+@pytest.mark.parametrize("every", [1, 2, 3])
+def test_an_intermittent_mismatch_trips_within_the_window(codec: BusCodec, params: SafetyParams, every: int) -> None:
+    """A sensor that disagrees on every (2nd, 3rd) BENCH_STATUS check trips: 2 of the last 4 (never 2 in a row when
+    alternating). None of its implausible values reaches the core before the verdict."""
+    bad = set(range(1, 12, every))
+    results = _status_pattern(codec, params, bad, offset=3.0)
+    first = next(i for i, r in enumerate(results) if not r.ok)
+    assert results[first].fault_bits & FaultBit.PLAUSIBILITY and results[first].fault_bits & FaultBit.HOLD_LIMIT
+    second_bad = sorted(bad)[1]
+    assert first == 10 * second_bad + params.rx.hold_max_cycles  # judged at the second bad check, then held 3 cycles
+    assert "of the last" in results[first].reasons["BENCH_STATUS"]
+    assert all(abs(r.measurement.w_c1_rad_s - W_PS) < 0.1 for r in results[:first])  # type: ignore[union-attr]
+
+
+def test_a_rare_glitch_is_warned_not_tripped(codec: BusCodec, params: SafetyParams) -> None:
+    """One implausible check in every 4 never fills the window (2 of 4): no trip, but every one is warned and none
+    of its values is used -- the price of not tripping on an encoder's noise tail."""
+    results = _status_pattern(codec, params, {1, 5, 9}, offset=3.0)
+    assert all(r.ok for r in results)
+    assert results_rx[-1].plausibility_rejects.get("ratios_unconfirmed") == 3
+    assert sum(bool(r.warn_bits & FaultBit.PLAUSIBILITY) for r in results) == 3
+    assert all(abs(r.measurement.w_c1_rad_s - W_PS) < 0.1 for r in results)  # type: ignore[union-attr]
 
 
 def test_sensor_set_skew_detects_a_delayed_frame(codec: BusCodec, params: SafetyParams) -> None:
@@ -510,6 +549,7 @@ def test_safety_yaml_rules(tmp_path) -> None:  # type: ignore[no-untyped-def]
         ("safe_force_n: 0.0", "safe_force_n: -900.0", "safe_state.safe_force_n: must lie within"),
         ("BENCH_SPEED.PsSpeed: [0.0, 600.0]", "BENCH_SPEED.PsSpeed: [600.0, 0.0]", "ranges.BENCH_SPEED.PsSpeed: needs [min, max]"),
         ("hold_max_cycles: 3", "hold_max_cycle: 3", "rx.hold_max_cycle: unknown key"),
+        ("ratio_confirm_checks: 2", "ratio_confirm_checks: 5", "plausibility.ratio_confirm_checks: must be <= ratio_confirm_window (4)"),
     ))
 
 

@@ -84,10 +84,13 @@ class PlausibilityParams:
     set_skew_max_frames: int = spec("nonneg", within=(0, 15), why="the 4-bit counter cannot tell a larger drift")  # sensor-set counters may drift this far from their first alignment
     ranges: dict[str, list[float]] = spec()  # "FRAME.Signal": [min, max] physical range (inside the DBC range)
     gradients: dict[str, float] = spec()  # "FRAME.Signal": largest change between consecutive frames
-    ratio_confirm_checks: int = spec("positive", default=2, within=(1, 10), why="one BENCH_STATUS every 10 ms: 10 checks is 0.1 s to detect a broken shaft")  # consecutive BENCH_STATUS checks that must find the speeds implausible before they are
+    ratio_confirm_checks: int = spec("positive", default=2, within=(1, 10), why="one BENCH_STATUS every 10 ms: 10 checks is 0.1 s to detect a broken shaft")  # implausible speeds-vs-ratios checks among the last ratio_confirm_window before that is a PLAUSIBILITY verdict
+    ratio_confirm_window: int = spec("positive", default=4, within=(1, 20), why="one BENCH_STATUS every 10 ms: a window of 20 checks spans 0.2 s")  # the BENCH_STATUS checks ratio_confirm_checks counts over
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
+        if self.ratio_confirm_checks > self.ratio_confirm_window:
+            errors.append(("ratio_confirm_checks", f"must be <= ratio_confirm_window ({self.ratio_confirm_window}), got {self.ratio_confirm_checks}"))
         for key, rng in self.ranges.items():
             if split_signal_key(key) is None:
                 errors.append((f"ranges.{key}", "key must be FRAME.Signal"))

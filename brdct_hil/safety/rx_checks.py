@@ -17,7 +17,13 @@ Checks (commaai panda ``rx_checks`` / AUTOSAR E2E style):
   armed in first (second) gear clutch 1 (2) must be locked (``expect_locked``). The wheel speed
   must follow the output shaft within the drive-shaft twist rate bound. ``Clutch1Speed`` comes
   with BENCH_STATUS (10 ms), so the ratio check runs when a BENCH_STATUS frame is accepted,
-  against the latest BENCH_SPEED (at most ``speed_skew_max_s`` older).
+  against the latest BENCH_SPEED (at most ``speed_skew_max_s`` older). Its verdict needs
+  ``ratio_confirm_checks`` implausible checks among the last ``ratio_confirm_window``: near
+  standstill one encoder reading's noise tail reaches the tolerance (an M/T window of one or two
+  edges), an intermittent or broken sensor does so again. A single implausible check is no
+  verdict, but its BENCH_STATUS values are not used (the clutch-1 speed stays carried forward
+  from the last plausible one), it is counted (``ratios_unconfirmed``) and warned (PLAUSIBILITY
+  in ``warn_bits``, so CTRL_STATUS shows it).
 * **Gradients**: a signal may change by at most ``gradients[signal]`` per frame (times the
   counter step) between consecutive accepted frames: a spike or a noise burst.
 * **Sensor-set alignment**: BENCH_SPEED, BENCH_ACTUATOR and BENCH_TORQUE are sent together; their
@@ -62,6 +68,7 @@ from __future__ import annotations
 
 import math
 
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -288,8 +295,9 @@ class RxChecks:
         self.speeds = SpeedCheck(powertrain, params)
         self._skew_s = params.plausibility.speed_skew_max_s
         self._cross_bits = 0  # speeds vs. ratios, judged at the latest BENCH_STATUS
-        self._cross_run = 0  # consecutive BENCH_STATUS checks that found the speeds implausible
-        self._cross_confirm = params.plausibility.ratio_confirm_checks
+        pl = params.plausibility
+        self._cross_confirm, self._cross_window = pl.ratio_confirm_checks, pl.ratio_confirm_window
+        self._cross_recent: deque[bool] = deque(maxlen=self._cross_window)  # the last checks: True = implausible
         self._cross_reason: str | None = None
         self._expect: int | None = None
         self._cmd: dict[str, float | None] = dict.fromkeys(COMMAND_REFERENCES)
@@ -388,13 +396,14 @@ class RxChecks:
             )
             if reason is not None:
                 self._count("speeds")
-        elif name == "BENCH_STATUS":
+        outlier = False
+        if name == "BENCH_STATUS":
             self._bench_state(sig)
             if reason is None:
-                self._cross_check(sig["Clutch1Speed"], t_s)
+                outlier = self._cross_check(sig["Clutch1Speed"], t_s)
         st.frame_bits = 0 if reason is None else int(FaultBit.PLAUSIBILITY)
         st.frame_reason = reason
-        if reason is None and not (self._cross_bits and name in ("BENCH_SPEED", "BENCH_STATUS")):
+        if reason is None and not outlier and not (self._cross_bits and name in ("BENCH_SPEED", "BENCH_STATUS")):
             st.good = sig
             self.last_plausible = True
         return True
@@ -450,28 +459,32 @@ class RxChecks:
             self._bench_bits = 0
             self._bench_reason = None
 
-    def _cross_check(self, w_c1: float, t_s: float) -> None:
-        """Speeds vs. ratios at an accepted BENCH_STATUS, against the latest plausible BENCH_SPEED."""
+    def _cross_check(self, w_c1: float, t_s: float) -> bool:
+        """Speeds vs. ratios at an accepted BENCH_STATUS, against the latest plausible BENCH_SPEED; True when this
+        check found them implausible (the BENCH_STATUS values are then not used, verdict or not)."""
         sp = self._msgs["BENCH_SPEED"]
         if sp.frame_bits or self.monitor.age_s("BENCH_SPEED", t_s) > self._skew_s:
-            return  # no consistent speed snapshot: keep the previous verdict (freshness judges the rest)
+            return False  # no consistent speed snapshot: keep the previous verdict (freshness judges the rest)
         v = self.monitor.values("BENCH_SPEED")
         reason = self.speeds.ratios(v["PsSpeed"], w_c1, v["Clutch2Speed"], self._expect)
+        recent = self._cross_recent
+        recent.append(reason is not None)
         if reason is None:
-            self._cross_run = 0
             self._cross_bits = 0
             self._cross_reason = None
-            return
-        self._cross_run += 1
-        if self._cross_run < self._cross_confirm:
+            return False
+        bad = sum(recent)
+        if bad < self._cross_confirm:
             # one sample pair: an encoder's noise tail near standstill (an M/T window of one or two edges) reaches
-            # the tolerance about once in a few thousand checks; a real mismatch persists. Counted, not a verdict.
+            # the tolerance about once in a few thousand checks; an intermittent or broken sensor does so again
             self._count("ratios_unconfirmed")
-            return
+            self._events |= FaultBit.PLAUSIBILITY
+            return True
         if not self._cross_bits:
             self._count("ratios")
         self._cross_bits = int(FaultBit.PLAUSIBILITY)
-        self._cross_reason = reason if self._cross_confirm == 1 else f"{reason} ({self._cross_run} checks in a row)"
+        self._cross_reason = reason if self._cross_confirm == 1 else f"{reason} ({bad} of the last {len(recent)} checks)"
+        return True
 
     # -- per cycle ---------------------------------------------------------------------------
 
