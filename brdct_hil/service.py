@@ -329,7 +329,14 @@ class ControllerService(BusNode):
         return nxt is None or counter_delta(counter, nxt) < COUNTER_MODULO - _LATE_PERIODS
 
     def _covered(self, triggered: bool) -> None:
-        """After a realtime cycle: the bench period it covered is done; the next set starts empty."""
+        """After a realtime cycle: the bench period it covered is done; the next set starts empty.
+
+        After a fallback, the frames of the covered period that came before it count towards that period's late
+        set: when the rest of it arrives, the fallback deadline re-anchors on it. (They were dropped: when the
+        deadline fell between a set's first frame and its last, the late set was never complete, the deadline
+        never moved, and the fallback fell inside the next set too -- a phase lock, ~2500 fallback cycles in one
+        60 s run of benchmarks/realtime.py.)
+        """
         if triggered and self._set_counter is not None:
             self._covered_counter = self._set_counter
         elif self._next_counter_rx is not None:  # a fallback covered the period the set was expected for
@@ -338,8 +345,9 @@ class ControllerService(BusNode):
             self._covered_counter = None
         if self._covered_counter is not None:
             self._next_counter_rx = next_counter(self._covered_counter)
+        early = not triggered and self._set_counter is not None and self._set_counter == self._covered_counter
+        self._late = set(self._fresh) if early else set()
         self._fresh.clear()
-        self._late.clear()  # frames of the covered period that came before this cycle
         self._set_counter = None
 
     def _note_set_frame(self) -> bool:

@@ -141,10 +141,12 @@ class _ScriptBus:
 
 
 def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s: float = 0.0, sets: int = 300,  # type: ignore[no-untyped-def]
-                  settle_s: float | None = None, fallback_s: float | None = None, lost: frozenset[int] = frozenset()):  # fmt: skip
+                  settle_s: float | None = None, fallback_s: float | None = None, lost: frozenset[int] = frozenset(),
+                  spread_ms: float = 0.0):  # fmt: skip
     """The service in realtime on a scripted bench: set k due at 1 ms * k (+ ``late_ms[k]``; never for k in
     ``lost``), BENCH_STATUS every 10th, a RUN request first; ``fallback_s`` None: the shipped default. Returns
-    the service after its run and the fake clock's elapsed time."""
+    the service after its run and the fake clock's elapsed time. ``spread_ms``: each frame that much after the
+    one before it (a bench that sends its frames one by one)."""
     codec = BusCodec.default()
     clk = FakeClock()
     frames: list[tuple[float, can.Message]] = []
@@ -152,6 +154,7 @@ def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s:
     class Rec:
         def send(self, msg: can.Message) -> None:
             frames.append((rec_t[0], msg))
+            rec_t[0] += spread_ms * 1e-3
 
     rec_t = [0.0]
     bench = Bench(codec, Rec())  # type: ignore[arg-type]
@@ -210,6 +213,24 @@ def test_late_sets_with_the_shipped_fallback(tmp_path: Path, ctrl_cfg, fallback_
     slack_ms = 1e3 * svc.node.timing.fallback_s
     t = svc.timing()
     assert t is not None and (45 <= t["fallbacks"] <= 60 if late_ms > slack_ms else t["fallbacks"] <= 2), (t["fallbacks"], slack_ms)
+    assert abs(svc.k - elapsed_s / 0.001) <= 3 and t["lost_sets"] == 0, (svc.k, elapsed_s)
+    assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
+
+
+@pytest.mark.parametrize("fallback_s, past_ms, spread_ms", [(None, 0.03, 0.03), (None, 0.05, 0.05), (0.0005, 0.03, 0.03)])
+def test_a_fallback_inside_a_set_does_not_lock_onto_the_sets(tmp_path: Path, ctrl_cfg, fallback_s, past_ms: float,  # type: ignore[no-untyped-def]
+                                                             spread_ms: float) -> None:  # fmt: skip
+    """The bench sends a set's frames 30-50 us apart and from k = 100 on every set is late by just over the fallback
+    slack: the fallback deadline falls between a set's first frame and its last (195 fallbacks in 200 periods). The frames before the fallback
+    count towards that period's late set, which then re-anchors the deadline: one fallback, then triggered again.
+    They were dropped, the late set was never complete, the deadline never moved: a fallback every period."""
+    from brdct_hil.bus.contract import FaultBit
+
+    slack_ms = 1e3 * (load_node_config().timing.fallback_s if fallback_s is None else fallback_s)
+    late = {k: slack_ms + past_ms for k in range(100, 300)}  # the deadline falls among the set's frames
+    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, late_ms=late, fallback_s=fallback_s, spread_ms=spread_ms)
+    t = svc.timing()
+    assert t is not None and t["fallbacks"] <= 3, t["fallbacks"]
     assert abs(svc.k - elapsed_s / 0.001) <= 3 and t["lost_sets"] == 0, (svc.k, elapsed_s)
     assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
 
