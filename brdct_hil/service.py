@@ -87,11 +87,6 @@ LOG = logging.getLogger(__name__)
 #: Realtime: a sensor frame whose counter is 1 or 2 bench periods behind the next cycle's is late
 #: (its period was covered by a deadline fallback): a value, not a trigger.
 _LATE_PERIODS = 2
-#: Realtime: a completed set at most this many bench periods past the one expected closes those periods too (their
-#: sets were lost and no fallback deadline fell in between: the previous set came late, the next one early). Each
-#: lost period gets its core step first, so the core's time stays the plant's; a set further ahead is a restarted
-#: bench and starts the sets anew.
-_MAX_CAUGHT_UP_PERIODS = 3
 
 
 #: Lockstep: how often the lost-frame and silent-bench checks run while frames keep arriving [s].
@@ -237,8 +232,6 @@ class ControllerService(BusNode):
         self._rx_tx_kernel: list[float] = []  # the same from the kernel's receive timestamp [s]
         self._cmd_mono = self._cmd_wall = 0.0  # when the last frame was handed to the socket
         self.fallbacks = 0  # event-triggered realtime: cycles run on the deadline (set incomplete, last values held)
-        self.lost_sets = 0  # event-triggered realtime: periods whose set never came and no deadline covered (caught up)
-        self._lost_now = 0  # ... those the current triggered cycle closes
         self._triggered = False  # realtime: the current cycle started on a complete sensor set (not the deadline)
         self.rxq = RxQueue(None)  # the receive socket's buffer and kernel drop count (set at open)
         self.lost_frame: str | None = None  # lockstep: the lost frame and its cause, once detected
@@ -718,26 +711,11 @@ class ControllerService(BusNode):
     def _rt_tick(self, ticker: DeadlineTicker) -> int:
         self._triggered = triggered = self._cycle_due()
         if triggered:
-            self._lost_now = lost = self._lost_periods()
-            return ticker.trigger(self._set_arrival, self.node.timing.fallback_s, 1 + lost)
+            return ticker.trigger(self._set_arrival, self.node.timing.fallback_s)
         self.fallbacks += self.node.timing.trigger == "sensor_set" and self.k >= 0
         return ticker.tick()
 
-    def _lost_periods(self) -> int:
-        """Bench periods between the one the next cycle was to cover and the completed set's (lost sets, 0 normally)."""
-        nxt, got = self._next_counter_rx, self._set_counter
-        if nxt is None or got is None:
-            return 0
-        lost = counter_delta(got, nxt)
-        return lost if lost <= _MAX_CAUGHT_UP_PERIODS else 0
-
     def _rt_cycle(self, n: int, now_s: float) -> None:
-        lost, self._lost_now = self._lost_now, 0
-        if lost:
-            self.lost_sets += lost
-            LOG.debug("cycle %d: %d sensor set(s) lost before it; their core steps run first", n, lost)
-        for i in range(lost, 0, -1):  # one core step per bench period: the lost ones on the values at hand
-            self.cycle((n - i) * self.dt, n - i, now_s)
         self.cycle(n * self.dt, n, now_s)
         self._latency()
         self._covered(self._triggered)
@@ -777,7 +755,7 @@ class ControllerService(BusNode):
         ts = super().timing()
         if ts is None:
             return None
-        return {**ts, "trigger": self.node.timing.trigger, "fallbacks": self.fallbacks, "lost_sets": self.lost_sets,
+        return {**ts, "trigger": self.node.timing.trigger, "fallbacks": self.fallbacks,
                 "rx_tx_us": percentiles([v * 1e6 for v in self._rx_tx], TAIL_QS),
                 "rx_tx_kernel_us": percentiles([v * 1e6 for v in self._rx_tx_kernel], TAIL_QS)}  # fmt: skip
 

@@ -19,10 +19,10 @@ timing:
   busload_limit_percent: 60.0 # refuse to start when the DBC's cyclic load exceeds this at bus.bitrate
   trigger: sensor_set         # realtime controller: a cycle when the sensor set is complete with new counters
                               # (lowest rx->tx latency) | deadline (a cycle per tick of its own 1 ms grid)
-  fallback_s: 0.0009          # set not complete 1 period + 0.9 ms after the last set arrived (then every period): run on
-                              # the deadline, last values held. A set merely late (the bench's jitter) is waited for:
-                              # 0.5 ms gave 22-37 fallbacks per 15 s of benchmarks/realtime.py, 0.9 ms 9-10 (README). A set
-                              # that closes a lost set's period too gets that period's core step first (lost_sets)
+  fallback_s: 0.0005          # set not complete 1 period + 0.5 ms after the last set arrived (then every period): run on
+                              # the deadline, last values held. (0.9 ms was tried: fewer fallbacks in one pair of runs, not
+                              # in later ones; its fallback command then misses the bench's next tick, and a lost set after
+                              # one merely 0.1 ms late gets no core step of its own -- README)
   arm_settle_s: 0.1           # realtime controller: the loop runs 0.1 s before the first arming (cold first cycles run late)
 
 dbc: null                     # null = the shipped dbc/brdct_bench.dbc

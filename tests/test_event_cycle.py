@@ -203,7 +203,7 @@ def test_a_late_set_after_its_fallback_is_no_second_cycle(tmp_path: Path, ctrl_c
     assert on_time.armed_cycles > 250 - round(settle / 0.001)
 
 
-@pytest.mark.parametrize("fallback_s, late_ms", [(None, 0.95), (None, 0.7), (0.0005, 0.7)])
+@pytest.mark.parametrize("fallback_s, late_ms", [(None, 0.7), (None, 0.3), (0.0009, 0.7)])
 def test_late_sets_with_the_shipped_fallback(tmp_path: Path, ctrl_cfg, fallback_s, late_ms: float) -> None:  # type: ignore[no-untyped-def]
     """Every other set of 100-199 late by ``late_ms``: past the fallback slack it gets its fallback cycle, within it
     it is waited for; one core step per period either way, no fault."""
@@ -213,7 +213,7 @@ def test_late_sets_with_the_shipped_fallback(tmp_path: Path, ctrl_cfg, fallback_
     slack_ms = 1e3 * svc.node.timing.fallback_s
     t = svc.timing()
     assert t is not None and (45 <= t["fallbacks"] <= 60 if late_ms > slack_ms else t["fallbacks"] <= 2), (t["fallbacks"], slack_ms)
-    assert abs(svc.k - elapsed_s / 0.001) <= 3 and t["lost_sets"] == 0, (svc.k, elapsed_s)
+    assert abs(svc.k - elapsed_s / 0.001) <= 3, (svc.k, elapsed_s)
     assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
 
 
@@ -231,25 +231,22 @@ def test_a_fallback_inside_a_set_does_not_lock_onto_the_sets(tmp_path: Path, ctr
     svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, late_ms=late, fallback_s=fallback_s, spread_ms=spread_ms)
     t = svc.timing()
     assert t is not None and t["fallbacks"] <= 3, t["fallbacks"]
-    assert abs(svc.k - elapsed_s / 0.001) <= 3 and t["lost_sets"] == 0, (svc.k, elapsed_s)
+    assert abs(svc.k - elapsed_s / 0.001) <= 3, (svc.k, elapsed_s)
     assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
 
 
-@pytest.mark.parametrize("fallback_s, late_ms", [(None, 0.3), (0.0005, 0.6)])
-def test_a_set_lost_after_a_late_one_still_gets_its_core_step(tmp_path: Path, ctrl_cfg, fallback_s, late_ms: float) -> None:  # type: ignore[no-untyped-def]
-    """Set k late by more than 1 ms - fallback_s, set k + 1 lost: set k + 2 completes before the fallback deadline of
-    period k + 1. It closes both periods: the lost one's core step runs first (counted in ``lost_sets``). It used to
-    be one step for two periods, uncounted: the core's time fell a period behind the plant's for good."""
-    from brdct_hil.bus.contract import FaultBit
-
+@pytest.mark.xfail(strict=True, reason="known, not fixed: a lost set after a late one gets no core step of its own")
+@pytest.mark.parametrize("fallback_s, late_ms", [(None, 0.6), (0.0009, 0.3)])
+def test_a_set_lost_after_a_late_one_gets_no_core_step_of_its_own(tmp_path: Path, ctrl_cfg, fallback_s, late_ms: float) -> None:  # type: ignore[no-untyped-def]
+    """Set k late by more than 1 ms - fallback_s, set k + 1 lost: set k + 2 completes before period k + 1's fallback
+    deadline, and one core step covers two periods: the core's time falls a period behind the plant's for good,
+    uncounted (found by a review). A catch-up (the lost periods' core steps first) was built and reverted: it also
+    stepped periods that never were (a bench counter jump) and let the TX gate's rate limit act several times in
+    one period (README)."""
     events = range(103, 200, 10)  # never a BENCH_STATUS period (k % 10 == 0)
     late = {k: late_ms for k in events}
     svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, late_ms=late, fallback_s=fallback_s, lost=frozenset(k + 1 for k in events))
-    t = svc.timing()
-    late_fallbacks = len(events) if late_ms > 1e3 * svc.node.timing.fallback_s else 0  # a set past the slack: its own
-    assert t is not None and t["lost_sets"] == len(events) and abs(t["fallbacks"] - late_fallbacks) <= 2, t
     assert abs(svc.k - elapsed_s / 0.001) <= 3, (svc.k, elapsed_s)  # one core step per period of time
-    assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
 
 
 @pytest.mark.parametrize("settle_s", [0.0, 0.1, 0.2])

@@ -345,6 +345,28 @@ def test_one_implausible_status_sample_is_no_verdict_and_not_used(codec: BusCode
     assert any(r.fault_bits & FaultBit.PLAUSIBILITY for r in _status_pattern(codec, params, {1}, ratio_confirm_checks=1))
 
 
+def test_a_rejected_status_sample_keeps_the_clutch1_carry_forward(codec: BusCodec, params: SafetyParams) -> None:
+    """First gear, speeds ramping at 20 rad/s^2; the BENCH_STATUS of k = 30 is an outlier (rejected, not used). The
+    clutch-1 speed stays carried forward from the last used status with the clutch-2 speed's change since then (the
+    rejected status used to restart the carry-forward while its value was dropped: 0.2 rad/s off for 10 ms)."""
+    pt = load_controller().powertrain
+    rx = make_rx(codec, params)
+    bench = Bench(codec, rx)
+    worst = 0.0
+    for k in range(0, 60):
+        w = W_PS + 0.02 * k  # 20 rad/s^2
+        bench.values["BENCH_SPEED"].update(PsSpeed=w, Clutch2Speed=pt.ratio2 * w / pt.ratio1, WheelSpeed=w / pt.ratio1)
+        bench.values["BENCH_STATUS"]["Clutch1Speed"] = w
+        off = {"BENCH_STATUS": {"Clutch1Speed": w + 0.7}} if k == 30 else {}
+        bench.cycle(k, **off)
+        r = rx.evaluate(k * MS, expect_locked=1 if k >= 20 else None)
+        assert r.ok, (k, r.reasons)
+        if k >= 20:
+            worst = max(worst, abs(r.measurement.w_c1_rad_s - w))  # type: ignore[union-attr]
+    assert rx.plausibility_rejects.get("ratios_unconfirmed") == 1
+    assert worst < 0.1, worst  # 0.054 (0.039 without the outlier); 0.22 when the rejected status restarted it
+
+
 @pytest.mark.parametrize("every", [1, 2, 3])
 def test_an_intermittent_mismatch_trips_within_the_window(codec: BusCodec, params: SafetyParams, every: int) -> None:
     """A sensor that disagrees on every (2nd, 3rd) BENCH_STATUS check trips: 2 of the last 4 (never 2 in a row when

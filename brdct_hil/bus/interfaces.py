@@ -98,7 +98,7 @@ class TimingConfig:
     # every sensor-set frame arrived with a new counter (lowest rx->tx latency), a deadline cycle (last values held,
     # bounded by the safety layer) when the set is not complete ``fallback_s`` after one period
     trigger: str = "deadline"
-    fallback_s: float = 0.0009
+    fallback_s: float = 0.0005
     # realtime controller: the loop runs this long before the first arming (its cold first cycles run late, and
     # inputs they judge fresh are stale a few ms later; measured 2 of 6 two-process starts tripped without it)
     arm_settle_s: float = 0.1

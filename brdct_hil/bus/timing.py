@@ -164,19 +164,15 @@ class DeadlineTicker:
             late = now - self.deadline
         return self._start(now, late)
 
-    def trigger(self, t_event: float, slack_s: float, periods: int = 1) -> int:
+    def trigger(self, t_event: float, slack_s: float) -> int:
         """Start cycle ``n`` on an event at ``t_event`` (the sensor set arrived): lateness is now - ``t_event``.
 
         The grid is re-anchored on the event: the next deadline (the fallback, should the next event
         not come) is ``t_event + period + slack_s``, or ``slack_s`` from now when the event is older
         than a period (a backlog: the next set is most likely queued already; never a deadline in the past).
-        ``periods > 1``: the event closes that many periods (the events of the others were lost and no
-        deadline fell in between); the index moves on by all of them and the cycle returned is the last
-        one's (the caller runs the lost periods' cycles, ``n - periods + 1 .. n - 1``, first).
         """
         now = self.clock()
         self.triggered += 1
-        self.n += periods - 1
         n = self._start(now, now - t_event)
         self.t0 = max(t_event, now - self.period_s) + self.period_s + slack_s - self.n * self.period_s
         return n

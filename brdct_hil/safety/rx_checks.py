@@ -369,7 +369,8 @@ class RxChecks:
             st.frame_reason = f"counter {decoded.counter} repeated across a gap"
             return False
         name = st.name
-        self._builder.accept(name, sig)  # clutch-1 carry-forward state (shared with the replay)
+        if name != "BENCH_STATUS":  # (a status frame only once its values are used, below)
+            self._builder.accept(name, sig)  # clutch-1 carry-forward state (shared with the replay)
         for signal, lo, hi in st.ranges:
             v = sig[signal]
             if not lo <= v <= hi:
@@ -406,6 +407,8 @@ class RxChecks:
         if reason is None and not outlier and not (self._cross_bits and name in ("BENCH_SPEED", "BENCH_STATUS")):
             st.good = sig
             self.last_plausible = True
+            if name == "BENCH_STATUS":  # the carry-forward restarts from this clutch-1 speed only when it is used
+                self._builder.accept(name, sig)
         return True
 
     def _reference(self, det: StuckDetector, sig: Mapping[str, float]) -> float | None:
