@@ -327,8 +327,8 @@ class ControllerService(BusNode):
         After a fallback, the frames of the covered period that came before it count towards that period's late
         set: when the rest of it arrives, the fallback deadline re-anchors on it. (They were dropped: when the
         deadline fell between a set's first frame and its last, the late set was never complete, the deadline
-        never moved, and the fallback fell inside the next set too -- a phase lock, ~2500 fallback cycles in one
-        60 s run of benchmarks/realtime.py.)
+        never moved, and the fallback fell inside the next set too -- a phase lock: 195 fallbacks in 200 periods,
+        tests/test_event_cycle.py.)
         """
         if triggered and self._set_counter is not None:
             self._covered_counter = self._set_counter
