@@ -155,7 +155,10 @@ def test_close_restores_every_thread_and_the_rttime_limit():
     if before[1] != resource.RLIM_INFINITY and before[0] > before[1]:  # the kernel raised the soft limit past the hard one
         before = (before[1], before[1])
     gate = threading.Event()
-    with apply_realtime(RealtimeConfig(enabled=True, priority=1, mlockall=False, gc="normal", runaway_ms=20)) as rt:
+    # gc freeze (collected before the priority is raised, off inside): with gc normal an automatic collection of the
+    # whole test process (~1000 tests' objects) ran past the 20 ms RLIMIT_RTTIME once in a CI run, the SIGXCPU
+    # dropped the thread to SCHED_OTHER and the worker inherited that
+    with apply_realtime(RealtimeConfig(enabled=True, priority=1, mlockall=False, gc="freeze", runaway_ms=20)) as rt:
         assert rt.rt_active and resource.getrlimit(resource.RLIMIT_RTTIME) == (20_000, 80_000)
         worker = threading.Thread(target=gate.wait, daemon=True)
         worker.start()  # inherits SCHED_FIFO
