@@ -272,13 +272,9 @@ def test_realtime_init_point_reads_live_sensors(tmp_path: Path, codec: BusCodec)
     assert abs(sum(speeds) / len(speeds) - pc.initial_clutch1_rpm * 0.10471975511965977) < 0.5  # the held speed
 
 
-def _sensor_values(codec: BusCodec, bus) -> list[tuple[str, tuple[float, ...]]]:  # type: ignore[no-untyped-def]
-    out = []
-    while (m := bus.recv(0.0)) is not None:
-        dec = codec.decode(m.arbitration_id, m.data)
-        if dec.name in ("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE"):
-            out.append((dec.name, tuple(dec.signals.values())))
-    return out
+def _sensor_values(ctrl: Ctrl) -> list[tuple[str, tuple[float, ...]]]:
+    """The sensor-set frames the controller side received so far, decoded (``Ctrl.received``)."""
+    return [(f.name, tuple(f.signals.values())) for f in ctrl.received() if f.name in ("BENCH_SPEED", "BENCH_ACTUATOR", "BENCH_TORQUE")]
 
 
 @pytest.mark.parametrize("held_cycles", [3, 40])
@@ -316,7 +312,7 @@ def test_realtime_run_reads_the_lockstep_noise_whatever_the_hold_took(tmp_path: 
                     for n in range(held_cycles):
                         ecu._rt_cycle(n, n * ecu.period)
                     assert ecu.state == BenchState.INIT
-                    _sensor_values(codec, buses[1])  # the held point's frames
+                    _sensor_values(ctrl)  # the held point's frames
                     for n in range(held_cycles, held_cycles + n_run):
                         if (n - held_cycles) % 10 == 0:
                             ctrl.heartbeat()
@@ -325,7 +321,7 @@ def test_realtime_run_reads_the_lockstep_noise_whatever_the_hold_took(tmp_path: 
                             ecu.receive(m, n * ecu.period)
                         ecu._rt_cycle(n, n * ecu.period)
                     assert ecu.state == BenchState.NORMAL and ecu.k == n_run - 1
-                got[mode] = _sensor_values(codec, buses[1])
+                got[mode] = _sensor_values(ctrl)
         finally:
             for b in buses:
                 b.shutdown()

@@ -311,7 +311,7 @@ def test_ratio_inconsistency_faults_via_bench_status(codec: BusCodec, params: Sa
 
 
 def _status_pattern(codec: BusCodec, params: SafetyParams, bad_checks: set[int], offset: float = 0.7,
-                    n_checks: int = 12, **plaus: int) -> list[RxResult]:  # fmt: skip
+                    n_checks: int = 12, **plaus: int) -> tuple[list[RxResult], RxChecks]:  # fmt: skip
     """Armed in first gear (clutch 1 must be locked); BENCH_STATUS check i (k = 20 + 10 i) off by ``offset``."""
     p = dataclasses.replace(params, plausibility=dataclasses.replace(params.plausibility, **plaus)) if plaus else params
     rx = make_rx(codec, p)
@@ -323,11 +323,7 @@ def _status_pattern(codec: BusCodec, params: SafetyParams, bad_checks: set[int],
         off = {"BENCH_STATUS": {"Clutch1Speed": W_PS + offset}} if on_status == 0 and i in bad_checks else {}
         bench.cycle(k, **off)
         results.append(rx.evaluate(k * MS, expect_locked=1))
-    results_rx.append(rx)
-    return results
-
-
-results_rx: list[RxChecks] = []
+    return results, rx
 
 
 def test_one_implausible_status_sample_is_no_verdict_and_not_used(codec: BusCodec, params: SafetyParams) -> None:
@@ -335,14 +331,13 @@ def test_one_implausible_status_sample_is_no_verdict_and_not_used(codec: BusCode
     no fault: its values are not used (the clutch-1 speed stays carried forward), it is counted and warned. With
     ratio_confirm_checks 1 the same sample trips."""
     assert (params.plausibility.ratio_confirm_checks, params.plausibility.ratio_confirm_window) == (2, 4)
-    results = _status_pattern(codec, params, {1})  # the status of k = 30
-    rx = results_rx[-1]
+    results, rx = _status_pattern(codec, params, {1})  # the status of k = 30
     assert all(r.ok and not r.fault_bits for r in results)
     assert rx.plausibility_rejects.get("ratios_unconfirmed") == 1 and "ratios" not in rx.plausibility_rejects
     w_c1 = [r.measurement.w_c1_rad_s for r in results]  # type: ignore[union-attr]
     assert all(abs(v - W_PS) < 0.1 for v in w_c1), max(w_c1)  # the +0.7 rad/s sample never reached the core
     assert results[10].warn_bits & FaultBit.PLAUSIBILITY and not results[11].warn_bits & FaultBit.PLAUSIBILITY
-    assert any(r.fault_bits & FaultBit.PLAUSIBILITY for r in _status_pattern(codec, params, {1}, ratio_confirm_checks=1))
+    assert any(r.fault_bits & FaultBit.PLAUSIBILITY for r in _status_pattern(codec, params, {1}, ratio_confirm_checks=1)[0])
 
 
 def test_a_rejected_status_sample_keeps_the_clutch1_carry_forward(codec: BusCodec, params: SafetyParams) -> None:
@@ -372,7 +367,7 @@ def test_an_intermittent_mismatch_trips_within_the_window(codec: BusCodec, param
     """A sensor that disagrees on every (2nd, 3rd) BENCH_STATUS check trips: 2 of the last 4 (never 2 in a row when
     alternating). None of its implausible values reaches the core before the verdict."""
     bad = set(range(1, 12, every))
-    results = _status_pattern(codec, params, bad, offset=3.0)
+    results, _ = _status_pattern(codec, params, bad, offset=3.0)
     first = next(i for i, r in enumerate(results) if not r.ok)
     assert results[first].fault_bits & FaultBit.PLAUSIBILITY and results[first].fault_bits & FaultBit.HOLD_LIMIT
     second_bad = sorted(bad)[1]
@@ -384,9 +379,9 @@ def test_an_intermittent_mismatch_trips_within_the_window(codec: BusCodec, param
 def test_a_rare_glitch_is_warned_not_tripped(codec: BusCodec, params: SafetyParams) -> None:
     """One implausible check in every 4 never fills the window (2 of 4): no trip, but every one is warned and none
     of its values is used -- the price of not tripping on an encoder's noise tail."""
-    results = _status_pattern(codec, params, {1, 5, 9}, offset=3.0)
+    results, rx = _status_pattern(codec, params, {1, 5, 9}, offset=3.0)
     assert all(r.ok for r in results)
-    assert results_rx[-1].plausibility_rejects.get("ratios_unconfirmed") == 3
+    assert rx.plausibility_rejects.get("ratios_unconfirmed") == 3
     assert sum(bool(r.warn_bits & FaultBit.PLAUSIBILITY) for r in results) == 3
     assert all(abs(r.measurement.w_c1_rad_s - W_PS) < 0.1 for r in results)  # type: ignore[union-attr]
 

@@ -296,8 +296,8 @@ class RxChecks:
         self._skew_s = params.plausibility.speed_skew_max_s
         self._cross_bits = 0  # speeds vs. ratios, judged at the latest BENCH_STATUS
         pl = params.plausibility
-        self._cross_confirm, self._cross_window = pl.ratio_confirm_checks, pl.ratio_confirm_window
-        self._cross_recent: deque[bool] = deque(maxlen=self._cross_window)  # the last checks: True = implausible
+        self._cross_confirm = pl.ratio_confirm_checks
+        self._cross_recent: deque[bool] = deque(maxlen=pl.ratio_confirm_window)  # the last checks: True = implausible
         self._cross_reason: str | None = None
         self._expect: int | None = None
         self._cmd: dict[str, float | None] = dict.fromkeys(COMMAND_REFERENCES)
