@@ -224,6 +224,10 @@ class ControllerService(BusNode):
         self._next_counter_rx: int | None = None  # counter of the bench period the next cycle covers (None: any)
         self._covered_counter: int | None = None  # counter of the period the last cycle covered
         self._late: set[str] = set()  # frames of that period received after it (re-anchor the fallback deadline)
+        self._behind_counter: int | None = None  # frames two periods behind: their counter, names (a stall: resync)
+        self._behind_names: set[str] = set()
+        self._behind_done: int | None = None  # the counter of the last complete set that far behind
+        self.resyncs = 0  # realtime: expected-counter resyncs on the bench's counters (after a stall or a restart)
         self._set_mono: float | None = None  # monotonic time the last frame of the set was received
         self._set_stamp: float | None = None  # its receive timestamp (SocketCAN / udp: the kernel's, wall clock)
         self.wall_clock = time.time  # the clock receive timestamps are on (a test with a fake monotonic clock fakes it too)
@@ -306,6 +310,8 @@ class ControllerService(BusNode):
                 if len(self._late) == len(self.sensor_set.names) and self.ticker is not None:
                     self.ticker.reanchor(t_s + self._t0, self.node.timing.fallback_s)  # t_s: its receive time
                     self._late.clear()
+            else:
+                self._behind_frame(name, dec.counter, t_s)  # type: ignore[arg-type]
         elif self.lockstep and (name in self.sensor_set.names) and self._note_set_frame() and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
             k = self.cycles.advance(dec.counter)  # type: ignore[arg-type]
             self.cycle(k * self.dt, k)
@@ -321,6 +327,33 @@ class ControllerService(BusNode):
         nxt = self._next_counter_rx
         return nxt is None or counter_delta(counter, nxt) < COUNTER_MODULO - _LATE_PERIODS
 
+    def _behind_frame(self, name: str, counter: int, t_s: float) -> None:
+        """Realtime: a sensor frame two periods behind the next cycle's counter (a value, not a trigger).
+
+        Two complete sets in a row that far behind, with consecutive counters, are no late set: the bench's counters
+        are behind the controller's count of periods. A bench that stalled for two periods (mod 16) and went on
+        with its counters one per set sent, or restarted two behind, does that: its fallbacks covered the silent
+        periods, and each later set was two behind for good -- no set triggered again, a fallback every period
+        (2545 in a 60 s benchmark run). The expected counter then resyncs on the bench's: the set is the late set
+        of the period the last cycle covered (no cycle of its own, so never two cycles in one period), the fallback
+        deadline re-anchors on it, and the next set triggers. One such set alone (a set delayed past two fallbacks,
+        its successor right behind it) changes nothing.
+        """
+        if counter != self._behind_counter:
+            self._behind_counter, self._behind_names = counter, set()
+        self._behind_names.add(name)
+        if len(self._behind_names) < len(self.sensor_set.names):
+            return
+        prev, self._behind_done, self._behind_counter = self._behind_done, counter, None
+        if prev is None or next_counter(prev) != counter or self.ticker is None:
+            return
+        LOG.info("realtime: the bench's sensor sets are two periods behind the expected counter (a stall or a restart);"
+                 " resynced on counter %d", counter)  # fmt: skip
+        self.resyncs += 1
+        self._covered_counter, self._next_counter_rx, self._behind_done = counter, next_counter(counter), None
+        self._late = set()
+        self.ticker.reanchor(t_s + self._t0, self.node.timing.fallback_s)
+
     def _covered(self, triggered: bool) -> None:
         """After a realtime cycle: the bench period it covered is done; the next set starts empty.
 
@@ -332,6 +365,7 @@ class ControllerService(BusNode):
         """
         if triggered and self._set_counter is not None:
             self._covered_counter = self._set_counter
+            self._behind_done = None
         elif self._next_counter_rx is not None:  # a fallback covered the period the set was expected for
             self._covered_counter = self._next_counter_rx
         else:
@@ -697,6 +731,7 @@ class ControllerService(BusNode):
                 break
         self._fresh.clear()
         self._set_mono = self._set_counter = self._next_counter_rx = self._covered_counter = None
+        self._behind_counter = self._behind_done = None
 
     def _rt_running(self) -> bool:
         return not self.done and not self.stop
@@ -755,7 +790,7 @@ class ControllerService(BusNode):
         ts = super().timing()
         if ts is None:
             return None
-        return {**ts, "trigger": self.node.timing.trigger, "fallbacks": self.fallbacks,
+        return {**ts, "trigger": self.node.timing.trigger, "fallbacks": self.fallbacks, "counter_resyncs": self.resyncs,
                 "rx_tx_us": percentiles([v * 1e6 for v in self._rx_tx], TAIL_QS),
                 "rx_tx_kernel_us": percentiles([v * 1e6 for v in self._rx_tx_kernel], TAIL_QS)}  # fmt: skip
 

@@ -142,11 +142,12 @@ class _ScriptBus:
 
 def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s: float = 0.0, sets: int = 300,  # type: ignore[no-untyped-def]
                   settle_s: float | None = None, fallback_s: float | None = None, lost: frozenset[int] = frozenset(),
-                  spread_ms: float = 0.0):  # fmt: skip
+                  spread_ms: float = 0.0, stalled: frozenset[int] = frozenset()):  # fmt: skip
     """The service in realtime on a scripted bench: set k due at 1 ms * k (+ ``late_ms[k]``; never for k in
     ``lost``), BENCH_STATUS every 10th, a RUN request first; ``fallback_s`` None: the shipped default. Returns
     the service after its run and the fake clock's elapsed time. ``spread_ms``: each frame that much after the
-    one before it (a bench that sends its frames one by one)."""
+    one before it (a bench that sends its frames one by one). In the periods of ``stalled`` the bench sends
+    nothing and its counters stay (a stalled bench: after it, its counters go on one per set sent)."""
     codec = BusCodec.default()
     clk = FakeClock()
     frames: list[tuple[float, can.Message]] = []
@@ -161,10 +162,14 @@ def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s:
     t0 = clk.t + 0.0002
     rec_t[0] = t0
     bench.supervisor()
+    j = 0  # the bench's own period count (its counters): it stays while the bench is stalled
     for k in range(sets):
         rec_t[0] = t0 + k * 0.001 + late_ms.get(k, 0.0) * 1e-3
+        if k in stalled:
+            continue
+        j += 1
         if k not in lost:
-            bench.cycle(k)
+            bench.cycle(j - 1)
         else:
             for name in SENSOR_SET:  # sent by the bench, lost on the way: its counters moved on
                 bench.counters[name] = next_counter(bench.counters.get(name, 0))
@@ -247,6 +252,26 @@ def test_a_set_lost_after_a_late_one_gets_no_core_step_of_its_own(tmp_path: Path
     late = {k: late_ms for k in events}
     svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, late_ms=late, fallback_s=fallback_s, lost=frozenset(k + 1 for k in events))
     assert abs(svc.k - elapsed_s / 0.001) <= 3, (svc.k, elapsed_s)  # one core step per period of time
+
+
+@pytest.mark.parametrize("stall", [1, 2, 3, 4])
+def test_the_sets_after_a_bench_stall_trigger_again(tmp_path: Path, ctrl_cfg, stall: int) -> None:  # type: ignore[no-untyped-def]
+    """The bench sends nothing for ``stall`` periods from k = 103 on, then goes on with its counters one per set (a
+    stalled bench ECU, the virtual bench descheduled): the controller's fallbacks covered the silent periods, so
+    the sets after it carry counters behind the ones it expects. After a 2-period stall (mod 16) they were two
+    behind for good -- neither for the next cycle nor the covered period's late set: no set ever triggered again,
+    a fallback every period (2545 in a 60 s benchmark run). The expected counter resyncs on the bench's without a
+    second cycle in one period: a few fallbacks, then triggered again, one core step per period of time."""
+    from brdct_hil.bus.contract import FaultBit
+
+    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, late_ms={}, stalled=frozenset(range(103, 103 + stall)), sets=300)
+    t = svc.timing()
+    assert t is not None and t["fallbacks"] <= stall + 3, (t["fallbacks"], stall)
+    assert abs(svc.k - elapsed_s / 0.001) <= 3, (svc.k, elapsed_s)
+    sends = [ts for ts, m in svc.bus.sent if m.arbitration_id == svc.codec.frame_id("CTRL_CMD") and 100.09 < ts < 100.28]  # FakeClock starts at 100 s
+    gaps = [b - a for a, b in zip(sends, sends[1:])]
+    assert min(gaps) >= 0.0004, [(round(a, 5), round(b - a, 5)) for a, b in zip(sends, sends[1:]) if b - a < 0.0004]  # never two cycles in one period (no second core step for a covered one)
+    assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
 
 
 @pytest.mark.parametrize("settle_s", [0.0, 0.1, 0.2])
