@@ -32,6 +32,7 @@ plausibility:
                                   # A single one: its values not used, counted (ratios_unconfirmed), a PLAUSIBILITY warning
   wheel_tol_rad_s: 3.0            # |w_c2/(r2 rf2) - w_v| <= 3 rad/s: drive-shaft twist rate (0.1 rad/s in the run [N])
   speed_skew_max_s: 0.0025        # BENCH_STATUS (10 ms, Clutch1Speed) is checked against a BENCH_SPEED at most 2.5 ms old
+                                  # (or, without one, the next within 2.5 ms; unchecked: not used, counts as implausible)
   set_skew_max_frames: 1          # BENCH_SPEED/ACTUATOR/TORQUE are sent together (counters k mod 16): their latest
                                   # counters may drift at most 1 frame from the alignment first seen (a frame arriving
                                   # after the cycle boundary); more is a delayed or replayed frame -> implausible

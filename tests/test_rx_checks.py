@@ -386,6 +386,59 @@ def test_a_rare_glitch_is_warned_not_tripped(codec: BusCodec, params: SafetyPara
     assert all(abs(r.measurement.w_c1_rad_s - W_PS) < 0.1 for r in results)  # type: ignore[union-attr]
 
 
+def test_a_status_without_a_speed_snapshot_is_checked_against_the_next_speed_frame(codec: BusCodec, params: SafetyParams) -> None:
+    """The BENCH_SPEED frames of k = 28, 29 are lost: the status of k = 30 finds no speed frame within
+    speed_skew_max_s before it and waits for the next one (k = 30). Its clutch-1 speed is 3 rad/s off: that check finds
+    it (one implausible check: not used, counted, warned). It used to be used unchecked: the +3 rad/s reached the core."""
+    rx = make_rx(codec, params)
+    bench = Bench(codec, rx)
+    run(bench, 0, 20)
+    results = []
+    for k in range(20, 60):
+        skip = ("BENCH_SPEED",) if k in (28, 29) else ()
+        if skip:  # sent and lost: its counter moved on
+            bench.counters["BENCH_SPEED"] = next_counter(bench.counters["BENCH_SPEED"])
+        off = {"BENCH_STATUS": {"Clutch1Speed": W_PS + 3.0}} if k == 30 else {}
+        bench.cycle(k, skip=skip, **off)
+        results.append(rx.evaluate(k * MS, expect_locked=1))
+    assert all(r.ok for r in results), [r.reasons for r in results if not r.ok]
+    assert rx.plausibility_rejects.get("ratios_unconfirmed") == 1 and "ratios_unchecked" not in rx.plausibility_rejects
+    assert all(abs(r.measurement.w_c1_rad_s - W_PS) < 0.1 for r in results)  # type: ignore[union-attr]
+    # (the speed frame of k = 30 is an E2E counter jump after the two lost: the check runs against k = 31's)
+    assert any(r.warn_bits & FaultBit.PLAUSIBILITY for r in results[10:12])
+    # the same status with its speed frames there: checked at once, the same verdict
+    rx2 = make_rx(codec, params)
+    bench2 = Bench(codec, rx2)
+    run(bench2, 0, 20)
+    for k in range(20, 40):
+        bench2.cycle(k, **({"BENCH_STATUS": {"Clutch1Speed": W_PS + 3.0}} if k == 30 else {}))
+        assert abs(rx2.evaluate(k * MS, expect_locked=1).measurement.w_c1_rad_s - W_PS) < 0.1  # type: ignore[union-attr]
+    assert rx2.plausibility_rejects.get("ratios_unconfirmed") == 1
+
+
+def test_statuses_that_cannot_be_checked_are_not_used_and_trip_as_implausible_ones(codec: BusCodec, params: SafetyParams) -> None:
+    """Around the statuses of k = 30 and 40 every BENCH_SPEED is implausible (PsSpeed beyond its range): their clutch-1
+    speeds, 3 rad/s off, cannot be checked. Not used (they were, unchecked), and for the verdict an unchecked status
+    counts as an implausible check: the second one in the window trips, with the reason."""
+    rx = make_rx(codec, params)
+    bench = Bench(codec, rx)
+    run(bench, 0, 20)
+    hi = codec.signal_range("BENCH_SPEED", "PsSpeed")[1]
+    results = []
+    for k in range(20, 60):
+        over = {"BENCH_SPEED": {"PsSpeed": hi}} if k in (29, 30, 39, 40) else {}
+        if k in (30, 40):
+            over["BENCH_STATUS"] = {"Clutch1Speed": W_PS + 3.0}
+        bench.cycle(k, **over)
+        results.append(rx.evaluate(k * MS, expect_locked=1))
+    assert rx.plausibility_rejects.get("ratios_unchecked") == 2
+    first = next(i for i, r in enumerate(results) if not r.ok)
+    assert first > 20, results[first].reasons  # the first unchecked status is no verdict
+    assert results[first].fault_bits & FaultBit.PLAUSIBILITY
+    assert any("could not be checked" in v for v in results[first].reasons.values()), results[first].reasons
+    assert all(abs(r.measurement.w_c1_rad_s - W_PS) < 0.1 for r in results[:first])  # type: ignore[union-attr]
+
+
 def test_sensor_set_skew_detects_a_delayed_frame(codec: BusCodec, params: SafetyParams) -> None:
     rx = make_rx(codec, params)
     bench = Bench(codec, rx)

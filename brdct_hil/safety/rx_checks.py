@@ -17,7 +17,9 @@ Checks (commaai panda ``rx_checks`` / AUTOSAR E2E style):
   armed in first (second) gear clutch 1 (2) must be locked (``expect_locked``). The wheel speed
   must follow the output shaft within the drive-shaft twist rate bound. ``Clutch1Speed`` comes
   with BENCH_STATUS (10 ms), so the ratio check runs when a BENCH_STATUS frame is accepted,
-  against the latest BENCH_SPEED (at most ``speed_skew_max_s`` older). Its verdict needs
+  against the latest BENCH_SPEED (at most ``speed_skew_max_s`` older; without one, against the next
+  within ``speed_skew_max_s``; a status never checked is never used and counts as an implausible
+  check, ``ratios_unchecked``). Its verdict needs
   ``ratio_confirm_checks`` implausible checks among the last ``ratio_confirm_window``: near
   standstill one encoder reading's noise tail reaches the tolerance (an M/T window of one or two
   edges), an intermittent or broken sensor does so again. A single implausible check is no
@@ -299,6 +301,7 @@ class RxChecks:
         self._cross_confirm = pl.ratio_confirm_checks
         self._cross_recent: deque[bool] = deque(maxlen=pl.ratio_confirm_window)  # the last checks: True = implausible
         self._cross_reason: str | None = None
+        self._pending: tuple[Mapping[str, float], float] | None = None  # a status waiting for a speed frame to be checked
         self._expect: int | None = None
         self._cmd: dict[str, float | None] = dict.fromkeys(COMMAND_REFERENCES)
         self._events = 0  # bad-frame reasons since the last evaluate (warn_bits)
@@ -400,8 +403,12 @@ class RxChecks:
         outlier = False
         if name == "BENCH_STATUS":
             self._bench_state(sig)
+            if self._pending is not None:  # the status before it found no speed frame to be checked against
+                self._unchecked("no BENCH_SPEED within speed_skew_max_s after it")
             if reason is None:
-                outlier = self._cross_check(sig["Clutch1Speed"], t_s)
+                outlier = self._cross_check(sig, t_s)
+        elif name == "BENCH_SPEED" and self._pending is not None:
+            self._check_pending(sig, t_s, reason)
         st.frame_bits = 0 if reason is None else int(FaultBit.PLAUSIBILITY)
         st.frame_reason = reason
         if reason is None and not outlier and not (self._cross_bits and name in ("BENCH_SPEED", "BENCH_STATUS")):
@@ -462,14 +469,51 @@ class RxChecks:
             self._bench_bits = 0
             self._bench_reason = None
 
-    def _cross_check(self, w_c1: float, t_s: float) -> bool:
-        """Speeds vs. ratios at an accepted BENCH_STATUS, against the latest plausible BENCH_SPEED; True when this
-        check found them implausible (the BENCH_STATUS values are then not used, verdict or not)."""
+    def _cross_check(self, status: Mapping[str, float], t_s: float) -> bool:
+        """Speeds vs. ratios at an accepted BENCH_STATUS, against the latest plausible BENCH_SPEED; True when its
+        values are not used now (this check found them implausible, verdict or not, or it is pending).
+
+        Without a consistent speed snapshot (the latest BENCH_SPEED implausible or older than ``speed_skew_max_s``:
+        the first status of a run, a status after a gap) the check waits for the next BENCH_SPEED within
+        ``speed_skew_max_s`` (:meth:`_check_pending`); its values are used only once it passed. (They were used
+        unchecked.)
+        """
         sp = self._msgs["BENCH_SPEED"]
         if sp.frame_bits or self.monitor.age_s("BENCH_SPEED", t_s) > self._skew_s:
-            return False  # no consistent speed snapshot: keep the previous verdict (freshness judges the rest)
-        v = self.monitor.values("BENCH_SPEED")
-        reason = self.speeds.ratios(v["PsSpeed"], w_c1, v["Clutch2Speed"], self._expect)
+            self._pending = (status, t_s)
+            return True
+        return self._ratio_verdict(self.speeds.ratios(*self._speed_args(self.monitor.values("BENCH_SPEED"), status)))
+
+    def _speed_args(self, speed: Mapping[str, float], status: Mapping[str, float]) -> tuple[float, float, float, int | None]:
+        return speed["PsSpeed"], status["Clutch1Speed"], speed["Clutch2Speed"], self._expect
+
+    def _check_pending(self, speed: Mapping[str, float], t_s: float, speed_reason: str | None) -> None:
+        """A BENCH_SPEED after a status that waited for one: checked against it when it is plausible and within
+        ``speed_skew_max_s``; then the status's values are used (the carry-forward restarts from it, paired with
+        this frame as the bench's order pairs it), else the status stays unchecked (:meth:`_unchecked`)."""
+        status, t_status = self._pending  # type: ignore[misc]
+        if speed_reason is not None or t_s - t_status > self._skew_s:
+            self._unchecked("the BENCH_SPEED after it " + ("implausible" if speed_reason else "too late"))
+            return
+        self._pending = None
+        if self._ratio_verdict(self.speeds.ratios(*self._speed_args(speed, status))):
+            return
+        st = self._msgs["BENCH_STATUS"]
+        if st.frame_bits == 0:
+            st.good = status
+            self._builder.accept("BENCH_STATUS", status)
+            self._builder.accept("BENCH_SPEED", speed)
+
+    def _unchecked(self, why: str) -> None:
+        """A status whose clutch-1 speed could not be checked: its values are never used, and for the verdict it
+        counts as an implausible check (a bench whose statuses cannot be checked faults as one whose are wrong)."""
+        self._pending = None
+        self._count("ratios_unchecked")
+        self._ratio_verdict(f"Clutch1Speed could not be checked against the speeds ({why})")
+
+    def _ratio_verdict(self, reason: str | None) -> bool:
+        """One ratio check's outcome into the verdict over the last ``ratio_confirm_window`` checks; True when
+        the status's values are not to be used (implausible, verdict or not)."""
         recent = self._cross_recent
         recent.append(reason is not None)
         if reason is None:
