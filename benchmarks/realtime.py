@@ -183,7 +183,7 @@ def one_run(kind: str, out: Path, duration_s: float, cpu: int, other_cpu: int, r
         "rx_tx_kernel_us": _tail(t.get("rx_tx_kernel_us")),
         "triggered": t.get("triggered"),
         "fallbacks": t.get("fallbacks"),
-        "counter_resyncs": t.get("counter_resyncs"),
+        "late_sets": t.get("late_sets"),
         "trip_reasons": [tr["reason"] for tr in trips][:3],
         "realtime": ctrl["rx_stats"].get("realtime"),
         "end_reason": ctrl.get("end_reason"),

@@ -50,7 +50,7 @@ import can
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import BusCodec, FrameStatus
 from brdct_hil.bus.contract import CtrlMode, FaultBit, ModeRequest, ShiftRequest
-from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta, counter_of, next_counter
+from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta, counter_of
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.measure import MEASUREMENT_FRAMES, command_signals
 from brdct_hil.bus.interfaces import NodeConfig, bus_label
@@ -84,9 +84,8 @@ _NAN = float("nan")
 
 LOG = logging.getLogger(__name__)
 
-#: Realtime: a sensor frame whose counter is 1 or 2 bench periods behind the next cycle's is late
-#: (its period was covered by a deadline fallback): a value, not a trigger.
-_LATE_PERIODS = 2
+#: Realtime: sets with frames still missing that are kept (by counter); an older incomplete one is dropped.
+_PENDING_SETS = 4
 
 
 #: Lockstep: how often the lost-frame and silent-bench checks run while frames keep arriving [s].
@@ -218,16 +217,11 @@ class ControllerService(BusNode):
         self._overflow_said: float | None = None  # when a receive-queue overflow was last logged
         self._last_idle_hb: float | None = None
         self._idle_leak_t: float | None = None
-        # realtime: the sensor-set frames accepted (with a new counter) since the last cycle, and when the set completed
-        self._fresh: set[str] = set()
-        self._set_counter: int | None = None  # the newest E2E counter among the set's frames
-        self._next_counter_rx: int | None = None  # counter of the bench period the next cycle covers (None: any)
-        self._covered_counter: int | None = None  # counter of the period the last cycle covered
-        self._late: set[str] = set()  # frames of that period received after it (re-anchor the fallback deadline)
-        self._behind_counter: int | None = None  # frames two periods behind: their counter, names (a stall: resync)
-        self._behind_names: set[str] = set()
-        self._behind_done: int | None = None  # the counter of the last complete set that far behind
-        self.resyncs = 0  # realtime: expected-counter resyncs on the bench's counters (after a stall or a restart)
+        # realtime: the sensor-set frames accepted, by E2E counter, until their set is complete; and when it completed
+        self._pending: dict[int, set[str]] = {}
+        self._set_counter: int | None = None  # counter of the last complete set
+        self.late_sets = 0  # realtime: complete sets that started no cycle (one had started < refractory_s before)
+        self.refractory_s = max(0.0, (self.dt - node.timing.fallback_s) / 2)  # see _set_frame
         self._set_mono: float | None = None  # monotonic time the last frame of the set was received
         self._set_stamp: float | None = None  # its receive timestamp (SocketCAN / udp: the kernel's, wall clock)
         self.wall_clock = time.time  # the clock receive timestamps are on (a test with a fake monotonic clock fakes it too)
@@ -296,86 +290,54 @@ class ControllerService(BusNode):
         if name == "SUPERVISOR_REQ":
             self._supervisor(dec.signals)
         elif not self.lockstep:
-            if name not in self.sensor_set.names:
-                pass
-            elif self._for_next_cycle(dec.counter):  # type: ignore[arg-type]
-                self._fresh.add(name)  # type: ignore[arg-type]
-                c = self._set_counter
-                if c is None or counter_delta(dec.counter, c) < COUNTER_MODULO // 2:  # type: ignore[arg-type]
-                    self._set_counter = dec.counter
-                if len(self._fresh) == len(self.sensor_set.names) and self._set_mono is None:
-                    self._set_complete(msg.timestamp, t_s + self._t0)
-            elif dec.counter == self._covered_counter:
-                self._late.add(name)  # type: ignore[arg-type]
-                if len(self._late) == len(self.sensor_set.names) and self.ticker is not None:
-                    self.ticker.reanchor(t_s + self._t0, self.node.timing.fallback_s)  # t_s: its receive time
-                    self._late.clear()
-            else:
-                self._behind_frame(name, dec.counter, t_s)  # type: ignore[arg-type]
+            if name in self.sensor_set.names:
+                self._set_frame(name, dec.counter, msg.timestamp, t_s + self._t0)  # type: ignore[arg-type]
         elif self.lockstep and (name in self.sensor_set.names) and self._note_set_frame() and self.sensor_set.add(name, dec.counter):  # type: ignore[arg-type]
             k = self.cycles.advance(dec.counter)  # type: ignore[arg-type]
             self.cycle(k * self.dt, k)
             if self.node.service.max_duration_s is not None and k * self.dt >= self.node.service.max_duration_s:
                 self._end("max_duration_s reached")
 
-    def _for_next_cycle(self, counter: int) -> bool:
-        """Realtime: a sensor frame counts towards the next cycle's set when its counter is that of the
-        bench period the next cycle covers, or newer. A frame of a period already covered (it came
-        after the deadline fallback of its period) is used as the latest value, never as a trigger:
-        one core step per bench period (the core is discretised at one period). Only the two periods
-        before count as late: any other counter (a restarted bench) starts the sets anew."""
-        nxt = self._next_counter_rx
-        return nxt is None or counter_delta(counter, nxt) < COUNTER_MODULO - _LATE_PERIODS
+    def _set_frame(self, name: str, counter: int, stamp: float, arrival_mono: float) -> None:
+        """Realtime: a sensor frame (E2E-accepted: a new counter of its message) towards the set of its counter.
 
-    def _behind_frame(self, name: str, counter: int, t_s: float) -> None:
-        """Realtime: a sensor frame two periods behind the next cycle's counter (a value, not a trigger).
+        A complete set starts a cycle (:meth:`_set_complete`) unless a cycle started less than ``refractory_s``
+        before -- half the time from a fallback to the next on-time set, ``(period - fallback_s) / 2``: then it
+        belongs to the period that cycle ran for (it completed just after its period's fallback, or right behind
+        another set) and is used as the latest values, never as another trigger, so no two cycles in one period;
+        it re-anchors the fallback deadline on its arrival, so the deadline follows a lasting shift of the sets'
+        phase instead of locking onto just before them. A set later than that after a fallback starts a cycle
+        (the next set then comes within ``refractory_s`` and is a value): the count of core steps follows the
+        time, and the TX gate's rate limit is per time, not per call.
 
-        Two complete sets in a row that far behind, with consecutive counters, are no late set: the bench's counters
-        are behind the controller's count of periods. A bench that stalled for two periods (mod 16) and went on
-        with its counters one per set sent, or restarted two behind, does that: its fallbacks covered the silent
-        periods, and each later set was two behind for good -- no set triggered again, a fallback every period
-        (2545 in a 60 s benchmark run). The expected counter then resyncs on the bench's: the set is the late set
-        of the period the last cycle covered (no cycle of its own, so never two cycles in one period), the fallback
-        deadline re-anchors on it, and the next set triggers. One such set alone (a set delayed past two fallbacks,
-        its successor right behind it) changes nothing.
+        This is decided on time; the counter only groups frames into sets (each message's E2E check makes every
+        accepted frame a new one; a set with a frame missing stays pending until a newer one completes). It was
+        decided on the counter the next cycle expected, which every fallback advanced: a bench that stalled for
+        two periods (mod 16) and went on with its counters one per set sent (the virtual bench does; a restart
+        can land there too) sent sets two behind it for good, neither for the next cycle nor the covered period's
+        late set -- no set triggered again, a fallback every period (2545 in a 60 s benchmark run); sets late by
+        one to two periods, or three behind, started a second cycle within 0.05 ms (a review). A rule on both
+        (the set right after the last one, after a fallback, a value) lost a core step at every stall: a stalled
+        bench's counter does not follow the time.
         """
-        if counter != self._behind_counter:
-            self._behind_counter, self._behind_names = counter, set()
-        self._behind_names.add(name)
-        if len(self._behind_names) < len(self.sensor_set.names):
+        pending = self._pending
+        names = pending.get(counter)
+        if names is None:
+            names = pending[counter] = set()
+            if len(pending) > _PENDING_SETS:
+                del pending[next(iter(pending))]
+        names.add(name)
+        if len(names) < len(self.sensor_set.names):
             return
-        prev, self._behind_done, self._behind_counter = self._behind_done, counter, None
-        if prev is None or next_counter(prev) != counter or self.ticker is None:
-            return
-        LOG.info("realtime: the bench's sensor sets are two periods behind the expected counter (a stall or a restart);"
-                 " resynced on counter %d", counter)  # fmt: skip
-        self.resyncs += 1
-        self._covered_counter, self._next_counter_rx, self._behind_done = counter, next_counter(counter), None
-        self._late = set()
-        self.ticker.reanchor(t_s + self._t0, self.node.timing.fallback_s)
-
-    def _covered(self, triggered: bool) -> None:
-        """After a realtime cycle: the bench period it covered is done; the next set starts empty.
-
-        After a fallback, the frames of the covered period that came before it count towards that period's late
-        set: when the rest of it arrives, the fallback deadline re-anchors on it. (They were dropped: when the
-        deadline fell between a set's first frame and its last, the late set was never complete, the deadline
-        never moved, and the fallback fell inside the next set too -- a phase lock: 195 fallbacks in 200 periods,
-        tests/test_event_cycle.py.)
-        """
-        if triggered and self._set_counter is not None:
-            self._covered_counter = self._set_counter
-            self._behind_done = None
-        elif self._next_counter_rx is not None:  # a fallback covered the period the set was expected for
-            self._covered_counter = self._next_counter_rx
-        else:
-            self._covered_counter = None
-        if self._covered_counter is not None:
-            self._next_counter_rx = next_counter(self._covered_counter)
-        early = not triggered and self._set_counter is not None and self._set_counter == self._covered_counter
-        self._late = set(self._fresh) if early else set()
-        self._fresh.clear()
-        self._set_counter = None
+        for c in [c for c in pending if c == counter or counter_delta(counter, c) < COUNTER_MODULO // 2]:
+            del pending[c]  # this set and any older one still incomplete
+        self._set_counter = counter
+        ticker = self.ticker
+        if ticker is not None and ticker.ticks and self.clock() - ticker.last_start < self.refractory_s:
+            self.late_sets += 1
+            ticker.reanchor(arrival_mono, self.node.timing.fallback_s)
+        elif self._set_mono is None:
+            self._set_complete(stamp, arrival_mono)
 
     def _note_set_frame(self) -> bool:
         self._set_progress = self._last_bench_mono  # this frame's arrival: the set's names are bench frames
@@ -729,9 +691,8 @@ class ControllerService(BusNode):
             self.receive(msg, self._rx_time_s(msg, t0))
             if msg.timestamp >= wall0 or clock() - t0 > 0.05:  # caught up (or a bounded catch-up): the loop starts
                 break
-        self._fresh.clear()
-        self._set_mono = self._set_counter = self._next_counter_rx = self._covered_counter = None
-        self._behind_counter = self._behind_done = None
+        self._pending.clear()
+        self._set_mono = self._set_counter = None
 
     def _rt_running(self) -> bool:
         return not self.done and not self.stop
@@ -753,7 +714,6 @@ class ControllerService(BusNode):
     def _rt_cycle(self, n: int, now_s: float) -> None:
         self.cycle(n * self.dt, n, now_s)
         self._latency()
-        self._covered(self._triggered)
 
     def _rt_after_cycle(self, n: int) -> bool:
         max_d = self.node.service.max_duration_s
@@ -790,7 +750,7 @@ class ControllerService(BusNode):
         ts = super().timing()
         if ts is None:
             return None
-        return {**ts, "trigger": self.node.timing.trigger, "fallbacks": self.fallbacks, "counter_resyncs": self.resyncs,
+        return {**ts, "trigger": self.node.timing.trigger, "fallbacks": self.fallbacks, "late_sets": self.late_sets,
                 "rx_tx_us": percentiles([v * 1e6 for v in self._rx_tx], TAIL_QS),
                 "rx_tx_kernel_us": percentiles([v * 1e6 for v in self._rx_tx_kernel], TAIL_QS)}  # fmt: skip
 

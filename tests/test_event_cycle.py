@@ -254,23 +254,34 @@ def test_a_set_lost_after_a_late_one_gets_no_core_step_of_its_own(tmp_path: Path
     assert abs(svc.k - elapsed_s / 0.001) <= 3, (svc.k, elapsed_s)  # one core step per period of time
 
 
-@pytest.mark.parametrize("stall", [1, 2, 3, 4])
-def test_the_sets_after_a_bench_stall_trigger_again(tmp_path: Path, ctrl_cfg, stall: int) -> None:  # type: ignore[no-untyped-def]
-    """The bench sends nothing for ``stall`` periods from k = 103 on, then goes on with its counters one per set (a
-    stalled bench ECU, the virtual bench descheduled): the controller's fallbacks covered the silent periods, so
-    the sets after it carry counters behind the ones it expects. After a 2-period stall (mod 16) they were two
-    behind for good -- neither for the next cycle nor the covered period's late set: no set ever triggered again,
-    a fallback every period (2545 in a 60 s benchmark run). The expected counter resyncs on the bench's without a
-    second cycle in one period: a few fallbacks, then triggered again, one core step per period of time."""
+_DISTURBED = {  # name: (_scripted_run arguments, most fallbacks expected)
+    **{f"stall{n}": (dict(stalled=frozenset(range(103, 103 + n))), n + 3) for n in (1, 2, 3, 4)},
+    "stall2 every 7": (dict(stalled=frozenset(x for s in range(103, 280, 7) for x in (s, s + 1))), 2 * 26 + 3),
+    "stall2, sets spread and late 0.53 ms": (dict(stalled=frozenset({103, 104}), spread_ms=0.1, late_ms={k: 0.53 for k in range(105, 300)}), 6),
+    "two sets 1.6 ms late, the next 0.7": (dict(late_ms={103: 1.6, 104: 1.6, 105: 0.7}), 5),
+    "sets 2.6, 1.6, 0.6 ms late": (dict(late_ms={103: 2.6, 104: 1.6, 105: 0.6}), 5),
+    "every other set 0.7 ms late": (dict(late_ms={k: 0.7 for k in range(100, 200, 2)}), 53),
+}
+
+
+@pytest.mark.parametrize("case", list(_DISTURBED))
+def test_disturbed_sets_give_one_cycle_per_period(tmp_path: Path, ctrl_cfg, case: str) -> None:  # type: ignore[no-untyped-def]
+    """Bench stalls (nothing sent, then its counters go on one per set sent: the virtual bench does, a restart can land
+    there too), late sets, bursts: the core steps once per period of time (its count follows the clock) and never
+    twice in one (no two CTRL_CMDs closer than ``refractory_s``). The cycle used to be decided on the counter the next
+    cycle expected, which every fallback advanced: after a 2-period stall the sets were two behind it for good, no
+    set triggered again (192 fallbacks in 195 periods); a burst of late sets started two cycles 0.05-0.2 ms apart."""
     from brdct_hil.bus.contract import FaultBit
 
-    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, late_ms={}, stalled=frozenset(range(103, 103 + stall)), sets=300)
+    kw, most = _DISTURBED[case]
+    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, sets=300, **{"late_ms": {}, **kw})  # type: ignore[arg-type]
     t = svc.timing()
-    assert t is not None and t["fallbacks"] <= stall + 3, (t["fallbacks"], stall)
-    assert abs(svc.k - elapsed_s / 0.001) <= 3, (svc.k, elapsed_s)
+    assert t is not None and t["fallbacks"] <= most, (t["fallbacks"], most)
+    assert abs(svc.k - elapsed_s / 0.001) <= 1.5, (svc.k, elapsed_s)  # one core step per period of time
     sends = [ts for ts, m in svc.bus.sent if m.arbitration_id == svc.codec.frame_id("CTRL_CMD") and 100.09 < ts < 100.28]  # FakeClock starts at 100 s
     gaps = [b - a for a, b in zip(sends, sends[1:])]
-    assert min(gaps) >= 0.0004, [(round(a, 5), round(b - a, 5)) for a, b in zip(sends, sends[1:]) if b - a < 0.0004]  # never two cycles in one period (no second core step for a covered one)
+    refractory_s = (0.001 - svc.node.timing.fallback_s) / 2  # half the time from a fallback to the next on-time set
+    assert min(gaps) >= refractory_s - 1e-9, [(round(a, 5), round(b - a, 5)) for a, b in zip(sends, sends[1:]) if b - a < refractory_s]
     assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
 
 
@@ -280,7 +291,9 @@ def test_the_first_realtime_arming_waits_timing_arm_settle_s(tmp_path: Path, ctr
     svc, _ = _scripted_run(tmp_path, ctrl_cfg, late_ms={}, settle_s=settle_s)
     arm = next(t for t in svc.safety.stats()["transitions"] if t["to"] == "armed")
     assert settle_s <= arm["t_s"] <= settle_s + 0.005, arm
-    assert 295 - round(settle_s / 0.001) - 5 <= svc.armed_cycles <= 295 - round(settle_s / 0.001), svc.armed_cycles
+    # (the first cycle starts on the loop's first deadline, the first set 0.2 ms later is its value: one cycle in the
+    # first period -- there were two, and the run's 295 cycles ended a period earlier)
+    assert 296 - round(settle_s / 0.001) - 5 <= svc.armed_cycles <= 296 - round(settle_s / 0.001), svc.armed_cycles
 
 
 def test_freshness_counts_the_time_a_frame_waited_in_the_socket(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]

@@ -141,6 +141,11 @@ class DeadlineTicker:
         self.n = 0
 
     @property
+    def last_start(self) -> float:
+        """When the last cycle started (monotonic; 0.0 before the first)."""
+        return self._wake
+
+    @property
     def deadline(self) -> float:
         return self.t0 + self.n * self.period_s
 
