@@ -308,7 +308,9 @@ class ControllerService(BusNode):
         it re-anchors the fallback deadline on its arrival, so the deadline follows a lasting shift of the sets'
         phase instead of locking onto just before them. A set later than that after a fallback starts a cycle
         (the next set then comes within ``refractory_s`` and is a value): the count of core steps follows the
-        time, and the TX gate's rate limit is per time, not per call.
+        clock. (The TX gate's rate limit stays one step per call, as the core is discretised: per elapsed time
+        it held the torque back on an early cycle while the forces moved, and the torque-phase tie-up rule,
+        which compares them, tripped a two-process shift.)
 
         This is decided on time; the counter only groups frames into sets (each message's E2E check makes every
         accepted frame a new one; a set with a frame missing stays pending until a newer one completes). It was

@@ -381,6 +381,35 @@ def _plot(trace: Any, path: Path, title: str) -> Path | None:
     return plot_shift(trace.data, path, title)
 
 
+#: The files a run reads besides its node config, and the names of their copies in the run folder.
+_RUN_INPUTS = (("controller", "run_controller.yaml"), ("plant", "run_plant.yaml"), ("safety", "run_safety.yaml"),
+               ("dbc", "run_bench.dbc"))  # fmt: skip
+
+
+def _snapshot_inputs(node: NodeConfig, out: Path) -> NodeConfig:
+    """Byte copies of the controller, plant and safety files and the DBC into ``DIR`` (``run_*``; a scenario's
+    resolved files are there already), and the node config pointing at them: both nodes read the copies, and
+    ``brdct-hil replay DIR/runlog.blf --config DIR/softhil_config.yaml`` re-runs the rules the run ran whatever
+    happens to ``config/`` later (the run folder kept the paths only: an edited safety file re-ran other rules)."""
+    import shutil
+
+    from brdct_hil.params import CONFIG_DIR
+
+    here = out.resolve()
+    changes: dict[str, str] = {}
+    for key, name in _RUN_INPUTS:
+        src = node.path(key)
+        if src is None:
+            src = default_dbc_path() if key == "dbc" else CONFIG_DIR / f"{key}.yaml"
+        src = Path(src).resolve()
+        if src.parent == here:
+            continue
+        dst = here / name
+        shutil.copyfile(src, dst)
+        changes[key] = str(dst)
+    return replace(node, **changes)
+
+
 def _with_scenario(node: NodeConfig, scenario: str | Path | None, out: Path) -> tuple[NodeConfig, dict[str, str]]:
     """The node config whose controller and plant files are the scenario's resolved configs
     (``DIR/scenario_controller.yaml``, ``DIR/scenario_plant.yaml``: both nodes, in one process
@@ -433,6 +462,7 @@ def run_softhil(
     t_wall = time.perf_counter()
     out = prepare_out_dir(out_dir)
     node, labels = _with_scenario(node or load_node_config(), scenario, out)
+    node = _snapshot_inputs(node, out)
     faults = None
     if inject:
         from sim_ecu.inject import Injector

@@ -1451,14 +1451,19 @@ def test_rerun_reproduces_the_services_tx_gate(tmp_path, capsys) -> None:
     stats = json.loads((out / "rx_stats.json").read_text())["safety"]
     trip = stats["transitions"][1]
     assert trip["to"] == "fault" and "TIE_UP" in trip["reason"]
-    assert yaml.safe_load((out / "softhil_config.yaml").read_text())["safety"] == str(strict)
+    # the run folder keeps a copy of the rules it ran (run_safety.yaml): editing the file afterwards changes no replay
+    kept = out / "run_safety.yaml"
+    assert yaml.safe_load((out / "softhil_config.yaml").read_text())["safety"] == str(kept.resolve())
+    assert kept.read_bytes() == strict.read_bytes()
+    strict.write_text(text)  # the file the run was given now holds the shipped rules, which do not trip
     code, _, _ = replay(capsys, out / "runlog.blf", "--config", out / "softhil_config.yaml", "--out", tmp_path / "o", "--no-plots")
     s = summary(tmp_path / "o")
     rr = s["rerun"]
     assert code == 0 and rr["gate_faults"] == 1 and rr["rx_faults"] == 0
     assert rr["first_rx_fault"]["t_ctrl_s"] == pytest.approx(trip["t_s"], abs=1e-9) and rr["first_rx_fault"]["reason"] == "TX gate: TIE_UP"
     assert_bit_identical(s, rr["compared"])
-    assert rr["compared"] == round(trip["t_s"] / 1e-3) and rr["config"]["safety"] == str(strict)
+    assert rr["compared"] == round(trip["t_s"] / 1e-3) and rr["config"]["safety"] == str(kept.resolve())
+    assert all((out / f).is_file() for f in ("run_controller.yaml", "run_plant.yaml", "run_bench.dbc"))
 
     out2 = tmp_path / "none"
     run_softhil(out_dir=out2, plot=False, law="none")
@@ -1512,7 +1517,8 @@ def test_a_gate_trip_in_a_ctrl_status_cycle_is_the_reruns_to_reproduce(tmp_path,
     trip = next(t for t in json.loads((out / "rx_stats.json").read_text())["safety"]["transitions"] if t["to"] == "fault")
     k_trip = round(trip["t_s"] / 1e-3)
     assert "TIE_UP" in trip["reason"] and k_trip % 10 == 0, trip  # a CTRL_STATUS cycle (the case of this test)
-    assert yaml.safe_load((out / "softhil_config.yaml").read_text())["safety"] == str(strict)
+    assert (out / "run_safety.yaml").read_bytes() == strict.read_bytes()  # the run's copy of its rules
+    assert yaml.safe_load((out / "softhil_config.yaml").read_text())["safety"] == str((out / "run_safety.yaml").resolve())
     replay(capsys, out / "runlog.blf", "--config", out / "softhil_config.yaml", "--out", tmp_path / "same", "--no-plots")
     rr = summary(tmp_path / "same")["rerun"]
     assert rr["gate_faults"] == 1 and rr["service_faults"] == 0 and rr["diverged"] == 0, rr

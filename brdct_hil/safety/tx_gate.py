@@ -11,9 +11,8 @@ Rules, in this order:
 
    * absolute limits ``t_ps_min_nm..t_ps_max_nm``, ``force_min_n..force_max_n``: clamp,
      ``CMD_LIMIT`` (soft);
-   * rate limits: at most ``rate`` times the time since the previous command, in cycle steps
-     (at most ``rate_max_gap_cycles`` of them after a late cycle; a fraction of one for a cycle
-     that comes early): clamp, ``RATE_LIMIT`` (soft);
+   * rate limits: at most ``rate * sample_time_s`` per cycle (``rate_max_gap_cycles`` steps after
+     a late cycle) from the previous command: clamp, ``RATE_LIMIT`` (soft);
    * tie-up guard on the resulting forces: each clutch's torque capacity is estimated from its
      commanded force (:class:`CapacityEstimator`: inverse of the nominal ball-ramp
      ``force_for_torque`` at ``tie_up.mu``). In the torque phase ``cap1 + cap2 <= tp_gain |T_ps|
@@ -165,12 +164,7 @@ class TxGate:
         last = self._t_last
         n = 1.0
         if last is not None:
-            # per time, not per call: a cycle 0.3 ms after the one before moves 0.3 of a step (two cycles in one period
-            # -- a realtime set just after its fallback -- moved two whole steps); a late one at most rate_max_gap_cycles
-            n = (t_s - last) / self.dt_s
-            if abs(n - round(n)) < 1e-6:  # k * dt grids (lockstep, replay): whole steps, bit for bit
-                n = round(n)
-            n = _clamp(n, 0.0, float(self.params.rate_max_gap_cycles))
+            n = _clamp(round((t_s - last) / self.dt_s), 1.0, float(self.params.rate_max_gap_cycles))
         return self._t_step * n, self._f_step * n
 
     # -- the check --------------------------------------------------------------------------------
@@ -178,17 +172,14 @@ class TxGate:
     def check(self, t_s: float, t_ps_nm: float, force1_n: float, force2_n: float, *, armed: bool, phase: int = Phase.FIRST_GEAR) -> GateResult:
         """Gate one command at ``t_s``; the returned values are what may be sent."""
         self.checked += 1
+        t_step, f_step = self._steps(t_s)
+        self._t_last = t_s
         t0, a0, b0 = self.last
         if not (math.isfinite(t_ps_nm) and math.isfinite(force1_n) and math.isfinite(force2_n)):
             return self._reject(FaultBit.INTERNAL, "non_finite")
-        t_step, f_step = self._steps(t_s)
         if armed:
-            res = self._armed(t_ps_nm, force1_n, force2_n, phase, t0, a0, b0, t_step, f_step)
-        else:
-            res = self._not_armed(t_ps_nm, force1_n, force2_n, t0, a0, b0, t_step, f_step)
-        if not res.hard:  # a rejected command moved nothing: the time since the last one it sent still counts
-            self._t_last = t_s
-        return res
+            return self._armed(t_ps_nm, force1_n, force2_n, phase, t0, a0, b0, t_step, f_step)
+        return self._not_armed(t_ps_nm, force1_n, force2_n, t0, a0, b0, t_step, f_step)
 
     def _armed(
         self, t: float, f1: float, f2: float, phase: int, t0: float, a0: float, b0: float, t_step: float, f_step: float
