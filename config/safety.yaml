@@ -30,6 +30,8 @@ plausibility:
                                   # clutch-2 reading errs by up to 0.3 rad/s (x 1.85 in the ratio): one such sample tripped
                                   # a 60 s run at 1.3 rad/s (README, Safety); a broken or intermittent sensor does it again.
                                   # A single one: its values not used, counted (ratios_unconfirmed), a PLAUSIBILITY warning
+  ratio_longterm_checks: 5        # ... or on 5 of the last 50 (0.5 s): a sensor wrong at every 4th check never fills the
+  ratio_longterm_window: 50       # short window (realistic sensors near standstill: about 1 in 6000 checks)
   wheel_tol_rad_s: 3.0            # |w_c2/(r2 rf2) - w_v| <= 3 rad/s: drive-shaft twist rate (0.1 rad/s in the run [N])
   speed_skew_max_s: 0.0025        # BENCH_STATUS (10 ms, Clutch1Speed) is checked against a BENCH_SPEED at most 2.5 ms old
                                   # (or, without one, the next within 2.5 ms; unchecked: not used, counts as implausible)

@@ -386,6 +386,23 @@ def test_a_rare_glitch_is_warned_not_tripped(codec: BusCodec, params: SafetyPara
     assert all(abs(r.measurement.w_c1_rad_s - W_PS) < 0.1 for r in results)  # type: ignore[union-attr]
 
 
+def test_a_recurring_glitch_trips_on_the_long_window(codec: BusCodec, params: SafetyParams) -> None:
+    """One implausible check in every 4 never fills the short window (2 of 4), but the long one
+    (ratio_longterm_checks 5 of the last ratio_longterm_window 50): it trips at the 5th, with the count in the reason.
+    One in every 20 (at most 3 in any 50) only warns, for 100 checks (1 s)."""
+    pl = params.plausibility
+    assert (pl.ratio_longterm_checks, pl.ratio_longterm_window) == (5, 50)
+    bad = set(range(1, 30, 4))
+    results, rx = _status_pattern(codec, params, bad, offset=3.0, n_checks=30)
+    first = next(i for i, r in enumerate(results) if not r.ok)
+    fifth = sorted(bad)[4]
+    assert first == 10 * fifth + params.rx.hold_max_cycles  # judged at the 5th bad check, then held 3 cycles
+    assert "5 of the last" in results[first].reasons["BENCH_STATUS"], results[first].reasons
+    assert all(abs(r.measurement.w_c1_rad_s - W_PS) < 0.1 for r in results[:first])  # type: ignore[union-attr]
+    results, rx = _status_pattern(codec, params, set(range(1, 100, 20)), offset=3.0, n_checks=100)
+    assert all(r.ok for r in results) and rx.plausibility_rejects.get("ratios_unconfirmed") == 5
+
+
 def test_a_status_without_a_speed_snapshot_is_checked_against_the_next_speed_frame(codec: BusCodec, params: SafetyParams) -> None:
     """The BENCH_SPEED frames of k = 28, 29 are lost: the status of k = 30 finds no speed frame within
     speed_skew_max_s before it and waits for the next one (k = 30). Its clutch-1 speed is 3 rad/s off: that check finds

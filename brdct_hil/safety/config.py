@@ -86,11 +86,15 @@ class PlausibilityParams:
     gradients: dict[str, float] = spec()  # "FRAME.Signal": largest change between consecutive frames
     ratio_confirm_checks: int = spec("positive", default=2, within=(1, 10), why="one BENCH_STATUS every 10 ms: 10 checks is 0.1 s to detect a broken shaft")  # implausible speeds-vs-ratios checks among the last ratio_confirm_window before that is a PLAUSIBILITY verdict
     ratio_confirm_window: int = spec("positive", default=4, within=(1, 20), why="one BENCH_STATUS every 10 ms: a window of 20 checks spans 0.2 s")  # the BENCH_STATUS checks ratio_confirm_checks counts over
+    ratio_longterm_checks: int = spec("positive", default=5, within=(1, 1000), why="a count within the long window")  # implausible (or unchecked) checks among the last ratio_longterm_window: a verdict too (a sensor wrong at every 4th check never fills the short window)
+    ratio_longterm_window: int = spec("positive", default=50, within=(1, 1000), why="one BENCH_STATUS every 10 ms: 1000 checks span 10 s")  # the BENCH_STATUS checks ratio_longterm_checks counts over
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
         if self.ratio_confirm_checks > self.ratio_confirm_window:
             errors.append(("ratio_confirm_checks", f"must be <= ratio_confirm_window ({self.ratio_confirm_window}), got {self.ratio_confirm_checks}"))
+        if self.ratio_longterm_checks > self.ratio_longterm_window:
+            errors.append(("ratio_longterm_checks", f"must be <= ratio_longterm_window ({self.ratio_longterm_window}), got {self.ratio_longterm_checks}"))
         for key, rng in self.ranges.items():
             if split_signal_key(key) is None:
                 errors.append((f"ranges.{key}", "key must be FRAME.Signal"))

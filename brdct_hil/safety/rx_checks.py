@@ -300,6 +300,8 @@ class RxChecks:
         pl = params.plausibility
         self._cross_confirm = pl.ratio_confirm_checks
         self._cross_recent: deque[bool] = deque(maxlen=pl.ratio_confirm_window)  # the last checks: True = implausible
+        self._cross_long_n = pl.ratio_longterm_checks
+        self._cross_long: deque[bool] = deque(maxlen=pl.ratio_longterm_window)  # the same over the long window
         self._cross_reason: str | None = None
         self._pending: tuple[Mapping[str, float], float] | None = None  # a status waiting for a speed frame to be checked
         self._expect: int | None = None
@@ -512,16 +514,21 @@ class RxChecks:
         self._ratio_verdict(f"Clutch1Speed could not be checked against the speeds ({why})")
 
     def _ratio_verdict(self, reason: str | None) -> bool:
-        """One ratio check's outcome into the verdict over the last ``ratio_confirm_window`` checks; True when
-        the status's values are not to be used (implausible, verdict or not)."""
-        recent = self._cross_recent
+        """One ratio check's outcome into the verdict: ``ratio_confirm_checks`` implausible among the last
+        ``ratio_confirm_window`` checks, or ``ratio_longterm_checks`` among the last ``ratio_longterm_window``
+        (a sensor wrong at every 4th check never fills the short window); True when the status's values are not
+        to be used (implausible, verdict or not)."""
+        recent, long = self._cross_recent, self._cross_long
         recent.append(reason is not None)
+        long.append(reason is not None)
         if reason is None:
             self._cross_bits = 0
             self._cross_reason = None
             return False
-        bad = sum(recent)
-        if bad < self._cross_confirm:
+        bad, bad_long = sum(recent), sum(long)
+        if bad_long >= self._cross_long_n and bad < self._cross_confirm:  # rare but recurring: a sensor wrong at every 4th check
+            bad, recent = bad_long, long
+        elif bad < self._cross_confirm:
             # one sample pair: an encoder's noise tail near standstill (an M/T window of one or two edges) reaches
             # the tolerance about once in a few thousand checks; an intermittent or broken sensor does so again
             self._count("ratios_unconfirmed")
@@ -530,7 +537,8 @@ class RxChecks:
         if not self._cross_bits:
             self._count("ratios")
         self._cross_bits = int(FaultBit.PLAUSIBILITY)
-        self._cross_reason = reason if self._cross_confirm == 1 else f"{reason} ({bad} of the last {len(recent)} checks)"
+        short_one = self._cross_confirm == 1 and recent is self._cross_recent
+        self._cross_reason = reason if short_one else f"{reason} ({bad} of the last {len(recent)} checks)"
         return True
 
     # -- per cycle ---------------------------------------------------------------------------
