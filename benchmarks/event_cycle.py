@@ -6,8 +6,8 @@ The controller service runs in realtime on a scripted bus with a fake clock (det
 harness of ``tests/test_event_cycle.py``), the bench sending a set per 1 ms period. Cases: bench
 stalls of 1-34 periods (nothing sent, then its counters go on one per set sent), at BENCH_STATUS
 periods and not, repeated; stalls with a lasting phase shift and with a set's frames spread out;
-partial and lost sets after a stall; counter jumps (a restart); FIFO bursts of late sets; and ``N``
-random runs (stalls, jitter: 30 % of sets late by up to 0.9 ms, bursts, 2 % of frames lost).
+partial and lost sets after a stall; counter jumps (a restart); FIFO bursts of late sets; pairs of
+late sets; the cycle's own work delaying the reading; and ``N`` random runs (stalls, jitter: 30 % of sets late by up to 0.9 ms, bursts, 2 % of frames lost).
 
 Per case: ``fallbacks``, ``k_minus_periods`` (core steps minus periods of time: one core step per
 period means ~0), ``min_gap_ms`` (closest two CTRL_CMDs: never two cycles in one period), ``fault``.
@@ -39,10 +39,11 @@ PERIOD_S = 0.001
 
 
 def run(*, sets: int = 300, late_ms: dict[int, float] | None = None, stalled: Any = (), lost: Any = (),
-        drop: dict[int, set[str]] | None = None, jump: dict[int, int] | None = None, spread_ms: float = 0.0) -> dict[str, Any]:  # fmt: skip
+        drop: dict[int, set[str]] | None = None, jump: dict[int, int] | None = None, spread_ms: float = 0.0,
+        work_ms: float = 0.0) -> dict[str, Any]:  # fmt: skip
     """One scripted run: ``late_ms`` k -> ms late; ``stalled``: periods the bench sends nothing (its counters stay);
     ``lost``: sets sent and lost (counters move on); ``drop`` k -> frames of that set lost; ``jump`` k -> counter
-    offset from k on; ``spread_ms``: each frame that much after the one before."""
+    offset from k on; ``spread_ms``: each frame that much after the one before; ``work_ms``: each cycle takes that long."""
     late_ms, drop, jump = late_ms or {}, drop or {}, jump or {}
     stalled, lost = set(stalled), set(lost)
     codec = BusCodec.default()
@@ -79,6 +80,15 @@ def run(*, sets: int = 300, late_ms: dict[int, float] | None = None, stalled: An
     with tempfile.TemporaryDirectory(prefix="event-cycle-") as tmp:
         svc = ControllerService(node, bus, tmp, ctrl_cfg=load_controller(), codec=codec, safety=SAFETY, clock=clk)  # type: ignore[arg-type]
         svc.wall_clock = lambda: clk.t + _WALL_OFFSET_S
+        if work_ms:
+            run_cycle = svc.cycle
+
+            def working(*a: Any, **kw: Any) -> Any:
+                out = run_cycle(*a, **kw)
+                clk.t += work_ms * 1e-3
+                return out
+
+            svc.cycle = working  # type: ignore[method-assign]
         start = clk.t
         with svc:
             svc.run()
@@ -117,6 +127,13 @@ def scripted_cases() -> dict[str, dict[str, Any]]:
     for l1 in (1.5, 1.55, 1.6, 1.8):
         for l3 in (0.55, 0.7, 1.0):
             cases[f"late{l1},{l1},{l3}"] = dict(late_ms={103: l1, 104: l1, 105: l3})
+    for a in (0.0, 0.2, 0.3, 0.5, 0.6, 0.8, 0.9):  # pairs: set s late a, set s + 1 late b, every 10th period
+        for b in (0.1, 0.4, 0.8, 0.9):
+            cases[f"pair{a},{b}"] = dict(late_ms={k: v for s in range(103, 260, 10) for k, v in ((s, a), (s + 1, max(b, a - 0.99)))})
+    for w in (0.2, 0.3, 0.6):  # the cycle's own work delays the reading
+        cases[f"work{w}"] = dict(work_ms=w)
+        for late in (0.55, 0.7):
+            cases[f"work{w}+late{late}alt"] = dict(work_ms=w, late_ms={k: late for k in range(100, 250, 2)})
     return cases
 
 

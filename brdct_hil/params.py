@@ -444,11 +444,11 @@ def _build(cls: type[T], data: Mapping[str, Any], prefix: str, errors: list[str]
     obj = cls(**values)
     check = getattr(obj, "check", None)
     if check is not None and cls is not ControllerConfig and cls is not BallRampParams:
-        for key, msg in check():
-            errors.append(f"{prefix}{key}: {msg}")
+        for key, msg in check():  # (a key path may hold a mapping's keys: quoted when not printable, one line)
+            errors.append(f"{prefix}{_key_text(key)}: {msg}")
     if cls is ControllerConfig:
         for key, msg in obj.check():  # type: ignore[attr-defined]
-            errors.append(f"{prefix}{key}: {msg}")
+            errors.append(f"{prefix}{_key_text(key)}: {msg}")
     return obj if len(errors) == start else None
 
 

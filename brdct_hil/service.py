@@ -50,7 +50,7 @@ import can
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import BusCodec, FrameStatus
 from brdct_hil.bus.contract import CtrlMode, FaultBit, ModeRequest, ShiftRequest
-from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta, counter_of
+from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta, counter_of, next_counter
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.measure import MEASUREMENT_FRAMES, command_signals
 from brdct_hil.bus.interfaces import NodeConfig, bus_label
@@ -86,6 +86,13 @@ LOG = logging.getLogger(__name__)
 
 #: Realtime: sets with frames still missing that are kept (by counter); an older incomplete one is dropped.
 _PENDING_SETS = 4
+
+#: Realtime: a complete set that arrived less than this after the set of the last triggered cycle was queued right
+#: behind it (a burst), see ``ControllerService._set_done``. Chosen with ``late_window_s`` over the 428 cases of
+#: benchmarks/event_cycle.py and a review's (0.05-0.1 ms apart: a very late set and the next on time; queued sets on
+#: udp_multicast or a virtual bus come microseconds apart). On a CAN bus at 1 Mbit/s a set takes ~0.35 ms on the
+#: wire, so queued sets come further apart: there one counts as a period of its own unless a fallback stood in for it.
+_QUEUED_S = 7e-5
 
 
 #: Lockstep: how often the lost-frame and silent-bench checks run while frames keep arriving [s].
@@ -218,10 +225,13 @@ class ControllerService(BusNode):
         self._last_idle_hb: float | None = None
         self._idle_leak_t: float | None = None
         # realtime: the sensor-set frames accepted, by E2E counter, until their set is complete; and when it completed
-        self._pending: dict[int, set[str]] = {}
+        self._pending: dict[int, tuple[float, set[str]]] = {}  # counter -> (its first frame's arrival, names)
+        self._owed = 0  # deadline fallbacks since the last complete set (each stood in for one set)
+        self._fallback_mono = 0.0  # when the last one started (monotonic)
+        self._trigger_arrival: float | None = None  # arrival of the last triggered cycle's set
         self._set_counter: int | None = None  # counter of the last complete set
-        self.late_sets = 0  # realtime: complete sets that started no cycle (one had started < refractory_s before)
-        self.refractory_s = max(0.0, (self.dt - node.timing.fallback_s) / 2)  # see _set_frame
+        self.late_sets = 0  # realtime: complete sets that started no cycle (a period a cycle already ran for)
+        self.late_window_s = 0.9 * max(0.0, self.dt - node.timing.fallback_s)  # see _set_done
         self._set_mono: float | None = None  # monotonic time the last frame of the set was received
         self._set_stamp: float | None = None  # its receive timestamp (SocketCAN / udp: the kernel's, wall clock)
         self.wall_clock = time.time  # the clock receive timestamps are on (a test with a fake monotonic clock fakes it too)
@@ -301,44 +311,65 @@ class ControllerService(BusNode):
     def _set_frame(self, name: str, counter: int, stamp: float, arrival_mono: float) -> None:
         """Realtime: a sensor frame (E2E-accepted: a new counter of its message) towards the set of its counter.
 
-        A complete set starts a cycle (:meth:`_set_complete`) unless a cycle started less than ``refractory_s``
-        before -- half the time from a fallback to the next on-time set, ``(period - fallback_s) / 2``: then it
-        belongs to the period that cycle ran for (it completed just after its period's fallback, or right behind
-        another set) and is used as the latest values, never as another trigger, so no two cycles in one period;
-        it re-anchors the fallback deadline on its arrival, so the deadline follows a lasting shift of the sets'
-        phase instead of locking onto just before them. A set later than that after a fallback starts a cycle
-        (the next set then comes within ``refractory_s`` and is a value): the count of core steps follows the
-        clock. (The TX gate's rate limit stays one step per call, as the core is discretised: per elapsed time
-        it held the torque back on an early cycle while the forces moved, and the torque-phase tie-up rule,
-        which compares them, tripped a two-process shift.)
-
-        This is decided on time; the counter only groups frames into sets (each message's E2E check makes every
-        accepted frame a new one; a set with a frame missing stays pending until a newer one completes). It was
-        decided on the counter the next cycle expected, which every fallback advanced: a bench that stalled for
-        two periods (mod 16) and went on with its counters one per set sent (the virtual bench does; a restart
-        can land there too) sent sets two behind it for good, neither for the next cycle nor the covered period's
-        late set -- no set triggered again, a fallback every period (2545 in a 60 s benchmark run); sets late by
-        one to two periods, or three behind, started a second cycle within 0.05 ms (a review). A rule on both
-        (the set right after the last one, after a fallback, a value) lost a core step at every stall: a stalled
-        bench's counter does not follow the time.
+        A complete set (:meth:`_set_done`) starts a cycle or is the latest values of a period a cycle already ran
+        for. Frames group by counter whatever the fallbacks do; a set with a frame missing stays pending until a
+        newer one completes or it is a period old (then a frame with its counter starts it anew).
         """
         pending = self._pending
-        names = pending.get(counter)
-        if names is None:
-            names = pending[counter] = set()
+        entry = pending.get(counter)
+        if entry is None or arrival_mono - entry[0] > self.dt:
+            entry = pending[counter] = (arrival_mono, set())
             if len(pending) > _PENDING_SETS:
                 del pending[next(iter(pending))]
+        names = entry[1]
         names.add(name)
         if len(names) < len(self.sensor_set.names):
             return
         for c in [c for c in pending if c == counter or counter_delta(counter, c) < COUNTER_MODULO // 2]:
             del pending[c]  # this set and any older one still incomplete
-        self._set_counter = counter
+        self._set_done(counter, stamp, arrival_mono)
+
+    def _set_done(self, counter: int, stamp: float, arrival_mono: float) -> None:
+        """Realtime: a complete sensor set with ``counter``, its last frame arrived at ``arrival_mono``.
+
+        It is the latest values of a period a cycle already ran for (``late_sets``; it re-anchors the fallback
+        deadline on its arrival, so the deadline follows a lasting shift of the sets' phase), never another
+        trigger, when
+
+        * a deadline fallback stood in for it: fallbacks ran since the last complete set (each stands in for one),
+          this is the set right after that one (counter + 1), and it arrived less than ``late_window_s``
+          (``0.9 (period - fallback_s)``: before the next period's set is due, with a margin for jitter) after
+          the last fallback started (a set the controller read late arrived before it) -- a late set, a late
+          burst's, or the first after a bench stall;
+        * or it arrived less than ``_QUEUED_S`` after the set of the last triggered cycle: queued right behind it.
+
+        Otherwise it starts a cycle. All on arrival times (the receive stamps), never on when a frame was read.
+        One core step per bench period; a lost set (counter + 2) is a period of its own.
+
+        This replaced a rule on the counter the next cycle expected, which every fallback advanced: a bench that
+        stalled for two periods (mod 16) and went on with its counters one per set sent (the virtual bench does;
+        a restart can land there too) sent sets two behind it for good, neither for the next cycle nor the
+        covered period's late set -- no set triggered again, a fallback every period (2545 in a 60 s benchmark
+        run); sets late by one to two periods, or three behind, started a second cycle within 0.05 ms (a
+        review). A rule on time alone (a set within 0.25 ms of any cycle is a value) ran three cycles in
+        one period for a late set followed by a nearly on-time one, and lost steps when the cycle's own work or
+        a stall of the controller delayed the reading (a second review).
+        """
+        last, self._set_counter = self._set_counter, counter
         ticker = self.ticker
-        if ticker is not None and ticker.ticks and self.clock() - ticker.last_start < self.refractory_s:
+        fallback_s = self.node.timing.fallback_s
+        stood_in = (self._owed > 0 and last is not None and counter == next_counter(last)
+                    and arrival_mono - self._fallback_mono < self.late_window_s)  # fmt: skip
+        queued = self._trigger_arrival is not None and arrival_mono - self._trigger_arrival < _QUEUED_S
+        if ticker is not None and (stood_in or queued):
+            self._owed = self._owed - 1 if stood_in else 0
             self.late_sets += 1
-            ticker.reanchor(arrival_mono, self.node.timing.fallback_s)
-        elif self._set_mono is None:
+            if arrival_mono >= ticker.last_start:  # (one that waited while a cycle ran tells nothing of the phase)
+                ticker.reanchor(arrival_mono, fallback_s)
+            return
+        self._owed = 0
+        if self._set_mono is None:
+            self._trigger_arrival = arrival_mono
             self._set_complete(stamp, arrival_mono)
 
     def _note_set_frame(self) -> bool:
@@ -694,7 +725,8 @@ class ControllerService(BusNode):
             if msg.timestamp >= wall0 or clock() - t0 > 0.05:  # caught up (or a bounded catch-up): the loop starts
                 break
         self._pending.clear()
-        self._set_mono = self._set_counter = None
+        self._set_mono = self._set_counter = self._trigger_arrival = None
+        self._owed = 0
 
     def _rt_running(self) -> bool:
         return not self.done and not self.stop
@@ -711,6 +743,8 @@ class ControllerService(BusNode):
         if triggered:
             return ticker.trigger(self._set_arrival, self.node.timing.fallback_s)
         self.fallbacks += self.node.timing.trigger == "sensor_set" and self.k >= 0
+        self._owed = min(self._owed + 1, COUNTER_MODULO)
+        self._fallback_mono = self.clock()
         return ticker.tick()
 
     def _rt_cycle(self, n: int, now_s: float) -> None:

@@ -120,3 +120,18 @@ def test_plant_friction_must_be_passive(tmp_path):
     p = _write(tmp_path, data)
     with pytest.raises(ConfigError, match="actuator.friction_presliding_ratio"):
         load_yaml(PlantConfig, p)
+
+
+def test_a_check_error_on_a_key_with_a_newline_stays_one_line(tmp_path: Path) -> None:
+    """Found by tests/test_fuzz.py: a plausibility.ranges key holding a newline broke the one-line error."""
+    import yaml
+
+    from brdct_hil.safety.config import load_safety
+
+    doc = yaml.safe_load((CONFIG_DIR / "safety.yaml").read_text())
+    doc["plausibility"]["ranges"]["\n_x"] = [0.0, 1.0]
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    with pytest.raises(ConfigError) as err:
+        load_safety(p)
+    assert "\n" not in str(err.value) and "key must be FRAME.Signal" in str(err.value)
