@@ -130,6 +130,8 @@ def scripted_cases() -> dict[str, dict[str, Any]]:
     for a in (0.0, 0.2, 0.3, 0.5, 0.6, 0.8, 0.9):  # pairs: set s late a, set s + 1 late b, every 10th period
         for b in (0.1, 0.4, 0.8, 0.9):
             cases[f"pair{a},{b}"] = dict(late_ms={k: v for s in range(103, 260, 10) for k, v in ((s, a), (s + 1, max(b, a - 0.99)))})
+    for late in (0.55, 0.7):  # a set lost, the next late
+        cases[f"lost+late{late}"] = dict(lost=set(range(103, 260, 10)), late_ms={k: late for k in range(104, 260, 10)})
     for w in (0.2, 0.3, 0.6):  # the cycle's own work delays the reading
         cases[f"work{w}"] = dict(work_ms=w)
         for late in (0.55, 0.7):

@@ -50,7 +50,7 @@ import can
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import BusCodec, FrameStatus
 from brdct_hil.bus.contract import CtrlMode, FaultBit, ModeRequest, ShiftRequest
-from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta, counter_of, next_counter
+from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta, counter_of
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.measure import MEASUREMENT_FRAMES, command_signals
 from brdct_hil.bus.interfaces import NodeConfig, bus_label
@@ -336,15 +336,16 @@ class ControllerService(BusNode):
         deadline on its arrival, so the deadline follows a lasting shift of the sets' phase), never another
         trigger, when
 
-        * a deadline fallback stood in for it: fallbacks ran since the last complete set (each stands in for one),
-          this is the set right after that one (counter + 1), and it arrived less than ``late_window_s``
+        * deadline fallbacks stood in for it: fallbacks ran since the last complete set (each stands in for one
+          set, and so does each deadline a late wake skipped), at least as many as this set's counter is past that
+          one's (a lost set between: 2), and it arrived less than ``late_window_s``
           (``0.9 (period - fallback_s)``: before the next period's set is due, with a margin for jitter) after
           the last fallback started (a set the controller read late arrived before it) -- a late set, a late
           burst's, or the first after a bench stall;
         * or it arrived less than ``_QUEUED_S`` after the set of the last triggered cycle: queued right behind it.
 
         Otherwise it starts a cycle. All on arrival times (the receive stamps), never on when a frame was read.
-        One core step per bench period; a lost set (counter + 2) is a period of its own.
+        One core step per bench period.
 
         This replaced a rule on the counter the next cycle expected, which every fallback advanced: a bench that
         stalled for two periods (mod 16) and went on with its counters one per set sent (the virtual bench does;
@@ -358,11 +359,12 @@ class ControllerService(BusNode):
         last, self._set_counter = self._set_counter, counter
         ticker = self.ticker
         fallback_s = self.node.timing.fallback_s
-        stood_in = (self._owed > 0 and last is not None and counter == next_counter(last)
+        step = 1 if last is None else counter_delta(counter, last)  # periods since the last complete set (a lost one: 2)
+        stood_in = (last is not None and 0 < step <= self._owed
                     and arrival_mono - self._fallback_mono < self.late_window_s)  # fmt: skip
         queued = self._trigger_arrival is not None and arrival_mono - self._trigger_arrival < _QUEUED_S
         if ticker is not None and (stood_in or queued):
-            self._owed = self._owed - 1 if stood_in else 0
+            self._owed = self._owed - step if stood_in else 0
             self.late_sets += 1
             if arrival_mono >= ticker.last_start:  # (one that waited while a cycle ran tells nothing of the phase)
                 ticker.reanchor(arrival_mono, fallback_s)
@@ -743,9 +745,12 @@ class ControllerService(BusNode):
         if triggered:
             return ticker.trigger(self._set_arrival, self.node.timing.fallback_s)
         self.fallbacks += self.node.timing.trigger == "sensor_set" and self.k >= 0
-        self._owed = min(self._owed + 1, COUNTER_MODULO)
         self._fallback_mono = self.clock()
-        return ticker.tick()
+        skipped = ticker.skipped
+        n = ticker.tick()
+        # this fallback, and every deadline it skipped (a late wake: those periods are counted in n), stands in for a set
+        self._owed = min(self._owed + 1 + ticker.skipped - skipped, COUNTER_MODULO)
+        return n
 
     def _rt_cycle(self, n: int, now_s: float) -> None:
         self.cycle(n * self.dt, n, now_s)

@@ -272,6 +272,7 @@ _DISTURBED = {  # name: (_scripted_run arguments, most fallbacks expected, most 
     "every other set 0.7 ms late": (dict(late_ms={k: 0.7 for k in range(100, 200, 2)}), 53, 1.5),
     "pairs 0.8 / 0.1 ms late": (dict(late_ms={k: v for s in range(103, 260, 10) for k, v in ((s, 0.8), (s + 1, 0.1))}), 20, 1.5),
     "pairs 0.3 / 0.8 ms late": (dict(late_ms={k: v for s in range(103, 260, 10) for k, v in ((s, 0.3), (s + 1, 0.8))}), 20, 1.5),
+    "a set lost, the next 0.6 ms late, every 10": (dict(lost=frozenset(range(103, 260, 10)), late_ms={k: 0.6 for k in range(104, 260, 10)}), 40, 1.5),
     "cycle work 0.3 ms, every other set 0.55 ms late": (dict(work_ms=0.3, late_ms={k: 0.55 for k in range(100, 250, 2)}), 80, 1.5),
     # the same arrivals as a bench resuming after a 2-period stall until the third set: one step more (k + 1 ends the
     # run a period earlier: 2 off)
