@@ -88,8 +88,8 @@ LOG = logging.getLogger(__name__)
 _PENDING_SETS = 4
 
 #: Realtime: a complete set that arrived less than this after the set of the last triggered cycle was queued right
-#: behind it (a burst), see ``ControllerService._set_done``. Chosen with ``late_window_s`` over the 428 cases of
-#: benchmarks/event_cycle.py and a review's (0.05-0.1 ms apart: a very late set and the next on time; queued sets on
+#: behind it (a burst), see ``ControllerService._set_done``. Chosen with ``late_window_s`` over the cases of
+#: benchmarks/event_cycle.py and three reviews' (0.05-0.1 ms apart: a very late set and the next on time; queued sets on
 #: udp_multicast or a virtual bus come microseconds apart). On a CAN bus at 1 Mbit/s a set takes ~0.35 ms on the
 #: wire, so queued sets come further apart: there one counts as a period of its own unless a fallback stood in for it.
 _QUEUED_S = 7e-5
@@ -357,7 +357,7 @@ class ControllerService(BusNode):
         a stall of the controller delayed the reading (a second review).
         """
         last, self._set_counter = self._set_counter, counter
-        ticker = self.ticker
+        ticker = self.ticker if self.node.timing.trigger == "sensor_set" else None  # (deadline trigger: a fixed grid)
         fallback_s = self.node.timing.fallback_s
         step = 1 if last is None else counter_delta(counter, last)  # periods since the last complete set (a lost one: 2)
         stood_in = (last is not None and 0 < step <= self._owed
