@@ -21,19 +21,14 @@ import json
 import random
 import sys
 import tempfile
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from brdct_hil.bus.codec import BusCodec  # noqa: E402
 from brdct_hil.bus.contract import SENSOR_SET, FaultBit  # noqa: E402
-from brdct_hil.bus.interfaces import load_node_config  # noqa: E402
 from brdct_hil.params import load_controller  # noqa: E402
-from brdct_hil.service import ControllerService  # noqa: E402
-from tests.test_event_cycle import _WALL_OFFSET_S, _ScriptBus  # noqa: E402
-from tests.test_service import SAFETY, Bench, FakeClock  # noqa: E402
+from tests.test_event_cycle import _scripted_run  # noqa: E402
 
 PERIOD_S = 0.001
 
@@ -44,57 +39,13 @@ def run(*, sets: int = 300, late_ms: dict[int, float] | None = None, stalled: An
     """One scripted run: ``late_ms`` k -> ms late; ``stalled``: periods the bench sends nothing (its counters stay);
     ``lost``: sets sent and lost (counters move on); ``drop`` k -> frames of that set lost; ``jump`` k -> counter
     offset from k on; ``spread_ms``: each frame that much after the one before; ``work_ms``: each cycle takes that long."""
-    late_ms, drop, jump = late_ms or {}, drop or {}, jump or {}
-    stalled, lost = set(stalled), set(lost)
-    codec = BusCodec.default()
-    clk = FakeClock()
-    frames: list[tuple[float, Any]] = []
-    rec_t, cur_drop = [0.0], [set()]
-
-    class Rec:
-        def send(self, msg: Any) -> None:
-            if codec.decode(msg.arbitration_id, msg.data).name not in cur_drop[0]:
-                frames.append((rec_t[0], msg))
-            rec_t[0] += spread_ms * 1e-3
-
-    bench = Bench(codec, Rec())  # type: ignore[arg-type]
-    t0 = clk.t + 0.0002
-    rec_t[0] = t0
-    bench.supervisor()
-    j = off = 0
-    for k in range(sets):
-        rec_t[0] = t0 + k * PERIOD_S + late_ms.get(k, 0.0) * 1e-3
-        off += jump.get(k, 0)
-        if k in stalled:
-            continue
-        j += 1
-        if k in lost:
-            continue
-        cur_drop[0] = set(drop.get(k, ()))
-        bench.cycle(j - 1 + off)
-        cur_drop[0] = set()
-    node = load_node_config()
-    node = replace(node, timing=replace(node.timing, mode="realtime", trigger="sensor_set"),
-                   service=replace(node.service, max_duration_s=(sets - 5) * PERIOD_S, trace=False))  # fmt: skip
-    bus = _ScriptBus(clk, frames)
     with tempfile.TemporaryDirectory(prefix="event-cycle-") as tmp:
-        svc = ControllerService(node, bus, tmp, ctrl_cfg=load_controller(), codec=codec, safety=SAFETY, clock=clk)  # type: ignore[arg-type]
-        svc.wall_clock = lambda: clk.t + _WALL_OFFSET_S
-        if work_ms:
-            run_cycle = svc.cycle
-
-            def working(*a: Any, **kw: Any) -> Any:
-                out = run_cycle(*a, **kw)
-                clk.t += work_ms * 1e-3
-                return out
-
-            svc.cycle = working  # type: ignore[method-assign]
-        start = clk.t
-        with svc:
-            svc.run()
-    elapsed = clk.t - start
+        svc, elapsed = _scripted_run(Path(tmp), load_controller(), late_ms=late_ms or {}, sets=sets, stalled=frozenset(stalled),
+                                     lost=frozenset(lost), drop=drop, jump=jump, spread_ms=spread_ms, work_ms=work_ms)  # fmt: skip
+    bus = svc.bus
+    start = bus.clock.t - elapsed
     t = svc.timing() or {}
-    cid = codec.frame_id("CTRL_CMD")
+    cid = svc.codec.frame_id("CTRL_CMD")
     sends = [ts for ts, m in bus.sent if m.arbitration_id == cid and start + 0.09 < ts < start + (sets - 20) * PERIOD_S]
     gaps = [b - a for a, b in zip(sends, sends[1:])]
     return {"fallbacks": t.get("fallbacks"), "late_sets": t.get("late_sets"), "k_minus_periods": round(svc.k - elapsed / PERIOD_S, 1),

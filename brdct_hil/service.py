@@ -40,6 +40,7 @@ with the bench's truth by ``softhil``); at the end ``rx_stats.json``.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -228,14 +229,13 @@ class ControllerService(BusNode):
         self._pending: dict[int, tuple[float, set[str]]] = {}  # counter -> (its first frame's arrival, names)
         self._owed = 0  # deadline fallbacks since the last complete set (each stood in for one set)
         self._fallback_mono = 0.0  # when the last one started (monotonic)
-        self._trigger_arrival: float | None = None  # arrival of the last triggered cycle's set
         self._set_counter: int | None = None  # counter of the last complete set
         self.late_sets = 0  # realtime: complete sets that started no cycle (a period a cycle already ran for)
         self.late_window_s = 0.9 * max(0.0, self.dt - node.timing.fallback_s)  # see _set_done
         self._set_mono: float | None = None  # monotonic time the last frame of the set was received
         self._set_stamp: float | None = None  # its receive timestamp (SocketCAN / udp: the kernel's, wall clock)
         self.wall_clock = time.time  # the clock receive timestamps are on (a test with a fake monotonic clock fakes it too)
-        self._set_arrival = 0.0  # that timestamp on the monotonic clock: the event a triggered cycle is late against
+        self._set_arrival = -math.inf  # that timestamp on the monotonic clock: the event a triggered cycle is late against
         self._rx_tx: list[float] = []  # last set frame received -> CTRL_CMD handed to the socket [s]
         self._rx_tx_kernel: list[float] = []  # the same from the kernel's receive timestamp [s]
         self._cmd_mono = self._cmd_wall = 0.0  # when the last frame was handed to the socket
@@ -362,7 +362,7 @@ class ControllerService(BusNode):
         step = 1 if last is None else counter_delta(counter, last)  # periods since the last complete set (a lost one: 2)
         stood_in = (last is not None and 0 < step <= self._owed
                     and arrival_mono - self._fallback_mono < self.late_window_s)  # fmt: skip
-        queued = self._trigger_arrival is not None and arrival_mono - self._trigger_arrival < _QUEUED_S
+        queued = arrival_mono - self._set_arrival < _QUEUED_S  # (the last triggered cycle's set)
         if ticker is not None and (stood_in or queued):
             self._owed = self._owed - step if stood_in else 0
             self.late_sets += 1
@@ -371,7 +371,6 @@ class ControllerService(BusNode):
             return
         self._owed = 0
         if self._set_mono is None:
-            self._trigger_arrival = arrival_mono
             self._set_complete(stamp, arrival_mono)
 
     def _note_set_frame(self) -> bool:
@@ -727,7 +726,8 @@ class ControllerService(BusNode):
             if msg.timestamp >= wall0 or clock() - t0 > 0.05:  # caught up (or a bounded catch-up): the loop starts
                 break
         self._pending.clear()
-        self._set_mono = self._set_counter = self._trigger_arrival = None
+        self._set_mono = self._set_counter = None
+        self._set_arrival = -math.inf  # (no triggered set yet)
         self._owed = 0
 
     def _rt_running(self) -> bool:

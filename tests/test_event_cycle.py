@@ -142,20 +142,25 @@ class _ScriptBus:
 
 def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s: float = 0.0, sets: int = 300,  # type: ignore[no-untyped-def]
                   settle_s: float | None = None, fallback_s: float | None = None, lost: frozenset[int] = frozenset(),
-                  spread_ms: float = 0.0, stalled: frozenset[int] = frozenset(), work_ms: float = 0.0):  # fmt: skip
+                  spread_ms: float = 0.0, stalled: frozenset[int] = frozenset(), work_ms: float = 0.0,
+                  drop: dict[int, set[str]] | None = None, jump: dict[int, int] | None = None):  # fmt: skip
     """The service in realtime on a scripted bench: set k due at 1 ms * k (+ ``late_ms[k]``; never for k in
     ``lost``), BENCH_STATUS every 10th, a RUN request first; ``fallback_s`` None: the shipped default. Returns
     the service after its run and the fake clock's elapsed time. ``spread_ms``: each frame that much after the
     one before it (a bench that sends its frames one by one). In the periods of ``stalled`` the bench sends
     nothing and its counters stay (a stalled bench: after it, its counters go on one per set sent). ``work_ms``:
-    each cycle takes that long (the fake clock moves on)."""
+    each cycle takes that long (the fake clock moves on). ``drop`` k -> frames of set k lost on the way; ``jump``
+    k -> offset added to the bench's counters from k on (a restart). (Also benchmarks/event_cycle.py's harness.)"""
+    drop, jump = drop or {}, jump or {}
     codec = BusCodec.default()
     clk = FakeClock()
     frames: list[tuple[float, can.Message]] = []
+    dropped: set[str] = set()
 
     class Rec:
         def send(self, msg: can.Message) -> None:
-            frames.append((rec_t[0], msg))
+            if codec.decode(msg.arbitration_id, msg.data).name not in dropped:
+                frames.append((rec_t[0], msg))
             rec_t[0] += spread_ms * 1e-3
 
     rec_t = [0.0]
@@ -163,14 +168,18 @@ def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s:
     t0 = clk.t + 0.0002
     rec_t[0] = t0
     bench.supervisor()
-    j = 0  # the bench's own period count (its counters): it stays while the bench is stalled
+    j = off = 0  # the bench's own period count (its counters): it stays while the bench is stalled
     for k in range(sets):
         rec_t[0] = t0 + k * 0.001 + late_ms.get(k, 0.0) * 1e-3
+        off += jump.get(k, 0)
         if k in stalled:
             continue
         j += 1
         if k not in lost:
-            bench.cycle(j - 1)
+            dropped.clear()
+            dropped.update(drop.get(k, ()))
+            bench.cycle(j - 1 + off)
+            dropped.clear()
         else:
             for name in SENSOR_SET:  # sent by the bench, lost on the way: its counters moved on
                 bench.counters[name] = next_counter(bench.counters.get(name, 0))
