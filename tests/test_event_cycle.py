@@ -66,12 +66,15 @@ def _service_with_bench(tmp_path: Path, ctrl_cfg, trigger: str, sets: int):  # t
     bench = Bench(codec, peer)
     started = threading.Event()
 
-    def publish() -> None:
+    def publish() -> None:  # a set per 1 ms tick; a tick it missed is skipped, as a bench ECU does (never sent early)
         started.wait(5.0)
         t = time.monotonic()
         for k in range(sets):
             bench.cycle(k)
             t += 0.001
+            behind = time.monotonic() - t
+            if behind > 0.0:
+                t += 0.001 * (behind // 0.001 + 1)
             time.sleep(max(0.0, t - time.monotonic()))
 
     th = threading.Thread(target=publish, daemon=True)
