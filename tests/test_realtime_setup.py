@@ -145,6 +145,35 @@ def test_kernel_rttime_guard_stops_a_spinning_fifo_loop():
 
 
 @needs_rt
+def test_a_second_session_starts_with_a_fresh_rttime_count():
+    """The kernel's RLIMIT_RTTIME count of a thread is reset only when it wakes at an RT policy, so a
+    thread that left an earlier session while running (12 ms without blocking) kept that count through
+    SCHED_OTHER and a new session's first 12 ms took it past the 20 ms limit: a false runaway (the CI
+    flake of test_close_restores_every_thread_and_the_rttime_limit, 10 in 10 before apply_realtime
+    blocked once after raising the priority). Each spin is bounded (12 ms) at the lowest priority."""
+    code = """
+        import os, time
+        from brdct_hil.nodes.realtime import RealtimeConfig, apply_realtime
+        cfg = RealtimeConfig(enabled=True, priority=1, mlockall=False, gc="normal", runaway_ms=20)
+        def spin(s):
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < s:
+                pass
+        runaways = []
+        for _ in range(2):
+            with apply_realtime(cfg) as rt:
+                assert rt.rt_active, rt.report.problems
+                spin(0.012)
+                time.sleep(0)  # a pending SIGXCPU runs its handler here
+                runaways.append(rt.runaway)
+        print("runaways", runaways)
+    """
+    res = _child(code)
+    assert res.returncode == 0, res.stderr
+    assert "runaways [None, None]" in res.stdout, res.stdout + res.stderr
+
+
+@needs_rt
 def test_close_restores_every_thread_and_the_rttime_limit():
     """A session leaves nothing behind that could later SIGKILL this process (RLIMIT_RTTIME's hard
     limit) or keep a thread at SCHED_FIFO: threads started while realtime inherit the policy."""
@@ -155,9 +184,10 @@ def test_close_restores_every_thread_and_the_rttime_limit():
     if before[1] != resource.RLIM_INFINITY and before[0] > before[1]:  # the kernel raised the soft limit past the hard one
         before = (before[1], before[1])
     gate = threading.Event()
-    # gc freeze (collected before the priority is raised, off inside): with gc normal an automatic collection of the
-    # whole test process (~1000 tests' objects) ran past the 20 ms RLIMIT_RTTIME once in a CI run, the SIGXCPU
-    # dropped the thread to SCHED_OTHER and the worker inherited that
+    # a SIGXCPU here once in a few CI runs dropped the thread to SCHED_OTHER and the worker inherited that: first
+    # read as an automatic collection of the whole test process at FIFO (hence gc freeze, kept: it is collected
+    # before the priority is raised), then found to be an RLIMIT_RTTIME count left from an earlier test's session
+    # (test_a_second_session_starts_with_a_fresh_rttime_count; apply_realtime now blocks once after raising)
     with apply_realtime(RealtimeConfig(enabled=True, priority=1, mlockall=False, gc="freeze", runaway_ms=20)) as rt:
         assert rt.rt_active and resource.getrlimit(resource.RLIMIT_RTTIME) == (20_000, 80_000)
         worker = threading.Thread(target=gate.wait, daemon=True)

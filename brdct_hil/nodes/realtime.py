@@ -40,6 +40,7 @@ import resource
 import signal
 import struct
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -227,6 +228,22 @@ def _rttime_guard(limit_us: int) -> tuple[int, int]:
     return got
 
 
+def _fresh_rttime_count() -> None:
+    """Block once, now at the RT policy: the kernel resets a thread's RLIMIT_RTTIME count only when it
+    wakes at an RT policy (``enqueue_task_rt`` with ``ENQUEUE_WAKEUP``), not when the policy is set. A
+    thread that left an earlier session while running kept that session's count through SCHED_OTHER,
+    and the new session's first milliseconds took it past the limit: a false runaway (SIGXCPU, the drop
+    to SCHED_OTHER; 12 ms + 12 ms against 20 ms tripped 10 in 10, test_realtime_setup). A sleep the
+    timer ends before the thread is switched out does not count (50 us did not, 6 in 10 on these VMs):
+    it sleeps 0.2 ms until the thread's voluntary context switches show it was (at most 5 tries)."""
+    for _ in range(5):
+        before = resource.getrusage(resource.RUSAGE_THREAD).ru_nvcsw
+        time.sleep(200e-6)
+        if resource.getrusage(resource.RUSAGE_THREAD).ru_nvcsw > before:
+            return
+    LOG.debug("realtime: no voluntary context switch in 5 sleeps; the RLIMIT_RTTIME count may be stale")
+
+
 def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
     """Apply ``cfg`` to this process; UserError when ``required`` and a part is refused."""
     report = RealtimeReport()
@@ -278,6 +295,7 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
                 try:
                     os.sched_setscheduler(0, POLICIES[cfg.policy], os.sched_param(cfg.priority))
                     rt_active = True
+                    _fresh_rttime_count()
                     report.applied.append(f"SCHED_{cfg.policy.upper()} {cfg.priority}")
                 except PermissionError:
                     _problem(report, cfg, f"SCHED_{cfg.policy.upper()} {cfg.priority} not permitted (needs root or CAP_SYS_NICE)")
