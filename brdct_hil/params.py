@@ -187,6 +187,7 @@ class KalmanParams:
     t_d_latency_samples: int = spec("nonneg", default=0)  # the drive-torque flange publishes this late
     input_latency_samples: int = spec("nonneg", default=0)  # T_ps flange and load cell: 0 or 1 sample late
     d_model: str = spec(default="random_walk")  # f1 d as a random walk (t_c2_rate_psd) or an integrated one (t_c2_jerk_psd)
+    t_ps_error_rate_psd: float = spec("nonneg", default=0.0, within=(0.0, 1e12), why="a rate density the Riccati design can take")  # random walk of a torque error on the PMSM shaft e_ps, (N m)^2/s; 0: no such state
 
     def check(self) -> list[tuple[str, str]]:
         errors = []
@@ -284,6 +285,7 @@ class ShiftParams:
     mu_estimate_tau_s: float = spec("positive", within=(1e-4, 10.0), why="a low-pass time constant")  # low-pass of the eq. 14 friction estimate
     tp_force_compensation: bool = spec()  # correct the on-coming actuator by d_hat in the TP
     ip_compensation_ramp_s: float = spec("nonneg", default=0.0, within=(0.0, 10.0), why="a blend-in time within the inertia phase")  # beta's d column blended in over this time at IP start
+    ps_flange_gap_tau_s: float = spec("nonneg", default=0.0, within=(0.0, 10.0), why="a low-pass time constant")  # the e_ps compensation relative to the T_ps command: low-pass of (flange - command); 0 = relative to the flange
 
 
 @dataclass(frozen=True)
@@ -315,10 +317,11 @@ class ControllerConfig:
 #: The composite laws and the disturbance estimates each one reads (the one table of law names).
 #: ``proposed`` eq. 32; ``matched`` [28] read as a matched-disturbance law (compensates ``d`` only);
 #: ``conventional`` eq. 24-25 with the pseudo-inverse of ``b_u``; ``none`` feedback only, no estimate.
+#: ``e_ps``: the Kalman filter's PMSM-shaft torque error, compensated through ``T_ps`` (0 with the EH-DOB).
 LAW_ESTIMATES: dict[str, tuple[str, ...]] = {
-    "proposed": ("t_v", "d"),
+    "proposed": ("t_v", "d", "e_ps"),
     "matched": ("d",),
-    "conventional": ("t_v", "d"),
+    "conventional": ("t_v", "d", "e_ps"),
     "none": (),
 }
 LAWS = tuple(LAW_ESTIMATES)

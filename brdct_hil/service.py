@@ -76,7 +76,7 @@ REQUIRED_INPUTS = MEASUREMENT_FRAMES  # the sensor set and the status frame
 CTRL_TRACE_COLUMNS = (
     "k", "t_s", "mono_s", "armed", "ctrl_mode", "fault_bits", "phase",
     "t_ps_cmd_nm", "force1_cmd_n", "force2_cmd_n",
-    "slip_ref_rad_s", "t_d_ref_nm", "t_v_hat_nm", "d_hat_n", "mu_hat", "t_c2_req_nm",
+    "slip_ref_rad_s", "t_d_ref_nm", "t_v_hat_nm", "d_hat_n", "mu_hat", "t_c2_req_nm", "e_ps_hat_nm",
     "m_w_ps_rad_s", "m_w_c1_rad_s", "m_w_c2_rad_s", "m_w_v_rad_s", "m_theta1_rad", "m_force1_n",
     "m_theta2_rad", "m_force2_n", "m_t_ps_nm", "m_t_d_nm",
 )  # fmt: skip
@@ -524,7 +524,7 @@ class ControllerService(BusNode):
         row = [
             k, t_s, self.clock(), int(self.armed), int(mode), self.fault, int(cmd.phase),
             cmd.t_ps_nm, cmd.force1_n, cmd.force2_n, cmd.slip_ref_rad_s, cmd.t_d_ref_nm,
-            cmd.t_v_hat_nm, cmd.d_hat_n, cmd.mu_hat, cmd.t_c2_req_nm,
+            cmd.t_v_hat_nm, cmd.d_hat_n, cmd.mu_hat, cmd.t_c2_req_nm, cmd.e_ps_hat_nm,
         ]  # fmt: skip
         if m is None:
             row.extend([_NAN] * 10)

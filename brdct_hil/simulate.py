@@ -46,6 +46,7 @@ TRACE_COLUMNS = (
     "t_v_hat_nm",
     "d_n",
     "d_hat_n",
+    "e_ps_hat_nm",
     "d_sensor_friction_n",
     "mu2",
     "mu_hat",
@@ -126,6 +127,7 @@ def trace_values(
         cmd.t_v_hat_nm,  # type: ignore[attr-defined]
         effective_d(nominal, true_s.theta2_rad, true_s.force2_n, truth.t_c2_nm) if engaged else float("nan"),
         cmd.d_hat_n,  # type: ignore[attr-defined]
+        cmd.e_ps_hat_nm,  # type: ignore[attr-defined]
         truth.d2_n,
         truth.mu2,
         cmd.mu_hat,  # type: ignore[attr-defined]

@@ -366,7 +366,7 @@ def join_traces(ctrl_csv: Path, ecu_csv: Path, ctrl_cfg: ControllerConfig, mode:
         cmd = SimpleNamespace(
             t_ps_nm=c["t_ps_cmd_nm"], force1_n=c["force1_cmd_n"], force2_n=c["force2_cmd_n"],
             slip_ref_rad_s=c["slip_ref_rad_s"], t_d_ref_nm=c["t_d_ref_nm"], t_v_hat_nm=c["t_v_hat_nm"],
-            d_hat_n=c["d_hat_n"], mu_hat=c["mu_hat"], t_c2_req_nm=c["t_c2_req_nm"],
+            d_hat_n=c["d_hat_n"], mu_hat=c["mu_hat"], t_c2_req_nm=c["t_c2_req_nm"], e_ps_hat_nm=c["e_ps_hat_nm"],
         )  # fmt: skip
         trace.append(trace_row(nominal, true_s, truth, int(c["phase"]), cmd))
     return trace

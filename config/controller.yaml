@@ -67,6 +67,14 @@ observer:                     # disturbance estimator for D = [T_v, d]
                               # a 10 ms correlation time (sigma^2 tau); biases go to the disturbances
     t_d_latency_samples: 1    # T40B output filter + transmission: the flange's value is 1 ms old
     input_latency_samples: 1  # T_ps flange and the load cell (amplifier filter): 1 ms old
+    t_ps_error_rate_psd: 10.0 # random walk of a torque error on the PMSM shaft e_ps, (N m)^2/s (0: no such state).
+                              # What it carries: the PMSM-side inertia error times w_ps' (the truth's J_ps is 8 %
+                              # above this file's; the matrix and the robustness checks go to -30..+24 %), the
+                              # T_ps flange's zero drift. In the IP w_ps' swings 0 -> -40 -> 0 rad/s^2 within
+                              # ~0.4 s: 0.05 kg m^2 (a bench 24 % off) x 40 = 2 N m per 0.4 s, 2^2 / 0.4 = 10,
+                              # the variance it gains per second (the rule of t_c2_rate_psd). Told from d by the
+                              # output shaft (T_c2 acts on both shafts, e_ps on the PMSM's only); held while
+                              # clutch 1 is locked (one shaft: not separable). README design decision 16.
   order_q: 3                  # [P] EH-DOB: "n and q are set to 3"
   poles_rad_s: [10.0, 50.0]   # [T_v, d]: all q+1 poles of a channel at -w. d: 50 rad/s [D].
                               # T_v: 10 rad/s [C] instead of 50: the road load changes slowly
@@ -114,3 +122,9 @@ shift:                        # paper Sec. V
                               #     T_v column (a steady operating-point term) is not ramped. Measured:
                               #     slip RMS 0.111 -> 0.070 rad/s, T_d 2.77 -> 2.25 N m on the default
                               #     case (0 = off)
+  ps_flange_gap_tau_s: 0.1    # [C] the law compensates the PMSM-shaft error e_ps relative to what it
+                              #     commanded, not to what the T_ps flange reads: e_ps_hat + low-pass of
+                              #     (flange - previous command), time constant 0.1 s (~ the e_ps channel's
+                              #     10 rad/s). The filter's T_ps input is the flange, so a flange zero error b
+                              #     shows as e_ps_hat = -b; compensated as such it became b N m of real torque
+                              #     (a review: T_d +11..51 % at b = +2..+4 N m). 0 = relative to the flange.

@@ -22,6 +22,7 @@ _CMD = ("t_ps_cmd_nm", "force1_cmd_n", "force2_cmd_n", "t_d_ref_nm", "slip_ref_r
 def test_law_table():
     assert LAWS == ("proposed", "matched", "conventional", "none")
     assert LAW_ESTIMATES["none"] == () and LAW_ESTIMATES["matched"] == ("d",)
+    assert LAW_ESTIMATES["proposed"] == LAW_ESTIMATES["conventional"] == ("t_v", "d", "e_ps")
 
 
 @pytest.mark.parametrize("f1", [0.3, 0.43])
@@ -35,14 +36,22 @@ def test_matched_beta_compensates_d_only(ctrl_cfg, f1):
 
 
 def _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, law, poison):
+    """``poison``: ``(T_v_hat, d_hat[, e_ps_hat])`` to replace (None: as estimated)."""
+    from brdct_hil.control.estimator import DisturbanceKalman
+
     real = controller_mod.ShiftController._observe
+    real_eps = DisturbanceKalman.e_ps_hat
 
     def observe(self, m):
         tv, d = real(self, m)
         return (poison[0] if poison[0] is not None else tv, poison[1] if poison[1] is not None else d)
 
+    def e_ps_hat(self):
+        return poison[2] if len(poison) > 2 and poison[2] is not None else real_eps.fget(self)
+
     with monkeypatch.context() as mp:
         mp.setattr(controller_mod.ShiftController, "_observe", observe)
+        mp.setattr(DisturbanceKalman, "e_ps_hat", property(e_ps_hat))
         # the reference path drives the estimator through _observe (the compiled sample has it inside)
         return run_offline(ctrl_cfg, plant_cfg, law=law, duration_s=2.2, compiled=False)
 
@@ -60,14 +69,14 @@ def _same(a, b, cols=_CMD):
 
 def test_none_never_reads_an_estimate(monkeypatch, ctrl_cfg, plant_cfg, clean_runs):
     """Poisoned estimates (NaN and +-1e6) leave every command of ``none`` bit-identical."""
-    for poison in ((math.nan, math.nan), (1e6, -1e6)):
+    for poison in ((math.nan, math.nan, math.nan), (1e6, -1e6, 1e6)):
         tr = _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, "none", poison)
         _same(tr, clean_runs["none"])
         assert max(tr["phase"]) >= 3  # the run went through the IP to lock-up
 
 
 def test_matched_reads_d_but_not_t_v(monkeypatch, ctrl_cfg, plant_cfg, clean_runs):
-    tr = _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, "matched", (1e6, None))
+    tr = _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, "matched", (1e6, None, 1e6))
     _same(tr, clean_runs["matched"])
     tr = _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, "matched", (None, 40.0))
     assert not np.array_equal(np.asarray(tr["force2_cmd_n"]), np.asarray(clean_runs["matched"]["force2_cmd_n"]))
@@ -77,3 +86,20 @@ def test_proposed_does_read_both(monkeypatch, ctrl_cfg, plant_cfg, clean_runs):
     """The poison test can fail: the proposed law's commands move with a poisoned T_v estimate."""
     tr = _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, "proposed", (1e3, None))
     assert not np.array_equal(np.asarray(tr["t_ps_cmd_nm"]), np.asarray(clean_runs["proposed"]["t_ps_cmd_nm"]))
+
+
+def test_proposed_compensates_the_pmsm_shaft_error_with_t_ps(monkeypatch, ctrl_cfg, plant_cfg, clean_runs):
+    """e_ps acts as T_ps does (beta = -1 on T_ps, 0 on F_a): a poisoned e_ps_hat of +2 N m moves the
+    proposed law's T_ps command by -2 N m times the IP blend-in ramp (as beta's d column), from the IP on;
+    nothing before it, and no force until the plant has answered (the first samples: same trajectory)."""
+    tr = _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, "proposed", (None, None, 2.0))
+    ref = clean_runs["proposed"]
+    ph, t = np.asarray(tr["phase"]), np.asarray(tr["t_s"])
+    after, before = np.asarray(tr["t_ps_cmd_nm"]), np.asarray(ref["t_ps_cmd_nm"])
+    ip0 = int(np.flatnonzero(ph == 2)[0])
+    diff = np.flatnonzero(after != before)
+    assert diff.size and diff[0] > ip0  # only the IP reads it (its first sample has the ramp at 0)
+    first = diff[:5]
+    g = (t[first] - t[ip0]) / ctrl_cfg.shift.ip_compensation_ramp_s
+    np.testing.assert_allclose(after[first] - before[first], -2.0 * g, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(tr["force2_cmd_n"])[first], np.asarray(ref["force2_cmd_n"])[first])

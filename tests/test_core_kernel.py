@@ -22,7 +22,7 @@ from sim_ecu.sensors import BenchSensors
 
 needs_numba = pytest.mark.skipif(core.compiled() is None, reason="numba not installed (extra [fast])")
 
-_FIELDS = ("phase", "t_ps_nm", "force1_n", "force2_n", "slip_ref_rad_s", "t_d_ref_nm", "t_v_hat_nm", "d_hat_n", "mu_hat", "t_c2_req_nm")
+_FIELDS = ("phase", "t_ps_nm", "force1_n", "force2_n", "slip_ref_rad_s", "t_d_ref_nm", "t_v_hat_nm", "d_hat_n", "mu_hat", "t_c2_req_nm", "e_ps_hat_nm")
 
 
 def _same(a: object, b: object) -> bool:

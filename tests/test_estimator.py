@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from brdct_hil.control.controller import ShiftController
-from brdct_hil.control.estimator import I_EC, N_STATE, DisturbanceKalman, continuous_model, design
+from brdct_hil.control.estimator import I_EC, I_EPS, N_STATE, DisturbanceKalman, continuous_model, design, ps_error_separable
 from brdct_hil.errors import ConfigError
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.powertrain import LinearPowertrain
@@ -38,11 +38,15 @@ def test_error_poles_are_stable_and_are_the_filters_error_dynamics(models, kp, w
     """The eigenvalues of (I - K H) Phi are inside the unit circle, and the filter's estimation
     error on noise-free data from its own model evolves exactly as e_k = ((I - K H) Phi)^k e_0."""
     d = design(models[which], kp, DT)
-    assert np.max(np.abs(d.error_poles)) < 1.0
+    poles = np.sort(np.abs(d.error_poles))
+    if which == 1:  # clutch 1 locked: e_ps is held (not separable from d there), its pole is 1
+        assert poles[-1] == pytest.approx(1.0, abs=1e-12) and not d.gain[I_EPS].any()
+        poles = poles[:-1]
+    assert poles[-1] < 1.0
     n = d.phi.shape[0]
     rng = np.random.default_rng(4)
-    s_true = rng.normal(size=n) * [1, 0.1, 20, 1, 50, 10, 5, 1, 20][:n]
-    s_hat = s_true + rng.normal(size=n) * [0.1, 0.01, 1, 0.05, 30, 5, 3, 1, 1][:n]
+    s_true = rng.normal(size=n) * [1, 0.1, 20, 1, 50, 10, 5, 1, 2, 20][:n]
+    s_hat = s_true + rng.normal(size=n) * [0.1, 0.01, 1, 0.05, 30, 5, 3, 1, 1, 1][:n]
     e0 = s_hat - s_true
     u = np.array([17.0, 20.0, 0.0])
     for _ in range(25):
@@ -53,8 +57,10 @@ def test_error_poles_are_stable_and_are_the_filters_error_dynamics(models, kp, w
 
 
 def _slow_poles(d, k=3):
+    """|s| of the slowest complex error poles: the T_v channel's pair (the real ones are the T_d delay's
+    at z = 0, the inert states' and e_ps's random walk, which has one real pole)."""
     z = d.error_poles
-    z = z[np.abs(z) > 1e-9]  # the T_d delay state's pole at z = 0
+    z = z[np.abs(z.imag) > 1e-9]
     return np.sort(np.abs(np.log(z.astype(complex)) / DT))[:k]
 
 
@@ -119,20 +125,27 @@ def test_d_channel_never_amplifies_but_the_integrated_model_does(models, kp):
     limit-cycled (scenario inertia_minus_20)."""
     freqs = (1.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 60.0, 100.0)
     rw = [_q_gain(design(models[0], kp, DT), f) for f in freqs]
-    assert max(rw) <= 1.0 + 2e-3 and rw[0] == pytest.approx(1.0, abs=0.01)
+    assert max(rw) <= 1.0 + 2e-3
+    # no steady-state error: Q -> 1 (at 1 Hz 0.955: the PMSM-shaft error e_ps takes a part of a slow d
+    # that the output shaft has not yet told apart; without e_ps 0.996)
+    assert _q_gain(design(models[0], kp, DT), 0.1, n=40_000) == pytest.approx(1.0, abs=0.01)
+    assert rw[0] > 0.9
     integ = [_q_gain(design(models[0], dataclasses.replace(kp, d_model="integrated"), DT), f) for f in freqs]
     assert max(integ) > 1.4 and freqs[int(np.argmax(integ))] in (20.0, 25.0)
 
 
-def _simulate(model, kp, tv, ec, n_steps, sub=10):
-    """Continuous plant (eq. 42-43 + eq. 3, RK4 at dt/sub) with T_v(t), e_c(t) = f1 d(t); the filter
-    runs at dt on its exact measurements. Returns the estimation errors (T_v, e_c) per sample."""
+def _simulate(model, kp, tv, ec, n_steps, sub=10, eps=None, out=None):
+    """Continuous plant (eq. 42-43 + eq. 3, RK4 at dt/sub) with T_v(t), e_c(t) = f1 d(t) and a torque
+    error on the PMSM shaft eps(t) (acting as T_ps does); the filter runs at dt on its exact
+    measurements. Returns the estimation errors (T_v, e_c) per sample (``out``: a list that gets the
+    e_ps estimates)."""
     a, b, _ = continuous_model(model)
     a_p = a[:4, :4]
 
     def f(x, t, u):
         dist = np.array([tv(t), ec(t)])
-        return a_p @ x + b[:4] @ u + a[:4, [4, 6]] @ dist
+        e_ps = 0.0 if eps is None else eps(t)
+        return a_p @ x + b[:4] @ (u + np.array([e_ps, 0.0, 0.0])) + a[:4, [4, 6]] @ dist
 
     filt = DisturbanceKalman(model, None, dataclasses.replace(_observer_params(kp)), DT)
     x = np.array([2.0, 0.0, 150.0, 2.0])
@@ -152,6 +165,8 @@ def _simulate(model, kp, tv, ec, n_steps, sub=10):
             x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         tv_hat, d_hat = filt.update(x, 1.0)
         errs.append((tv_hat - tv(t + DT), d_hat - ec(t + DT)))
+        if out is not None:
+            out.append(filt.e_ps_hat)
     return np.array(errs)
 
 
@@ -172,17 +187,62 @@ def _observer_params(kp):
 def test_zero_steady_state_error_on_constant_and_ramp_disturbances(models, kp, name, tv, ec, d_model):
     """T_v (a double integrator): no error on a constant or a ramp load. d: none on a constant; on a
     ramp none with the integrated model, a constant lag with the random walk (type 1): here 20 N m/s
-    of e_c = f1 d (46 N/s of d, 4-5x the inertia phase's drift) followed 16 ms late (0.33 N m), and
-    T_v_hat off by 2.0 N m (d and T_v share T_d')."""
+    of e_c = f1 d (46 N/s of d, 4-5x the inertia phase's drift) followed late (0.33 N m without the
+    PMSM-shaft error state, 0.64 with it: e_ps takes a part of the ramp), and T_v_hat off by 3.8 N m
+    (2.0 without e_ps; d and T_v share T_d')."""
     err = _simulate(models[0], dataclasses.replace(kp, d_model=d_model), tv, ec, 1500)
     late = err[-300:]  # after 1.2 s; the slowest pole is ~20 rad/s
     if name == "ramp" and d_model == "random_walk":  # a constant lag, which T_d' = ... + 47 T_c2 also shows in T_v
-        for col, hi in ((0, 3.0), (1, 0.6)):
+        for col, hi in ((0, 4.5), (1, 0.8)):
             assert 0.05 < np.mean(np.abs(late[:, col])) < hi and np.std(late[:, col]) < 1e-5, col
     else:
         assert np.max(np.abs(late[:, 0])) < 1e-3, name  # T_v [N m]
         assert np.max(np.abs(late[:, 1])) < 1e-4, name  # e_c = f1 d [N m]
     assert np.max(np.abs(err[:50, 0])) > 1.0  # it did start from a wrong estimate
+
+
+def test_a_torque_error_on_the_pmsm_shaft_is_told_from_d(models, kp):
+    """A constant torque error on the PMSM shaft (a J_ps error times a steady w_ps', a T_ps flange zero
+    drift) with d = 0: the filter puts it into e_ps and leaves d_hat at 0 -- the output shaft tells them
+    apart, T_c2 acts on both shafts, e_ps on the PMSM's only. Without that state (density 0) it lands in
+    d_hat, which the law would then compensate through the clutch actuator."""
+    assert kp.t_ps_error_rate_psd > 0.0
+    got: list[float] = []
+    err = _simulate(models[0], kp, lambda t: 120.0, lambda t: 0.0, 1500, eps=lambda t: 1.5, out=got)
+    late = err[-300:]
+    assert np.max(np.abs(np.array(got[-300:]) - 1.5)) < 1e-3
+    assert np.max(np.abs(late[:, 1])) < 1e-3 and np.max(np.abs(late[:, 0])) < 1e-2
+    off: list[float] = []
+    lumped = _simulate(models[0], dataclasses.replace(kp, t_ps_error_rate_psd=0.0), lambda t: 120.0, lambda t: 0.0,
+                       1500, eps=lambda t: 1.5, out=off)[-300:]  # fmt: skip
+    # d_hat takes about half of it (0.73 N m of e_c = f1 d: the slip equation asks for 1.43, the output shaft
+    # for none, and the filter weighs the two)
+    assert np.mean(lumped[:, 1]) > 0.5 and max(map(abs, off)) == 0.0
+
+
+def test_pmsm_shaft_error_is_held_while_clutch_1_is_locked(models, kp):
+    """With clutch 1 locked both errors act on the one merged shaft (parallel columns): e_ps is not
+    separable there, gets no gain and is carried unchanged (error pole 1, the DARE solved without it);
+    with density 0 the state is inert (no coupling, no gain)."""
+    assert ps_error_separable(models[0]) and not ps_error_separable(models[1])
+    locked = design(models[1], kp, DT)
+    assert not locked.gain[I_EPS].any() and locked.phi[I_EPS, I_EPS] == pytest.approx(1.0, abs=1e-12)
+    assert np.abs(locked.phi[:3, I_EPS]).max() > 0.0  # it still acts on the shaft (as a known input)
+    open_ = design(models[0], kp, DT)
+    assert np.abs(open_.gain[I_EPS]).max() > 0.0
+    inert = design(models[0], dataclasses.replace(kp, t_ps_error_rate_psd=0.0), DT)
+    assert not inert.gain[I_EPS].any() and not inert.phi[:I_EPS, I_EPS].any()
+    # first gear (clutch 2 open: its torque and error are 0): the merged shaft's error is e_ps, d is held
+    first = design(models[1], kp, DT, hold_d=True)
+    assert not first.gain[I_EC].any() and np.abs(first.gain[I_EPS]).max() > 0.0
+    poles = np.sort(np.abs(first.error_poles))
+    assert poles[-1] == pytest.approx(1.0, abs=1e-12) and poles[-2] < 1.0  # the held e_c
+    filt = DisturbanceKalman(list(models), None, _observer_params(kp), DT)
+    assert filt.first_gear_mode == 2 and len(filt.designs) == 3
+    off = DisturbanceKalman(list(models), None, _observer_params(dataclasses.replace(kp, t_ps_error_rate_psd=0.0)), DT)
+    assert off.first_gear_mode == 1 and len(off.designs) == 2  # density 0: the former filter
+    with pytest.raises(ConfigError):
+        design(models[0], kp, DT, hold_d=True)  # separable: nothing to hold
 
 
 def test_a_parabolic_load_leaves_a_constant_error(models, kp):

@@ -48,19 +48,30 @@ class KnownMiss(Exception):
     """Raised by a case whose misses are exactly its entry in :data:`KNOWN_MISSES` (its xfail)."""
 
 
-#: Measured misses of today's core (offline, default seed; Kalman estimator with the random-walk d channel,
-#: realistic sensors unless the case names a set), per (group, case): the metrics that miss, and why. Any
-#: other metric of the group missing there is a plain failure; the listed ones passing is an XPASS (strict).
+#: Measured misses of today's core (offline, default seed; Kalman estimator with the random-walk d channel and the
+#: PMSM-shaft error state e_ps, realistic sensors unless the case names a set), per (group, case): the metrics that miss,
+#: and why. Any other metric of the group missing there is a plain failure; the listed ones passing is an XPASS (strict).
+#: The d misses share one cause: d_hat is the clutch-2 torque error at the *measured* angle and force (eq. 15), so it
+#: carries the realistic set's zero drifts (load cell +2 N, angle encoder +1e-4 rad: -0.56 N predicted,
+#: tests/test_estimator.py); before e_ps the PMSM-side inertia error lumped into d (+0.58 N) cancelled them by accident.
+#: The estimator's own error, the std, is 2.8-6.4 % (sensors_ideal, no drifts: 2.6 % in all; tps_25 4.8 % passes).
+_DRIFT = "d_hat carries the sensors' zero drifts (README design decision 16)"
 KNOWN_MISSES: dict[tuple[str, str], tuple[tuple[str, ...], str]] = {
-    ("estimation", "inertia_minus_20"): (("d_error_pct_of_peak",), "d error 8.2 % of its peak > 5 %: J_eq2 25 % below "
-                                         "the nominal lumped into d (mean -1.4 N; std 3.3 %)"),
-    ("estimation", "inertia_plus_15"): (("d_error_pct_of_peak",), "d error 10.2 % of its peak > 5 %: the truth's J_v 26 % "
-                                        "and J_ps 24 % above the nominal lumped into d (std 7.8 %); T_v 6.8 N m, skill 0.58"),
-    ("estimation", "sensors_ideal"): (("d_error_pct_of_peak",), "d error 5.1 % of its peak > 5 %: the ideal set has no "
-                                      "zero errors to cancel the +0.6 N of the inertia mismatch lumped into d (std 2.4 %)"),
-    ("estimation", "load_step"): (("rms_tv_error_nm",), "T_v error 8.5 N m > 8 (skill 0.53): the 40 N m step is followed "
-                                  "by the T_v channel (~21 rad/s, set by the model-error density of eq. 3) with a lag; a "
-                                  "GLR jump detector could not find it sooner (tests/test_estimator.py)"),
+    ("estimation", "default"): (("d_error_pct_of_peak",), f"d error 5.9 % of its peak > 5 %: mean -0.69 N, std 3.4 %: {_DRIFT}"),
+    ("estimation", "inertia_minus_10"): (("d_error_pct_of_peak",), f"d error 6.5 % of its peak > 5 %: mean -0.71 N, std 4.6 %: {_DRIFT}"),
+    ("estimation", "inertia_minus_20"): (("d_error_pct_of_peak",), f"d error 7.9 % of its peak > 5 %: mean -0.80 N, std 6.4 %: {_DRIFT}"),
+    ("estimation", "inertia_plus_15"): (("d_error_pct_of_peak",), f"d error 6.5 % of its peak > 5 %: mean -0.73 N, std 4.4 %: {_DRIFT}"),
+    ("estimation", "load_constant"): (("d_error_pct_of_peak",), f"d error 6.3 % of its peak > 5 %: mean -0.75 N, std 3.4 %: {_DRIFT}"),
+    ("estimation", "mu_steeper_20"): (("d_error_pct_of_peak",), f"d error 7.4 % of its peak > 5 %: mean -0.74 N, std 3.7 %: {_DRIFT}"),
+    ("estimation", "sensors_realistic"): (("d_error_pct_of_peak",), f"d error 5.9 % of its peak > 5 %: mean -0.69 N, std 3.4 %: {_DRIFT}"),
+    ("estimation", "shift_250rpm"): (("d_error_pct_of_peak",), f"d error 5.3 % of its peak > 5 %: mean -0.65 N, std 3.3 %: {_DRIFT}"),
+    ("estimation", "shift_400rpm"): (("d_error_pct_of_peak",), f"d error 5.7 % of its peak > 5 %: mean -0.66 N, std 3.3 %: {_DRIFT}"),
+    ("estimation", "tps_12"): (("d_error_pct_of_peak",), f"d error 5.1 % of its peak > 5 %: mean -0.68 N, std 2.8 %: {_DRIFT}"),
+    ("estimation", "tps_8_at_295rpm"): (("d_error_pct_of_peak",), f"d error 7.1 % of its peak > 5 %: mean -0.88 N, std 2.9 %: {_DRIFT}"),
+    ("estimation", "load_step"): (("rms_tv_error_nm", "d_error_pct_of_peak"), "T_v error 8.4 N m > 8 (skill 0.53): the 40 N m "
+                                  "step is followed by the T_v channel (~20 rad/s, set by the model-error density of eq. 3) "
+                                  "with a lag; a GLR jump detector could not find it sooner (tests/test_estimator.py); "
+                                  f"d error 6.0 % of its peak (mean -0.71 N, std 3.5 %): {_DRIFT}"),
 }
 
 

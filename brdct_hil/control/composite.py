@@ -13,6 +13,14 @@
 
 Both gains depend on the actuator state through ``f1(theta)`` (eq. 18) and are evaluated
 every sample. Plain Python floats: the 2x2 algebra is written out.
+
+The Kalman filter's third estimate, the PMSM-shaft torque error ``e_ps``
+(:mod:`brdct_hil.control.estimator`), extends ``D``: its column of ``b_d`` is ``b_u``'s ``T_ps``
+column, so eq. 32 (and the pseudo-inverse of eq. 24 alike) gives ``beta_eps = [-1, 0]``: ``T_ps``
+minus ``e_ps_hat``, no force. That column is a constant and is applied in the core
+(:func:`brdct_hil.control.core_kernel.inertia_phase`) for the laws that read ``e_ps``
+(:data:`~brdct_hil.params.LAW_ESTIMATES`: ``proposed``, ``conventional``; ``matched`` compensates
+``d`` only, as the issue defines it).
 """
 
 from __future__ import annotations

@@ -137,8 +137,15 @@ class ShiftController:
         c[core.TH_LO], c[core.TH_HI] = -_ANGLE_MARGIN * th_max, (1.0 + _ANGLE_MARGIN) * th_max
         shift_constants(cfg.shift, c)
         uses = LAW_ESTIMATES[cfg.law]
+        # e_ps (and with it the flange gap) only where the filter estimates it: density 0 is the former filter
+        kp = cfg.observer.kalman
+        has_eps = self._kalman and kp is not None and kp.t_ps_error_rate_psd > 0.0
         c[core.USE_TV], c[core.USE_D] = float("t_v" in uses), float("d" in uses)
+        c[core.USE_EPS] = float("e_ps" in uses and has_eps)
+        tau = cfg.shift.ps_flange_gap_tau_s
+        c[core.GAP_ALPHA] = min(1.0, self.dt / tau) if tau > 0.0 and has_eps else 0.0
         c[core.LATE], c[core.ROLLBACK] = float(self._late_inputs), float(self._rollback)
+        c[core.FG_MODE] = float(getattr(self.observer, "first_gear_mode", 1))
         ((c[core.CI00], c[core.CI01]), (c[core.CI10], c[core.CI11])), c[core.A13], c[core.A33] = reference_feedforward(self.model)
         (c[core.BU00], c[core.BU01]), (c[core.BU10], c[core.BU11]) = self.beta(1.0)
         r = pt.ratio2
@@ -214,6 +221,7 @@ class ShiftController:
                 raise _CoreFault(self._reason(code, m))
             tv_est, d_est = self._observe(m)
             obs = self.observer
+            s[core.EPS_IN] = obs.e_ps_hat
             try:
                 code = core.post(s, p, tv_est, d_est, float(obs.mode), obs.held, obs.started)
             finally:
@@ -222,7 +230,7 @@ class ShiftController:
             if code:
                 raise _CoreFault(self._reason(code, m))
             o = s[core.O_TPS : core.O_TPS + core.N_OUT]
-        return Command(o[0], o[1], o[2], _PHASES[int(o[3])], o[4], o[5], o[6], o[7], o[8], o[9])
+        return Command(o[0], o[1], o[2], _PHASES[int(o[3])], o[4], o[5], o[6], o[7], o[8], o[9], o[10])
 
     def _reason(self, code: int, m: Measurement) -> str:
         """The fault message of a core kernel's fault code."""
@@ -234,8 +242,8 @@ class ShiftController:
         if code == core.FAULT_F1:
             return f"ball-ramp f1({m.theta2_rad:.6g} rad) = {float(s[core.F1V]):.6g} m: eq. 18 is not invertible there"
         if code == core.FAULT_ESTIMATE:
-            tv_est, d_est = float(s[core.FE0]), float(s[core.FE1])
-            return f"disturbance estimate not finite: T_v_hat {tv_est!r} N m, d_hat {d_est!r} N"
+            tv_est, d_est, eps = float(s[core.FE0]), float(s[core.FE1]), float(s[core.EPS_IN])
+            return f"disturbance estimate not finite: T_v_hat {tv_est!r} N m, d_hat {d_est!r} N, e_ps_hat {eps!r} N m"
         if code == core.FAULT_NO_ESTIMATOR:
             return (
                 f"shift point reached but the disturbance estimator never ran: clutch 1 was not seen locked in first gear "

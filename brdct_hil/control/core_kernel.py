@@ -58,7 +58,7 @@ _P = _seq(
     "DT RATIO2 RATIO12 J_PS MU_NOM MU_ALPHA TPS_LO TPS_HI F_LO F_HI D_LIM TH_LO TH_HI "
     "SH_TPS SH_CLAMP SH_OPEN SH_TRIGGER_RPM SH_TP_DUR SH_IP_DUR SH_MARGIN SH_LOCK_SLIP SH_LOCK_RAMP "
     "SH_LOCK_TIMEOUT SH_TP_FCOMP SH_IP_RAMP USE_TV USE_D LATE ROLLBACK CI00 CI01 CI10 CI11 A13 A33 "
-    "BU00 BU01 BU10 BU11 SD_JV SD_JTOT FB_N FB_DIAG FB_O E_O P_HEAD",
+    "BU00 BU01 BU10 BU11 SD_JV SD_JTOT USE_EPS GAP_ALPHA FG_MODE FB_N FB_DIAG FB_O E_O P_HEAD",
 )
 DT, RATIO2, RATIO12, J_PS, MU_NOM, MU_ALPHA = (_P[k] for k in "DT RATIO2 RATIO12 J_PS MU_NOM MU_ALPHA".split())
 TPS_LO, TPS_HI, F_LO, F_HI, D_LIM, TH_LO, TH_HI = (_P[k] for k in "TPS_LO TPS_HI F_LO F_HI D_LIM TH_LO TH_HI".split())
@@ -70,7 +70,7 @@ SH_LOCK_SLIP, SH_LOCK_RAMP, SH_LOCK_TIMEOUT, SH_TP_FCOMP, SH_IP_RAMP = (
 )
 USE_TV, USE_D, LATE, ROLLBACK = (_P[k] for k in "USE_TV USE_D LATE ROLLBACK".split())
 CI00, CI01, CI10, CI11, A13, A33 = (_P[k] for k in "CI00 CI01 CI10 CI11 A13 A33".split())
-BU00, BU01, BU10, BU11, SD_JV, SD_JTOT = (_P[k] for k in "BU00 BU01 BU10 BU11 SD_JV SD_JTOT".split())
+BU00, BU01, BU10, BU11, SD_JV, SD_JTOT, USE_EPS, GAP_ALPHA, FG_MODE = (_P[k] for k in "BU00 BU01 BU10 BU11 SD_JV SD_JTOT USE_EPS GAP_ALPHA FG_MODE".split())
 FB_N, FB_DIAG, FB_O, E_O, P_HEAD = (_P[k] for k in "FB_N FB_DIAG FB_O E_O P_HEAD".split())
 # after P_HEAD: the loop-shaping controller [A (n x n) | B (n x 2) | C (2 x n) | D (2 x 2)], row-major,
 # at p[FB_O]; then (Kalman filter, compiled sample only) its two one-step matrices, row-major
@@ -81,8 +81,8 @@ _S = _seq(
     "PHASE REQUESTED ST0 ST1 ST2 ST3 ST4 ST5 T_LAST TH2_PREV MU_HAT C1_REL CR_T0 CR_TQ0 "
     "SR_T0 SR_C0 SR_C1 SR_C2 SR_C3 SR_C4 SR_C5 TD_T0 TD_0 LK_T0 LK_F0 LAST_TPS LAST_F2 HAS_LAST "
     "M_T M_WPS M_WC1 M_WC2 M_WV M_TH1 M_TH2 M_F1 M_F2 M_TPS M_TD "
-    "O_TPS O_F1 O_F2 O_PHASE O_SREF O_TDREF O_TVHAT O_DHAT O_MUHAT O_TC2REQ "
-    "X0 X1 X2 F1V OBS_MODE TH_PREV TC2_IN RESET_CH FA FB FE0 FE1",
+    "O_TPS O_F1 O_F2 O_PHASE O_SREF O_TDREF O_TVHAT O_DHAT O_MUHAT O_TC2REQ O_EPSHAT "
+    "X0 X1 X2 F1V OBS_MODE TH_PREV TC2_IN RESET_CH FA FB FE0 FE1 EPS_IN TPS_GAP GAP_N",
 )
 PHASE, REQUESTED, ST0, T_LAST, TH2_PREV, MU_HAT, C1_REL = (_S[k] for k in "PHASE REQUESTED ST0 T_LAST TH2_PREV MU_HAT C1_REL".split())
 CR_T0, CR_TQ0, SR_T0, SR_C0, TD_T0, TD_0 = (_S[k] for k in "CR_T0 CR_TQ0 SR_T0 SR_C0 TD_T0 TD_0".split())
@@ -90,12 +90,13 @@ LK_T0, LK_F0, LAST_TPS, LAST_F2, HAS_LAST = (_S[k] for k in "LK_T0 LK_F0 LAST_TP
 M_T, M_WPS, M_WC1, M_WC2, M_WV, M_TH1, M_TH2, M_F1, M_F2, M_TPS, M_TD = (
     _S[k] for k in "M_T M_WPS M_WC1 M_WC2 M_WV M_TH1 M_TH2 M_F1 M_F2 M_TPS M_TD".split()
 )
-O_TPS, O_F1, O_F2, O_PHASE, O_SREF, O_TDREF, O_TVHAT, O_DHAT, O_MUHAT, O_TC2REQ = (
-    _S[k] for k in "O_TPS O_F1 O_F2 O_PHASE O_SREF O_TDREF O_TVHAT O_DHAT O_MUHAT O_TC2REQ".split()
+O_TPS, O_F1, O_F2, O_PHASE, O_SREF, O_TDREF, O_TVHAT, O_DHAT, O_MUHAT, O_TC2REQ, O_EPSHAT = (
+    _S[k] for k in "O_TPS O_F1 O_F2 O_PHASE O_SREF O_TDREF O_TVHAT O_DHAT O_MUHAT O_TC2REQ O_EPSHAT".split()
 )
-N_OUT = 10  # s[O_TPS : O_TPS + N_OUT]: the command and the telemetry, Command's field order
+N_OUT = 11  # s[O_TPS : O_TPS + N_OUT]: the command and the telemetry, Command's field order
 X0, X1, X2, F1V, OBS_MODE, TH_PREV, TC2_IN, RESET_CH = (_S[k] for k in "X0 X1 X2 F1V OBS_MODE TH_PREV TC2_IN RESET_CH".split())
 FA, FB, FE0, FE1 = (_S[k] for k in "FA FB FE0 FE1".split())  # values a fault message names
+EPS_IN, TPS_GAP, GAP_N = _S["EPS_IN"], _S["TPS_GAP"], _S["GAP_N"]  # the estimator's PMSM-shaft torque error e_ps [N m] for this sample (0: none)
 #: ring buffers (values, then count and next write position): slip, w_ps, clutch-1 slip; then the
 #: loop-shaping controller's state, then (compiled sample) the Kalman filter's flat state
 H_SLIP = len(_S)
@@ -286,7 +287,7 @@ def pre(s: Any, p: Any) -> int:
         if s[C1_REL] != 0.0 or abs(ring_mean(s, H_SLIP1, LOCK_WINDOW)) >= LOCKED_SLIP_RAD_S:
             s[C1_REL] = 1.0 if ph == TORQUE_PHASE else 0.0
         else:
-            mode = 1.0
+            mode = p[FG_MODE] if ph == FIRST_GEAR else 1.0  # FG_MODE 2: the first-gear design (e_ps, d held)
     s[OBS_MODE] = mode
     s[TH_PREV] = s[TH2_PREV]
     s[TH2_PREV] = s[M_TH2]
@@ -363,7 +364,8 @@ def inertia_phase(s: Any, p: Any, f1: float, tv_hat: float, d_hat: float) -> Non
     t_c2_alpha = t_c2_ff + u1
     ramp_s = p[SH_IP_RAMP]
     g = 1.0 if ramp_s <= 0.0 else clamp((t - s[TD_T0]) / ramp_s, 0.0, 1.0)
-    t_ps = t_ps_alpha + b00 * tv_hat + g * b01 * d_hat
+    eps_hat = s[EPS_IN] + (s[TPS_GAP] if p[USE_EPS] != 0.0 else 0.0)  # post: 0 unless the law reads it
+    t_ps = t_ps_alpha + b00 * tv_hat + g * b01 * d_hat - g * eps_hat  # e_ps acts as T_ps does: beta = -1
     t_c2_req = t_c2_alpha - f1 * b10 * tv_hat
     force2 = force_for_torque_of(t_c2_req, s[MU_HAT], p) + g * b11 * d_hat
     set_command(s, t_ps, p[SH_OPEN], force2, INERTIA_PHASE, s_ref, td_ref, t_c2_req)
@@ -397,13 +399,22 @@ def post(s: Any, p: Any, tv_est: float, d_est: float, obs_mode: float, obs_held:
     s[RESET_CH] = 0.0
     tv_hat = tv_est if p[USE_TV] != 0.0 else 0.0  # what the law may read (LAW_ESTIMATES)
     d_hat = d_est if p[USE_D] != 0.0 else 0.0
-    if not (math.isfinite(tv_hat) and math.isfinite(d_hat)):
-        s[FE0], s[FE1] = tv_est, d_est
+    eps_hat = s[EPS_IN] if p[USE_EPS] != 0.0 else 0.0
+    if not (math.isfinite(tv_hat) and math.isfinite(d_hat) and math.isfinite(eps_hat)):
+        s[FE0], s[FE1] = tv_est, d_est  # s[EPS_IN] keeps the e_ps estimate for the message
         return FAULT_ESTIMATE
+    eps_est = s[EPS_IN]  # the estimate (telemetry; not finite only where the law does not read it)
+    s[EPS_IN] = eps_hat  # what the law reads
     lim_d = p[D_LIM]
     d_hat = clamp(d_hat, -lim_d, lim_d)  # a diverging estimate must not drive the actuator
     if math.isfinite(d_est):
         d_est = clamp(d_est, -lim_d, lim_d)
+    if s[HAS_LAST] != 0.0 and p[GAP_ALPHA] > 0.0:  # the T_ps flange against the previous command, low-passed
+        raw = s[M_TPS] - s[LAST_TPS]
+        if s[GAP_N] == 0.0:
+            s[TPS_GAP], s[GAP_N] = raw, 1.0
+        else:
+            s[TPS_GAP] += p[GAP_ALPHA] * (raw - s[TPS_GAP])
     theta2 = s[M_TH2]
     # eq. 14: friction coefficient of clutch 2 from its angle and (corrected) force
     if (
@@ -428,7 +439,7 @@ def post(s: Any, p: Any, tv_est: float, d_est: float, obs_mode: float, obs_held:
     limited(s, p)
     if not (math.isfinite(s[O_TPS]) and math.isfinite(s[O_F1]) and math.isfinite(s[O_F2])):
         return FAULT_COMMAND
-    s[O_TVHAT], s[O_DHAT], s[O_MUHAT] = tv_est, d_est, s[MU_HAT]
+    s[O_TVHAT], s[O_DHAT], s[O_MUHAT], s[O_EPSHAT] = tv_est, d_est, s[MU_HAT], eps_est
     s[LAST_TPS], s[LAST_F2], s[HAS_LAST] = s[O_TPS], s[O_F2], 1.0
     return OK
 
@@ -436,29 +447,32 @@ def post(s: Any, p: Any, tv_est: float, d_est: float, obs_mode: float, obs_held:
 # -- the Kalman filter's flat state (brdct_hil.control.estimator.DisturbanceKalman) ---------------
 # e[0:n] state, e[n:n+3] inputs [T_ps, T_c2,model, T_c1], e[n+3:n+7] the measurement y: e[0:n+7] is
 # the vector the one-step matrix multiplies. Then, from b = n + 7:
-K_F1, K_MODE, K_STARTED, K_HELD, K_INSET, K_COASTED, K_DH0, K_DH1, K_HN, K_HHEAD, K_HIST = range(11)
-I_TV, I_EC = 4, 6
+K_F1, K_MODE, K_STARTED, K_HELD, K_INSET, K_COASTED, K_DH0, K_DH1, K_DH2, K_HN, K_HHEAD, K_HIST = range(12)
+I_TV, I_EC, I_EPS = 4, 6, 8
+N_PHYS = 9  # states before the T_d delay states
+HIST_W = 5  # estimates kept per sample for a rollback: [T_v, T_v', e_c, e_c', e_ps] = e[4:9]
 
 
 def kalman_length(n: int, history: int) -> int:
     """Length of the flat state of a filter with ``n`` states keeping ``history`` estimates."""
-    return n + 7 + K_HIST + 4 * history + n
+    return n + 7 + K_HIST + HIST_W * history + n
 
 
 def kalman_publish(e: Any, n: int) -> None:
     b = n + 7
     e[b + K_DH0] = e[I_TV]
     e[b + K_DH1] = e[I_EC] / e[b + K_F1]
+    e[b + K_DH2] = e[I_EPS]
 
 
 def kalman_reset(e: Any, n: int, x0: float, x1: float, x2: float, x3: float, f1: float, est0: float, est1: float,
                  mode: float) -> None:  # fmt: skip
     """Start at the measurement with ``D_hat = (est0, est1)``, rates 0; the T_d delay states at ``x2``."""
     b = n + 7
-    for i in range(8, n):
+    for i in range(N_PHYS, n):
         e[i] = x2
     e[0], e[1], e[2], e[3] = x0, x1, x2, x3
-    e[4], e[5], e[6], e[7] = est0, 0.0, est1 * f1, 0.0
+    e[4], e[5], e[6], e[7], e[I_EPS] = est0, 0.0, est1 * f1, 0.0, 0.0
     e[b + K_F1], e[b + K_MODE] = f1, mode
     e[b + K_STARTED], e[b + K_HELD], e[b + K_INSET] = 1.0, 0.0, 0.0
     e[b + K_HN], e[b + K_HHEAD] = 0.0, 0.0
@@ -480,8 +494,8 @@ def kalman_hold(e: Any, n: int, history: int, rollback: int) -> None:
     hn = int(e[b + K_HN])
     if rollback > 0 and e[b + K_HELD] == 0.0 and hn > 0:
         k = rollback if rollback < hn else hn
-        o = b + K_HIST + 4 * ((int(e[b + K_HHEAD]) - k) % history)
-        for i in range(4):
+        o = b + K_HIST + HIST_W * ((int(e[b + K_HHEAD]) - k) % history)
+        for i in range(HIST_W):
             e[4 + i] = e[o + i]
         kalman_publish(e, n)
     e[b + K_HN], e[b + K_HHEAD] = 0.0, 0.0
@@ -510,7 +524,7 @@ def kalman_begin_update(e: Any, n: int, x0: float, x1: float, x2: float, x3: flo
     if e[b + K_HELD] != 0.0:
         w_v = e[3] if e[b + K_COASTED] != 0.0 else x3
         e[0], e[1], e[2], e[3] = x0, x1, x2, w_v
-        for i in range(8, n):
+        for i in range(N_PHYS, n):
             e[i] = x2
         e[b + K_HELD], e[b + K_INSET] = 0.0, 0.0
         e[b + K_F1], e[b + K_MODE] = f1, mode
@@ -530,8 +544,8 @@ def kalman_end_update(e: Any, n: int, history: int, new: Any, f1: float, mode: f
     e[b + K_F1], e[b + K_MODE], e[b + K_INSET] = f1, mode, 0.0
     if history > 0:
         head = int(e[b + K_HHEAD])
-        o = b + K_HIST + 4 * head
-        for i in range(4):
+        o = b + K_HIST + HIST_W * head
+        for i in range(HIST_W):
             e[o + i] = e[4 + i]
         e[b + K_HHEAD] = (head + 1) % history
         if e[b + K_HN] < history:
@@ -577,7 +591,7 @@ def step_kalman(
             if kalman_begin_update(e, kn, x0, x1, x2, x3, f1, mode):
                 # the elapsed sample's model: row i of its [(I-KH)Phi | (I-KH)Gamma | K] times e[0:n+7]
                 o = steps + int(e[b + K_MODE]) * kn * (kn + 7)
-                new = b + K_HIST + 4 * kh
+                new = b + K_HIST + HIST_W * kh
                 for i in range(kn):
                     acc = 0.0
                     row = o + i * (kn + 7)
@@ -587,6 +601,7 @@ def step_kalman(
                 kalman_end_update(e, kn, kh, e[new:new + kn], f1, mode)
         if not late:  # mode 0 runs with clutch 1 open; mode 1 has T_c1 internal
             kalman_set_inputs(e, kn, t_ps, s[TC2_IN], 0.0)
+    s[EPS_IN] = e[b + K_DH2]
     code = post(s, p, e[b + K_DH0], e[b + K_DH1], e[b + K_MODE], e[b + K_HELD] != 0.0, e[b + K_STARTED] != 0.0)
     if s[RESET_CH] != 0.0:
         kalman_reset_channel(e, kn, 1, 0.0)

@@ -42,6 +42,12 @@ class DisturbanceEstimator(ABC):
         """The clutch model of the last sample (0: eq. 16, clutch 1 open; 1: clutch 1 locked)."""
         return self._mode
 
+    @property
+    def e_ps_hat(self) -> float:
+        """A torque error on the PMSM shaft [N m] where the estimator has one (the Kalman filter's
+        ``e_ps``); 0 otherwise (the EH-DOB estimates ``D = [T_v, d]`` only)."""
+        return 0.0
+
     @abstractmethod
     def reset(self, x: Sequence[float], f1: float, estimate: Sequence[float] = (0.0, 0.0), mode: int = 0) -> None:
         """Start at the measurement ``x`` with ``D_hat = estimate``."""

@@ -12,13 +12,24 @@ vehicle equation (eq. 3, ``J_v w_v' = T_d - T_v``, ``T_d`` measured) separates `
 Model (continuous, per clutch state; ``model`` is the :class:`LinearPowertrain` of eq. 42-43 or
 its clutch-1-locked twin)::
 
-    s = [slip, twist, T_d, w_v, T_v, T_v', e_c, e_c']          e_c = f1(theta) d  [N m]
-    [slip, twist, T_d]' = A x + B_1 T_ps + B_2 (T_c2,model - e_c) + E T_v + B_c1 T_c1 + w_x
+    s = [slip, twist, T_d, w_v, T_v, T_v', e_c, e_c', e_ps]    e_c = f1(theta) d  [N m]
+    [slip, twist, T_d]' = A x + B_1 (T_ps + e_ps) + B_2 (T_c2,model - e_c) + E T_v + B_c1 T_c1 + w_x
     w_v' = (T_d - T_v) / J_v + w_w
     T_v'' = w_v_jerk                                           (integrated random walk)
     e_c' = w_c_rate      (d_model random_walk, default; e_c' is then an inert state)
     e_c'' = w_c_jerk     (d_model integrated)
+    e_ps' = w_ps_rate    (t_ps_error_rate_psd > 0; else e_ps is inert, as e_c')
     y = [slip, twist, T_d, w_v] = H s + v
+
+``e_ps`` is a torque error on the PMSM shaft: the PMSM-side inertia error times ``w_ps'`` (the
+virtual bench's ``J_ps`` is 8 % above the nominal; ``w_ps'`` swings 0 -> -40 -> 0 rad/s^2 through
+the inertia phase) and the ``T_ps`` flange's zero drift. Without it those land in ``d_hat`` (the
+slip equation sees ``e_ps`` and ``e_c`` alike), and the law compensates them through the clutch
+actuator, which moves ``T_c2`` and so ``T_d``. The output shaft tells the two apart -- ``T_c2``
+acts on both shafts (``-B_2``), ``e_ps`` on the PMSM's only -- so with clutch 1 open they are
+separable; with clutch 1 locked the shafts are one and the columns parallel
+(:func:`ps_error_separable`): ``e_ps`` is then held (no gain). The law compensates it where it acts,
+through ``T_ps`` (``beta = -1``, :mod:`brdct_hil.control.composite`). README design decision 16.
 
 ``T_c2 = f2 - f1 (F_a + d) = T_c2,model - f1 d`` (eq. 15, 18-19) with ``T_c2,model`` from the
 measured angle and force, so the filter is linear time-invariant and ``d_hat = e_c_hat / f1``.
@@ -73,10 +84,10 @@ from brdct_hil.jit import kernel_for, warm_up
 from brdct_hil.model.powertrain import LinearPowertrain
 from brdct_hil.params import KalmanParams, ObserverParams
 
-N_STATE = 8
+N_STATE = 9
 N_MEAS = 4
 N_IN = 3  # [T_ps, T_c2,model, T_c1]
-I_TV, I_EC = 4, 6
+I_TV, I_EC, I_EPS = core.I_TV, core.I_EC, core.I_EPS
 
 
 @dataclass(frozen=True)
@@ -108,7 +119,7 @@ class KalmanDesign:
 INERT_RATE_DECAY_PER_S = 100.0
 
 
-def continuous_model(model: LinearPowertrain, d_model: str = "random_walk") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def continuous_model(model: LinearPowertrain, d_model: str = "random_walk", ps_error: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(A_s, B_s, H)`` of the augmented model in the module doc (``d_model``: how ``e_c = f1 d``
     moves, ``"random_walk"`` ``e_c' = w`` or ``"integrated"`` ``e_c'' = w``)."""
     a = np.zeros((N_STATE, N_STATE))
@@ -122,6 +133,10 @@ def continuous_model(model: LinearPowertrain, d_model: str = "random_walk") -> t
         a[I_EC, I_EC + 1] = 1.0
     else:
         a[I_EC + 1, I_EC + 1] = -INERT_RATE_DECAY_PER_S
+    if ps_error:
+        a[:3, I_EPS] = model.b[:, 0]  # a torque on the PMSM shaft acts as T_ps does
+    else:
+        a[I_EPS, I_EPS] = -INERT_RATE_DECAY_PER_S
     b = np.zeros((N_STATE, N_IN))
     b[:3, 0], b[:3, 1], b[:3, 2] = model.b[:, 0], model.b[:, 1], model.b_c1
     h = np.hstack([np.eye(N_MEAS), np.zeros((N_MEAS, N_STATE - N_MEAS))])
@@ -156,25 +171,47 @@ def _delay_drive_torque(
     return phi2, gamma2, q2, h2
 
 
-def design(model: LinearPowertrain, p: KalmanParams, dt: float) -> KalmanDesign:
+def design(model: LinearPowertrain, p: KalmanParams, dt: float, *, hold_d: bool = False) -> KalmanDesign:
     """:func:`_design`; a design that fails numerically (a Riccati equation without a stabilising
     solution, non-finite matrices from extreme densities) is a ConfigError naming the keys."""
     try:
         with np.errstate(over="raise", invalid="raise", divide="raise"):
-            return _design(model, p, dt)
+            return _design(model, p, dt, hold_d=hold_d)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         raise ConfigError(f"controller config: the Kalman filter design fails numerically ({exc}); "
                           "check observer.kalman.* and powertrain.*") from None
 
 
-def _design(model: LinearPowertrain, p: KalmanParams, dt: float) -> KalmanDesign:
-    """Discretise (ZOH, Van Loan) and solve the DARE for the steady-state gain (offline, scipy)."""
+def ps_error_separable(model: LinearPowertrain, tol: float = 1e-9) -> bool:
+    """Whether a torque error on the PMSM shaft (``e_ps``, acting as ``T_ps`` does: ``B_1``) can be told
+    from the clutch-2 torque error (``-B_2``): not while clutch 1 is locked, where both act on the one
+    merged shaft (:meth:`LinearPowertrain.clutch1_locked`: the two columns are parallel)."""
+    b1, b2 = model.b[:, 0], model.b[:, 1]
+    cos = abs(float(b1 @ b2)) / (float(np.linalg.norm(b1)) * float(np.linalg.norm(b2)))
+    return cos < 1.0 - tol
+
+
+def _design(model: LinearPowertrain, p: KalmanParams, dt: float, *, hold_d: bool = False) -> KalmanDesign:
+    """Discretise (ZOH, Van Loan) and solve the DARE for the steady-state gain (offline, scipy).
+
+    With ``t_ps_error_rate_psd > 0`` on a model where ``e_ps`` cannot be told from ``d``
+    (:func:`ps_error_separable`), one of the two is held: the DARE is solved without it (one random
+    walk of the pair would be unobservable, no stabilising solution), it gets no gain and acts on the
+    other states as a known input; its error pole is 1 (it neither grows nor decays). Held is
+    ``e_ps`` (the torque phase: clutch 2 engages, its error moves), or ``d`` with ``hold_d`` (first
+    gear: clutch 2 is open, its torque and error are 0, and what the merged shaft shows is e_ps)."""
     import scipy.linalg as la
 
-    a, b, h = continuous_model(model, p.d_model)
+    use_eps = p.t_ps_error_rate_psd > 0.0
+    if hold_d and (not use_eps or ps_error_separable(model)):
+        raise ValueError("hold_d is for a model where e_ps is estimated and not separable from d")
+    held_eps = use_eps and not ps_error_separable(model) and not hold_d
+    a, b, h = continuous_model(model, p.d_model, use_eps)
     n = N_STATE
     d_noise = [p.t_c2_rate_psd, 0.0] if p.d_model == "random_walk" else [0.0, p.t_c2_jerk_psd]
-    qc = np.diag([*p.model_psd, 0.0, p.t_v_jerk_psd, *d_noise])
+    if hold_d:
+        d_noise = [0.0, 0.0]
+    qc = np.diag([*p.model_psd, 0.0, p.t_v_jerk_psd, *d_noise, 0.0 if held_eps else p.t_ps_error_rate_psd])
     # Van Loan: expm([[-A, Qc], [0, A^T]] dt) -> Phi and Q_d
     vl = la.expm(np.block([[-a, qc], [np.zeros((n, n)), a.T]]) * dt)
     phi = vl[n:, n:].T
@@ -185,8 +222,12 @@ def _design(model: LinearPowertrain, p: KalmanParams, dt: float) -> KalmanDesign
     phi, gamma, q_d, h = _delay_drive_torque(phi, gamma, q_d, h, p.t_d_latency_samples)
     n = phi.shape[0]
     r = measurement_noise(p, model.params.ratio2)
-    prior = la.solve_discrete_are(phi.T, h.T, q_d, r)
-    gain = prior @ h.T @ np.linalg.inv(h @ prior @ h.T + r)
+    held = {I_EPS} if held_eps else {I_EC, I_EC + 1} if hold_d else set()
+    keep = [i for i in range(n) if i not in held]
+    ix = np.ix_(keep, keep)
+    prior_k = la.solve_discrete_are(phi[ix].T, h[:, keep].T, q_d[ix], r)
+    gain = np.zeros((n, h.shape[0]))
+    gain[keep] = prior_k @ h[:, keep].T @ np.linalg.inv(h[:, keep] @ prior_k @ h[:, keep].T + r)
     ikh = np.eye(n) - gain @ h
     step = np.hstack([ikh @ phi, ikh @ gamma, gain])
     return KalmanDesign(phi=phi, gamma=gamma, h=h, gain=gain, step=step, q_d=q_d, r=r)
@@ -195,13 +236,13 @@ def _design(model: LinearPowertrain, p: KalmanParams, dt: float) -> KalmanDesign
 _DESIGNS: dict[tuple[object, ...], KalmanDesign] = {}
 
 
-def cached_design(model: LinearPowertrain, p: KalmanParams, dt: float) -> KalmanDesign:
+def cached_design(model: LinearPowertrain, p: KalmanParams, dt: float, *, hold_d: bool = False) -> KalmanDesign:
     """:func:`design`, computed once per model, parameters and sample time (a fresh controller
     after a safety reset must not stall the service's cycle for the DARE)."""
-    key = (model.a.tobytes(), model.b.tobytes(), model.e.tobytes(), model.b_c1.tobytes(), repr(p), dt)
+    key = (model.a.tobytes(), model.b.tobytes(), model.e.tobytes(), model.b_c1.tobytes(), repr(p), dt, hold_d)
     found = _DESIGNS.get(key)
     if found is None:
-        found = _DESIGNS[key] = design(model, p, dt)
+        found = _DESIGNS[key] = design(model, p, dt, hold_d=hold_d)
     return found
 
 
@@ -226,6 +267,13 @@ class DisturbanceKalman(DisturbanceEstimator):
         self.model = models[0]
         self.dt = dt
         self.designs = [cached_design(m, params.kalman, dt) for m in models]
+        #: the mode of first gear: with e_ps, a third design (clutch 1 locked, clutch 2 open: e_ps is
+        #: estimated and d held at 0), else the locked model's (mode 1)
+        self.first_gear_mode = 1
+        kp = params.kalman
+        if kp.t_ps_error_rate_psd > 0.0 and len(models) > 1 and not ps_error_separable(models[1]):
+            self.designs.append(cached_design(models[1], kp, dt, hold_d=True))
+            self.first_gear_mode = 2
         # rows of the one-step matrix as tuples: the product in plain floats, in a fixed order, is
         # bit-reproducible (a BLAS product may sum in an order that depends on memory alignment,
         # and the replay re-runs the controller bit for bit)
@@ -277,6 +325,11 @@ class DisturbanceKalman(DisturbanceEstimator):
         """``[T_v_hat N m, d_hat N]``: ``T_v`` and ``e_c / f1`` of the state."""
         b = self._b
         return [float(self._e[b + core.K_DH0]), float(self._e[b + core.K_DH1])]
+
+    @property
+    def e_ps_hat(self) -> float:
+        """The torque error on the PMSM shaft ``e_ps`` [N m] (0 without that state)."""
+        return float(self._e[self._b + core.K_DH2])
 
     @property
     def state(self) -> list[float]:

@@ -47,3 +47,4 @@ class Command:
     d_hat_n: float = 0.0
     mu_hat: float = float("nan")
     t_c2_req_nm: float = float("nan")
+    e_ps_hat_nm: float = 0.0  # the Kalman filter's PMSM-shaft torque error estimate (0 with the EH-DOB)

@@ -116,7 +116,7 @@ RERUN_COLUMNS: tuple[str, ...] = (
     "t_ps_cmd_raw_nm", "force1_cmd_raw_n", "force2_cmd_raw_n",
     "w_ps_rad_s", "w_c1_rad_s", "w_c2_rad_s", "w_v_rad_s", "slip_rad_s", "slip_ref_rad_s",
     "t_d_nm", "t_d_ref_nm", "t_ps_nm", "theta1_rad", "force1_n", "theta2_rad", "force2_n",
-    "t_v_hat_nm", "d_hat_n", "mu_hat", "t_c2_req_nm",
+    "t_v_hat_nm", "d_hat_n", "mu_hat", "t_c2_req_nm", "e_ps_hat_nm",
 )
 
 
@@ -518,6 +518,7 @@ class RerunEngine:
                 "t_ps_cmd_raw_nm": cmd.t_ps_nm, "force1_cmd_raw_n": cmd.force1_n, "force2_cmd_raw_n": cmd.force2_n,
                 "slip_ref_rad_s": cmd.slip_ref_rad_s, "t_d_ref_nm": cmd.t_d_ref_nm, "t_v_hat_nm": cmd.t_v_hat_nm,
                 "d_hat_n": cmd.d_hat_n, "mu_hat": cmd.mu_hat, "t_c2_req_nm": cmd.t_c2_req_nm,
+                "e_ps_hat_nm": cmd.e_ps_hat_nm,
             })
         if m is not None:
             row.update({
