@@ -563,6 +563,7 @@ def trace_row(
         "t_v_hat_nm": cmd.t_v_hat_nm,  # type: ignore[attr-defined]
         "d_n": effective_d(nominal, true_s.theta2_rad, true_s.force2_n, truth.t_c2_nm) if engaged else float("nan"),
         "d_hat_n": cmd.d_hat_n,  # type: ignore[attr-defined]
+        "e_ps_hat_nm": cmd.e_ps_hat_nm,  # type: ignore[attr-defined]  # (added: today's Trace has the controller's column)
         "d_sensor_friction_n": truth.d2_n,
         "mu2": truth.mu2,
         "mu_hat": cmd.mu_hat,  # type: ignore[attr-defined]

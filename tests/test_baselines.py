@@ -93,13 +93,18 @@ def test_proposed_compensates_the_pmsm_shaft_error_with_t_ps(monkeypatch, ctrl_c
     proposed law's T_ps command by -2 N m times the IP blend-in ramp (as beta's d column), from the IP on;
     nothing before it, and no force until the plant has answered (the first samples: same trajectory)."""
     tr = _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, "proposed", (None, None, 2.0))
-    ref = clean_runs["proposed"]
+    ref = _poisoned_run(monkeypatch, ctrl_cfg, plant_cfg, "proposed", (None, None, 0.0))  # the same, e_ps_hat 0
     ph, t = np.asarray(tr["phase"]), np.asarray(tr["t_s"])
     after, before = np.asarray(tr["t_ps_cmd_nm"]), np.asarray(ref["t_ps_cmd_nm"])
     ip0 = int(np.flatnonzero(ph == 2)[0])
     diff = np.flatnonzero(after != before)
     assert diff.size and diff[0] > ip0  # only the IP reads it (its first sample has the ramp at 0)
+    assert not np.array_equal(np.asarray(ref["t_ps_cmd_nm"]), np.asarray(clean_runs["proposed"]["t_ps_cmd_nm"]))  # it is read
     first = diff[:5]
     g = (t[first] - t[ip0]) / ctrl_cfg.shift.ip_compensation_ramp_s
-    np.testing.assert_allclose(after[first] - before[first], -2.0 * g, rtol=1e-9, atol=1e-12)
+    got = after[first] - before[first]
+    assert got[0] == pytest.approx(-2.0 * g[0], rel=1e-9)
+    # then the flange gap term (ps_flange_gap_tau_s: low-passed flange - previous command, 1 % per sample)
+    # answers the changed command before the flange does: a few 1e-4 N m
+    np.testing.assert_allclose(got[1:], -2.0 * g[1:], rtol=1e-2)
     np.testing.assert_array_equal(np.asarray(tr["force2_cmd_n"])[first], np.asarray(ref["force2_cmd_n"])[first])
