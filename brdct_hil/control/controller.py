@@ -77,7 +77,8 @@ class ShiftController:
         self.dt = cfg.sample_time_s
         self.model = LinearPowertrain.from_params(cfg.powertrain)
         self.ramp = BallRamp(cfg.ballramp)
-        # mode 0: eq. 16 (inertia phase, clutch 1 open); mode 1: clutch 1 locked (first gear, TP)
+        # mode 0: eq. 16 (inertia phase, clutch 1 open); mode 1: clutch 1 locked (TP; first gear too unless the
+        # Kalman filter has its e_ps state: then mode 2, the locked model with d held, DisturbanceKalman.first_gear_mode)
         # EH-DOB (eq. 48-55, x = eq. 17a) or the Kalman filter with disturbance states (x + w_v)
         self._kalman = cfg.observer.kind == "kalman"
         kp = cfg.observer.kalman

@@ -256,7 +256,7 @@ def clutch2_torque_model(theta_rad: float, force_n: float, p: Any) -> float:
 
 def pre(s: Any, p: Any) -> int:
     """Envelope and time checks, ``x`` (eq. 17a), ``f1`` (eq. 18), the estimator's model for this sample
-    (``s[OBS_MODE]``: 1 clutch 1 locked, 0 eq. 16, -1 hold) and its clutch-2 torque input."""
+    (``s[OBS_MODE]``: 1 clutch 1 locked (TP), p[FG_MODE] in first gear (2: the Kalman design with d held), 0 eq. 16, -1 hold) and its clutch-2 torque input."""
     t = s[M_T]
     if not (s[T_LAST] <= t < math.inf):
         return FAULT_TIME

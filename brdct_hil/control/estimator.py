@@ -57,7 +57,7 @@ eq. 3 (``J_v`` uncertain) puts a pole pair near ``(q_v / (J_v^2 m_w))^(1/4)``; t
 encoder's noise ``s_v^2 dt`` would set ``(q_v / (J_v^2 s_v^2 dt))^(1/6)`` if it were the larger
 (with the realistic encoder it is not; ``tests/test_estimator.py``).
 
-Per sample (no scipy: one 9 x 16 product in a fixed order, plain floats or its compiled twin):
+Per sample (no scipy: one 10 x 17 product in a fixed order, plain floats or its compiled twin):
 ``s_k = (I - K H) Phi s_k-1 + (I - K H) Gamma u_k-1 + K y_k``. Error dynamics ``e_k = (I - K H) Phi e_k-1``: its eigenvalues are
 :attr:`DisturbanceKalman.error_poles`.
 

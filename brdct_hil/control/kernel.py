@@ -1,6 +1,6 @@
 """The estimator's one-step product, compiled by numba when installed (optional extra ``[fast]``).
 
-:class:`brdct_hil.control.estimator.DisturbanceKalman` advances its state by one ``9 x 16``
+:class:`brdct_hil.control.estimator.DisturbanceKalman` advances its state by one ``10 x 17``
 product per sample. In plain floats that is ``[sum(map(mul, row, v)) for row in m]``: each row
 summed left to right from zero (:data:`plain_sum`: ``sum`` up to CPython 3.11; from 3.12 ``sum``
 of floats compensates, so a plain ``reduce``). :func:`matvec` is the same product, written so
