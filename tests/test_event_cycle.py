@@ -3,6 +3,7 @@ with a deadline fallback (last values held) when it is not; rx -> tx latency and
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 import uuid
@@ -78,6 +79,11 @@ def _service_with_bench(tmp_path: Path, ctrl_cfg, trigger: str, sets: int):  # t
             time.sleep(max(0.0, t - time.monotonic()))
 
     th = threading.Thread(target=publish, daemon=True)
+    # the garbage collector frozen as a realtime node's (realtime.gc: freeze): in the full suite an automatic
+    # collection walks every earlier test's objects, tens of ms with the interpreter lock held, and the
+    # publisher thread misses its ticks (2026-12-16: 51-65 of 150 sets triggered in full-suite runs only)
+    gc.collect()
+    gc.freeze()
     th.start()
     try:
         with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
@@ -87,6 +93,7 @@ def _service_with_bench(tmp_path: Path, ctrl_cfg, trigger: str, sets: int):  # t
         th.join(5.0)
         bus.shutdown()
         peer.shutdown()
+        gc.unfreeze()
     return res
 
 

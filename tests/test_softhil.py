@@ -269,8 +269,14 @@ def test_realtime_virtual_completes(tmp_path: Path) -> None:
     from brdct_hil.service import ServiceError
     from sim_ecu.ecu import EcuError
 
+    import gc
+
     for attempt in range(6):
         out = tmp_path / f"run{attempt}"
+        # the collector frozen as a realtime node's (realtime.gc: freeze): in the full suite an automatic
+        # collection walks every earlier test's objects with the interpreter lock held, and both loops stall
+        gc.collect()
+        gc.freeze()
         try:
             res = run_softhil(out_dir=out, interface="virtual", mode="realtime", plot=False)
             break
@@ -278,6 +284,8 @@ def test_realtime_virtual_completes(tmp_path: Path) -> None:
             stall = "no armed controller" in str(exc) or "the bench went silent" in str(exc)
             if not stall or attempt == 5:
                 raise
+        finally:
+            gc.unfreeze()
     tmp_path = out
     timing = json.loads((tmp_path / "timing.json").read_text())
     for node in ("controller", "ecu"):
