@@ -57,7 +57,8 @@ def test_issue13_bad_trigger_is_a_config_error() -> None:
             from_mapping(TimingConfig, {"mode": "realtime", "arm_settle_s": bad}, "node.yaml: timing")
 
 
-def _service_with_bench(tmp_path: Path, ctrl_cfg, trigger: str, sets: int):  # type: ignore[no-untyped-def]
+def _service_with_bench(tmp_path: Path, ctrl_cfg, trigger: str, sets: int, missed: list[int] | None = None):  # type: ignore[no-untyped-def]
+    """The service in realtime against a publisher thread; ``missed`` gets the ticks the publisher could not keep."""
     codec = BusCodec.default()
     node = load_node_config()
     node = replace(node, bus=replace(node.bus, channel=f"ev-{uuid.uuid4()}"),
@@ -66,6 +67,8 @@ def _service_with_bench(tmp_path: Path, ctrl_cfg, trigger: str, sets: int):  # t
     bus, peer = open_bus(node.bus), open_bus(node.bus)
     bench = Bench(codec, peer)
     started = threading.Event()
+    missed = [0] if missed is None else missed  # ticks the publisher could not keep (the host held it up)
+    missed[:] = [0]
 
     def publish() -> None:  # a set per 1 ms tick; a tick it missed is skipped, as a bench ECU does (never sent early)
         started.wait(5.0)
@@ -75,7 +78,9 @@ def _service_with_bench(tmp_path: Path, ctrl_cfg, trigger: str, sets: int):  # t
             t += 0.001
             behind = time.monotonic() - t
             if behind > 0.0:
-                t += 0.001 * (behind // 0.001 + 1)
+                skip = int(behind // 0.001 + 1)
+                t += 0.001 * skip
+                missed[0] += skip
             time.sleep(max(0.0, t - time.monotonic()))
 
     th = threading.Thread(target=publish, daemon=True)
@@ -101,14 +106,23 @@ def test_issue13_cycles_follow_the_sensor_set_and_fall_back_on_the_deadline(tmp_
     """Real threads: the publisher and the service share one interpreter lock, so on a loaded or slow
     host the publisher misses ticks and sets come late (2026-12-16's host: 51 of 150 triggered once,
     right after another realtime test). A run with fewer than half its sets triggered is repeated, at
-    most twice; the logic itself is checked deterministically below (scripted bus, fake clock)."""
+    most twice, when the publisher itself missed >= 30 of its ticks (the host did not run a 1 kHz thread;
+    all three so: skipped with the figures); one that kept its ticks and still did not trigger fails.
+    The logic itself is checked deterministically below (scripted bus, fake clock)."""
+    stalls = []
     for attempt in range(3):
         (tmp_path / f"run{attempt}").mkdir()
-        res = _service_with_bench(tmp_path / f"run{attempt}", ctrl_cfg, "sensor_set", 150)
+        missed: list[int] = []
+        res = _service_with_bench(tmp_path / f"run{attempt}", ctrl_cfg, "sensor_set", 150, missed)
         t = res.timing
         assert t is not None and t["trigger"] == "sensor_set"
         if t["triggered"] >= 75:
             break
+        stalls.append((t["triggered"], missed[0]))
+        if missed[0] < 30:  # the publisher kept its ticks and still the sets did not trigger: a fault
+            break
+    else:  # every run: the publisher itself missed >= 30 of its 150 ticks (a 1 kHz thread the host did not run)
+        pytest.skip(f"host too slow for a 1 kHz publisher thread: (triggered, ticks missed) per run {stalls}")
     # the bench published 150 sets: (nearly) each started one cycle; after it stopped the cycles ran on deadlines
     assert 75 <= t["triggered"] <= 150 and t["fallbacks"] >= 1
     assert t["triggered"] + t["fallbacks"] == t["ticks"] - 1  # every cycle but the very first is one or the other
