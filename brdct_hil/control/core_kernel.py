@@ -73,7 +73,7 @@ CI00, CI01, CI10, CI11, A13, A33 = (_P[k] for k in "CI00 CI01 CI10 CI11 A13 A33"
 BU00, BU01, BU10, BU11, SD_JV, SD_JTOT, USE_EPS, GAP_ALPHA, FG_MODE = (_P[k] for k in "BU00 BU01 BU10 BU11 SD_JV SD_JTOT USE_EPS GAP_ALPHA FG_MODE".split())
 FB_N, FB_DIAG, FB_O, E_O, P_HEAD = (_P[k] for k in "FB_N FB_DIAG FB_O E_O P_HEAD".split())
 # after P_HEAD: the loop-shaping controller [A (n x n) | B (n x 2) | C (2 x n) | D (2 x 2)], row-major,
-# at p[FB_O]; then (Kalman filter, compiled sample only) its two one-step matrices, row-major
+# at p[FB_O]; then (Kalman filter, compiled sample only) its one-step matrices (one per mode: 2, or 3 with e_ps), row-major
 
 # -- s: state (and the sample's inputs and outputs) ----------------------------------------------
 _S = _seq(

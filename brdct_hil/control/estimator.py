@@ -28,8 +28,11 @@ slip equation sees ``e_ps`` and ``e_c`` alike), and the law compensates them thr
 actuator, which moves ``T_c2`` and so ``T_d``. The output shaft tells the two apart -- ``T_c2``
 acts on both shafts (``-B_2``), ``e_ps`` on the PMSM's only -- so with clutch 1 open they are
 separable; with clutch 1 locked the shafts are one and the columns parallel
-(:func:`ps_error_separable`): ``e_ps`` is then held (no gain). The law compensates it where it acts,
-through ``T_ps`` (``beta = -1``, :mod:`brdct_hil.control.composite`). README design decision 16.
+(:func:`ps_error_separable`): one of the pair is then held (no gain) -- ``d`` in first gear (clutch 2
+open: its torque and error are 0; a third design, mode :attr:`DisturbanceKalman.first_gear_mode`),
+``e_ps`` in the torque phase. The law compensates it where it acts, through ``T_ps`` (``beta = -1``,
+:mod:`brdct_hil.control.composite`), relative to the command (``shift.ps_flange_gap_tau_s``: a
+flange zero error is not fed back as torque). README design decision 16.
 
 ``T_c2 = f2 - f1 (F_a + d) = T_c2,model - f1 d`` (eq. 15, 18-19) with ``T_c2,model`` from the
 measured angle and force, so the filter is linear time-invariant and ``d_hat = e_c_hat / f1``.
