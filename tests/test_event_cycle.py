@@ -3,7 +3,6 @@ with a deadline fallback (last values held) when it is not; rx -> tx latency and
 
 from __future__ import annotations
 
-import gc
 import threading
 import time
 import uuid
@@ -21,6 +20,7 @@ from brdct_hil.bus.timing import DeadlineTicker
 from brdct_hil.errors import ConfigError
 from brdct_hil.params import from_mapping
 from brdct_hil.service import ControllerService
+from tests.realtime_helpers import frozen_gc
 from tests.test_service import SAFETY, Bench, FakeClock
 
 
@@ -57,8 +57,8 @@ def test_issue13_bad_trigger_is_a_config_error() -> None:
             from_mapping(TimingConfig, {"mode": "realtime", "arm_settle_s": bad}, "node.yaml: timing")
 
 
-def _service_with_bench(tmp_path: Path, ctrl_cfg, trigger: str, sets: int, missed: list[int] | None = None):  # type: ignore[no-untyped-def]
-    """The service in realtime against a publisher thread; ``missed`` gets the ticks the publisher could not keep."""
+def _service_with_bench(tmp_path: Path, ctrl_cfg, trigger: str, sets: int, sent: list[float] | None = None):  # type: ignore[no-untyped-def]
+    """The service in realtime against a publisher thread; ``sent`` gets the monotonic time each set was sent."""
     codec = BusCodec.default()
     node = load_node_config()
     node = replace(node, bus=replace(node.bus, channel=f"ev-{uuid.uuid4()}"),
@@ -67,64 +67,60 @@ def _service_with_bench(tmp_path: Path, ctrl_cfg, trigger: str, sets: int, misse
     bus, peer = open_bus(node.bus), open_bus(node.bus)
     bench = Bench(codec, peer)
     started = threading.Event()
-    missed = [0] if missed is None else missed  # ticks the publisher could not keep (the host held it up)
-    missed[:] = [0]
+    sent = [] if sent is None else sent  # when each set went out (the host may have held the publisher up)
+    sent.clear()
 
     def publish() -> None:  # a set per 1 ms tick; a tick it missed is skipped, as a bench ECU does (never sent early)
         started.wait(5.0)
         t = time.monotonic()
         for k in range(sets):
             bench.cycle(k)
+            sent.append(time.monotonic())
             t += 0.001
             behind = time.monotonic() - t
             if behind > 0.0:
-                skip = int(behind // 0.001 + 1)
-                t += 0.001 * skip
-                missed[0] += skip
+                t += 0.001 * int(behind // 0.001 + 1)
             time.sleep(max(0.0, t - time.monotonic()))
 
     th = threading.Thread(target=publish, daemon=True)
-    # the garbage collector frozen as a realtime node's (realtime.gc: freeze): in the full suite an automatic
-    # collection walks every earlier test's objects, tens of ms with the interpreter lock held, and the
-    # publisher thread misses its ticks (2026-12-16: 51-65 of 150 sets triggered in full-suite runs only)
-    gc.collect()
-    gc.freeze()
-    th.start()
-    try:
-        with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
-            started.set()
-            res = svc.run()
-    finally:
-        th.join(5.0)
-        bus.shutdown()
-        peer.shutdown()
-        gc.unfreeze()
+    with frozen_gc():
+        th.start()
+        try:
+            with ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY) as svc:
+                started.set()
+                res = svc.run()
+        finally:
+            th.join(5.0)
+            bus.shutdown()
+            peer.shutdown()
     return res
 
 
 def test_issue13_cycles_follow_the_sensor_set_and_fall_back_on_the_deadline(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
     """Real threads: the publisher and the service share one interpreter lock, so on a loaded or slow
-    host the publisher misses ticks and sets come late (2026-12-16's host: 51 of 150 triggered once,
-    right after another realtime test). A run with fewer than half its sets triggered is repeated, at
-    most twice, when the publisher itself missed >= 30 of its ticks (the host did not run a 1 kHz thread;
-    all three so: skipped with the figures); one that kept its ticks and still did not trigger fails.
-    The logic itself is checked deterministically below (scripted bus, fake clock)."""
+    host the publisher sends sets late; a set more than the fallback slack (0.5 ms) late gets its fallback
+    cycle and is then a late value, rightly. A run with fewer than half its sets triggered is repeated, at
+    most twice, when >= 30 of the publisher's 149 gaps exceeded 1.4 ms (the host did not run a 1 kHz thread;
+    all three so: skipped with the figures); one whose publisher kept time and still did not trigger fails
+    (2026-12-16, CI: 69 triggered, the publisher on time -- the service, held up, had not read the waiting
+    sets; tests below). The logic itself is checked deterministically below (scripted bus, fake clock)."""
     stalls = []
     for attempt in range(3):
         (tmp_path / f"run{attempt}").mkdir()
-        missed: list[int] = []
-        res = _service_with_bench(tmp_path / f"run{attempt}", ctrl_cfg, "sensor_set", 150, missed)
+        sent: list[float] = []
+        res = _service_with_bench(tmp_path / f"run{attempt}", ctrl_cfg, "sensor_set", 150, sent)
         t = res.timing
-        assert t is not None and t["trigger"] == "sensor_set"
+        assert t is not None and t["trigger"] == "sensor_set" and len(sent) == 150
+        late = sum(b - a > 0.0014 for a, b in zip(sent, sent[1:]))  # sets sent past the fallback slack
         if t["triggered"] >= 75:
             break
-        stalls.append((t["triggered"], missed[0]))
-        if missed[0] < 30:  # the publisher kept its ticks and still the sets did not trigger: a fault
+        stalls.append((t["triggered"], late))
+        if late < 30:  # the publisher kept time and still the sets did not trigger: a fault
             break
-    else:  # every run: the publisher itself missed >= 30 of its 150 ticks (a 1 kHz thread the host did not run)
-        pytest.skip(f"host too slow for a 1 kHz publisher thread: (triggered, ticks missed) per run {stalls}")
+    else:  # every run: >= 30 of the publisher's sets late (a 1 kHz thread the host did not run on time)
+        pytest.skip(f"host too slow for a 1 kHz publisher thread: (triggered, sets sent late) per run {stalls}")
     # the bench published 150 sets: (nearly) each started one cycle; after it stopped the cycles ran on deadlines
-    assert 75 <= t["triggered"] <= 150 and t["fallbacks"] >= 1
+    assert 75 <= t["triggered"] <= 150 and t["fallbacks"] >= 1, (t["triggered"], late, stalls)
     assert t["triggered"] + t["fallbacks"] == t["ticks"] - 1  # every cycle but the very first is one or the other
     assert t["rx_tx_us"]["p50"] is not None and t["rx_tx_us"]["p50"] < 1000.0  # set received -> CTRL_CMD sent, well inside a period
     assert t["rx_tx_kernel_us"]["p50"] is not None  # python-can's receive timestamp of the last frame of the set
@@ -175,13 +171,14 @@ class _ScriptBus:
 def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s: float = 0.0, sets: int = 300,  # type: ignore[no-untyped-def]
                   settle_s: float | None = None, fallback_s: float | None = None, lost: frozenset[int] = frozenset(),
                   spread_ms: float = 0.0, stalled: frozenset[int] = frozenset(), work_ms: float = 0.0,
-                  drop: dict[int, set[str]] | None = None, jump: dict[int, int] | None = None):  # fmt: skip
+                  drop: dict[int, set[str]] | None = None, jump: dict[int, int] | None = None,
+                  slow: dict[int, float] | None = None):  # fmt: skip
     """The service in realtime on a scripted bench: set k due at 1 ms * k (+ ``late_ms[k]``; never for k in
     ``lost``), BENCH_STATUS every 10th, a RUN request first; ``fallback_s`` None: the shipped default. Returns
     the service after its run and the fake clock's elapsed time. ``spread_ms``: each frame that much after the
     one before it (a bench that sends its frames one by one). In the periods of ``stalled`` the bench sends
     nothing and its counters stay (a stalled bench: after it, its counters go on one per set sent). ``work_ms``:
-    each cycle takes that long (the fake clock moves on). ``drop`` k -> frames of set k lost on the way; ``jump``
+    each cycle takes that long (the fake clock moves on); ``slow`` i -> the i-th cycle takes that many ms. ``drop`` k -> frames of set k lost on the way; ``jump``
     k -> offset added to the bench's counters from k on (a restart). (Also benchmarks/event_cycle.py's harness.)"""
     drop, jump = drop or {}, jump or {}
     codec = BusCodec.default()
@@ -223,12 +220,13 @@ def _scripted_run(tmp_path: Path, ctrl_cfg, *, late_ms: dict[int, float], age_s:
     bus = _ScriptBus(clk, frames, age_s)
     svc = ControllerService(node, bus, tmp_path, ctrl_cfg=ctrl_cfg, codec=codec, safety=SAFETY, clock=clk)  # type: ignore[arg-type]
     svc.wall_clock = lambda: clk.t + _WALL_OFFSET_S
-    if work_ms:
-        run_cycle = svc.cycle
+    if work_ms or slow:
+        run_cycle, calls = svc.cycle, [0]
 
         def working(*a, **kw):  # type: ignore[no-untyped-def]
             out = run_cycle(*a, **kw)
-            clk.t += work_ms * 1e-3
+            clk.t += (slow or {}).get(calls[0], work_ms) * 1e-3
+            calls[0] += 1
             return out
 
         svc.cycle = working  # type: ignore[method-assign]
@@ -257,6 +255,21 @@ def test_a_late_set_after_its_fallback_is_no_second_cycle(tmp_path: Path, ctrl_c
     settle = on_time.node.timing.arm_settle_s  # the first arming waits for the loop to settle
     assert on_time.timing()["fallbacks"] <= 2 and on_time.fault & ~FaultBit.SUPERVISOR_STOP == 0
     assert on_time.armed_cycles > 250 - round(settle / 0.001)
+
+
+def test_a_set_queued_while_a_cycle_overran_is_read_before_a_fallback(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """Every 5th cycle takes 1.7 ms (a host that held the controller up), past the next fallback deadline; the next
+    set arrived meanwhile and waits in the socket. It is read at the deadline and starts the cycle. Before, the loop
+    received only while time was left: no time left, a fallback stood in for the waiting set every time (57 of 295
+    cycles; in-process on a 2-core host with the cycle work near the period, every cycle: 13-106 of 150 sets
+    triggered)."""
+    from brdct_hil.bus.contract import FaultBit
+
+    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, late_ms={}, slow={i: 1.7 for i in range(10, 300, 5)})
+    t = svc.timing()
+    assert t is not None and t["fallbacks"] <= 3 and t["triggered"] >= 280, (t["fallbacks"], t["triggered"])
+    assert abs(svc.k - elapsed_s / 0.001) <= 1.5, (svc.k, elapsed_s)  # one core step per period of time
+    assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
 
 
 @pytest.mark.parametrize("fallback_s, late_ms", [(None, 0.7), (None, 0.3), (0.0009, 0.7)])

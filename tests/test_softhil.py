@@ -269,16 +269,13 @@ def test_realtime_virtual_completes(tmp_path: Path) -> None:
     from brdct_hil.service import ServiceError
     from sim_ecu.ecu import EcuError
 
-    import gc
+    from tests.realtime_helpers import frozen_gc
 
     for attempt in range(6):
         out = tmp_path / f"run{attempt}"
-        # the collector frozen as a realtime node's (realtime.gc: freeze): in the full suite an automatic
-        # collection walks every earlier test's objects with the interpreter lock held, and both loops stall
-        gc.collect()
-        gc.freeze()
         try:
-            res = run_softhil(out_dir=out, interface="virtual", mode="realtime", plot=False)
+            with frozen_gc():  # as a realtime node's: a full-suite collection stalls both loops
+                res = run_softhil(out_dir=out, interface="virtual", mode="realtime", plot=False)
             break
         except (EcuError, ServiceError) as exc:
             stall = "no armed controller" in str(exc) or "the bench went silent" in str(exc)
@@ -286,8 +283,6 @@ def test_realtime_virtual_completes(tmp_path: Path) -> None:
                 raise
             if attempt == 5:  # six host stalls in a row: this host cannot run the two loops in one interpreter
                 pytest.skip(f"host too slow for two 1 kHz loops in one interpreter: 6 of 6 runs stalled ({exc})")
-        finally:
-            gc.unfreeze()
     tmp_path = out
     timing = json.loads((tmp_path / "timing.json").read_text())
     for node in ("controller", "ecu"):

@@ -30,6 +30,13 @@ from brdct_hil.bus.timing import DeadlineTicker, StopFlag, TickStats
 from brdct_hil.bus.writer import BackgroundWriter
 
 
+#: Realtime: at a deadline, at most this many frames already waiting in the socket are read before the cycle starts
+#: (bounded: a flood cannot hold the cycle). A cycle whose work used up the slack left no time to receive: the set that
+#: arrived meanwhile was not read, a deadline fallback stood in for it, and with the work near the period every cycle
+#: was a fallback while the frames piled up (an in-process run on a 2-core host: 13-106 of 150 sets triggered).
+RT_DRAIN_FRAMES = 16
+
+
 def can_frame(frame_id: int, data: bytes, extended: bool = False, fd: bool = False) -> can.Message:
     """A frame to send, stamped with the wall clock when it is handed over."""
     return can.Message(arbitration_id=frame_id, data=data, is_extended_id=extended, is_fd=fd, timestamp=time.time())
@@ -263,6 +270,10 @@ class BusNode:
                     msg = recv(left)
                     if msg is not None:
                         self.receive(msg, self._rx_time_s(msg, t0))
+                for _ in range(RT_DRAIN_FRAMES):  # the deadline: frames already queued are read before the cycle
+                    if self._cycle_due() or (msg := recv(0.0)) is None:
+                        break
+                    self.receive(msg, self._rx_time_s(msg, t0))
                 n = self._rt_tick(ticker)
                 wake = clock()
                 self._rt_cycle(n, wake - t0)

@@ -139,14 +139,13 @@ class ShiftController:
         shift_constants(cfg.shift, c)
         uses = LAW_ESTIMATES[cfg.law]
         # e_ps (and with it the flange gap) only where the filter estimates it: density 0 is the former filter
-        kp = cfg.observer.kalman
-        has_eps = self._kalman and kp is not None and kp.t_ps_error_rate_psd > 0.0
+        has_eps = self.observer.estimates_ps_error
         c[core.USE_TV], c[core.USE_D] = float("t_v" in uses), float("d" in uses)
         c[core.USE_EPS] = float("e_ps" in uses and has_eps)
         tau = cfg.shift.ps_flange_gap_tau_s
         c[core.GAP_ALPHA] = min(1.0, self.dt / tau) if tau > 0.0 and has_eps else 0.0
         c[core.LATE], c[core.ROLLBACK] = float(self._late_inputs), float(self._rollback)
-        c[core.FG_MODE] = float(getattr(self.observer, "first_gear_mode", 1))
+        c[core.FG_MODE] = float(self.observer.first_gear_mode)
         ((c[core.CI00], c[core.CI01]), (c[core.CI10], c[core.CI11])), c[core.A13], c[core.A33] = reference_feedforward(self.model)
         (c[core.BU00], c[core.BU01]), (c[core.BU10], c[core.BU11]) = self.beta(1.0)
         r = pt.ratio2

@@ -364,7 +364,7 @@ def inertia_phase(s: Any, p: Any, f1: float, tv_hat: float, d_hat: float) -> Non
     t_c2_alpha = t_c2_ff + u1
     ramp_s = p[SH_IP_RAMP]
     g = 1.0 if ramp_s <= 0.0 else clamp((t - s[TD_T0]) / ramp_s, 0.0, 1.0)
-    eps_hat = s[EPS_IN] + (s[TPS_GAP] if p[USE_EPS] != 0.0 else 0.0)  # post: 0 unless the law reads it
+    eps_hat = s[EPS_IN]  # post: e_ps_hat + the flange gap, 0 unless the law reads it
     t_ps = t_ps_alpha + b00 * tv_hat + g * b01 * d_hat - g * eps_hat  # e_ps acts as T_ps does: beta = -1
     t_c2_req = t_c2_alpha - f1 * b10 * tv_hat
     force2 = force_for_torque_of(t_c2_req, s[MU_HAT], p) + g * b11 * d_hat
@@ -404,7 +404,6 @@ def post(s: Any, p: Any, tv_est: float, d_est: float, obs_mode: float, obs_held:
         s[FE0], s[FE1] = tv_est, d_est  # s[EPS_IN] keeps the e_ps estimate for the message
         return FAULT_ESTIMATE
     eps_est = s[EPS_IN]  # the estimate (telemetry; not finite only where the law does not read it)
-    s[EPS_IN] = eps_hat  # what the law reads
     lim_d = p[D_LIM]
     d_hat = clamp(d_hat, -lim_d, lim_d)  # a diverging estimate must not drive the actuator
     if math.isfinite(d_est):
@@ -415,6 +414,8 @@ def post(s: Any, p: Any, tv_est: float, d_est: float, obs_mode: float, obs_held:
             s[TPS_GAP], s[GAP_N] = raw, 1.0
         else:
             s[TPS_GAP] += p[GAP_ALPHA] * (raw - s[TPS_GAP])
+    # what the law reads: the estimate relative to the command (a flange zero error is not fed back), 0 if unused
+    s[EPS_IN] = eps_hat + s[TPS_GAP] if p[USE_EPS] != 0.0 else 0.0
     theta2 = s[M_TH2]
     # eq. 14: friction coefficient of clutch 2 from its angle and (corrected) force
     if (

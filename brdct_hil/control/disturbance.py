@@ -48,6 +48,16 @@ class DisturbanceEstimator(ABC):
         ``e_ps``); 0 otherwise (the EH-DOB estimates ``D = [T_v, d]`` only)."""
         return 0.0
 
+    @property
+    def estimates_ps_error(self) -> bool:
+        """Whether :attr:`e_ps_hat` is an estimate (else it stays 0 and the law has nothing to compensate)."""
+        return False
+
+    @property
+    def first_gear_mode(self) -> int:
+        """The clutch model used in first gear (clutch 1 locked, clutch 2 open): the locked model, 1."""
+        return 1
+
     @abstractmethod
     def reset(self, x: Sequence[float], f1: float, estimate: Sequence[float] = (0.0, 0.0), mode: int = 0) -> None:
         """Start at the measurement ``x`` with ``D_hat = estimate``."""

@@ -270,13 +270,14 @@ class DisturbanceKalman(DisturbanceEstimator):
         self.model = models[0]
         self.dt = dt
         self.designs = [cached_design(m, params.kalman, dt) for m in models]
-        #: the mode of first gear: with e_ps, a third design (clutch 1 locked, clutch 2 open: e_ps is
-        #: estimated and d held at 0), else the locked model's (mode 1)
-        self.first_gear_mode = 1
+        # the mode of first gear: with e_ps, a third design (clutch 1 locked, clutch 2 open: e_ps is
+        # estimated and d held at 0), else the locked model's (mode 1)
+        self._first_gear_mode = 1
         kp = params.kalman
-        if kp.t_ps_error_rate_psd > 0.0 and len(models) > 1 and not ps_error_separable(models[1]):
+        self._eps = kp.t_ps_error_rate_psd > 0.0
+        if self._eps and len(models) > 1 and not ps_error_separable(models[1]):
             self.designs.append(cached_design(models[1], kp, dt, hold_d=True))
-            self.first_gear_mode = 2
+            self._first_gear_mode = 2
         # rows of the one-step matrix as tuples: the product in plain floats, in a fixed order, is
         # bit-reproducible (a BLAS product may sum in an order that depends on memory alignment,
         # and the replay re-runs the controller bit for bit)
@@ -333,6 +334,16 @@ class DisturbanceKalman(DisturbanceEstimator):
     def e_ps_hat(self) -> float:
         """The torque error on the PMSM shaft ``e_ps`` [N m] (0 without that state)."""
         return float(self._e[self._b + core.K_DH2])
+
+    @property
+    def estimates_ps_error(self) -> bool:
+        """The filter has its ``e_ps`` state (``t_ps_error_rate_psd > 0``; 0 is the former filter)."""
+        return self._eps
+
+    @property
+    def first_gear_mode(self) -> int:
+        """2 with ``e_ps`` where the locked model cannot tell it from ``d`` (the design with ``d`` held), else 1."""
+        return self._first_gear_mode
 
     @property
     def state(self) -> list[float]:
