@@ -289,6 +289,22 @@ class ShiftParams:
 
 
 @dataclass(frozen=True)
+class TareParams:
+    """First-gear zero-point tare of clutch 2's load cell and ramp-angle encoder (:mod:`brdct_hil.control.tare`).
+
+    In first gear clutch 2 is open: its actuator is commanded ``shift.open_force_n`` and rests on its end
+    stop (``open_angle_rad``). The mean reading there, minus those references, is each sensor's zero-point
+    error since its last calibration (temperature drift); it is removed from every later reading."""
+
+    enabled: bool = spec(default=False)
+    settle_s: float = spec("nonneg", default=0.05, within=(0.0, 10.0), why="a wait for the actuator force to settle")  # first-gear time before the mean starts
+    min_samples: int = spec("positive", default=20, within=(1, 10**6), why="a count of controller samples")  # fewer in first gear: no tare
+    force_limit_n: float = spec("positive", default=20.0, within=(1e-6, 1e4), why="a load-cell zero error")  # larger: not applied (a sensor fault, not a drift)
+    angle_limit_rad: float = spec("positive", default=2e-3, within=(1e-9, 0.1), why="an encoder zero error")  # larger: not applied
+    open_angle_rad: float = spec(default=0.0, within=(-0.1, 0.1), why="the ramp angle of an open clutch")  # the end stop's angle
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     """Everything the controller needs: nominal model, observer, law, limits, shift."""
 
@@ -301,6 +317,7 @@ class ControllerConfig:
     loopshaping: LoopShapingParams = spec()
     limits: LimitParams = spec()
     shift: ShiftParams = spec()
+    tare: TareParams | None = spec(default=None)  # None: no tare (as ``enabled: false``)
 
     def check(self) -> list[tuple[str, str]]:
         errors = []

@@ -61,6 +61,8 @@ class Trace:
 
     columns: tuple[str, ...] = TRACE_COLUMNS
     data: dict[str, list[float]] = field(default_factory=dict)
+    #: the controller's first-gear sensor tare (:meth:`brdct_hil.control.tare.TareResult.as_dict`); None when off
+    tare: dict[str, object] | None = None
 
     def __post_init__(self) -> None:
         for c in self.columns:
@@ -186,6 +188,9 @@ def run_offline(
         _loop(ctrl, plant, sensors, nominal, rows, steps, n_sub, progress)
     finally:
         trace.extend_rows(rows)
+        if ctrl.tare is not None:
+            res = ctrl.tare.result
+            trace.tare = res.as_dict() if res is not None else {"applied": False, "reason": "first gear did not end"}
     return trace
 
 

@@ -128,3 +128,13 @@ shift:                        # paper Sec. V
                               #     10 rad/s). The filter's T_ps input is the flange, so a flange zero error b
                               #     shows as e_ps_hat = -b; compensated as such it became b N m of real torque
                               #     (a review: T_d +11..51 % at b = +2..+4 N m). 0 = relative to the flange.
+
+tare:                         # first-gear zero-point tare of clutch 2's load cell and angle encoder
+  enabled: false              # [C] off: d_hat carries the sensors' zero drifts (README design decision 17).
+                              #     Measured on (default case, seeds 1-6): d error 5.6 -> 3.4 % of its
+                              #     peak, slip RMS -5.6 %, T_d RMS +2.9 % (medians): not the default
+  settle_s: 0.05              # [C] first-gear time before the mean starts (actuator force lag settled)
+  min_samples: 20             # [C] fewer first-gear samples: no tare (reason in metrics.json sensor_tare)
+  force_limit_n: 20.0         # [C] a mean beyond 1 % of the 2 kN load cell is no drift: not applied
+  angle_limit_rad: 2.0e-3     # [C] 20x the encoder class's homing error: not applied beyond
+  open_angle_rad: 0.0         # [C] the open ramp rests on its end stop (open_force_n below the spring preload)

@@ -27,6 +27,7 @@ law without a load estimate holds the drive torque measured at IP entry.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -38,6 +39,7 @@ from brdct_hil.control.disturbance import DisturbanceEstimator
 from brdct_hil.control.estimator import DisturbanceKalman
 from brdct_hil.control.observer import EHDOB
 from brdct_hil.control.shift import ShiftSequencer, shift_constants
+from brdct_hil.control.tare import SensorTare
 from brdct_hil.jit import kernel_for, warm_up
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.powertrain import LinearPowertrain
@@ -92,6 +94,9 @@ class ShiftController:
             else EHDOB(models, self.ramp, cfg.observer, self.dt, history_samples=history)
         )
         self.beta = CompensationGain(self.model, cfg.law)
+        tare = cfg.tare
+        #: the first-gear zero-point tare of clutch 2's load cell and angle encoder (None: off; control/tare.py)
+        self.tare = SensorTare(tare, cfg.shift.open_force_n) if tare is not None and tare.enabled else None
         self.design = feedback or design_feedback(cfg)
         self.fb = self.design.runtime()
         if self.fb.n_inputs != 2 or self.fb.n_outputs != 2:
@@ -195,6 +200,12 @@ class ShiftController:
     def step(self, m: Measurement) -> Command:
         """One controller sample; never raises (an impossible state is a core fault, see the module)."""
         if self.fault is None:
+            tare = self.tare
+            if tare is not None:
+                tare.sample(m.t_s, self.seq.phase is Phase.FIRST_GEAR, m.force2_n, m.theta2_rad)
+                if tare.result is not None and tare.result.applied:
+                    f_off, th_off = tare.offsets
+                    m = replace(m, force2_n=m.force2_n - f_off, theta2_rad=m.theta2_rad - th_off)
             try:
                 return self._step(m)
             except _CoreFault as exc:

@@ -1,0 +1,95 @@
+"""First-gear zero-point tare of clutch 2's load cell and ramp-angle encoder.
+
+``d_hat`` is the clutch-2 torque error of eq. 15 evaluated at the *measured* ramp angle and
+actuator force, so it carries those sensors' zero-point errors: a load-cell zero error ``b`` moves
+it by about ``-b`` (``T_c2 = f2 - f1 (F_a + d)`` only sees ``F_a + d``), an angle zero error by the
+slope of the nominal ramp model (``benchmarks/sensor_offsets.py``). The law compensates what
+``d_hat`` holds, so the shift hardly notices, but ``d_hat`` is then not the physical actuator error.
+
+In first gear clutch 2 is open: its actuator is commanded ``shift.open_force_n`` and its ramp rests
+on the end stop (``tare.open_angle_rad``, 0). A bench tares there as it would before a run: the mean
+of each reading over first gear (after ``tare.settle_s``, at least ``tare.min_samples``) minus its
+reference is the sensor's zero error since its calibration (the temperature drift of a strain-gauge
+zero; an encoder's homing error). It is frozen when first gear ends and removed from every later
+reading. A mean beyond ``force_limit_n`` / ``angle_limit_rad`` is not a drift (a sensor fault, or an
+actuator that is not at rest): it is not applied, and :attr:`TareResult.reason` says why.
+
+Pure and small: the controller (:meth:`brdct_hil.control.controller.ShiftController.step`) feeds it
+each sample's readings and uses the corrected ones.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from brdct_hil.params import TareParams
+
+__all__ = ["SensorTare", "TareResult"]
+
+
+@dataclass(frozen=True)
+class TareResult:
+    """The frozen tare: the offsets removed (0 when not applied), the samples averaged, why not applied."""
+
+    force2_offset_n: float
+    theta2_offset_rad: float
+    samples: int
+    applied: bool
+    reason: str | None = None  # why not applied (None when applied)
+
+    def as_dict(self) -> dict[str, object]:
+        return {"force2_offset_n": self.force2_offset_n, "theta2_offset_rad": self.theta2_offset_rad,
+                "samples": self.samples, "applied": self.applied, "reason": self.reason}  # fmt: skip
+
+
+class SensorTare:
+    """Accumulate clutch 2's load cell and angle readings in first gear; remove their mean error after.
+
+    Parameters
+    ----------
+    params : TareParams
+        Settle time, minimum sample count, plausibility limits, the open ramp angle.
+    open_force_n : float
+        The actuator force commanded while clutch 2 is open (``shift.open_force_n``) [N].
+    """
+
+    def __init__(self, params: TareParams, open_force_n: float) -> None:
+        self.params = params
+        self.open_force_n = open_force_n
+        self._t0: float | None = None  # the first sample's time [s]
+        self._n = 0
+        self._sum_f = self._sum_th = 0.0
+        self.result: TareResult | None = None  # None until first gear ended
+
+    @property
+    def offsets(self) -> tuple[float, float]:
+        """``(force2 [N], theta2 [rad])`` to subtract from the readings; (0, 0) until frozen and applied."""
+        r = self.result
+        return (r.force2_offset_n, r.theta2_offset_rad) if r is not None and r.applied else (0.0, 0.0)
+
+    def sample(self, t_s: float, first_gear: bool, force2_n: float, theta2_rad: float) -> None:
+        """One controller sample's raw readings; ``first_gear``: clutch 2 open, its actuator commanded open."""
+        if self.result is not None:
+            return
+        if self._t0 is None:
+            self._t0 = t_s
+        if not first_gear:
+            self.result = self._freeze()
+            return
+        if t_s - self._t0 >= self.params.settle_s and math.isfinite(force2_n) and math.isfinite(theta2_rad):
+            self._n += 1
+            self._sum_f += force2_n
+            self._sum_th += theta2_rad
+
+    def _freeze(self) -> TareResult:
+        p, n = self.params, self._n
+        if n < p.min_samples:
+            return TareResult(0.0, 0.0, n, False, f"{n} first-gear samples after settle_s {p.settle_s:g} s < min_samples {p.min_samples}")
+        f_off = self._sum_f / n - self.open_force_n
+        th_off = self._sum_th / n - p.open_angle_rad
+        if abs(f_off) > p.force_limit_n:
+            return TareResult(0.0, 0.0, n, False, f"load-cell zero error {f_off:+.3g} N beyond force_limit_n {p.force_limit_n:g} N")
+        if abs(th_off) > p.angle_limit_rad:
+            return TareResult(0.0, 0.0, n, False, f"ramp-angle zero error {th_off:+.3g} rad beyond angle_limit_rad {p.angle_limit_rad:g} rad")
+        return TareResult(f_off, th_off, n, True)

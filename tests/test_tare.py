@@ -1,0 +1,107 @@
+"""The first-gear zero-point tare of clutch 2's load cell and ramp-angle encoder (brdct_hil.control.tare)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from brdct_hil.control.tare import SensorTare
+from brdct_hil.errors import ConfigError
+from brdct_hil.params import TareParams, from_mapping
+
+
+def _offline(ctrl_cfg, plant, tare: bool):  # type: ignore[no-untyped-def]
+    from brdct_hil.metrics import compute_metrics
+    from brdct_hil.simulate import run_offline
+
+    cfg = dataclasses.replace(ctrl_cfg, tare=TareParams(enabled=True) if tare else None)
+    tr = run_offline(cfg, plant, law="proposed")
+    return tr, compute_metrics(tr.data, cfg, "proposed", max_sensitivity_db=None)
+
+
+def _with_bias(plant, force_n: float, angle_rad: float):  # type: ignore[no-untyped-def]
+    s = plant.sensors
+    r = dataclasses.replace(s.realistic, actuator_force=dataclasses.replace(s.realistic.actuator_force, bias=force_n),
+                            actuator_angle=dataclasses.replace(s.realistic.actuator_angle, bias=angle_rad))  # fmt: skip
+    return dataclasses.replace(plant, sensors=dataclasses.replace(s, realistic=r))
+
+
+def test_the_tare_finds_the_realistic_sensors_zero_errors_and_d_hat_loses_them(ctrl_cfg, plant_cfg) -> None:  # type: ignore[no-untyped-def]
+    """The realistic set's load cell reads +2 N and its angle encoder +1e-4 rad off (config/plant.yaml): the
+    first-gear mean finds both, and the d estimate's mean error (-0.69 N without: the drifts, -0.56 N predicted)
+    falls below 0.3 N. Its spread is the estimator's own and stays."""
+    b_f, b_th = plant_cfg.sensors.realistic.actuator_force.bias, plant_cfg.sensors.realistic.actuator_angle.bias
+    assert (b_f, b_th) == (2.0, 1e-4)  # (what the figures below are for)
+    tr, m = _offline(ctrl_cfg, plant_cfg, tare=True)
+    assert tr.tare is not None and tr.tare["applied"] and tr.tare["samples"] > 300
+    assert tr.tare["force2_offset_n"] == pytest.approx(b_f, abs=0.1)
+    assert tr.tare["theta2_offset_rad"] == pytest.approx(b_th, abs=1e-5)
+    off_tr, off = _offline(ctrl_cfg, plant_cfg, tare=False)
+    assert off_tr.tare is None
+    assert off["d_error_mean_n"] < -0.5 and abs(m["d_error_mean_n"]) < 0.3, (off["d_error_mean_n"], m["d_error_mean_n"])
+    assert m["d_error_pct_of_peak"] < off["d_error_pct_of_peak"]
+    assert m["locked_up"] and not m["diverged"]
+
+
+def test_a_zero_error_beyond_its_limit_is_not_applied_and_the_commands_are_the_untared_ones(ctrl_cfg, plant_cfg) -> None:  # type: ignore[no-untyped-def]
+    """A load cell 50 N off with the actuator open is no temperature drift (a fault, or an actuator not at rest):
+    the tare says so and removes nothing -- the run is the untared one, command for command."""
+    plant = _with_bias(plant_cfg, 50.0, 1e-4)
+    tr, _ = _offline(ctrl_cfg, plant, tare=True)
+    assert tr.tare is not None and not tr.tare["applied"] and "beyond force_limit_n" in str(tr.tare["reason"])
+    ref, _ = _offline(ctrl_cfg, plant, tare=False)
+    for col in ("t_ps_cmd_nm", "force2_cmd_n", "d_hat_n"):
+        np.testing.assert_array_equal(np.asarray(tr.data[col]), np.asarray(ref.data[col]))
+
+
+def _feed(tare: SensorTare, n_first: int, force_n: float, theta_rad: float, dt: float = 1e-3) -> None:
+    rng = np.random.default_rng(1)
+    for k in range(n_first):
+        tare.sample(k * dt, True, force_n + rng.normal(0.0, 0.5), theta_rad + rng.normal(0.0, 1e-5))
+    tare.sample(n_first * dt, False, 100.0, 0.01)  # the TP: first gear over, the tare frozen
+    tare.sample((n_first + 1) * dt, True, 1e3, 0.05)  # never counted after the freeze
+
+
+def test_the_tare_unit_freezes_when_first_gear_ends_and_says_why_it_is_not_applied() -> None:
+    p = TareParams(enabled=True, settle_s=0.05, min_samples=20)
+    t = SensorTare(p, open_force_n=0.0)
+    assert t.offsets == (0.0, 0.0) and t.result is None
+    _feed(t, 400, 3.0, 2e-4)
+    assert t.result is not None and t.result.applied and t.result.samples == 400 - 50  # the first 50 ms settle
+    assert t.offsets[0] == pytest.approx(3.0, abs=0.1) and t.offsets[1] == pytest.approx(2e-4, abs=2e-6)
+    # the reference is the commanded open force and the end stop's angle
+    t = SensorTare(dataclasses.replace(p, open_angle_rad=1e-3), open_force_n=10.0)
+    _feed(t, 400, 13.0, 1.2e-3)
+    assert t.offsets[0] == pytest.approx(3.0, abs=0.1) and t.offsets[1] == pytest.approx(2e-4, abs=2e-6)
+    short = SensorTare(p, 0.0)
+    _feed(short, 60, 3.0, 2e-4)  # 10 samples after the settle time
+    assert not short.result.applied and short.offsets == (0.0, 0.0) and "min_samples 20" in short.result.reason
+    bad = SensorTare(p, 0.0)
+    _feed(bad, 400, 0.0, 5e-3)
+    assert not bad.result.applied and "beyond angle_limit_rad" in bad.result.reason
+    nan = SensorTare(p, 0.0)
+    for k in range(200):
+        nan.sample(k * 1e-3, True, math.nan if k % 2 else 3.0, 2e-4)
+    nan.sample(0.2, False, 0.0, 0.0)
+    assert nan.result.applied and nan.result.samples == 75 and nan.offsets[0] == pytest.approx(3.0)  # a NaN is skipped
+
+
+@pytest.mark.parametrize("bad, match", [({"force_limit_n": -1.0}, "force_limit_n: must be > 0"),
+                                        ({"min_samples": 0}, "min_samples: must be > 0"),
+                                        ({"enabled": "yes"}, "enabled: expected true/false"),
+                                        ({"open_angle_rad": 1.0}, "open_angle_rad: must lie within"),
+                                        ({"limit": 3.0}, "limit: unknown key")])  # fmt: skip
+def test_bad_tare_config_is_a_config_error(bad: dict, match: str) -> None:  # type: ignore[type-arg]
+    with pytest.raises(ConfigError, match=match):
+        from_mapping(TareParams, {"enabled": True, **bad}, "controller.yaml: tare")
+
+
+def test_the_shipped_config_has_the_tare_off(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """Off by default (README design decision 17: slip -5.6 %, T_d +2.9 % on seeds 1-6): the controller has none."""
+    from brdct_hil.control.controller import ShiftController
+
+    assert ctrl_cfg.tare is not None and not ctrl_cfg.tare.enabled
+    assert ShiftController(ctrl_cfg).tare is None
