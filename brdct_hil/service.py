@@ -118,6 +118,7 @@ class ServiceResult:
     core_fault: str | None = None  # the controller core's first fault (or exception), None when there was none
     core_raised: bool = False  # the core raised: the service took the bench to the safe state and ended
     writer_drops: int = 0  # run-log frames and trace rows the writer could not keep (queue full); reported, never silent
+    sensor_tare: dict[str, Any] | None = None  # the core's first-gear sensor tare (controller.yaml tare); None when off
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -819,4 +820,11 @@ class ControllerService(BusNode):
             core_fault=self.core_fault,
             core_raised=self.core_raised,
             writer_drops=self.writer.drops,
+            sensor_tare=self._tare_result(),
         )
+
+    def _tare_result(self) -> dict[str, Any] | None:
+        tare = self.ctrl.tare
+        if tare is None:
+            return None
+        return tare.result.as_dict() if tare.result is not None else {"applied": False, "reason": "first gear did not end"}

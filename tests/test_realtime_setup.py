@@ -118,7 +118,10 @@ def test_fifo_applied_and_released():
 
 @needs_rt
 def test_a_cycle_that_runs_away_drops_to_sched_other_with_a_fault():
-    with apply_realtime(RealtimeConfig(enabled=True, priority=1, mlockall=False, gc="normal", runaway_ms=20)) as rt:
+    # gc freeze (collected before the priority is raised), never "normal" at FIFO in this process: an automatic
+    # collection of the full suite's heap at FIFO ran past RLIMIT_RTTIME's hard limit (80 ms) before the SIGXCPU
+    # handler could run, and the kernel SIGKILLed pytest (a CI run, 2026-12-16, during the next test)
+    with apply_realtime(RealtimeConfig(enabled=True, priority=1, mlockall=False, gc="freeze", runaway_ms=20)) as rt:
         assert rt.end_cycle(0.005)
         assert not rt.end_cycle(0.030)
         assert "cycle work 30.0 ms > runaway_ms 20 ms" in rt.runaway
@@ -139,6 +142,7 @@ def test_kernel_rttime_guard_stops_a_spinning_fifo_loop():
     res = _child(code)
     assert res.returncode == 0, res.stderr
     assert "runaway RLIMIT_RTTIME exceeded" in res.stdout, res.stdout
+    assert "gc normal at SCHED_FIFO" in res.stderr  # the warning: a full collection at FIFO can be SIGKILLed
     after_ms = int(res.stdout.split("after_ms ")[1].split()[0])
     assert after_ms < 1000
     assert f"sched {os.SCHED_OTHER}" in res.stdout
@@ -215,7 +219,7 @@ def test_leave_loop_drops_only_the_calling_thread():
         seen["other"] = os.sched_getscheduler(0)
         done.set()
 
-    with apply_realtime(RealtimeConfig(enabled=True, priority=1, mlockall=False, gc="normal")) as rt:
+    with apply_realtime(RealtimeConfig(enabled=True, priority=1, mlockall=False, gc="freeze")) as rt:  # (not "normal": above)
         assert rt.rt_active and os.sched_getscheduler(0) == os.SCHED_FIFO, rt.report
         th = threading.Thread(target=other_loop)
         th.start()  # inherits SCHED_FIFO

@@ -105,3 +105,26 @@ def test_the_shipped_config_has_the_tare_off(ctrl_cfg) -> None:  # type: ignore[
 
     assert ctrl_cfg.tare is not None and not ctrl_cfg.tare.enabled
     assert ShiftController(ctrl_cfg).tare is None
+
+
+@pytest.mark.slow
+def test_the_soft_hil_controller_tares_through_the_bus_and_reports_it(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The same tare in the bus service (lockstep soft-HIL on the virtual bus): the offsets come in
+    metrics.json ``sensor_tare``, found from the DBC-scaled frames (the load cell's 0.977 N resolution is the
+    sensor's, the DBC's is finer)."""
+    import yaml
+
+    from brdct_hil.bus.interfaces import load_node_config
+    from brdct_hil.params import CONFIG_DIR
+    from brdct_hil.softhil import run_softhil
+
+    doc = yaml.safe_load((CONFIG_DIR / "controller.yaml").read_text())
+    doc["tare"]["enabled"] = True
+    path = tmp_path / "controller.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    node = dataclasses.replace(load_node_config(), controller=str(path))
+    res = run_softhil(node, out_dir=tmp_path / "out", interface="virtual", mode="lockstep", plot=False)
+    t = res.metrics["sensor_tare"]
+    assert t["applied"] and t["samples"] > 300, t
+    assert t["force2_offset_n"] == pytest.approx(2.0, abs=0.15) and t["theta2_offset_rad"] == pytest.approx(1e-4, abs=1.5e-5)
+    assert res.metrics["locked_up"] and abs(res.metrics["d_error_mean_n"]) < 0.3, res.metrics["d_error_mean_n"]

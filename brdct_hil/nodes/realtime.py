@@ -271,6 +271,10 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
         except OSError as exc:
             _problem(report, cfg, f"mlockall refused: {exc.strerror or exc} (needs CAP_IPC_LOCK or a higher RLIMIT_MEMLOCK)")
     gc_was_enabled = gc.isenabled()
+    if cfg.gc == "normal" and cfg.policy != "other":
+        LOG.warning("realtime: gc normal at SCHED_%s: an automatic full collection runs inside the loop (tens of ms on "
+                    "a large heap) and can trip the runaway guard, or RLIMIT_RTTIME's SIGKILL at 4x runaway_ms; "
+                    "use gc: freeze", cfg.policy.upper())  # fmt: skip
     if cfg.gc != "normal":
         gc.collect()
         gc.freeze()
