@@ -131,10 +131,12 @@ shift:                        # paper Sec. V
 
 tare:                         # first-gear zero-point tare of clutch 2's load cell and angle encoder
   enabled: false              # [C] off: d_hat carries the sensors' zero drifts (README design decision 17).
-                              #     Measured on (default case, seeds 1-6): d error 5.6 -> 3.4 % of its
-                              #     peak, slip RMS -5.6 %, T_d RMS +2.9 % (medians): not the default
+                              #     On, the shift no longer depends on the drifts (+-2 N, +-1e-4 rad: T_d
+                              #     2.02-2.05 N m, slip 0.079-0.081; off 1.77-2.46, 0.080-0.086; +10 N off
+                              #     3.33 / 0.141). Off by default: an open actuator that does not rest at
+                              #     open_force_n (a residual force) is taken for a sensor error (3 N: T_d +33 %)
   settle_s: 0.05              # [C] first-gear time before the mean starts (actuator force lag settled)
   min_samples: 20             # [C] fewer first-gear samples: no tare (reason in metrics.json sensor_tare)
-  force_limit_n: 20.0         # [C] a mean beyond 1 % of the 2 kN load cell is no drift: not applied
+  force_limit_n: 5.0          # [C] 2.5x the load cell's drift class (2 N): a larger mean is no drift, not applied
   angle_limit_rad: 2.0e-3     # [C] 20x the encoder class's homing error: not applied beyond
   open_angle_rad: 0.0         # [C] the open ramp rests on its end stop (open_force_n below the spring preload)

@@ -272,6 +272,20 @@ def test_a_set_queued_while_a_cycle_overran_is_read_before_a_fallback(tmp_path: 
     assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
 
 
+@pytest.mark.parametrize("slow", [{150: 5.0}, {i: 5.5 for i in range(110, 290, 20)}], ids=["one 5 ms stall", "5.5 ms every 20"])
+def test_after_a_controller_stall_the_core_keeps_one_step_per_period(tmp_path: Path, ctrl_cfg, slow: dict[int, float]) -> None:  # type: ignore[no-untyped-def]
+    """A cycle that ran several periods long (the host held the controller up): the next deadline was missed by more
+    than a period, its fallback's tick counts the missed deadlines, and the sets that queued meanwhile are that
+    period's late values. The read of the waiting frames at the deadline skips this case: in its first form (a
+    review) the first queued set triggered the cycle at once, whose tick counts no missed deadline -- the core fell
+    3.2 steps behind the clock for good after one 5 ms stall, 31.7 and an RX_TIMEOUT fault with one every 20 cycles."""
+    from brdct_hil.bus.contract import FaultBit
+
+    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, late_ms={}, slow=slow)
+    assert abs(svc.k - elapsed_s / 0.001) <= 1.5, (svc.k, elapsed_s)
+    assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
+
+
 @pytest.mark.parametrize("fallback_s, late_ms", [(None, 0.7), (None, 0.3), (0.0009, 0.7)])
 def test_late_sets_with_the_shipped_fallback(tmp_path: Path, ctrl_cfg, fallback_s, late_ms: float) -> None:  # type: ignore[no-untyped-def]
     """Every other set of 100-199 late by ``late_ms``: past the fallback slack it gets its fallback cycle, within it

@@ -34,6 +34,8 @@ from brdct_hil.bus.writer import BackgroundWriter
 #: (bounded: a flood cannot hold the cycle). A cycle whose work used up the slack left no time to receive: the set that
 #: arrived meanwhile was not read, a deadline fallback stood in for it, and with the work near the period every cycle
 #: was a fallback while the frames piled up (an in-process run on a 2-core host: 13-106 of 150 sets triggered).
+#: Not after a missed period (a stall of the controller): there a set read at once triggered a cycle whose tick does not
+#: count the missed deadlines, and the core fell behind the clock for good (a review: -3.2 steps after one 5 ms stall).
 RT_DRAIN_FRAMES = 16
 
 
@@ -270,7 +272,9 @@ class BusNode:
                     msg = recv(left)
                     if msg is not None:
                         self.receive(msg, self._rx_time_s(msg, t0))
-                for _ in range(RT_DRAIN_FRAMES):  # the deadline: frames already queued are read before the cycle
+                # the deadline: frames already queued are read before the cycle -- unless a whole period was missed
+                # (a stall: the fallback's tick counts the missed deadlines; a set read here would trigger instead)
+                for _ in range(RT_DRAIN_FRAMES if ticker.remaining() > -ticker.period_s else 0):
                     if self._cycle_due() or (msg := recv(0.0)) is None:
                         break
                     self.receive(msg, self._rx_time_s(msg, t0))
