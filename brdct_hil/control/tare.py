@@ -4,7 +4,13 @@
 actuator force, so it carries those sensors' zero-point errors: a load-cell zero error ``b`` moves
 it by about ``-b`` (``T_c2 = f2 - f1 (F_a + d)`` only sees ``F_a + d``), an angle zero error by the
 slope of the nominal ramp model (``benchmarks/sensor_offsets.py``). The law compensates what
-``d_hat`` holds, so the shift hardly notices, but ``d_hat`` is then not the physical actuator error.
+``d_hat`` holds, so near the datasheet drifts (+-2 N) the shift notices little, but ``d_hat`` is then
+not the physical actuator error, and larger drifts cost slip and T_d (+10 N: slip 0.081 -> 0.141
+rad/s untared; README design decision 17).
+
+Its own failure is silent: an open actuator that does not rest at the open force (a residual force
+against the end stop) is taken for a sensor error and subtracted for the whole shift. Hence off by
+default (``tare.enabled``).
 
 In first gear clutch 2 is open: its actuator is commanded ``shift.open_force_n`` and its ramp rests
 on the end stop (``tare.open_angle_rad``, 0). A bench tares there as it would before a run: the mean
