@@ -820,11 +820,5 @@ class ControllerService(BusNode):
             core_fault=self.core_fault,
             core_raised=self.core_raised,
             writer_drops=self.writer.drops,
-            sensor_tare=self._tare_result(),
+            sensor_tare=self.ctrl.tare.report() if self.ctrl.tare is not None else None,
         )
-
-    def _tare_result(self) -> dict[str, Any] | None:
-        tare = self.ctrl.tare
-        if tare is None:
-            return None
-        return tare.result.as_dict() if tare.result is not None else {"applied": False, "reason": "first gear did not end"}

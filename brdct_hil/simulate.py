@@ -61,7 +61,7 @@ class Trace:
 
     columns: tuple[str, ...] = TRACE_COLUMNS
     data: dict[str, list[float]] = field(default_factory=dict)
-    #: the controller's first-gear sensor tare (:meth:`brdct_hil.control.tare.TareResult.as_dict`); None when off
+    #: the controller's first-gear sensor tare (:meth:`brdct_hil.control.tare.SensorTare.report`); None when off
     tare: dict[str, object] | None = None
 
     def __post_init__(self) -> None:
@@ -189,8 +189,7 @@ def run_offline(
     finally:
         trace.extend_rows(rows)
         if ctrl.tare is not None:
-            res = ctrl.tare.result
-            trace.tare = res.as_dict() if res is not None else {"applied": False, "reason": "first gear did not end"}
+            trace.tare = ctrl.tare.report()
     return trace
 
 

@@ -27,7 +27,7 @@ each sample's readings and uses the corrected ones.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 from brdct_hil.params import TareParams
 
@@ -45,8 +45,7 @@ class TareResult:
     reason: str | None = None  # why not applied (None when applied)
 
     def as_dict(self) -> dict[str, object]:
-        return {"force2_offset_n": self.force2_offset_n, "theta2_offset_rad": self.theta2_offset_rad,
-                "samples": self.samples, "applied": self.applied, "reason": self.reason}  # fmt: skip
+        return asdict(self)
 
 
 class SensorTare:
@@ -73,6 +72,10 @@ class SensorTare:
         """``(force2 [N], theta2 [rad])`` to subtract from the readings; (0, 0) until frozen and applied."""
         r = self.result
         return (r.force2_offset_n, r.theta2_offset_rad) if r is not None and r.applied else (0.0, 0.0)
+
+    def report(self) -> dict[str, object]:
+        """What ``metrics.json`` ``sensor_tare`` and the service result show: :attr:`result`, or why there is none yet."""
+        return self.result.as_dict() if self.result is not None else {"applied": False, "reason": "first gear did not end"}
 
     def sample(self, t_s: float, first_gear: bool, force2_n: float, theta2_rad: float) -> None:
         """One controller sample's raw readings; ``first_gear``: clutch 2 open, its actuator commanded open."""
