@@ -1,6 +1,6 @@
 """What the sensors' zero-point errors do to the estimates and to the shift, printed as JSON.
 
-    python benchmarks/sensor_offsets.py [--scenario FILE] [--law L] [--seeds 1 2 ...]
+    python benchmarks/sensor_offsets.py [--scenario FILE] [--law L] [--seeds 1 2 ...] [--tare config|on|off]
 
 The ``realistic`` set gives the load cell a zero-point error of +2 N and the ramp-angle encoder one
 of +1e-4 rad (config/plant.yaml, each from its datasheet class: temperature drift of the load cell's
@@ -47,7 +47,16 @@ def with_offsets(plant: Any, force_bias_n: float, angle_bias_rad: float, seed: i
     return dataclasses.replace(plant, sensors=dataclasses.replace(s, realistic=r, seed=seed))
 
 
-def run(scenario: str | None, law: str, seeds: list[int]) -> dict[str, Any]:
+def with_tare(ctrl: Any, tare: str) -> Any:
+    """``ctrl`` with the first-gear tare (design decision 17) as configured, forced on or forced off."""
+    from brdct_hil.params import TareParams
+
+    if tare == "config":
+        return ctrl
+    return dataclasses.replace(ctrl, tare=dataclasses.replace(ctrl.tare or TareParams(), enabled=tare == "on"))
+
+
+def run(scenario: str | None, law: str, seeds: list[int], tare: str = "config") -> dict[str, Any]:
     from brdct_hil.metrics import compute_metrics
     from brdct_hil.params import load_controller
     from brdct_hil.scenario import apply_scenario, load_scenario, sensor_set_name
@@ -60,6 +69,7 @@ def run(scenario: str | None, law: str, seeds: list[int]) -> dict[str, Any]:
         sc = load_scenario(scenario)
         ctrl, plant = apply_scenario(sc, ctrl, plant, scenario)
         name = sc.name
+    ctrl = with_tare(ctrl, tare)
     if sensor_set_name(plant) != "realistic":
         raise SystemExit(f"sensor_offsets: the scenario uses the {sensor_set_name(plant)!r} sensor set; the offsets are the realistic set's")
     f0 = plant.sensors.realistic.actuator_force.bias
@@ -74,7 +84,7 @@ def run(scenario: str | None, law: str, seeds: list[int]) -> dict[str, Any]:
                 m = compute_metrics(tr.data, ctrl, law, max_sensitivity_db=None, scenario=name, sensor_set="realistic")
                 runs.append({"seed": seed, "force_bias_n": kf * f0, "angle_bias_rad": ka * a0, **{k: m[k] for k in KEYS}})
                 print(f"sensor_offsets: {len(runs)}/{total} runs", file=sys.stderr, flush=True)
-    return {"scenario": name, "law": law, "seeds": seeds, "configured": {"force_bias_n": f0, "angle_bias_rad": a0},
+    return {"scenario": name, "law": law, "seeds": seeds, "tare": bool(ctrl.tare and ctrl.tare.enabled), "configured": {"force_bias_n": f0, "angle_bias_rad": a0},
             "runs": runs, "summary": summary(runs)}  # fmt: skip
 
 
@@ -111,8 +121,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", help="scenario YAML (default: the default case)")
     ap.add_argument("--law", default="proposed", choices=("proposed", "matched", "conventional", "none"))
     ap.add_argument("--seeds", type=int, nargs="+", default=[1], help="sensor noise seeds (default 1)")
+    ap.add_argument("--tare", default="config", choices=("config", "on", "off"),
+                    help="the first-gear sensor tare: as config/controller.yaml has it (default), forced on or off")
     a = ap.parse_args(argv)
-    print(json.dumps(run(a.scenario, a.law, a.seeds), indent=1))
+    print(json.dumps(run(a.scenario, a.law, a.seeds, a.tare), indent=1))
     return 0
 
 

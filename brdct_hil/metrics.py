@@ -664,7 +664,18 @@ def format_metrics_table(metrics: Mapping[str, Any], reference: Mapping[str, Any
             line += f" {_fmt(r):>12} {diff:>8}"
         unit = _UNITS.get(key)
         lines.append(line + (f"  {unit}" if unit else ""))
+    tare = metrics.get("sensor_tare")
+    if tare is not None:  # controller.yaml tare (design decision 17): what the run's readings lost
+        lines.append(f"{'sensor_tare':<30} " + format_tare(tare))
     return "\n".join(lines)
+
+
+def format_tare(tare: Mapping[str, Any]) -> str:
+    """One line for ``metrics.json`` ``sensor_tare``: the offsets removed, or why none were."""
+    if tare.get("applied"):
+        return (f"load cell {tare['force2_offset_n']:+.3g} N, ramp angle {tare['theta2_offset_rad']:+.3g} rad removed "
+                f"({tare['samples']} first-gear samples)")  # fmt: skip
+    return f"not applied: {tare.get('reason')}"
 
 
 def print_metrics_table(metrics: Mapping[str, Any], reference: Mapping[str, Any] | None = None, ref_label: str = "offline") -> None:

@@ -90,11 +90,8 @@ def _simulate(args: argparse.Namespace) -> int:
     if tty:
         print("\r", end="", file=sys.stderr)
     metrics = compute_metrics(trace.data, cfg, law, params=params, **labels)
-    if trace.tare is not None:  # controller.yaml tare.enabled
+    if trace.tare is not None:  # controller.yaml tare.enabled; printed with the table
         metrics["sensor_tare"] = trace.tare
-        t = trace.tare
-        print("sensor tare: " + (f"load cell {t['force2_offset_n']:+.3g} N, ramp angle {t['theta2_offset_rad']:+.3g} rad "
-                                 f"removed ({t['samples']} first-gear samples)" if t["applied"] else f"not applied: {t['reason']}"))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     write_trace_csv(trace.data, out / "trace.csv")
     if not args.no_plot:

@@ -130,13 +130,17 @@ shift:                        # paper Sec. V
                               #     (a review: T_d +11..51 % at b = +2..+4 N m). 0 = relative to the flange.
 
 tare:                         # first-gear zero-point tare of clutch 2's load cell and angle encoder
-  enabled: false              # [C] off: d_hat carries the sensors' zero drifts (README design decision 17).
-                              #     On, the shift no longer depends on the drifts (+-2 N, +-1e-4 rad: T_d
-                              #     2.02-2.05 N m, slip 0.079-0.081; off 1.77-2.46, 0.080-0.086; +10 N off
-                              #     3.33 / 0.141). Off by default: an open actuator that does not rest at
-                              #     open_force_n (a residual force) is taken for a sensor error (3 N: T_d +33 %)
+  enabled: true               # [C] on (README design decision 17): d_hat otherwise carries the sensors' zero drifts
+                              #     and the shift depends on their signs (+-2 N x +-1e-4 rad, seeds 1-3: T_d
+                              #     1.77-2.88 N m, d error 3.2-24.7 % untared; 2.02-2.43, 3.1-3.5 % tared; mean T_d
+                              #     2.24 -> 2.19, slip 0.087 -> 0.084). Its limit: an open actuator that rests at a
+                              #     force other than open_force_n (a residual force that does not move) is taken for
+                              #     a sensor error up to force_limit_n (3 N: T_d +33 %). false: no tare
   settle_s: 0.05              # [C] first-gear time before the mean starts (actuator force lag settled)
   min_samples: 20             # [C] fewer first-gear samples: no tare (reason in metrics.json sensor_tare)
   force_limit_n: 5.0          # [C] 2.5x the load cell's drift class (2 N): a larger mean is no drift, not applied
   angle_limit_rad: 2.0e-3     # [C] 20x the encoder class's homing error: not applied beyond
   open_angle_rad: 0.0         # [C] the open ramp rests on its end stop (open_force_n below the spring preload)
+  rest_force_n: 2.0           # [C] rest check: the load cell's least-squares trend over the window moves less
+                              #     (an actuator still settling is not at rest; realistic noise: <= 0.21 N, x3 <= 0.45)
+  rest_angle_rad: 1.0e-4      # [C] and the ramp angle's less than this (noise: <= 5e-6 rad, x3 <= 1.3e-5)

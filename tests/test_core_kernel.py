@@ -180,8 +180,9 @@ def test_loop_shaping_step_is_the_discrete_controller_step() -> None:
 
 @needs_numba
 def test_the_compiled_entry_is_the_same_source_run_interpreted() -> None:
-    """``step_kalman`` interpreted on the compiled controller's arrays gives the compiled result."""
-    cfg, plant_cfg = load_controller(), load_plant()
+    """``step_kalman`` interpreted on the compiled controller's arrays gives the compiled result (untared: the
+    first-gear tare corrects the readings in ``ShiftController.step``, before the kernel)."""
+    cfg, plant_cfg = replace(load_controller(), tare=None), load_plant()
     fast = ShiftController(cfg, compiled=True)
     fast.request_shift()
     plant, chain = BrdctPlant(plant_cfg), BenchSensors(plant_cfg, compiled=False)

@@ -362,11 +362,15 @@ def test_d_hat_carries_the_sensors_zero_errors_as_eq_15_says(ctrl_cfg) -> None: 
     zero error moves its mean one for one (``f1 (F_a + d)``: only the sum is seen), an angle zero error
     by ``d/dtheta [(f2 - T_c2) / f1]`` of the nominal ball ramp; the estimator's own error (the std)
     stays, and the law, which compensates ``d_hat``, still meets the acceptance. (The physical ``d`` is
-    known only to the sensors' calibration; ``benchmarks/sensor_offsets.py`` runs all signs.)"""
+    known only to the sensors' calibration; ``benchmarks/sensor_offsets.py`` runs all signs.) Untared: the
+    first-gear tare, on by default, removes these zero errors (tests/test_tare.py)."""
+    import dataclasses
+
     from brdct_hil.metrics import compute_metrics
     from brdct_hil.simulate import run_offline
     from sim_ecu.plant_params import load_plant
 
+    ctrl_cfg = dataclasses.replace(ctrl_cfg, tare=None)
     plant = load_plant()
     f0 = plant.sensors.realistic.actuator_force.bias
     a0 = plant.sensors.realistic.actuator_angle.bias

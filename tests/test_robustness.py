@@ -82,13 +82,14 @@ def _flange_bias_td(bias_nm: float, **kalman_or_shift: float) -> float:
 
 def test_a_t_ps_flange_zero_error_is_not_fed_back_as_torque() -> None:
     """The filter's T_ps input is the flange, so a flange zero error b shows as e_ps_hat = -b. Compensated
-    relative to the flange (``ps_flange_gap_tau_s: 0``) that is b N m of real torque on the shaft (a review:
-    T_d +11..51 % at b = +2..+4 N m, worse than without the e_ps state); relative to the command (the
-    default: e_ps_hat + low-passed flange - command) the bias cancels and the e_ps state keeps its gain."""
+    relative to the flange (``ps_flange_gap_tau_s: 0``) that is b N m of real torque on the shaft (a review,
+    untared: T_d +11..51 % at b = +2..+4 N m, worse than without the e_ps state; with the first-gear tare,
+    b = 4: 3.10 N m against 1.78 relative to the command and 3.96 without the state); relative to the command
+    (the default: e_ps_hat + low-passed flange - command) the bias cancels and the e_ps state keeps its gain."""
     bias = 4.0
     former = _flange_bias_td(bias, t_ps_error_rate_psd=0.0)  # no e_ps state: the bias lands in d
     default = _flange_bias_td(bias)
     against_flange = _flange_bias_td(bias, ps_flange_gap_tau_s=0.0)
     assert load_controller().shift.ps_flange_gap_tau_s > 0.0 and load_controller().observer.kalman.t_ps_error_rate_psd > 0.0
     assert default < 0.8 * former, (default, former)
-    assert against_flange > former, (against_flange, former)  # the check can fail: the former compensation
+    assert against_flange > 1.4 * default, (against_flange, default)  # the check can fail: the former compensation

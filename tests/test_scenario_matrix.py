@@ -49,29 +49,23 @@ class KnownMiss(Exception):
 
 
 #: Measured misses of today's core (offline, default seed; Kalman estimator with the random-walk d channel and the
-#: PMSM-shaft error state e_ps, realistic sensors unless the case names a set), per (group, case): the metrics that miss,
-#: and why. Any other metric of the group missing there is a plain failure; the listed ones passing is an XPASS (strict).
-#: The d misses share one cause: d_hat is the clutch-2 torque error at the *measured* angle and force (eq. 15), so it
-#: carries the realistic set's zero drifts (load cell +2 N, angle encoder +1e-4 rad: -0.56 N predicted,
-#: tests/test_estimator.py); before e_ps the PMSM-side inertia error lumped into d (+0.58 N) cancelled them by accident.
-#: The estimator's own error, the std, is 2.8-6.4 % (sensors_ideal, no drifts: 2.6 % in all; tps_25 4.8 % passes).
-_DRIFT = "d_hat carries the sensors' zero drifts (README design decision 16)"
+#: PMSM-shaft error state e_ps, the first-gear sensor tare on; realistic sensors unless the case names a set), per
+#: (group, case): the metrics that miss, and why. Any other metric of the group missing there is a plain failure; the
+#: listed ones passing is an XPASS (strict). Without the tare the d error missed on 12 of the 13 realistic cases: d_hat
+#: is the clutch-2 torque error at the *measured* angle and force (eq. 15) and carried the sensors' zero drifts
+#: (README design decisions 16-17).
 KNOWN_MISSES: dict[tuple[str, str], tuple[tuple[str, ...], str]] = {
-    ("estimation", "default"): (("d_error_pct_of_peak",), f"d error 5.9 % of its peak > 5 %: mean -0.69 N, std 3.4 %: {_DRIFT}"),
-    ("estimation", "inertia_minus_10"): (("d_error_pct_of_peak",), f"d error 6.5 % of its peak > 5 %: mean -0.71 N, std 4.6 %: {_DRIFT}"),
-    ("estimation", "inertia_minus_20"): (("d_error_pct_of_peak",), f"d error 7.9 % of its peak > 5 %: mean -0.80 N, std 6.4 %: {_DRIFT}"),
-    ("estimation", "inertia_plus_15"): (("d_error_pct_of_peak",), f"d error 6.5 % of its peak > 5 %: mean -0.73 N, std 4.4 %: {_DRIFT}"),
-    ("estimation", "load_constant"): (("d_error_pct_of_peak",), f"d error 6.3 % of its peak > 5 %: mean -0.75 N, std 3.4 %: {_DRIFT}"),
-    ("estimation", "mu_steeper_20"): (("d_error_pct_of_peak",), f"d error 7.4 % of its peak > 5 %: mean -0.74 N, std 3.7 %: {_DRIFT}"),
-    ("estimation", "sensors_realistic"): (("d_error_pct_of_peak",), f"d error 5.9 % of its peak > 5 %: mean -0.69 N, std 3.4 %: {_DRIFT}"),
-    ("estimation", "shift_250rpm"): (("d_error_pct_of_peak",), f"d error 5.3 % of its peak > 5 %: mean -0.65 N, std 3.3 %: {_DRIFT}"),
-    ("estimation", "shift_400rpm"): (("d_error_pct_of_peak",), f"d error 5.7 % of its peak > 5 %: mean -0.66 N, std 3.3 %: {_DRIFT}"),
-    ("estimation", "tps_12"): (("d_error_pct_of_peak",), f"d error 5.1 % of its peak > 5 %: mean -0.68 N, std 2.8 %: {_DRIFT}"),
-    ("estimation", "tps_8_at_295rpm"): (("d_error_pct_of_peak",), f"d error 7.1 % of its peak > 5 %: mean -0.88 N, std 2.9 %: {_DRIFT}"),
-    ("estimation", "load_step"): (("rms_tv_error_nm", "d_error_pct_of_peak"), "T_v error 8.4 N m > 8 (skill 0.53): the 40 N m "
-                                  "step is followed by the T_v channel (~20 rad/s, set by the model-error density of eq. 3) "
-                                  "with a lag; a GLR jump detector could not find it sooner (tests/test_estimator.py); "
-                                  f"d error 6.0 % of its peak (mean -0.71 N, std 3.5 %): {_DRIFT}"),
+    ("estimation", "inertia_minus_20"): (("d_error_pct_of_peak",), "d error 6.4 % of its peak > 5 %: mean -0.26 N, std "
+                                         "6.4 %: the estimator's own error on a bench 20 % lighter than the nominal "
+                                         "model (beyond the issue's -10 % case, which passes at 4.5 %)"),
+    ("estimation", "load_step"): (("rms_tv_error_nm",), "T_v error 8.5 N m > 8 (skill 0.53): the 40 N m step is followed "
+                                  "by the T_v channel (~20 rad/s, set by the model-error density of eq. 3) with a lag; a "
+                                  "GLR jump detector could not find it sooner (tests/test_estimator.py)"),
+    ("estimation", "tps_8_at_295rpm"): (("skill_tv",), "T_v skill 0.49 < 0.5 (seeds 1-6: 0.49-0.60; 0.50 without the "
+                                        "tare): its error is a bias, -7.4 N m mean against 3.5 std -- the truth's J_v "
+                                        "is 10 % above the nominal, and eq. 3 with the nominal J_v puts "
+                                        "(J_v,true - J_v) w_v' = 13.5 x -0.53 = -7.2 N m into T_v_hat while the "
+                                        "vehicle decelerates through this slow shift"),
 }
 
 

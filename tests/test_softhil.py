@@ -60,7 +60,8 @@ def offline(ctrl_cfg, plant_cfg):  # type: ignore[no-untyped-def]
 @pytest.mark.slow
 def test_softhil_writes_everything(lockstep: dict, capsys: pytest.CaptureFixture[str]) -> None:
     out, m = lockstep["out"], lockstep["metrics"]
-    assert tuple(m) == METRIC_KEYS and m["law"] == "proposed" and m["diverged"] is False
+    assert tuple(m)[: len(METRIC_KEYS)] == METRIC_KEYS and set(m) - set(METRIC_KEYS) == {"sensor_tare"}  # controller.yaml tare
+    assert m["sensor_tare"]["applied"] and m["law"] == "proposed" and m["diverged"] is False
     with open(out / "trace.csv", encoding="utf-8") as f:
         head = next(csv.reader(f))
         rows = sum(1 for _ in f)
@@ -294,7 +295,8 @@ def test_realtime_virtual_completes(tmp_path: Path) -> None:
     # issue 13: run log, decoded CSV and traces went through the writer threads, and nothing was dropped
     assert res.controller["writer_drops"] == 0 and res.controller["rx_stats"]["writer"]["mode"] == "thread"
     assert res.ecu["rx_stats"]["writer"]["writer_drops"] == 0
-    assert tuple(res.metrics) == METRIC_KEYS and len(res.trace) == 2600
+    assert tuple(res.metrics)[: len(METRIC_KEYS)] == METRIC_KEYS and set(res.metrics) - set(METRIC_KEYS) == {"sensor_tare"}
+    assert len(res.trace) == 2600
     assert all(math.isfinite(v) for v in res.trace["w_ps_rad_s"])
 
 

@@ -89,22 +89,62 @@ def test_the_tare_unit_freezes_when_first_gear_ends_and_says_why_it_is_not_appli
     assert nan.result.applied and nan.result.samples == 75 and nan.offsets[0] == pytest.approx(3.0)  # a NaN is skipped
 
 
+def _feed_fn(tare: SensorTare, n_first: int, force_of_t, theta_of_t, dt: float = 1e-3) -> None:  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(2)
+    for k in range(n_first):
+        t = k * dt
+        tare.sample(t, True, force_of_t(t) + rng.normal(0.0, 0.5), theta_of_t(t) + rng.normal(0.0, 1e-5))
+    tare.sample(n_first * dt, False, 100.0, 0.01)
+
+
+def test_the_rest_check_refuses_readings_that_still_move_and_passes_the_noise() -> None:
+    """The tare is a rest value: an actuator whose force still settles (a slow retraction, 10 N decaying with
+    0.3 s) or a ramp that creeps (0.5 mrad/s) is not at rest, and its mean is no zero error. The realistic
+    noise (0.5 N, 1e-5 rad; x3 it moves the fitted line by <= 0.45 N on the matrix) passes, a constant
+    offset too -- which is the check's limit: a residual force that does not move is indistinguishable from a
+    drift (README design decision 17)."""
+    p = TareParams(enabled=True)
+    settling = SensorTare(p, 0.0)
+    _feed_fn(settling, 500, lambda t: 2.0 + 10.0 * math.exp(-t / 0.3), lambda t: 1e-4)
+    assert not settling.result.applied and settling.offsets == (0.0, 0.0)
+    assert "not at rest: the load cell moved" in settling.result.reason and "rest_force_n 2 N" in settling.result.reason
+    creeping = SensorTare(p, 0.0)
+    _feed_fn(creeping, 500, lambda t: 2.0, lambda t: 5e-4 * t)
+    assert not creeping.result.applied and "ramp angle moved" in creeping.result.reason
+    for noise_scale in (1.0, 3.0):
+        still = SensorTare(p, 0.0)
+        rng = np.random.default_rng(3)
+        for k in range(450):
+            still.sample(k * 1e-3, True, 2.0 + rng.normal(0.0, 0.5 * noise_scale), 1e-4 + rng.normal(0.0, 1e-5 * noise_scale))
+        still.sample(0.45, False, 0.0, 0.0)
+        assert still.result.applied, still.result
+        assert still.offsets[0] == pytest.approx(2.0, abs=0.2)
+    static = SensorTare(p, 0.0)
+    _feed_fn(static, 500, lambda t: 4.5, lambda t: 0.0)  # a 4.5 N residual at rest: taken (within force_limit_n)
+    assert static.result.applied and static.offsets[0] == pytest.approx(4.5, abs=0.1)
+
+
 @pytest.mark.parametrize("bad, match", [({"force_limit_n": -1.0}, "force_limit_n: must be > 0"),
                                         ({"min_samples": 0}, "min_samples: must be > 0"),
                                         ({"enabled": "yes"}, "enabled: expected true/false"),
                                         ({"open_angle_rad": 1.0}, "open_angle_rad: must lie within"),
+                                        ({"rest_force_n": 0.0}, "rest_force_n: must be > 0"),
+                                        ({"rest_angle_rad": "x"}, "rest_angle_rad: expected a number"),
                                         ({"limit": 3.0}, "limit: unknown key")])  # fmt: skip
 def test_bad_tare_config_is_a_config_error(bad: dict, match: str) -> None:  # type: ignore[type-arg]
     with pytest.raises(ConfigError, match=match):
         from_mapping(TareParams, {"enabled": True, **bad}, "controller.yaml: tare")
 
 
-def test_the_shipped_config_has_the_tare_off(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
-    """Off by default (README design decision 17: slip -5.6 %, T_d +2.9 % on seeds 1-6): the controller has none."""
+def test_the_shipped_config_tares_and_without_a_section_there_is_none(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """On by default (README design decision 17: the shift then no longer depends on the drifts' signs); a
+    controller file without a ``tare:`` section has none, and ``enabled: false`` turns it off."""
     from brdct_hil.control.controller import ShiftController
 
-    assert ctrl_cfg.tare is not None and not ctrl_cfg.tare.enabled
-    assert ShiftController(ctrl_cfg).tare is None
+    assert ctrl_cfg.tare is not None and ctrl_cfg.tare.enabled
+    assert ShiftController(ctrl_cfg).tare is not None
+    assert ShiftController(dataclasses.replace(ctrl_cfg, tare=None)).tare is None
+    assert ShiftController(dataclasses.replace(ctrl_cfg, tare=dataclasses.replace(ctrl_cfg.tare, enabled=False))).tare is None
 
 
 @pytest.mark.slow
@@ -128,3 +168,39 @@ def test_the_soft_hil_controller_tares_through_the_bus_and_reports_it(tmp_path) 
     assert t["applied"] and t["samples"] > 300, t
     assert t["force2_offset_n"] == pytest.approx(2.0, abs=0.15) and t["theta2_offset_rad"] == pytest.approx(1e-4, abs=1.5e-5)
     assert res.metrics["locked_up"] and abs(res.metrics["d_error_mean_n"]) < 0.3, res.metrics["d_error_mean_n"]
+
+
+def test_the_core_sees_the_tared_readings_and_the_caller_keeps_the_raw_ones(ctrl_cfg, plant_cfg) -> None:  # type: ignore[no-untyped-def]
+    """After first gear the core's sample is the reading minus the frozen offsets, every other field as read,
+    and the measurement handed in is not changed (the service logs it raw)."""
+    from brdct_hil.control.controller import ShiftController
+    from brdct_hil.model.signals import Measurement
+    from sim_ecu.plant import BrdctPlant, PlantCommand
+    from sim_ecu.sensors import BenchSensors
+
+    ctrl = ShiftController(ctrl_cfg)
+    ctrl.request_shift()
+    seen: list[Measurement] = []
+    inner = ctrl._step
+    ctrl._step = lambda m: (seen.append(m), inner(m))[1]  # type: ignore[method-assign]
+    plant, chain = BrdctPlant(plant_cfg), BenchSensors(plant_cfg)
+    s = ctrl_cfg.shift
+    plant.preload(PlantCommand(s.t_ps_nm, s.clamp_force_n, s.open_force_n))
+    raw: list[Measurement] = []
+    for _ in range(1200):  # first gear, the torque phase, into the inertia phase
+        m = chain(plant.sensors())
+        raw.append(dataclasses.replace(m))
+        cmd = ctrl.step(m)
+        assert m == raw[-1]  # not changed in place
+        plant.set_command(PlantCommand(cmd.t_ps_nm, cmd.force1_n, cmd.force2_n))
+        plant.advance(round(ctrl_cfg.sample_time_s / plant_cfg.integration_step_s))
+    assert ctrl.fault is None and ctrl.phase >= 2
+    assert ctrl.tare is not None and ctrl.tare.result is not None and ctrl.tare.result.applied
+    f_off, th_off = ctrl.tare.offsets
+    assert f_off == pytest.approx(2.0, abs=0.15) and th_off == pytest.approx(1e-4, abs=1.5e-5)
+    first = next(k for k, m in enumerate(seen) if m is not raw[k] and m.force2_n != raw[k].force2_n)
+    assert all(seen[k].force2_n == raw[k].force2_n for k in range(first))  # untouched until frozen
+    for k in (first, len(seen) - 1):
+        for name in (f.name for f in dataclasses.fields(Measurement)):
+            want = getattr(raw[k], name) - {"force2_n": f_off, "theta2_rad": th_off}.get(name, 0.0)
+            assert getattr(seen[k], name) == want, (k, name)

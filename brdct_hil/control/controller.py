@@ -205,7 +205,8 @@ class ShiftController:
                 tare.sample(m.t_s, self.seq.phase is Phase.FIRST_GEAR, m.force2_n, m.theta2_rad)
                 if tare.result is not None and tare.result.applied:
                     f_off, th_off = tare.offsets
-                    m = replace(m, force2_n=m.force2_n - f_off, theta2_rad=m.theta2_rad - th_off)
+                    m = Measurement(m.t_s, m.w_ps_rad_s, m.w_c1_rad_s, m.w_c2_rad_s, m.w_v_rad_s, m.theta1_rad, m.force1_n,
+                                    m.theta2_rad - th_off, m.force2_n - f_off, m.t_ps_nm, m.t_d_nm)  # (a copy: the caller's stays raw)
             try:
                 return self._step(m)
             except _CoreFault as exc:

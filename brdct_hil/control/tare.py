@@ -8,17 +8,22 @@ slope of the nominal ramp model (``benchmarks/sensor_offsets.py``). The law comp
 not the physical actuator error, and larger drifts cost slip and T_d (+10 N: slip 0.081 -> 0.141
 rad/s untared; README design decision 17).
 
-Its own failure is silent: an open actuator that does not rest at the open force (a residual force
-against the end stop) is taken for a sensor error and subtracted for the whole shift. Hence off by
-default (``tare.enabled``).
+On by default (``tare.enabled``; README design decision 17): untared the shift depends on the
+drifts' signs, tared it does not (+-2 N x +-1e-4 rad: T_d 2.02-2.43 N m against 1.77-2.88). Its own
+limit: an open actuator that rests at a force other than the open force (a residual force against the
+end stop that does not move) reads exactly as a drift and is subtracted for the whole shift; only
+``force_limit_n`` bounds it. A bench whose actuator force loop is closed on the load cell has nothing
+to tare: set ``enabled: false`` there.
 
 In first gear clutch 2 is open: its actuator is commanded ``shift.open_force_n`` and its ramp rests
 on the end stop (``tare.open_angle_rad``, 0). A bench tares there as it would before a run: the mean
 of each reading over first gear (after ``tare.settle_s``, at least ``tare.min_samples``) minus its
 reference is the sensor's zero error since its calibration (the temperature drift of a strain-gauge
 zero; an encoder's homing error). It is frozen when first gear ends and removed from every later
-reading. A mean beyond ``force_limit_n`` / ``angle_limit_rad`` is not a drift (a sensor fault, or an
-actuator that is not at rest): it is not applied, and :attr:`TareResult.reason` says why.
+reading. Not applied, with :attr:`TareResult.reason`: readings not at rest (their least-squares line
+moves more than ``rest_force_n`` / ``rest_angle_rad`` over the window: an actuator still settling, a
+creeping ramp), or a mean beyond ``force_limit_n`` / ``angle_limit_rad`` (no drift: a sensor fault, or
+an actuator not where it was commanded).
 
 Pure and small: the controller (:meth:`brdct_hil.control.controller.ShiftController.step`) feeds it
 each sample's readings and uses the corrected ones.
@@ -63,8 +68,12 @@ class SensorTare:
         self.params = params
         self.open_force_n = open_force_n
         self._t0: float | None = None  # the first sample's time [s]
+        self._tw: float | None = None  # the first averaged sample's time [s]: the window's origin
         self._n = 0
-        self._sum_f = self._sum_th = 0.0
+        # sums over the window of the deviations from the references (small numbers: no cancellation)
+        # and of their products with the time in the window, for the least-squares trend (the rest check)
+        self._sum_f = self._sum_th = self._sum_t = self._sum_tt = self._sum_tf = self._sum_tth = 0.0
+        self._t_last = 0.0  # the last averaged sample's time in the window [s]
         self.result: TareResult | None = None  # None until first gear ended
 
     @property
@@ -87,16 +96,42 @@ class SensorTare:
             self.result = self._freeze()
             return
         if t_s - self._t0 >= self.params.settle_s and math.isfinite(force2_n) and math.isfinite(theta2_rad):
+            if self._tw is None:
+                self._tw = t_s
+            t = self._t_last = t_s - self._tw
+            f, th = force2_n - self.open_force_n, theta2_rad - self.params.open_angle_rad
             self._n += 1
-            self._sum_f += force2_n
-            self._sum_th += theta2_rad
+            self._sum_f += f
+            self._sum_th += th
+            self._sum_t += t
+            self._sum_tt += t * t
+            self._sum_tf += t * f
+            self._sum_tth += t * th
+
+    def _moved(self) -> tuple[float, float]:
+        """How far the force and angle readings moved over the window by their least-squares line
+        (slope x window length) [N], [rad]; (0, 0) for a window without length."""
+        n, st = self._n, self._sum_t
+        den = n * self._sum_tt - st * st
+        if not den > 1e-12 * max(n * self._sum_tt, 1e-300):
+            return 0.0, 0.0
+        span = self._t_last
+        return ((n * self._sum_tf - st * self._sum_f) / den * span, (n * self._sum_tth - st * self._sum_th) / den * span)
 
     def _freeze(self) -> TareResult:
         p, n = self.params, self._n
         if n < p.min_samples:
             return TareResult(0.0, 0.0, n, False, f"{n} first-gear samples after settle_s {p.settle_s:g} s < min_samples {p.min_samples}")
-        f_off = self._sum_f / n - self.open_force_n
-        th_off = self._sum_th / n - p.open_angle_rad
+        f_off = self._sum_f / n
+        th_off = self._sum_th / n
+        moved_f, moved_th = self._moved()
+        window = f"over the {self._t_last:.3g} s window"
+        if abs(moved_f) > p.rest_force_n:
+            return TareResult(0.0, 0.0, n, False, f"actuator not at rest: the load cell moved {moved_f:+.3g} N {window}, "
+                                                  f"beyond rest_force_n {p.rest_force_n:g} N")  # fmt: skip
+        if abs(moved_th) > p.rest_angle_rad:
+            return TareResult(0.0, 0.0, n, False, f"actuator not at rest: the ramp angle moved {moved_th:+.3g} rad {window}, "
+                                                  f"beyond rest_angle_rad {p.rest_angle_rad:g} rad")  # fmt: skip
         if abs(f_off) > p.force_limit_n:
             return TareResult(0.0, 0.0, n, False, f"load-cell zero error {f_off:+.3g} N beyond force_limit_n {p.force_limit_n:g} N")
         if abs(th_off) > p.angle_limit_rad:
