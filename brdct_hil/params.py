@@ -300,7 +300,7 @@ class TareParams:
     settle_s: float = spec("nonneg", default=0.05, within=(0.0, 10.0), why="a wait for the actuator force to settle")  # first-gear time before the mean starts
     min_samples: int = spec("positive", default=20, within=(1, 10**6), why="a count of controller samples")  # fewer in first gear: no tare
     force_limit_n: float = spec("positive", default=5.0, within=(1e-6, 1e4), why="a load-cell zero error")  # larger: not applied (a sensor fault, not a drift)
-    angle_limit_rad: float = spec("positive", default=2e-3, within=(1e-9, 0.1), why="an encoder zero error")  # larger: not applied
+    angle_limit_rad: float = spec("positive", default=5e-4, within=(1e-9, 0.1), why="an encoder zero error")  # larger: not applied
     open_angle_rad: float = spec(default=0.0, within=(-0.1, 0.1), why="the ramp angle of an open clutch")  # the end stop's angle
     rest_force_n: float = spec("positive", default=2.0, within=(1e-6, 1e4), why="a load-cell change")  # the readings' trend over the window: beyond, not at rest
     rest_angle_rad: float = spec("positive", default=1e-4, within=(1e-9, 0.1), why="a ramp-angle change")  # beyond: not at rest, not applied

@@ -61,6 +61,7 @@ from brdct_hil.bus.timing import TAIL_QS, CycleCount, DeadlineTicker, LockstepSe
 from brdct_hil.control.controller import Command, Measurement, ShiftController
 from brdct_hil.control.design import FeedbackDesign, design_feedback
 from brdct_hil.control.shift import Phase
+from brdct_hil.control.tare import TareResult
 from brdct_hil.errors import ConfigError, UserError
 from brdct_hil.params import ControllerConfig, load_controller
 from brdct_hil.safety import CyclePlan, SafetyLayer, SafetyState, error_frame_of
@@ -220,6 +221,7 @@ class ControllerService(BusNode):
         self.armed_cycles = 0
         self.core_fault: str | None = None
         self.core_raised = False
+        self._tare_seen: object = None  # the core's SensorTare whose frozen result was logged (a reset makes a new one)
         self._last_bench_mono: float | None = None
         self._last_valid_bench_mono: float | None = None  # the last bench frame that passed E2E
         self._peer_checked_mono = 0.0
@@ -482,7 +484,20 @@ class ControllerService(BusNode):
             return None
         if self.ctrl.fault is not None:
             self._on_core_failure(t_s, self.ctrl.fault)
+        tare = self.ctrl.tare
+        if tare is not None and tare.result is not None and tare is not self._tare_seen:
+            self._tare_frozen(tare.result)
         return cmd
+
+    def _tare_frozen(self, result: TareResult) -> None:
+        """First gear ended: say what the core's sensor tare removed -- or, as a warning, why it removed nothing
+        (readings beyond the drift class or not at rest: the shift then runs on the untared readings)."""
+        self._tare_seen = self.ctrl.tare
+        if result.applied:
+            LOG.info("sensor tare: load cell %+.3g N, ramp angle %+.3g rad removed (%d first-gear samples)",
+                     result.force2_offset_n, result.theta2_offset_rad, result.samples)  # fmt: skip
+        else:
+            LOG.warning("sensor tare not applied at cycle %d: %s; clutch 2's load cell and angle are used untared", self.k, result.reason)
 
     def _on_core_failure(self, t_s: float, reason: str, *, raised: bool = False) -> None:
         """The core failed (a core fault, or an exception): latch INTERNAL with the reason, abort the shift.

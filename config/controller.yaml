@@ -135,11 +135,15 @@ tare:                         # first-gear zero-point tare of clutch 2's load ce
                               #     1.77-2.88 N m, d error 3.2-24.7 % untared; 2.02-2.43, 3.1-3.5 % tared; mean T_d
                               #     2.24 -> 2.19, slip 0.087 -> 0.084). Its limit: an open actuator that rests at a
                               #     force other than open_force_n (a residual force that does not move) is taken for
-                              #     a sensor error up to force_limit_n (3 N: T_d +33 %). false: no tare
+                              #     a sensor error up to force_limit_n (2.9 N of residual with the +2 N drift: T_d
+                              #     2.57 N m, d error 20 %). Not applied: a warning. false: no tare
   settle_s: 0.05              # [C] first-gear time before the mean starts (actuator force lag settled)
   min_samples: 20             # [C] fewer first-gear samples: no tare (reason in metrics.json sensor_tare)
   force_limit_n: 5.0          # [C] 2.5x the load cell's drift class (2 N): a larger mean is no drift, not applied
-  angle_limit_rad: 2.0e-3     # [C] 20x the encoder class's homing error: not applied beyond
+                              #     (+-5 N taken wrongly, e.g. a resting residual force: T_d <= 3.7 N m, the review)
+  angle_limit_rad: 5.0e-4     # [C] 5x the encoder class's homing error (1e-4): not applied beyond. The bound on the
+                              #     tare's own damage (a reading stuck there, the DBC-scaled angle taken for a zero
+                              #     error): +-5e-4 rad costs slip <= 0.090, T_d <= 2.47; 1.9e-3 cost slip 0.29
   open_angle_rad: 0.0         # [C] the open ramp rests on its end stop (open_force_n below the spring preload)
   rest_force_n: 2.0           # [C] rest check: the load cell's least-squares trend over the window moves less
                               #     (an actuator still settling is not at rest; realistic noise: <= 0.21 N, x3 <= 0.45)

@@ -44,8 +44,8 @@ plausibility:
     BENCH_SPEED.Clutch2Speed: [0.0, 600.0]
     BENCH_SPEED.WheelSpeed: [-100.0, 400.0]     # DBC +-524 rad/s; the bench drives forward (1.7 rad/s in the run [N])
     BENCH_STATUS.Clutch1Speed: [0.0, 600.0]
-    BENCH_ACTUATOR.Act1Angle: [0.0, 0.155]      # ramp end stop theta_max 0.15 rad + 5 mrad; DBC max 0.16382
-    BENCH_ACTUATOR.Act2Angle: [0.0, 0.155]
+    BENCH_ACTUATOR.Act1Angle: [-0.005, 0.153]   # end stops 0 - 5 mrad (an encoder's zero error) and theta_max
+    BENCH_ACTUATOR.Act2Angle: [-0.005, 0.153]   #   0.15 rad + 3 mrad; DBC -0.01..0.15382
     BENCH_ACTUATOR.Act1Force: [-400.0, 2040.0]  # gate limits -200..2000 N plus sensor overshoot; DBC -2048..2047.5
     BENCH_ACTUATOR.Act2Force: [-400.0, 2040.0]
     BENCH_TORQUE.PsTorque: [-80.0, 130.0]       # gate limits -50..100 N m plus margin; DBC +-327.67

@@ -108,9 +108,10 @@ def test_handshake_then_sets_tagged_with_the_cycle(rig, codec: BusCodec, plant_c
     assert speed["PsSpeed"] == _quantise(codec, "BENCH_SPEED", "PsSpeed", s.w_ps_rad_s)
     assert speed["WheelSpeed"] == _quantise(codec, "BENCH_SPEED", "WheelSpeed", s.w_v_rad_s)
     assert got[3].signals["Act1Force"] == _quantise(codec, "BENCH_ACTUATOR", "Act1Force", s.force1_n)
-    # at the end stop a reading below 0 (ideal noise) is clipped to the DBC range, not an error; the
-    # realistic encoder reads its zero-reference bias there
-    assert got[3].signals["Act2Angle"] == _quantise(codec, "BENCH_ACTUATOR", "Act2Angle", max(0.0, s.theta2_rad))
+    # at the end stop the encoder reads its zero error and noise, below 0 too: the DBC range starts at
+    # -0.01 rad so that a negative zero error stays visible (the first-gear tare needs both signs)
+    assert codec.signal_range("BENCH_ACTUATOR", "Act2Angle")[0] == pytest.approx(-0.01)
+    assert got[3].signals["Act2Angle"] == _quantise(codec, "BENCH_ACTUATOR", "Act2Angle", s.theta2_rad)
     ctrl.command(0, corrupt=True)  # bad CRC: not a reply
     assert not ecu.poll() and ecu.k == 0 and ecu.cmd_rx.stats().messages["CTRL_CMD"].bad_crc == 1
     for k in range(1, 12):

@@ -204,3 +204,46 @@ def test_the_core_sees_the_tared_readings_and_the_caller_keeps_the_raw_ones(ctrl
         for name in (f.name for f in dataclasses.fields(Measurement)):
             want = getattr(raw[k], name) - {"force2_n": f_off, "theta2_rad": th_off}.get(name, 0.0)
             assert getattr(seen[k], name) == want, (k, name)
+
+
+def _softhil_with_plant(tmp_path, **realistic_bias):  # type: ignore[no-untyped-def]
+    """Lockstep soft-HIL on the virtual bus with the realistic sensors' biases changed (plant.yaml copy)."""
+    import yaml
+
+    from brdct_hil.bus.interfaces import load_node_config
+    from brdct_hil.params import CONFIG_DIR
+    from brdct_hil.softhil import run_softhil
+
+    doc = yaml.safe_load((CONFIG_DIR / "plant.yaml").read_text())
+    for sensor, bias in realistic_bias.items():
+        doc["sensors"]["realistic"][sensor]["bias"] = bias
+    path = tmp_path / "plant.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    node = dataclasses.replace(load_node_config(), plant=str(path))
+    return run_softhil(node, out_dir=tmp_path / "out", interface="virtual", mode="lockstep", plot=False)
+
+
+@pytest.mark.slow
+def test_on_the_bus_a_negative_angle_zero_error_is_found_too(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """At the end stop an encoder reading below 0 must reach the controller: the DBC's Act2Angle range starts at
+    -0.01 rad (when it started at 0 the bench clipped a -1e-4 rad zero error to 0, the tare found 0 and the d
+    error was 9 % instead of 3 %: a review)."""
+    res = _softhil_with_plant(tmp_path, actuator_angle=-1e-4)
+    t = res.metrics["sensor_tare"]
+    assert t["applied"] and t["theta2_offset_rad"] == pytest.approx(-1e-4, abs=1.5e-5), t
+    assert abs(res.metrics["d_error_mean_n"]) < 0.3 and res.metrics["d_error_pct_of_peak"] < 5.0, res.metrics
+
+
+@pytest.mark.slow
+def test_a_refused_tare_is_a_warning_of_the_service_and_the_shift_runs_untared(tmp_path, caplog) -> None:  # type: ignore[no-untyped-def]
+    """A load cell 8 N off with the actuator open is beyond the drift class: not applied, said once as a warning
+    by the service (not only in metrics.json), and the shift completes on the untared readings."""
+    import logging
+
+    with caplog.at_level(logging.WARNING, logger="brdct_hil.service"):
+        res = _softhil_with_plant(tmp_path, actuator_force=8.0)
+    t = res.metrics["sensor_tare"]
+    assert not t["applied"] and "beyond force_limit_n" in t["reason"], t
+    warned = [r.getMessage() for r in caplog.records if "sensor tare not applied" in r.getMessage()]
+    assert len(warned) == 1 and "beyond force_limit_n 5 N" in warned[0], warned
+    assert res.metrics["locked_up"] and not res.metrics["diverged"]

@@ -199,8 +199,8 @@ REQUIRED: Mapping[str, FrameSpec] = MappingProxyType(
             "WheelSpeed": ("32|20@1- (0.001,0)", "rad/s"),
         }, (52, 56)),
         "BENCH_ACTUATOR": _spec(BENCH, 0x111, 8, {
-            "Act1Angle": ("0|13@1+ (2e-05,0)", "rad"),
-            "Act2Angle": ("13|13@1+ (2e-05,0)", "rad"),
+            "Act1Angle": ("0|13@1+ (2e-05,-0.01)", "rad"),  # raw 0 = -0.01 rad: a zero error below the end stop
+            "Act2Angle": ("13|13@1+ (2e-05,-0.01)", "rad"),
             "Act1Force": ("26|13@1- (0.5,0)", "N"),
             "Act2Force": ("39|13@1- (0.5,0)", "N"),
         }, (52, 56)),

@@ -36,7 +36,10 @@ from dataclasses import asdict, dataclass
 
 from brdct_hil.params import TareParams
 
-__all__ = ["SensorTare", "TareResult"]
+__all__ = ["REST_SIGMAS", "SensorTare", "TareResult"]
+
+#: The rest check's significance: a trend counts only beyond this many standard errors of the fitted line.
+REST_SIGMAS = 4.0
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,7 @@ class SensorTare:
         # sums over the window of the deviations from the references (small numbers: no cancellation)
         # and of their products with the time in the window, for the least-squares trend (the rest check)
         self._sum_f = self._sum_th = self._sum_t = self._sum_tt = self._sum_tf = self._sum_tth = 0.0
+        self._sum_ff = self._sum_thth = 0.0  # for the residual spread about the line (the trend's standard error)
         self._t_last = 0.0  # the last averaged sample's time in the window [s]
         self.result: TareResult | None = None  # None until first gear ended
 
@@ -107,16 +111,27 @@ class SensorTare:
             self._sum_tt += t * t
             self._sum_tf += t * f
             self._sum_tth += t * th
+            self._sum_ff += f * f
+            self._sum_thth += th * th
 
-    def _moved(self) -> tuple[float, float]:
-        """How far the force and angle readings moved over the window by their least-squares line
-        (slope x window length) [N], [rad]; (0, 0) for a window without length."""
+    def _moved(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """How far the force and angle readings moved over the window by their least-squares line (slope x
+        window length) [N], [rad], each with its standard error from the scatter about the line; zeros for a
+        window without length."""
         n, st = self._n, self._sum_t
         den = n * self._sum_tt - st * st
-        if not den > 1e-12 * max(n * self._sum_tt, 1e-300):
-            return 0.0, 0.0
+        if n < 3 or not den > 1e-12 * max(n * self._sum_tt, 1e-300):
+            return (0.0, 0.0), (0.0, 0.0)
         span = self._t_last
-        return ((n * self._sum_tf - st * self._sum_f) / den * span, (n * self._sum_tth - st * self._sum_th) / den * span)
+        out = []
+        for sy, syy, sty in ((self._sum_f, self._sum_ff, self._sum_tf), (self._sum_th, self._sum_thth, self._sum_tth)):
+            slope = (n * sty - st * sy) / den
+            # residual sum of squares of y about its line: Syy - slope^2 Stt (centred sums), >= 0 up to rounding
+            s_yy = syy - sy * sy / n
+            rss = max(s_yy - slope * slope * den / n, 0.0)
+            se_slope = math.sqrt(rss / (n - 2) * n / den)
+            out.append((slope * span, se_slope * span))
+        return out[0], out[1]
 
     def _freeze(self) -> TareResult:
         p, n = self.params, self._n
@@ -124,12 +139,14 @@ class SensorTare:
             return TareResult(0.0, 0.0, n, False, f"{n} first-gear samples after settle_s {p.settle_s:g} s < min_samples {p.min_samples}")
         f_off = self._sum_f / n
         th_off = self._sum_th / n
-        moved_f, moved_th = self._moved()
+        (moved_f, se_f), (moved_th, se_th) = self._moved()
         window = f"over the {self._t_last:.3g} s window"
-        if abs(moved_f) > p.rest_force_n:
+        # not at rest: moved beyond the limit, and by more than the noise can move a fitted line (a short
+        # window of a noisy sensor: 4 standard errors; realistic x3 at 20 samples moved 2 N in ~7 % of windows)
+        if abs(moved_f) > p.rest_force_n and abs(moved_f) > REST_SIGMAS * se_f:
             return TareResult(0.0, 0.0, n, False, f"actuator not at rest: the load cell moved {moved_f:+.3g} N {window}, "
                                                   f"beyond rest_force_n {p.rest_force_n:g} N")  # fmt: skip
-        if abs(moved_th) > p.rest_angle_rad:
+        if abs(moved_th) > p.rest_angle_rad and abs(moved_th) > REST_SIGMAS * se_th:
             return TareResult(0.0, 0.0, n, False, f"actuator not at rest: the ramp angle moved {moved_th:+.3g} rad {window}, "
                                                   f"beyond rest_angle_rad {p.rest_angle_rad:g} rad")  # fmt: skip
         if abs(f_off) > p.force_limit_n:
