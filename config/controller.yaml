@@ -115,15 +115,14 @@ shift:                        # paper Sec. V
   tp_force_compensation: false # [C] paper: TP open loop. true adds -d_hat (matched column of
                               #     eq. 32) to the on-coming force in the TP; measured worse here
                               #     (the locked-clutch estimate lumps inertia error into d)
-  ip_compensation_ramp_s: 0.05 # [C] the d column of beta(x) D_hat blended in linearly over the first
-                              #     50 ms of the IP: the estimate is held across the clutch-1 release
-                              #     and d re-converges; 50 ms = 5 time constants of the Kalman d channel
-                              #     with clutch 1 open (|p| = 99 rad/s since its random-walk density 10;
-                              #     `brdct-hil design` prints the poles; 30 ms was 5 x 1/175 rad/s, the
-                              #     former density's). The T_v column (a steady operating-point term) is
-                              #     not ramped. Measured 30 -> 50 ms (matrix, seeds 1-4, 60 runs): T_d RMS
-                              #     -12 % median, lower on 59; slip -5 % median, higher on 11 (lighter
-                              #     benches: x 0.7-0.8 +3..+11 %); 0 (off) gave slip +38 %, T_d +14 %
+  ip_compensation_ramp_s: 0.03 # [C] the d column of beta(x) D_hat blended in linearly over the first
+                              #     30 ms of the IP: the estimate is held across the clutch-1 release
+                              #     and d re-converges (no single-pole decay: d_hat's error -1.2 N at the
+                              #     IP start, -1.9 at 50 ms). The T_v column (a steady operating-point
+                              #     term) is not ramped. Measured: slip RMS 0.111 -> 0.070 rad/s, T_d
+                              #     2.77 -> 2.25 N m on the default case (0 = off). 50 ms was tried and
+                              #     reverted (README design decision 13): T_d -12 % on the matrix, but
+                              #     slip worse off it (T_ps 30 N m, a bench x 0.65 lighter worse than none)
   ps_flange_gap_tau_s: 0.1    # [C] the law compensates the PMSM-shaft error e_ps relative to what it
                               #     commanded, not to what the T_ps flange reads: e_ps_hat + low-pass of
                               #     (flange - previous command), time constant 0.1 s (~ the e_ps channel's
@@ -134,8 +133,8 @@ shift:                        # paper Sec. V
 tare:                         # first-gear zero-point tare of clutch 2's load cell and angle encoder
   enabled: true               # [C] on (README design decision 17): d_hat otherwise carries the sensors' zero drifts
                               #     and the shift depends on their signs (+-2 N x +-1e-4 rad, seeds 1-3: T_d
-                              #     1.66-2.48 N m, d error 3.0-23.6 % untared; 1.74-2.13, 2.9-3.3 % tared; mean T_d
-                              #     1.98 -> 1.89, slip 0.079 -> 0.078). Its limit: an open actuator that rests at a
+                              #     1.77-2.88 N m, d error 3.2-24.7 % untared; 2.02-2.43, 3.1-3.5 % tared; mean T_d
+                              #     2.24 -> 2.19, slip 0.087 -> 0.084). Its limit: an open actuator that rests at a
                               #     force other than open_force_n (a residual force that does not move) is taken for
                               #     a sensor error up to force_limit_n (2.9 N of residual with the +2 N drift: T_d
                               #     2.57 N m, d error 20 %). Not applied: a warning. false: no tare

@@ -420,19 +420,3 @@ def test_a_load_step_is_followed_as_fast_as_its_information_allows(models, kp) -
     half = next(k for k, f in enumerate(followed) if f >= 0.5)
     assert 10 <= half <= 40
     assert info * 40.0**2 < 25.0
-
-
-def test_the_ip_compensation_ramp_is_five_time_constants_of_the_d_channel(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
-    """``shift.ip_compensation_ramp_s`` blends the d column in while d_hat re-converges after the clutch-1 release:
-    ~5 time constants of the filter's d channel with clutch 1 open (README design decision 13). The rule went stale
-    once (30 ms for a 175 rad/s channel after the density change moved it to 99 rad/s): a changed density or noise
-    figure that moves the channel must move the ramp too."""
-    ob = ShiftController(ctrl_cfg).observer
-    assert isinstance(ob, DisturbanceKalman)
-    m = ob.designs[0].error_matrix  # clutch 1 open: the inertia phase's design
-    w, v = np.linalg.eig(m)
-    part = np.abs(v[I_EC] * np.linalg.inv(v)[:, I_EC])  # how much of each error mode is the d state
-    j = int(np.argmax(part))
-    assert part[j] > 0.8 and abs(w[j].imag) < 1e-9  # one real mode carries d
-    rate_rad_s = -math.log(abs(w[j])) / ctrl_cfg.sample_time_s
-    assert 5.0 / rate_rad_s == pytest.approx(ctrl_cfg.shift.ip_compensation_ramp_s, rel=0.15), rate_rad_s

@@ -9,7 +9,7 @@ not the physical actuator error, and larger drifts cost slip and T_d (+10 N: sli
 rad/s untared; README design decision 17).
 
 On by default (``tare.enabled``; README design decision 17): untared the shift depends on the
-drifts' signs, tared it does not (+-2 N x +-1e-4 rad: T_d 1.74-2.13 N m against 1.66-2.48). Its own
+drifts' signs, tared it does not (+-2 N x +-1e-4 rad: T_d 2.02-2.43 N m against 1.77-2.88). Its own
 limit: an open actuator that rests at a force other than the open force (a residual force against the
 end stop that does not move) reads exactly as a drift and is subtracted for the whole shift; only
 ``force_limit_n`` bounds it. A bench whose actuator force loop is closed on the load cell has nothing
