@@ -27,7 +27,6 @@ law without a load estimate holds the drive torque measured at IP entry.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
