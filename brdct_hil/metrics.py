@@ -75,6 +75,7 @@ from typing import Any
 import numpy as np
 
 from brdct_hil.control.shift import RPM, Phase
+from brdct_hil.control.tare import describe_tare
 from brdct_hil.errors import ConfigError
 from brdct_hil.params import CONFIG_DIR, load_yaml, spec
 
@@ -523,11 +524,14 @@ def compute_metrics(
     scenario: str = "default",
     sensor_set: str = "default",
     max_sensitivity_db: Any = _AUTO,
+    sensor_tare: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """``metrics.json`` of one shift (keys :data:`METRIC_KEYS`, in that order); see the module doc.
 
     ``cfg``: the controller config (the planned TP/IP and the shift point come from ``cfg.shift``);
-    ``params``: :class:`MetricsParams` (default ``config/metrics.yaml``).
+    ``params``: :class:`MetricsParams` (default ``config/metrics.yaml``); ``sensor_tare``: the core's
+    first-gear tare (:meth:`brdct_hil.control.tare.SensorTare.report`), added as key ``sensor_tare``
+    after :data:`METRIC_KEYS` (None: the tare is off, no such key).
     """
     p = params if params is not None else _default_params()
     t = _col(trace, "t_s")
@@ -558,7 +562,10 @@ def compute_metrics(
         diverged=why is not None,
         diverged_reason=why,
     )
-    return {k: out[k] for k in METRIC_KEYS}
+    doc = {k: out[k] for k in METRIC_KEYS}
+    if sensor_tare is not None:
+        doc["sensor_tare"] = dict(sensor_tare)
+    return doc
 
 
 def _keys(trace: Any) -> Sequence[str]:
@@ -666,16 +673,8 @@ def format_metrics_table(metrics: Mapping[str, Any], reference: Mapping[str, Any
         lines.append(line + (f"  {unit}" if unit else ""))
     tare = metrics.get("sensor_tare")
     if tare is not None:  # controller.yaml tare (design decision 17): what the run's readings lost
-        lines.append(f"{'sensor_tare':<30} " + format_tare(tare))
+        lines.append(f"{'sensor_tare':<30} " + describe_tare(tare))
     return "\n".join(lines)
-
-
-def format_tare(tare: Mapping[str, Any]) -> str:
-    """One line for ``metrics.json`` ``sensor_tare``: the offsets removed, or why none were."""
-    if tare.get("applied"):
-        return (f"load cell {tare['force2_offset_n']:+.3g} N, ramp angle {tare['theta2_offset_rad']:+.3g} rad removed "
-                f"({tare['samples']} first-gear samples)")  # fmt: skip
-    return f"not applied: {tare.get('reason')}"
 
 
 def print_metrics_table(metrics: Mapping[str, Any], reference: Mapping[str, Any] | None = None, ref_label: str = "offline") -> None:

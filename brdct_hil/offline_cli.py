@@ -89,9 +89,7 @@ def _simulate(args: argparse.Namespace) -> int:
     trace = run_offline(cfg, plant, law=law, progress=progress)
     if tty:
         print("\r", end="", file=sys.stderr)
-    metrics = compute_metrics(trace.data, cfg, law, params=params, **labels)
-    if trace.tare is not None:  # controller.yaml tare.enabled; printed with the table
-        metrics["sensor_tare"] = trace.tare
+    metrics = compute_metrics(trace.data, cfg, law, params=params, sensor_tare=trace.tare, **labels)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     write_trace_csv(trace.data, out / "trace.csv")
     if not args.no_plot:

@@ -164,7 +164,5 @@ def run_scenario_offline(path: str | Path, law: str, *, params: Any = None) -> t
     sc = load_scenario(path)
     ctrl, plant = apply_scenario(sc, load_controller(), load_plant(), str(path))
     trace = run_offline(ctrl, plant, law=law)
-    metrics = compute_metrics(trace.data, ctrl, law, params=params, scenario=sc.name, sensor_set=sensor_set_name(plant, sc))
-    if trace.tare is not None:  # as simulate's metrics.json (controller.yaml tare.enabled)
-        metrics["sensor_tare"] = trace.tare
-    return trace, metrics
+    return trace, compute_metrics(trace.data, ctrl, law, params=params, scenario=sc.name, sensor_set=sensor_set_name(plant, sc),
+                                  sensor_tare=trace.tare)  # fmt: skip

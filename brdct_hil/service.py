@@ -61,7 +61,7 @@ from brdct_hil.bus.timing import TAIL_QS, CycleCount, DeadlineTicker, LockstepSe
 from brdct_hil.control.controller import Command, Measurement, ShiftController
 from brdct_hil.control.design import FeedbackDesign, design_feedback
 from brdct_hil.control.shift import Phase
-from brdct_hil.control.tare import TareResult
+from brdct_hil.control.tare import TareResult, describe_tare
 from brdct_hil.errors import ConfigError, UserError
 from brdct_hil.params import ControllerConfig, load_controller
 from brdct_hil.safety import CyclePlan, SafetyLayer, SafetyState, error_frame_of
@@ -494,8 +494,7 @@ class ControllerService(BusNode):
         (readings beyond the drift class or not at rest: the shift then runs on the untared readings)."""
         self._tare_seen = self.ctrl.tare
         if result.applied:
-            LOG.info("sensor tare: load cell %+.3g N, ramp angle %+.3g rad removed (%d first-gear samples)",
-                     result.force2_offset_n, result.theta2_offset_rad, result.samples)  # fmt: skip
+            LOG.info("sensor tare: %s", describe_tare(result.as_dict()))
         else:
             LOG.warning("sensor tare not applied at cycle %d: %s; clutch 2's load cell and angle are used untared", self.k, result.reason)
 

@@ -489,9 +489,7 @@ def run_softhil(
     else:
         ctrl, ecu, timing = _run_processes(node, out, stop, timeout_s, [s.text for s in faults.specs] if faults else ())
     trace = join_traces(out / "ctrl_trace.csv", out / "ecu_truth.csv", ctrl_cfg, node.timing.mode)
-    metrics = compute_metrics(trace.data, ctrl_cfg, ctrl_cfg.law, params=metrics_params, **labels)
-    if ctrl.get("sensor_tare") is not None:  # controller.yaml tare.enabled (as simulate's)
-        metrics["sensor_tare"] = ctrl["sensor_tare"]
+    metrics = compute_metrics(trace.data, ctrl_cfg, ctrl_cfg.law, params=metrics_params, sensor_tare=ctrl.get("sensor_tare"), **labels)
     if stop.exit_code is not None:  # stopped by a signal: the results are partial, a missing shift is no finding
         metrics["interrupted"] = True
         if not metrics["shift_started"]:

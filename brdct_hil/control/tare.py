@@ -32,11 +32,13 @@ each sample's readings and uses the corrected ones.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
+from typing import Any
 
 from brdct_hil.params import TareParams
 
-__all__ = ["REST_SIGMAS", "SensorTare", "TareResult"]
+__all__ = ["REST_SIGMAS", "SensorTare", "TareResult", "describe_tare"]
 
 #: The rest check's significance: a trend counts only beyond this many standard errors of the fitted line.
 REST_SIGMAS = 4.0
@@ -54,6 +56,15 @@ class TareResult:
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)
+
+
+def describe_tare(report: Mapping[str, Any]) -> str:
+    """One line for a tare report (:meth:`SensorTare.report`, ``metrics.json`` ``sensor_tare``): the offsets
+    removed, or why none were."""
+    if report.get("applied"):
+        return (f"load cell {report['force2_offset_n']:+.3g} N, ramp angle {report['theta2_offset_rad']:+.3g} rad removed "
+                f"({report['samples']} first-gear samples)")  # fmt: skip
+    return f"not applied: {report.get('reason')}"
 
 
 class SensorTare:
