@@ -32,7 +32,7 @@ def run_service(config: str | Path | None, out: str | Path | None, *, json_resul
     stop = StopFlag()
     with stop_on_signals(stop, until_exit=True):  # a second signal only repeats the stop, until the process exits
         setup = ControllerService.setup(node)  # config, DBC, bus load, feedback design checked before the bus opens
-        with apply_realtime(node.realtime) as rt:  # not permitted: one line (exit 2 when required), before any frame
+        with apply_realtime(node.realtime, timing_mode=node.timing.mode) as rt:  # not permitted: one line (exit 2 when required), before any frame
             bus = open_bus(node.bus, setup.reads())  # SocketCAN: kernel filters to the frames the controller reads
             try:
                 with ControllerService(node, bus, out_dir, stop=stop, setup=setup, rt=rt) as svc:

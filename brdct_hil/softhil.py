@@ -16,8 +16,10 @@ scored like ``simulate``:
 * ``--interface udp_multicast``: two OS processes, ``brdct-hil sim-ecu`` and ``brdct-hil run`` (:mod:`brdct_hil.run_cli`),
   each with its own interpreter (as two ECUs on a bench), on a loopback multicast group and
   port drawn per run (so concurrent runs never hear each other), from a resolved copy of the
-  config written to ``DIR/softhil_config.yaml`` (measured here in realtime: 3 shifts of 3,
-  14-66 overruns per node).
+  config written to ``DIR/softhil_config.yaml``. In realtime each node applies the config's
+  realtime set-up (``config/softhil.yaml``: SCHED_FIFO 80, mlockall, GC frozen; not required) on
+  a CPU of its own (:func:`node_cpus`; the bench reads ``DIR/softhil_bench_config.yaml``, the
+  same but its CPU). README "Realtime service" has the measurements.
 
 Scoring: the bench writes its truth per cycle (``ecu_truth.csv``) and the controller its view
 (``ctrl_trace.csv``); they are joined by cycle ``k`` (lockstep: exact; realtime: each bench
@@ -240,10 +242,11 @@ def _threaded_realtime(svc: Any, ecu: Any, stop: StopFlag, ecu_stop: StopFlag) -
 # -- two processes ------------------------------------------------------------------------
 
 
-def _write_run_config(node: NodeConfig, out: Path) -> Path:
+def _write_run_config(node: NodeConfig, out: Path, name: str = "softhil_config.yaml") -> Path:
     """``DIR/softhil_config.yaml``: the node config of this run, resolved (what the two processes
-    read; ``brdct-hil replay DIR/runlog.blf --config DIR/softhil_config.yaml`` re-runs with it)."""
-    cfg_path = out / "softhil_config.yaml"
+    read; ``brdct-hil replay DIR/runlog.blf --config DIR/softhil_config.yaml`` re-runs with it).
+    A realtime run with pinned nodes (:func:`node_cpus`) gives the bench ``softhil_bench_config.yaml``."""
+    cfg_path = out / name
     cfg_path.write_text(
         "# resolved by brdct-hil softhil for this run (absolute paths, the run's own bus channel)\n"
         + yaml.safe_dump(node_config_to_mapping(node), sort_keys=False),
@@ -252,11 +255,34 @@ def _write_run_config(node: NodeConfig, out: Path) -> Path:
     return cfg_path
 
 
+def node_cpus(node: NodeConfig, available: Sequence[int] | None = None) -> tuple[list[int], list[int]] | None:
+    """CPUs of the two realtime soft-HIL processes, ``(controller, bench)``: each its own, or None (left as configured).
+
+    Only for a realtime run whose realtime set-up is on and names no CPUs, on a process that may use at
+    least two: the controller on the last CPU, the bench on the one before (as ``benchmarks/realtime.py``).
+    Why: unpinned, the scheduler moved the four threads (two loops, two writers) across both CPUs and a
+    node's loop waited behind its own writer thread, which held the interpreter lock while the other node's
+    loop ran on its CPU: the controller's cycle work p50 190-210 us unpinned, 88 us pinned (README)."""
+    rt = node.realtime
+    if node.timing.mode != "realtime" or not rt.enabled or rt.cpus:
+        return None
+    cpus = sorted(os.sched_getaffinity(0) if available is None else available)
+    if len(cpus) < 2:
+        return None
+    return [cpus[-1]], [cpus[-2]]
+
+
 def _run_processes(node: NodeConfig, out: Path, stop: StopFlag, timeout_s: float, inject: Sequence[str] = ()) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
-    cfg_path = _write_run_config(node, out)  # what both processes read
+    pinned = node_cpus(node)
+    if pinned is None:
+        cfg_path = ecu_cfg_path = _write_run_config(node, out)  # what both processes read
+    else:  # the controller's config is the run's (softhil_config.yaml); the bench's differs in its CPU only
+        cfg_path = _write_run_config(replace(node, realtime=replace(node.realtime, cpus=pinned[0])), out)
+        ecu_cfg_path = _write_run_config(replace(node, realtime=replace(node.realtime, cpus=pinned[1])), out, "softhil_bench_config.yaml")
+        LOG.info("realtime set-up: the controller on CPU %d, the bench on CPU %d", pinned[0][0], pinned[1][0])
     base = [sys.executable, "-m", "brdct_hil"]
     argv = {
-        "sim-ecu": [*base, "sim-ecu", "--config", str(cfg_path), "--out", str(out), "--json-result", str(out / "ecu_result.json"),
+        "sim-ecu": [*base, "sim-ecu", "--config", str(ecu_cfg_path), "--out", str(out), "--json-result", str(out / "ecu_result.json"),
                     *(a for spec in inject for a in ("--inject", spec))],
         "run": [*base, "run", "--config", str(cfg_path), "--out", str(out), "--json-result", str(out / "ctrl_result.json")],
     }
@@ -480,7 +506,8 @@ def run_softhil(
     node, ctrl_cfg = _prepare(node, interface, mode, law)
     if injector is not None and (interface != "virtual" or node.timing.mode != "lockstep"):
         raise UserError("softhil: frame injection needs --interface virtual in lockstep mode")
-    for stale in ("ctrl_trace.csv", "ecu_truth.csv", "metrics.json", "trace.csv", "ctrl_result.json", "ecu_result.json"):
+    for stale in ("ctrl_trace.csv", "ecu_truth.csv", "metrics.json", "trace.csv", "ctrl_result.json", "ecu_result.json",
+                  "softhil_bench_config.yaml"):
         (out / stale).unlink(missing_ok=True)
     stop = stop if stop is not None else StopFlag()
     if interface == "virtual":

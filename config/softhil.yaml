@@ -68,12 +68,17 @@ ecu:                          # virtual bench ECU
   preload_force2_n: 0.0       #   clamp_force_n, open_force_n); softhil sets them from the controller config
 
 realtime:                     # process set-up at start of `run` / `sim-ecu` / realtime softhil (brdct_hil/nodes/realtime.py)
-  enabled: false              # off for the shared-desktop default; config/bench.yaml turns it on
-  policy: fifo                # fifo | rr | other
+  enabled: true               # on: a realtime soft-HIL without it completed 0 of 5 shifts here (GC pauses and CFS
+                              # stalls of 20-90 ms tripped the RX timeouts), with it 20 of 20 (README: realtime).
+                              # Lockstep applies only cpus (no deadlines; a lockstep pair runs flat out)
+  policy: fifo                # fifo | rr | other. Without root / CAP_SYS_NICE: one warning line, SCHED_OTHER
   priority: 80                # 1..99 (fifo/rr)
-  cpus: []                    # CPU affinity, e.g. [1]; [] = leave as is
-  mlockall: true              # lock current and future pages
+  cpus: []                    # CPU affinity, e.g. [1]; [] = softhil pins the two processes, the controller on the
+                              # last CPU and the bench on the one before (one CPU: left as is)
+  mlockall: true              # lock current and future pages (without CAP_IPC_LOCK: one warning line)
   gc: freeze                  # normal | freeze | disable
   required: false             # true: a part that cannot be applied is an error (exit 2)
   runaway_ms: 50.0            # a cycle longer than this drops to SCHED_OTHER with a DEADLINE_OVERRUN fault
-  cpu_dma_latency_us: null    # e.g. 0: hold /dev/cpu_dma_latency (root) so idle CPUs never sleep deep; null = leave
+  cpu_dma_latency_us: 0       # hold /dev/cpu_dma_latency at 0 for the run (root; system-wide, ends with the process):
+                              # idle CPUs poll instead of sleeping deep. Here it halved the controller's cycle work
+                              # (p50 135-225 -> 82-109 us) and its overruns (0 in 4 -> 7 of 10 runs); null = leave

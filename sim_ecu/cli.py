@@ -26,7 +26,7 @@ def run_ecu(config: str | Path | None, out: str | Path | None, *, json_result: s
     stop = StopFlag()
     with stop_on_signals(stop, until_exit=True):  # a second signal only repeats the stop, until the process exits
         setup = BenchEcu.setup(node, codec=codec, injector=faults)  # configs checked, plant compiled before the bus opens
-        with apply_realtime(node.realtime) as rt:  # not permitted: one line (exit 2 when required), before any frame
+        with apply_realtime(node.realtime, timing_mode=node.timing.mode) as rt:  # not permitted: one line (exit 2 when required), before any frame
             bus = open_bus(node.bus, setup.reads())
             try:
                 with BenchEcu(node, bus, out_dir, stop=stop, setup=setup, rt=rt) as ecu:

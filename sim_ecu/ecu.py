@@ -538,6 +538,7 @@ class BenchEcu(BusNode):
         }
         if inject is not None:
             doc["inject"] = inject
+        doc["realtime"] = self._realtime_stats()  # what the set-up applied (None: not a realtime node process)
         doc.update(self._output_stats())
         return doc
 

@@ -31,7 +31,21 @@ def test_issue13_node_config_has_a_realtime_section() -> None:
     bench = load_node_config(CONFIG_DIR / "bench.yaml").realtime
     assert bench.enabled and bench.policy == "fifo" and bench.priority == 80 and len(bench.cpus) == 1
     assert bench.mlockall and bench.gc == "freeze" and not bench.required
-    assert not load_node_config().realtime.enabled  # softhil.yaml: off by default
+    soft = load_node_config().realtime  # softhil.yaml: on (a realtime soft-HIL needs it; lockstep applies only cpus)
+    assert soft.enabled and soft.policy == "fifo" and soft.gc == "freeze" and soft.cpus == [] and not soft.required
+
+
+def test_realtime_softhil_pins_the_two_processes_to_cpus_of_their_own() -> None:
+    from brdct_hil.softhil import node_cpus
+
+    node = load_node_config()
+    rt = replace(node, timing=replace(node.timing, mode="realtime"))
+    assert node_cpus(rt, [0, 1]) == ([1], [0])  # the controller on the last CPU, the bench on the one before
+    assert node_cpus(rt, [5, 2, 3]) == ([5], [3])
+    assert node_cpus(rt, [0]) is None  # one CPU: left to the scheduler
+    assert node_cpus(node, [0, 1]) is None  # lockstep
+    assert node_cpus(replace(rt, realtime=replace(rt.realtime, cpus=[0])), [0, 1]) is None  # the config's CPUs stand
+    assert node_cpus(replace(rt, realtime=replace(rt.realtime, enabled=False)), [0, 1]) is None
 
 
 def test_issue13_bad_realtime_key_names_the_file_and_key(tmp_path: Path) -> None:

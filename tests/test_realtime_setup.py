@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from brdct_hil.errors import ConfigError, UserError
-from brdct_hil.nodes.realtime import CPU_DMA_LATENCY, RealtimeConfig, apply_realtime
+from brdct_hil.nodes.realtime import CPU_DMA_LATENCY, RealtimeConfig, apply_realtime, lockstep_config
 from brdct_hil.params import from_mapping
 
 REPO = Path(__file__).resolve().parents[1]
@@ -61,6 +61,29 @@ def test_disabled_changes_nothing():
     with apply_realtime(RealtimeConfig(enabled=False)) as rt:
         assert rt.report.applied == [] and not rt.rt_active
     assert (os.sched_getscheduler(0), os.sched_getaffinity(0), gc.isenabled()) == before
+
+
+def test_lockstep_applies_no_priority_no_mlockall_no_pm_qos_and_the_normal_gc(caplog):
+    """A lockstep pair runs flat out, blocking between frames (RLIMIT_RTTIME never fires): at SCHED_FIFO it
+    would take both CPUs. The same full config as realtime applies none of the deadline parts, says so once."""
+    cfg = RealtimeConfig(enabled=True, policy="fifo", priority=1, mlockall=True, gc="freeze", cpu_dma_latency_us=0, required=True)
+    assert lockstep_config(cfg) == RealtimeConfig(enabled=True, policy="other", priority=1, mlockall=False, gc="normal",
+                                                  cpu_dma_latency_us=None, required=True)  # fmt: skip
+    before = (os.sched_getscheduler(0), gc.isenabled(), gc.get_freeze_count())
+    with caplog.at_level("INFO", logger="brdct_hil.nodes.realtime"):
+        with apply_realtime(cfg, timing_mode="lockstep") as session:
+            assert os.sched_getscheduler(0) == os.SCHED_OTHER and not session.rt_active
+            assert (gc.isenabled(), gc.get_freeze_count()) == before[1:]
+            assert session.report.applied == [] and session.report.problems == []
+    lines = [r.getMessage() for r in caplog.records if r.name == "brdct_hil.nodes.realtime"]
+    assert len(lines) == 1 and lines[0].startswith("realtime: lockstep timing: a realtime priority, mlockall, cpu_dma_latency")
+    assert (os.sched_getscheduler(0), gc.isenabled(), gc.get_freeze_count()) == before
+
+
+def test_lockstep_still_refuses_a_missing_cpu_when_required():
+    cfg = RealtimeConfig(enabled=True, policy="fifo", cpus=[4096], required=True)
+    with pytest.raises(UserError, match=r"CPU \[4096\] not available"):
+        apply_realtime(cfg, timing_mode="lockstep")
 
 
 def test_no_such_cpu_is_one_line_or_an_error_when_required(caplog):

@@ -11,10 +11,12 @@ import csv
 import hashlib
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from brdct_hil import cli
 from brdct_hil.bus.codec import BusCodec
@@ -342,3 +344,11 @@ def test_realtime_default_runs_two_processes_and_shifts(tmp_path: Path) -> None:
         pytest.skip(f"host too slow: 6 of 6 two-process runs tripped RX_TIMEOUT ({res.controller['failure']})")
     assert res.controller["failure"] is None, res.controller["failure"]
     assert res.metrics["shift_started"] and res.metrics["locked_up"]
+    out = tmp_path / f"run{attempt}"
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) >= 2:  # softhil.yaml's realtime set-up names no CPU: each node its own (node_cpus)
+        ctrl_rt = yaml.safe_load((out / "softhil_config.yaml").read_text())["realtime"]
+        bench_rt = yaml.safe_load((out / "softhil_bench_config.yaml").read_text())["realtime"]
+        assert (ctrl_rt["cpus"], bench_rt["cpus"]) == ([cpus[-1]], [cpus[-2]])
+        assert f"affinity [{cpus[-1]}]" in res.controller["rx_stats"]["realtime"]["applied"]
+        assert f"affinity [{cpus[-2]}]" in res.ecu["rx_stats"]["realtime"]["applied"]

@@ -26,6 +26,10 @@ instead of entering a state with a wake-up latency (after a sleep then 86-96 us,
 about 35-50 %, README). It is system-wide and costs power; the request ends when the session
 closes or the process dies (a child forked without exec keeps it until it exits).
 
+Lockstep nodes (``timing.mode: lockstep``) apply only the affinity (:func:`lockstep_config`): a
+lockstep pair has no deadline and runs flat out, which at SCHED_FIFO
+would take both CPUs of a 2-CPU machine.
+
 The garbage collector: ``freeze`` moves everything allocated at start-up out of the collector's
 reach (``gc.freeze``) and disables automatic collection inside the loop;
 :meth:`RealtimeSession.safe_point` collects the youngest generation when a cycle has slack.
@@ -41,7 +45,7 @@ import signal
 import struct
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from brdct_hil.errors import UserError
@@ -50,7 +54,7 @@ LOG = logging.getLogger(__name__)
 
 from brdct_hil.bus.realtime_config import GC_MODES, POLICIES, RealtimeConfig  # noqa: E402 (the node config's section)
 
-__all__ = ["GC_MODES", "POLICIES", "RealtimeConfig", "RealtimeReport", "RealtimeSession", "apply_realtime"]
+__all__ = ["GC_MODES", "LOCKSTEP_SKIPS", "POLICIES", "RealtimeConfig", "RealtimeReport", "RealtimeSession", "apply_realtime", "lockstep_config"]
 
 
 @dataclass
@@ -244,11 +248,36 @@ def _fresh_rttime_count() -> None:
     LOG.debug("realtime: no voluntary context switch in 5 sleeps; the RLIMIT_RTTIME count may be stale")
 
 
-def apply_realtime(cfg: RealtimeConfig) -> RealtimeSession:
-    """Apply ``cfg`` to this process; UserError when ``required`` and a part is refused."""
+#: What a lockstep node leaves out of its set-up: the parts that serve deadlines (see :func:`apply_realtime`).
+LOCKSTEP_SKIPS = ("a realtime priority", "mlockall", "cpu_dma_latency", "the frozen garbage collector")
+
+
+def lockstep_config(cfg: RealtimeConfig) -> RealtimeConfig:
+    """``cfg`` as a lockstep node applies it: SCHED_OTHER, no ``mlockall``, no PM QoS request, the normal GC.
+
+    Lockstep has no deadline to meet: a node waits for its peer's frame and answers at once, so
+    the pair takes a whole CPU each for as long as the run lasts, blocking between every frame --
+    at SCHED_FIFO, which RLIMIT_RTTIME never stops (it counts only time without blocking), two
+    such nodes would leave the rest of a 2-CPU machine the kernel's 5 % RT throttling share.
+    The frozen collector collects only at the realtime loop's safe points, which a lockstep loop
+    has not (its cyclic garbage would grow for as long as it runs). The affinity still applies
+    (harmless, and a refused CPU is still an error with ``required: true``)."""
+    return replace(cfg, policy="other", mlockall=False, cpu_dma_latency_us=None, gc="normal")
+
+
+def apply_realtime(cfg: RealtimeConfig, *, timing_mode: str = "realtime") -> RealtimeSession:
+    """Apply ``cfg`` to this process; UserError when ``required`` and a part is refused.
+
+    ``timing_mode`` is the node's ``timing.mode``: ``lockstep`` applies :func:`lockstep_config`
+    (one info line when that leaves something out)."""
     report = RealtimeReport()
     if not cfg.enabled:
         return RealtimeSession(cfg, report, rt_active=False)
+    if timing_mode == "lockstep":
+        reduced = lockstep_config(cfg)
+        if reduced != cfg:
+            LOG.info("realtime: lockstep timing: %s not applied (no deadlines; a lockstep pair runs flat out)", ", ".join(LOCKSTEP_SKIPS))
+        cfg = reduced
     affinity_before: set[int] | None = None
     if cfg.cpus:
         available = os.sched_getaffinity(0)
