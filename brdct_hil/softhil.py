@@ -17,7 +17,8 @@ scored like ``simulate``:
   each with its own interpreter (as two ECUs on a bench), on a loopback multicast group and
   port drawn per run (so concurrent runs never hear each other), from a resolved copy of the
   config written to ``DIR/softhil_config.yaml``. In realtime each node applies the config's
-  realtime set-up (``config/softhil.yaml``: SCHED_FIFO 80, mlockall, GC frozen; not required) on
+  realtime set-up (``config/softhil.yaml``: SCHED_FIFO 80, mlockall, GC frozen, the system-wide
+  ``cpu_dma_latency`` request at 0 for the run; not required; refused parts: one warning per node) on
   a CPU of its own (:func:`node_cpus`; the bench reads ``DIR/softhil_bench_config.yaml``, the
   same but its CPU). README "Realtime service" has the measurements.
 
@@ -244,8 +245,9 @@ def _threaded_realtime(svc: Any, ecu: Any, stop: StopFlag, ecu_stop: StopFlag) -
 
 def _write_run_config(node: NodeConfig, out: Path, name: str = "softhil_config.yaml") -> Path:
     """``DIR/softhil_config.yaml``: the node config of this run, resolved (what the two processes
-    read; ``brdct-hil replay DIR/runlog.blf --config DIR/softhil_config.yaml`` re-runs with it).
-    A realtime run with pinned nodes (:func:`node_cpus`) gives the bench ``softhil_bench_config.yaml``."""
+    read, or the controller's alone when the nodes are pinned (:func:`node_cpus`: the bench then reads
+    ``softhil_bench_config.yaml``, the same but its CPU); ``brdct-hil replay DIR/runlog.blf --config
+    DIR/softhil_config.yaml`` re-runs with it)."""
     cfg_path = out / name
     cfg_path.write_text(
         "# resolved by brdct-hil softhil for this run (absolute paths, the run's own bus channel)\n"
@@ -274,6 +276,12 @@ def node_cpus(node: NodeConfig, available: Sequence[int] | None = None) -> tuple
 
 def _run_processes(node: NodeConfig, out: Path, stop: StopFlag, timeout_s: float, inject: Sequence[str] = ()) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
     pinned = node_cpus(node)
+    rt = node.realtime
+    if pinned is None and node.timing.mode == "realtime" and rt.enabled and rt.policy != "other":
+        shared = rt.cpus or sorted(os.sched_getaffinity(0))
+        LOG.warning("realtime set-up: both soft-HIL nodes run at SCHED_%s on CPU %s (%s): they share %s",
+                    rt.policy.upper(), shared, "realtime.cpus names them" if rt.cpus else "the only one this process may use",
+                    "them (cpus: [] gives each its own)" if rt.cpus else "it")  # fmt: skip
     if pinned is None:
         cfg_path = ecu_cfg_path = _write_run_config(node, out)  # what both processes read
     else:  # the controller's config is the run's (softhil_config.yaml); the bench's differs in its CPU only
@@ -301,6 +309,10 @@ def _run_processes(node: NodeConfig, out: Path, stop: StopFlag, timeout_s: float
                 why = f"did not finish within {timeout_s:g} s ({why})"
             raise UserError(f"softhil: brdct-hil {name} failed: {why}")
     ctrl, ecu = (_node_result(out / f, name) for f, name in (("ctrl_result.json", "run"), ("ecu_result.json", "sim-ecu")))
+    for name, res, err in (("controller", ctrl, errs["run"]), ("bench", ecu, errs["sim-ecu"])):
+        problems = ((res.get("rx_stats") or {}).get("realtime") or {}).get("problems")
+        if problems:  # each node logged them to its stderr file only: the user of softhil hears of it here
+            LOG.warning("realtime set-up of the %s not fully applied: %s (%s)", name, "; ".join(problems), err.name)
     return ctrl, ecu, {"controller": ctrl.get("timing"), "ecu": ecu.get("timing")}
 
 

@@ -68,8 +68,9 @@ ecu:                          # virtual bench ECU
   preload_force2_n: 0.0       #   clamp_force_n, open_force_n); softhil sets them from the controller config
 
 realtime:                     # process set-up at start of `run` / `sim-ecu` / realtime softhil (brdct_hil/nodes/realtime.py)
-  enabled: true               # on: a realtime soft-HIL without it completed 0 of 5 shifts here (GC pauses and CFS
-                              # stalls of 20-90 ms tripped the RX timeouts), with it 20 of 20 (README: realtime).
+  enabled: true               # on: a realtime soft-HIL without it completed 0 of 5 shifts in one batch here (GC pauses
+                              # and CFS stalls of 20-100 ms tripped the RX timeouts), 5 of 5 in another with 3-109
+                              # overruns; with it 28 of 28, overruns 0-3 pinned with cpu_dma_latency (README: realtime).
                               # Lockstep applies only cpus (no deadlines; a lockstep pair runs flat out)
   policy: fifo                # fifo | rr | other. Without root / CAP_SYS_NICE: one warning line, SCHED_OTHER
   priority: 80                # 1..99 (fifo/rr)

@@ -326,8 +326,9 @@ def test_interface_auto_picks_one_interpreter_per_realtime_node() -> None:
 @pytest.mark.slow
 def test_realtime_default_runs_two_processes_and_shifts(tmp_path: Path) -> None:
     """``mode="realtime"`` with the default interface: two processes on loopback udp_multicast;
-    the shift completes and locks up, every frame is logged. Both nodes run at SCHED_OTHER on a
-    shared machine: a run in which a node was descheduled past the 10 ms freshness bound trips
+    the shift completes and locks up, every frame is logged, each node on a CPU of its own with the
+    realtime set-up of config/softhil.yaml (SCHED_OTHER where not permitted), on a shared machine: a
+    run in which a node was descheduled past the 10 ms freshness bound trips
     RX_TIMEOUT (as it must) and is repeated, at most five times (2026-12-16's slower host: about 1 run
     in 2 tripped, old code and new alike); any other failure fails at once."""
     from brdct_hil.bus.contract import FaultBit
