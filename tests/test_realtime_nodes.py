@@ -7,6 +7,7 @@ Nothing here raises the priority: refusals are provoked with a CPU that does not
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -19,6 +20,7 @@ import yaml
 
 from brdct_hil.bus.contract import FaultBit
 from brdct_hil.bus.interfaces import load_node_config, node_config_to_mapping, open_bus
+from brdct_hil.bus.timing import StopFlag
 from brdct_hil.errors import ConfigError
 from brdct_hil.nodes.realtime import RealtimeConfig, apply_realtime
 from brdct_hil.params import CONFIG_DIR
@@ -113,3 +115,59 @@ def test_issue13_runaway_cycle_is_a_deadline_fault_with_its_reason(tmp_path: Pat
                 assert stats["runaway"] == svc.realtime_fault
     finally:
         bus.shutdown()
+
+
+class _FakeNode:
+    """Stands in for a node process in ``softhil._run_processes``: writes its result file, exits 0."""
+
+    problems: dict[str, list[str]] = {}
+
+    def __init__(self, args: list[str], **_kw: object) -> None:
+        self.args, self.returncode = args, 0
+        out = Path(args[args.index("--json-result") + 1])
+        node = "controller" if "run" in args else "bench"
+        realtime = {"applied": ["gc freeze"], "problems": self.problems.get(node, [])}
+        out.write_text(json.dumps({"rx_stats": {"realtime": realtime}, "timing": None}), encoding="utf-8")
+
+    def poll(self) -> int:
+        return 0
+
+    def wait(self, *_a: object) -> int:
+        return 0
+
+
+@pytest.mark.parametrize("cpus, affinity, shared", [([], [0, 1], None), ([1], [0, 1], "[1]"), ([], [0], "[0]")])
+def test_realtime_softhil_says_when_both_nodes_share_cpus(tmp_path: Path, monkeypatch, caplog, cpus, affinity, shared) -> None:  # type: ignore[no-untyped-def]
+    """A configured ``cpus`` list (both nodes apply it) or a process allowed one CPU: both nodes on the same CPUs at
+    SCHED_FIFO, which the realtime soft-HIL measured as the bad set-up -- a warning says so; none when each has its own."""
+    import brdct_hil.softhil as sh
+
+    monkeypatch.setattr(sh.subprocess, "Popen", _FakeNode)
+    monkeypatch.setattr(sh.os, "sched_getaffinity", lambda _pid: set(affinity))
+    monkeypatch.setattr(_FakeNode, "problems", {})
+    node = load_node_config()
+    node = replace(node, timing=replace(node.timing, mode="realtime"), realtime=replace(node.realtime, cpus=cpus))
+    with caplog.at_level("WARNING", logger="brdct_hil.softhil"):
+        sh._run_processes(node, tmp_path, StopFlag(), 10.0)
+    lines = [r.getMessage() for r in caplog.records if "share" in r.getMessage()]
+    if shared is None:
+        assert lines == [] and (tmp_path / "softhil_bench_config.yaml").is_file()
+    else:
+        assert len(lines) == 1 and f"both soft-HIL nodes run at SCHED_FIFO on CPU {shared}" in lines[0], lines
+        assert not (tmp_path / "softhil_bench_config.yaml").exists()
+
+
+def test_realtime_softhil_repeats_each_nodes_refused_set_up(tmp_path: Path, monkeypatch, caplog) -> None:  # type: ignore[no-untyped-def]
+    """The nodes log a refused part to their stderr files only; softhil says it once per node, with the file."""
+    import brdct_hil.softhil as sh
+
+    monkeypatch.setattr(sh.subprocess, "Popen", _FakeNode)
+    refused = {"controller": ["SCHED_FIFO 80 not permitted (needs root or CAP_SYS_NICE)", "mlockall refused: x"], "bench": []}
+    monkeypatch.setattr(_FakeNode, "problems", refused)
+    node = load_node_config()
+    node = replace(node, timing=replace(node.timing, mode="realtime"))
+    with caplog.at_level("WARNING", logger="brdct_hil.softhil"):
+        sh._run_processes(node, tmp_path, StopFlag(), 10.0)
+    lines = [r.getMessage() for r in caplog.records if "not fully applied" in r.getMessage()]
+    assert lines == ["realtime set-up of the controller not fully applied: SCHED_FIFO 80 not permitted (needs root or "
+                     "CAP_SYS_NICE); mlockall refused: x (run.stderr.txt)"]  # fmt: skip
