@@ -233,6 +233,9 @@ class ControllerService(BusNode):
         self._owed = 0  # deadline fallbacks since the last complete set (each stood in for one set)
         self._fallback_mono = 0.0  # when the last one started (monotonic)
         self._set_counter: int | None = None  # counter of the last complete set
+        self._trig_counter = 0  # counter of the set that makes the next cycle due (with _set_mono)
+        self._anchor: tuple[int, float, int] | None = None  # the last triggered cycle's set: counter, arrival, ticker n after it
+        self.lost_periods = 0  # bench periods with neither a set nor a fallback of their own (see _uncovered)
         self.late_sets = 0  # realtime: complete sets that started no cycle (a period a cycle already ran for)
         self.late_window_s = 0.9 * max(0.0, self.dt - node.timing.fallback_s)  # see _set_done
         self._set_mono: float | None = None  # monotonic time the last frame of the set was received
@@ -374,6 +377,7 @@ class ControllerService(BusNode):
             return
         self._owed = 0
         if self._set_mono is None:
+            self._trig_counter = counter
             self._set_complete(stamp, arrival_mono)
 
     def _note_set_frame(self) -> bool:
@@ -744,6 +748,7 @@ class ControllerService(BusNode):
         self._set_mono = self._set_counter = None
         self._set_arrival = -math.inf  # (no triggered set yet)
         self._owed = 0
+        self._anchor = None
 
     def _rt_running(self) -> bool:
         return not self.done and not self.stop
@@ -758,7 +763,13 @@ class ControllerService(BusNode):
     def _rt_tick(self, ticker: DeadlineTicker) -> int:
         self._triggered = triggered = self._cycle_due()
         if triggered:
-            return ticker.trigger(self._set_arrival, self.node.timing.fallback_s)
+            lost = self._uncovered(ticker)
+            if lost:
+                self.lost_periods += lost
+                ticker.skip(lost)
+            n = ticker.trigger(self._set_arrival, self.node.timing.fallback_s)
+            self._anchor = (self._trig_counter, self._set_arrival, ticker.n)
+            return n
         self.fallbacks += self.node.timing.trigger == "sensor_set" and self.k >= 0
         self._fallback_mono = self.clock()
         skipped = ticker.skipped
@@ -766,6 +777,25 @@ class ControllerService(BusNode):
         # this fallback, and every deadline it skipped (a late wake: those periods are counted in n), stands in for a set
         self._owed = min(self._owed + 1 + ticker.skipped - skipped, COUNTER_MODULO)
         return n
+
+    def _uncovered(self, ticker: DeadlineTicker) -> int:
+        """Bench periods between the last triggered cycle's set and this one that no cycle stood for.
+
+        A set lost after a late one: set k came more than ``1 ms - fallback_s`` late (its late arrival
+        re-anchored the fallback deadline), set k + 1 was lost, and set k + 2 completed before period k + 1's
+        fallback deadline -- one cycle would cover two periods and the core's count fall a period behind the
+        clock for good. Those periods count as skipped deadlines (no core step of their own, as after a late
+        wake). Both the counters and the arrival times must say the periods passed: the counter gap alone
+        would count the periods of a bench counter jump that lost no time (a restart), the time alone a
+        set's jitter. ``min`` of the two, minus the cycles that ran since (fallbacks, skipped deadlines)."""
+        anchor = self._anchor
+        if anchor is None:
+            return 0
+        counter, arrival, n_after = anchor
+        ran = ticker.n - n_after  # cycles and skipped deadlines since that set's cycle
+        by_counter = counter_delta(self._trig_counter, counter) - 1 - ran
+        by_time = round((self._set_arrival - arrival) / self.dt) - 1 - ran
+        return max(0, min(by_counter, by_time))
 
     def _rt_cycle(self, n: int, now_s: float) -> None:
         self.cycle(n * self.dt, n, now_s)
@@ -807,6 +837,7 @@ class ControllerService(BusNode):
         if ts is None:
             return None
         return {**ts, "trigger": self.node.timing.trigger, "fallbacks": self.fallbacks, "late_sets": self.late_sets,
+                "lost_periods": self.lost_periods,
                 "rx_tx_us": percentiles([v * 1e6 for v in self._rx_tx], TAIL_QS),
                 "rx_tx_kernel_us": percentiles([v * 1e6 for v in self._rx_tx_kernel], TAIL_QS)}  # fmt: skip
 

@@ -318,18 +318,38 @@ def test_a_fallback_inside_a_set_does_not_lock_onto_the_sets(tmp_path: Path, ctr
     assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
 
 
-@pytest.mark.xfail(strict=True, reason="known, not fixed: a lost set after a late one gets no core step of its own")
 @pytest.mark.parametrize("fallback_s, late_ms", [(None, 0.6), (0.0009, 0.3)])
-def test_a_set_lost_after_a_late_one_gets_no_core_step_of_its_own(tmp_path: Path, ctrl_cfg, fallback_s, late_ms: float) -> None:  # type: ignore[no-untyped-def]
+def test_a_set_lost_after_a_late_one_is_a_skipped_period(tmp_path: Path, ctrl_cfg, fallback_s, late_ms: float) -> None:  # type: ignore[no-untyped-def]
     """Set k late by more than 1 ms - fallback_s, set k + 1 lost: set k + 2 completes before period k + 1's fallback
-    deadline, and one core step covers two periods: the core's time falls a period behind the plant's for good,
-    uncounted (found by a review). A catch-up (the lost periods' core steps first) was built and reverted: it also
-    stepped periods that never were (a bench counter jump) and let the TX gate's rate limit act several times in
-    one period (README)."""
+    deadline, and one core step covered two periods: the core's time fell a period behind the plant's for good,
+    uncounted (found by a review; a strict xfail until 2026-12-16). Now the period no cycle stood for is a skipped
+    deadline (``lost_periods``), as after a late wake: no core step of its own. A catch-up (the lost periods' core
+    steps first) was built and reverted before: it also stepped periods that never were (a bench counter jump)
+    and let the TX gate's rate limit act several times in one period."""
+    from brdct_hil.bus.contract import FaultBit
+
     events = range(103, 200, 10)  # never a BENCH_STATUS period (k % 10 == 0)
     late = {k: late_ms for k in events}
     svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, late_ms=late, fallback_s=fallback_s, lost=frozenset(k + 1 for k in events))
+    t = svc.timing()
+    assert t is not None and t["lost_periods"] == svc.lost_periods == len(events)
+    assert t["skipped"] >= len(events)
+    sends = [ts for ts, m in svc.bus.sent if m.arbitration_id == svc.codec.frame_id("CTRL_CMD")]
+    assert abs(len(sends) - (elapsed_s / 0.001 - len(events))) <= 3, len(sends)  # no core step for a lost period
+    assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
     assert abs(svc.k - elapsed_s / 0.001) <= 3, (svc.k, elapsed_s)  # one core step per period of time
+
+
+@pytest.mark.parametrize("jump, late_ms, lost, expect", [
+    ({150: 5}, {}, frozenset(), 0),  # a bench counter jump that lost no time (a restart): no period skipped
+    ({150: 15}, {}, frozenset(), 0),
+    ({152: 4}, {150: 0.6}, frozenset({151}), 1),  # a lost set after a late one, then a jump: the one period time shows
+    ({}, {150: 0.6}, frozenset({151, 152}), 1),  # two lost after a late one: a fallback stood for one of them
+])
+def test_a_skipped_period_needs_both_the_counters_and_the_time(tmp_path: Path, ctrl_cfg, jump, late_ms, lost, expect) -> None:  # type: ignore[no-untyped-def]
+    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, late_ms=late_ms, lost=lost, jump=jump)
+    assert svc.lost_periods == expect
+    assert abs(svc.k - elapsed_s / 0.001) <= 1.5, (svc.k, elapsed_s)
 
 
 _DISTURBED = {  # name: (_scripted_run arguments, most fallbacks expected, most core steps off the clock)
@@ -363,6 +383,7 @@ def test_disturbed_sets_give_one_cycle_per_period(tmp_path: Path, ctrl_cfg, case
     t = svc.timing()
     assert t is not None and t["fallbacks"] <= most, (t["fallbacks"], most)
     assert abs(svc.k - elapsed_s / 0.001) <= off, (svc.k, elapsed_s)  # one core step per period of time
+    assert t["lost_periods"] == 0  # a fallback or a late set stood for every period
     sends = [ts for ts, m in svc.bus.sent if m.arbitration_id == svc.codec.frame_id("CTRL_CMD") and 100.09 < ts < 100.28]  # FakeClock starts at 100 s
     gaps = [b - a for a, b in zip(sends, sends[1:])]
     assert min(gaps) >= 5e-5, [(round(a, 5), round(b - a, 5)) for a, b in zip(sends, sends[1:]) if b - a < 5e-5]  # (0.0-0.05 ms before)

@@ -169,6 +169,12 @@ class DeadlineTicker:
             late = now - self.deadline
         return self._start(now, late)
 
+    def skip(self, periods: int) -> None:
+        """``periods`` deadlines passed without a cycle of their own (counted in ``skipped``; the next cycle's
+        index is that much further on), as :meth:`tick` does for a late wake."""
+        self.skipped += periods
+        self.n += periods
+
     def trigger(self, t_event: float, slack_s: float) -> int:
         """Start cycle ``n`` on an event at ``t_event`` (the sensor set arrived): lateness is now - ``t_event``.
 
