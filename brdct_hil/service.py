@@ -96,6 +96,13 @@ _PENDING_SETS = 4
 #: wire, so queued sets come further apart: there one counts as a period of its own unless a fallback stood in for it.
 _QUEUED_S = 7e-5
 
+#: Realtime: the on-time phase of the bench's sets (``ControllerService._uncovered``) may move later by this fraction
+#: of a period per triggered cycle (a lasting shift of the bench's phase, the two clocks' drift: 1e-3 follows a
+#: 0.7 ms shift within 0.7 s; crystal drift is ~1e-4 of a period per second) ...
+_PHASE_CREEP = 1e-3
+#: ... and a set earlier than the phase by up to this fraction of a period (jitter of the earliest) keeps its index.
+_PHASE_EARLY = 0.1
+
 
 #: Lockstep: how often the lost-frame and silent-bench checks run while frames keep arriving [s].
 _PEER_CHECK_S = 0.05
@@ -235,6 +242,9 @@ class ControllerService(BusNode):
         self._set_counter: int | None = None  # counter of the last complete set
         self._trig_counter = 0  # counter of the set that makes the next cycle due (with _set_mono)
         self._anchor: tuple[int, float, int] | None = None  # the last triggered cycle's set: counter, arrival, ticker n after it
+        self._phase = math.inf  # on-time arrival of the set of cycle index 0 [s, monotonic]: see _uncovered
+        self._status_block = -1  # k // status_every of the last CTRL_STATUS sent
+        self._peer_block = -1  # n // 100 of the last peer check
         self.lost_periods = 0  # bench periods with neither a set nor a fallback of their own (see _uncovered)
         self.late_sets = 0  # realtime: complete sets that started no cycle (a period a cycle already ran for)
         self.late_window_s = 0.9 * max(0.0, self.dt - node.timing.fallback_s)  # see _set_done
@@ -528,7 +538,9 @@ class ControllerService(BusNode):
 
     def transmit(self, k: int, cmd: Command) -> None:
         self.phase = cmd.phase
-        if k % self.status_every == 0:
+        block = k // self.status_every
+        if block != self._status_block:  # (not k % status_every == 0: a skipped index -- a late wake, a lost
+            self._status_block = block   # period -- must not skip the heartbeat, the bench times out on it)
             self._send_status(k)
         mode = (CtrlMode.LOCKSTEP if self.lockstep else CtrlMode.ARMED) if self._live else CtrlMode.SAFE
         counter = counter_of(k) if self.lockstep else self.encoder.next_counter("CTRL_CMD")
@@ -749,6 +761,7 @@ class ControllerService(BusNode):
         self._set_arrival = -math.inf  # (no triggered set yet)
         self._owed = 0
         self._anchor = None
+        self._phase = math.inf
 
     def _rt_running(self) -> bool:
         return not self.done and not self.stop
@@ -769,6 +782,9 @@ class ControllerService(BusNode):
                 ticker.skip(lost)
             n = ticker.trigger(self._set_arrival, self.node.timing.fallback_s)
             self._anchor = (self._trig_counter, self._set_arrival, ticker.n)
+            # the on-time phase: sets are never early, so the earliest (arrival - index period) seen; it may move
+            # later by PHASE_CREEP of a period per triggered cycle (a lasting shift of the bench's phase, clock drift)
+            self._phase = min(self._phase + _PHASE_CREEP * self.dt, self._set_arrival - n * self.dt)
             return n
         self.fallbacks += self.node.timing.trigger == "sensor_set" and self.k >= 0
         self._fallback_mono = self.clock()
@@ -785,16 +801,22 @@ class ControllerService(BusNode):
         re-anchored the fallback deadline), set k + 1 was lost, and set k + 2 completed before period k + 1's
         fallback deadline -- one cycle would cover two periods and the core's count fall a period behind the
         clock for good. Those periods count as skipped deadlines (no core step of their own, as after a late
-        wake). Both the counters and the arrival times must say the periods passed: the counter gap alone
-        would count the periods of a bench counter jump that lost no time (a restart), the time alone a
-        set's jitter. ``min`` of the two, minus the cycles that ran since (fallbacks, skipped deadlines)."""
+        wake). Both the counters and the arrival times must say the periods passed (``min`` of the two): the
+        counter gap alone would count the periods of a bench counter jump that lost no time (a restart), the
+        time alone a late set.
+
+        * by the counters: the counter gap to the last triggered cycle's set, less the cycle indices used since
+          (its own, fallbacks, skipped deadlines);
+        * by the time: the index this set's arrival has on the on-time phase (``_phase``: sets are never early,
+          so lateness up to ``1 - PHASE_EARLY`` of a period keeps a set on its index), less the next index. Not
+          from the last set's own arrival: a late set there counted a period too many after a +1 counter jump,
+          and a late one here too few (a review: both at the shipped and at a 0.9 ms ``fallback_s``)."""
         anchor = self._anchor
-        if anchor is None:
+        if anchor is None or not math.isfinite(self._phase):
             return 0
-        counter, arrival, n_after = anchor
-        ran = ticker.n - n_after  # cycles and skipped deadlines since that set's cycle
-        by_counter = counter_delta(self._trig_counter, counter) - 1 - ran
-        by_time = round((self._set_arrival - arrival) / self.dt) - 1 - ran
+        counter, _arrival, n_after = anchor
+        by_counter = counter_delta(self._trig_counter, counter) - 1 - (ticker.n - n_after)
+        by_time = math.floor((self._set_arrival - self._phase) / self.dt + _PHASE_EARLY) - ticker.n
         return max(0, min(by_counter, by_time))
 
     def _rt_cycle(self, n: int, now_s: float) -> None:
@@ -805,7 +827,8 @@ class ControllerService(BusNode):
         max_d = self.node.service.max_duration_s
         if max_d is not None and n * self.dt >= max_d:
             self._end("max_duration_s reached")
-        if n % 100 == 0:
+        if n // 100 != self._peer_block:  # every 100 cycle indices, skipped ones included
+            self._peer_block = n // 100
             self._check_peer()
         return False
 

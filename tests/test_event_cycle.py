@@ -340,16 +340,44 @@ def test_a_set_lost_after_a_late_one_is_a_skipped_period(tmp_path: Path, ctrl_cf
     assert abs(svc.k - elapsed_s / 0.001) <= 3, (svc.k, elapsed_s)  # one core step per period of time
 
 
-@pytest.mark.parametrize("jump, late_ms, lost, expect", [
-    ({150: 5}, {}, frozenset(), 0),  # a bench counter jump that lost no time (a restart): no period skipped
-    ({150: 15}, {}, frozenset(), 0),
-    ({152: 4}, {150: 0.6}, frozenset({151}), 1),  # a lost set after a late one, then a jump: the one period time shows
-    ({}, {150: 0.6}, frozenset({151, 152}), 1),  # two lost after a late one: a fallback stood for one of them
-])
-def test_a_skipped_period_needs_both_the_counters_and_the_time(tmp_path: Path, ctrl_cfg, jump, late_ms, lost, expect) -> None:  # type: ignore[no-untyped-def]
-    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, late_ms=late_ms, lost=lost, jump=jump)
+_EVERY_10 = range(103, 200, 10)
+_SKIP_CASES = {  # name: (_scripted_run arguments, lost periods expected)
+    "a counter jump that lost no time (a restart)": (dict(jump={150: 5}), 0),
+    "a jump of 15": (dict(jump={150: 15}), 0),
+    "a +1 jump (E2E accepts it) of late sets": (dict(late_ms={149: 0.6, 150: 0.7}, jump={150: 1}), 0),
+    "a +1 jump in a lasting 0.7 ms phase shift": (dict(late_ms={k: 0.7 for k in range(149, 300)}, jump={150: 1}), 0),
+    "fallback 0.9 ms: a +4 jump, then a late set": (dict(fallback_s=0.0009, jump={150: 4}, late_ms={151: 0.6}), 0),
+    "jitter up to 0.45 ms": (dict(late_ms={k: 0.45 * ((k * 7) % 3) / 2 for k in range(100, 300)}), 0),
+    "a lost set after a late one, then a jump": (dict(late_ms={150: 0.6}, lost=frozenset({151}), jump={152: 4}), 1),
+    "two lost after a late one (a fallback stood for one)": (dict(late_ms={150: 0.6}, lost=frozenset({151, 152})), 1),
+    # the last triggered set late itself: measured from its arrival these were missed (a review)
+    "fallback 0.9 ms: 0.6 ms late, the next lost, x10": (dict(fallback_s=0.0009, late_ms={k: 0.6 for k in _EVERY_10},
+                                                              lost=frozenset(k + 1 for k in _EVERY_10)), 10),  # fmt: skip
+    "fallback 0.9 ms: 0.8 ms late, the next lost, x10": (dict(fallback_s=0.0009, late_ms={k: 0.8 for k in _EVERY_10},
+                                                              lost=frozenset(k + 1 for k in _EVERY_10)), 10),  # fmt: skip
+    "0.45 then 0.6 ms late, the next lost, x10": (dict(late_ms={**{k - 1: 0.45 for k in _EVERY_10}, **{k: 0.6 for k in _EVERY_10}},
+                                                       lost=frozenset(k + 1 for k in _EVERY_10)), 10),  # fmt: skip
+}
+
+
+@pytest.mark.parametrize("case", list(_SKIP_CASES))
+def test_a_skipped_period_needs_both_the_counters_and_the_time(tmp_path: Path, ctrl_cfg, case: str) -> None:  # type: ignore[no-untyped-def]
+    """Counted when the counters and the arrival time on the sets' on-time phase both say the period passed."""
+    kw, expect = _SKIP_CASES[case]
+    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, **{"late_ms": {}, **kw})  # type: ignore[arg-type]
     assert svc.lost_periods == expect
     assert abs(svc.k - elapsed_s / 0.001) <= 1.5, (svc.k, elapsed_s)
+
+
+def test_a_skipped_index_skips_no_heartbeat(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """A lost period skips a cycle index; when it is the 10th (CTRL_STATUS on k % 10 == 0) the heartbeat went
+    missing: a late set and a lost one every 10 periods sent no CTRL_STATUS for 195 ms (the bench's heartbeat
+    timeout is 50 ms; a review). The status goes out when k enters a new block of 10."""
+    events = range(108, 290, 10)
+    svc, _ = _scripted_run(tmp_path, ctrl_cfg, late_ms={k: 0.6 for k in events}, lost=frozenset(k + 1 for k in events))
+    assert svc.lost_periods == len(events)
+    ts = [t for t, m in svc.bus.sent if m.arbitration_id == svc.codec.frame_id("CTRL_STATUS")]
+    assert max(b - a for a, b in zip(ts, ts[1:])) < 0.0115
 
 
 _DISTURBED = {  # name: (_scripted_run arguments, most fallbacks expected, most core steps off the clock)
