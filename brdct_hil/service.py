@@ -96,10 +96,11 @@ _PENDING_SETS = 4
 #: wire, so queued sets come further apart: there one counts as a period of its own unless a fallback stood in for it.
 _QUEUED_S = 7e-5
 
-#: Realtime: the on-time phase of the bench's sets (``ControllerService._uncovered``) may move later by this fraction
-#: of a period per triggered cycle (a lasting shift of the bench's phase, the two clocks' drift: 1e-3 follows a
-#: 0.7 ms shift within 0.7 s; crystal drift is ~1e-4 of a period per second) ...
-_PHASE_CREEP = 1e-3
+#: Realtime: the on-time phase of the bench's sets (``ControllerService._uncovered``) moves by at most this fraction
+#: of a period per triggered cycle, later (a lasting shift of the bench's phase: 1e-2 follows 0.7 ms within 70 ms)
+#: and earlier (one early set moves it 10 us, a bench clock 1 % fast is followed; crystals drift ~1e-4). Faster
+#: than 1e-3: a lasting shift of 0.9-0.95 period then a counter jump was a false skip for 50-90 ms (a review) ...
+_PHASE_CREEP = 1e-2
 #: ... and a set earlier than the phase by up to this fraction of a period (jitter of the earliest) keeps its index.
 _PHASE_EARLY = 0.1
 
@@ -243,7 +244,7 @@ class ControllerService(BusNode):
         self._trig_counter = 0  # counter of the set that makes the next cycle due (with _set_mono)
         self._anchor: tuple[int, float, int] | None = None  # the last triggered cycle's set: counter, arrival, ticker n after it
         self._phase = math.inf  # on-time arrival of the set of cycle index 0 [s, monotonic]: see _uncovered
-        self._status_block = -1  # k // status_every of the last CTRL_STATUS sent
+        self._status_block: int | None = None  # k // status_every of the last CTRL_STATUS sent (None: none yet)
         self._peer_block = -1  # n // 100 of the last peer check
         self.lost_periods = 0  # bench periods with neither a set nor a fallback of their own (see _uncovered)
         self.late_sets = 0  # realtime: complete sets that started no cycle (a period a cycle already ran for)
@@ -538,9 +539,9 @@ class ControllerService(BusNode):
 
     def transmit(self, k: int, cmd: Command) -> None:
         self.phase = cmd.phase
-        block = k // self.status_every
-        if block != self._status_block:  # (not k % status_every == 0: a skipped index -- a late wake, a lost
-            self._status_block = block   # period -- must not skip the heartbeat, the bench times out on it)
+        block = k // self.status_every  # (not k % status_every == 0 alone: a skipped index -- a late wake, a lost
+        if block != self._status_block if self._status_block is not None else k % self.status_every == 0:
+            self._status_block = block  # period -- must not skip the heartbeat: the bench times out on it)
             self._send_status(k)
         mode = (CtrlMode.LOCKSTEP if self.lockstep else CtrlMode.ARMED) if self._live else CtrlMode.SAFE
         counter = counter_of(k) if self.lockstep else self.encoder.next_counter("CTRL_CMD")
@@ -783,8 +784,11 @@ class ControllerService(BusNode):
             n = ticker.trigger(self._set_arrival, self.node.timing.fallback_s)
             self._anchor = (self._trig_counter, self._set_arrival, ticker.n)
             # the on-time phase: sets are never early, so the earliest (arrival - index period) seen; it may move
-            # later by PHASE_CREEP of a period per triggered cycle (a lasting shift of the bench's phase, clock drift)
-            self._phase = min(self._phase + _PHASE_CREEP * self.dt, self._set_arrival - n * self.dt)
+            # later by PHASE_CREEP of a period per triggered cycle (a lasting shift of the bench's phase, clock drift),
+            # and earlier by at most PHASE_CREEP of a period per cycle unless it is the first (an early outlier)
+            p = self._set_arrival - n * self.dt
+            ph = self._phase
+            self._phase = p if not math.isfinite(ph) else min(ph + _PHASE_CREEP * self.dt, max(p, ph - _PHASE_CREEP * self.dt))
             return n
         self.fallbacks += self.node.timing.trigger == "sensor_set" and self.k >= 0
         self._fallback_mono = self.clock()

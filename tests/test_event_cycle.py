@@ -357,6 +357,13 @@ _SKIP_CASES = {  # name: (_scripted_run arguments, lost periods expected)
                                                               lost=frozenset(k + 1 for k in _EVERY_10)), 10),  # fmt: skip
     "0.45 then 0.6 ms late, the next lost, x10": (dict(late_ms={**{k - 1: 0.45 for k in _EVERY_10}, **{k: 0.6 for k in _EVERY_10}},
                                                        lost=frozenset(k + 1 for k in _EVERY_10)), 10),  # fmt: skip
+    # a second review: the phase followed a lasting shift at 1e-3 of a period per cycle and an early set at once
+    "a lasting 0.92 ms shift, a +1 jump 20 sets on": (dict(late_ms={k: 0.92 for k in range(150, 300)}, jump={170: 1}), 0),
+    "a bench stall, a lasting 0.93 ms shift, a +1 jump": (dict(stalled=frozenset({103, 104}), late_ms={k: 0.93 for k in range(105, 300)},
+                                                                jump={120: 1}), 0),  # fmt: skip
+    "one set 0.3 ms early, then a +1 jump of late sets": (dict(late_ms={140: -0.3, 149: 0.6, 150: 0.7}, jump={150: 1}), 0),
+    "never on time (0.6 ms late), a lost set after one 1.2 late": (dict(late_ms={**{k: 0.6 for k in range(0, 300)}, 200: 1.2},
+                                                                        lost=frozenset({201})), 1),  # fmt: skip
 }
 
 
