@@ -86,7 +86,8 @@ def format_timing(name: str, t: dict[str, Any] | None) -> str | None:
     )
     if t.get("rx_tx_us"):  # the controller: trigger, deadline fallbacks, cycle work and rx -> tx latency
         w, rt = t["work_us"], t["rx_tx_us"]
-        line += (f"; trigger {t['trigger']} ({t['triggered']} by the set, {t['fallbacks']} deadline fallbacks), "
+        lost = f", {t['lost_periods']} lost periods" if t.get("lost_periods") else ""  # (a set lost after a late one)
+        line += (f"; trigger {t['trigger']} ({t['triggered']} by the set, {t['fallbacks']} deadline fallbacks{lost}), "
                  f"cycle work p50/p99 {f(w['p50'])}/{f(w['p99'])} us, rx->tx p50/p99 {f(rt['p50'])}/{f(rt['p99'])} us")
     return line
 

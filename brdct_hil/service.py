@@ -242,7 +242,7 @@ class ControllerService(BusNode):
         self._fallback_mono = 0.0  # when the last one started (monotonic)
         self._set_counter: int | None = None  # counter of the last complete set
         self._trig_counter = 0  # counter of the set that makes the next cycle due (with _set_mono)
-        self._anchor: tuple[int, float, int] | None = None  # the last triggered cycle's set: counter, arrival, ticker n after it
+        self._anchor: tuple[int, int] | None = None  # the last triggered cycle's set: its counter, the ticker's n after it
         self._phase = math.inf  # on-time arrival of the set of cycle index 0 [s, monotonic]: see _uncovered
         self._status_block: int | None = None  # k // status_every of the last CTRL_STATUS sent (None: none yet)
         self._peer_block = -1  # n // 100 of the last peer check
@@ -782,10 +782,9 @@ class ControllerService(BusNode):
                 self.lost_periods += lost
                 ticker.skip(lost)
             n = ticker.trigger(self._set_arrival, self.node.timing.fallback_s)
-            self._anchor = (self._trig_counter, self._set_arrival, ticker.n)
-            # the on-time phase: sets are never early, so the earliest (arrival - index period) seen; it may move
-            # later by PHASE_CREEP of a period per triggered cycle (a lasting shift of the bench's phase, clock drift),
-            # and earlier by at most PHASE_CREEP of a period per cycle unless it is the first (an early outlier)
+            self._anchor = (self._trig_counter, ticker.n)
+            # the on-time phase: sets are never early, so the earliest (arrival - index period) seen, moving at most
+            # PHASE_CREEP of a period per triggered cycle either way (a lasting shift, clock drift; an early outlier)
             p = self._set_arrival - n * self.dt
             ph = self._phase
             self._phase = p if not math.isfinite(ph) else min(ph + _PHASE_CREEP * self.dt, max(p, ph - _PHASE_CREEP * self.dt))
@@ -818,7 +817,7 @@ class ControllerService(BusNode):
         anchor = self._anchor
         if anchor is None or not math.isfinite(self._phase):
             return 0
-        counter, _arrival, n_after = anchor
+        counter, n_after = anchor
         by_counter = counter_delta(self._trig_counter, counter) - 1 - (ticker.n - n_after)
         by_time = math.floor((self._set_arrival - self._phase) / self.dt + _PHASE_EARLY) - ticker.n
         return max(0, min(by_counter, by_time))

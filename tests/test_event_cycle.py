@@ -502,3 +502,13 @@ def test_a_controller_that_cannot_arm_says_why(tmp_path: Path, ctrl_cfg, caplog)
     assert ref["cycles"] > 0 and "unknown-ID frame level" in ref["reason"]
     stats = babble.rx_stats()["safety"]["arm_refused"]
     assert stats == ref
+
+
+def test_the_timing_line_names_lost_periods_only_when_there_are_some() -> None:
+    from brdct_hil.run_cli import format_timing
+
+    t = {"ticks": 10, "period_s": 0.001, "overruns": 0, "skipped": 1, "jitter_us": {"p50": 1, "p99": 2, "max": 3},
+         "lateness_us": {"p50": 1, "p99": 2}, "rx_tx_us": {"p50": 1, "p99": 2}, "work_us": {"p50": 1, "p99": 2},
+         "trigger": "sensor_set", "triggered": 9, "fallbacks": 1, "lost_periods": 2}  # fmt: skip
+    assert "(9 by the set, 1 deadline fallbacks, 2 lost periods)" in format_timing("controller", t)  # type: ignore[operator]
+    assert "(9 by the set, 1 deadline fallbacks)" in format_timing("controller", {**t, "lost_periods": 0})  # type: ignore[operator]
