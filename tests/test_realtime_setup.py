@@ -78,6 +78,10 @@ def test_lockstep_applies_no_priority_no_mlockall_no_pm_qos_and_the_normal_gc(ca
     lines = [r.getMessage() for r in caplog.records if r.name == "brdct_hil.nodes.realtime"]
     assert len(lines) == 1 and lines[0].startswith("realtime: lockstep timing: a realtime priority, mlockall, cpu_dma_latency")
     assert (os.sched_getscheduler(0), gc.isenabled(), gc.get_freeze_count()) == before
+    caplog.clear()
+    with caplog.at_level("INFO", logger="brdct_hil.nodes.realtime"):  # the line names only what the config had
+        apply_realtime(RealtimeConfig(enabled=True, policy="fifo", mlockall=False, gc="normal"), timing_mode="lockstep").close()
+    assert [r.getMessage() for r in caplog.records][0].startswith("realtime: lockstep timing: a realtime priority not applied")
 
 
 def test_lockstep_still_refuses_a_missing_cpu_when_required():

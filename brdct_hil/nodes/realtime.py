@@ -275,8 +275,10 @@ def apply_realtime(cfg: RealtimeConfig, *, timing_mode: str = "realtime") -> Rea
         return RealtimeSession(cfg, report, rt_active=False)
     if timing_mode == "lockstep":
         reduced = lockstep_config(cfg)
-        if reduced != cfg:
-            LOG.info("realtime: lockstep timing: %s not applied (no deadlines; a lockstep pair runs flat out)", ", ".join(LOCKSTEP_SKIPS))
+        left_out = [what for what, on in zip(LOCKSTEP_SKIPS, (cfg.policy != "other", cfg.mlockall, cfg.cpu_dma_latency_us is not None,
+                                                              cfg.gc != "normal")) if on]  # fmt: skip
+        if left_out:
+            LOG.info("realtime: lockstep timing: %s not applied (no deadlines; a lockstep pair runs flat out)", ", ".join(left_out))
         cfg = reduced
     affinity_before: set[int] | None = None
     if cfg.cpus:
