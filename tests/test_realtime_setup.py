@@ -176,6 +176,33 @@ def test_kernel_rttime_guard_stops_a_spinning_fifo_loop():
 
 
 @needs_rt
+def test_the_loop_starts_with_a_fresh_rttime_count():
+    """The set-up blocks once at FIFO; a node then builds its outputs, collects the heap and reads what is queued
+    without blocking. 15 ms of that and 15 ms of loop against runaway_ms 20: SIGXCPU without ``enter_loop`` (a CI
+    run's realtime soft-HIL aborted so at cycle 6), none with it."""
+    code = """
+        import os, time
+        from brdct_hil.nodes.realtime import RealtimeConfig, apply_realtime
+        def spin(ms):
+            t0 = time.thread_time()
+            while time.thread_time() - t0 < ms / 1e3:
+                pass
+        for enter in (False, True):
+            rt = apply_realtime(RealtimeConfig(enabled=True, priority=1, mlockall=False, gc="freeze", runaway_ms=20))
+            spin(15)  # the node's set-up after apply_realtime
+            if enter:
+                rt.enter_loop()
+            spin(15)  # the loop's first, non-blocking cycles
+            print("enter", enter, "runaway", rt.runaway is not None)
+            rt.close()
+            time.sleep(0.01)
+    """
+    res = _child(code)
+    assert res.returncode == 0, res.stderr
+    assert "enter False runaway True" in res.stdout and "enter True runaway False" in res.stdout, res.stdout
+
+
+@needs_rt
 def test_a_second_session_starts_with_a_fresh_rttime_count():
     """The kernel's RLIMIT_RTTIME count of a thread is reset only when it wakes at an RT policy, so a
     thread that left an earlier session while running (12 ms without blocking) kept that count through

@@ -264,7 +264,9 @@ class BusNode:
         ticker = self.ticker = DeadlineTicker(self.tick_s, clock=self.clock)
         ticker.start()
         t0 = ticker.t0
-        self._rt_begin(t0)
+        self._rt_begin(t0)  # (reads what is queued, up to 50 ms of it: none of that blocks)
+        if self.rt is not None:
+            self.rt.enter_loop()  # RLIMIT_RTTIME counts the loop, not the CPU of the set-up and catch-up before it
         recv, clock = self.bus.recv, self.clock
         try:
             while self._rt_running():

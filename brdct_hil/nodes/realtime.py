@@ -112,6 +112,17 @@ class RealtimeSession:
         LOG.error("realtime: %s; dropped to SCHED_OTHER", reason)
 
     # ---------------------------------------------------------------- at the end
+    def enter_loop(self) -> None:
+        """The calling thread's loop starts now: a fresh RLIMIT_RTTIME count (one short blocking sleep).
+
+        The count runs from the thread's last blocking call at the RT policy; between the set-up (which
+        blocks once, :func:`_fresh_rttime_count`) and the loop, the node builds its outputs, collects and
+        freezes the heap and reads what is queued on its socket -- none of it blocks, and on a slow start it
+        took the count past ``runaway_ms`` in the loop's first cycles: a false runaway, the shift aborted
+        (one CI run of the realtime soft-HIL, 2026-12-16). From here the loop blocks every period."""
+        if self.rt_active and self.runaway is None:
+            _fresh_rttime_count()
+
     def leave_loop(self) -> None:
         """The calling thread's loop is over: it goes back to SCHED_OTHER before the shutdown's slow work
         (draining the writer, decoding the run log at close, the statistics: up to seconds of CPU after a
