@@ -70,7 +70,7 @@ ecu:                          # virtual bench ECU
 realtime:                     # process set-up at start of `run` / `sim-ecu` / realtime softhil (brdct_hil/nodes/realtime.py)
   enabled: true               # on: a realtime soft-HIL without it completed 0 of 5 shifts in one batch here (GC pauses
                               # and CFS stalls of 20-100 ms tripped the RX timeouts), 5 of 5 in another with 3-109
-                              # overruns; with it as here 33 of 33, controller overruns 0 in 21, at most 3 (README: realtime).
+                              # overruns; with it as here 36 of 36, controller overruns 0 in 21, at most 8 (README: realtime).
                               # Lockstep applies only cpus (no deadlines; a lockstep pair runs flat out)
   policy: fifo                # fifo | rr | other. Without root / CAP_SYS_NICE: one warning line, SCHED_OTHER
   priority: 80                # 1..99 (fifo/rr)
