@@ -539,9 +539,12 @@ class ControllerService(BusNode):
 
     def transmit(self, k: int, cmd: Command) -> None:
         self.phase = cmd.phase
-        block = k // self.status_every  # (not k % status_every == 0 alone: a skipped index -- a late wake, a lost
-        if block != self._status_block if self._status_block is not None else k % self.status_every == 0:
-            self._status_block = block  # period -- must not skip the heartbeat: the bench times out on it)
+        # when k enters a new block of status_every (not k % status_every == 0 alone: a skipped index -- a late
+        # wake, a lost period -- must not skip the heartbeat, the bench times out on it); the first at a multiple
+        block = k // self.status_every
+        due = k % self.status_every == 0 if self._status_block is None else block != self._status_block
+        if due:
+            self._status_block = block
             self._send_status(k)
         mode = (CtrlMode.LOCKSTEP if self.lockstep else CtrlMode.ARMED) if self._live else CtrlMode.SAFE
         counter = counter_of(k) if self.lockstep else self.encoder.next_counter("CTRL_CMD")
@@ -815,7 +818,7 @@ class ControllerService(BusNode):
           from the last set's own arrival: a late set there counted a period too many after a +1 counter jump,
           and a late one here too few (a review: both at the shipped and at a 0.9 ms ``fallback_s``)."""
         anchor = self._anchor
-        if anchor is None or not math.isfinite(self._phase):
+        if anchor is None:  # (set with the phase, in _rt_tick)
             return 0
         counter, n_after = anchor
         by_counter = counter_delta(self._trig_counter, counter) - 1 - (ticker.n - n_after)

@@ -261,6 +261,7 @@ def _fresh_rttime_count() -> None:
 
 #: What a lockstep node leaves out of its set-up: the parts that serve deadlines (see :func:`apply_realtime`).
 LOCKSTEP_SKIPS = ("a realtime priority", "mlockall", "cpu_dma_latency", "the frozen garbage collector")
+_LOCKSTEP_FIELDS = ("policy", "mlockall", "cpu_dma_latency_us", "gc")  # the RealtimeConfig field of each
 
 
 def lockstep_config(cfg: RealtimeConfig) -> RealtimeConfig:
@@ -286,8 +287,7 @@ def apply_realtime(cfg: RealtimeConfig, *, timing_mode: str = "realtime") -> Rea
         return RealtimeSession(cfg, report, rt_active=False)
     if timing_mode == "lockstep":
         reduced = lockstep_config(cfg)
-        left_out = [what for what, on in zip(LOCKSTEP_SKIPS, (cfg.policy != "other", cfg.mlockall, cfg.cpu_dma_latency_us is not None,
-                                                              cfg.gc != "normal")) if on]  # fmt: skip
+        left_out = [what for what, name in zip(LOCKSTEP_SKIPS, _LOCKSTEP_FIELDS) if getattr(cfg, name) != getattr(reduced, name)]
         if left_out:
             LOG.info("realtime: lockstep timing: %s not applied (no deadlines; a lockstep pair runs flat out)", ", ".join(left_out))
         cfg = reduced
