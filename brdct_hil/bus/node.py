@@ -261,12 +261,12 @@ class BusNode:
         due), one cycle, the realtime self-check; until :meth:`_rt_running` or :meth:`_rt_after_cycle` ends it."""
         gc.collect()
         gc.freeze()  # set-up objects out of the collector's way: shorter pauses in the loop
+        if self.rt is not None:  # RLIMIT_RTTIME counts from here, not the set-up's CPU before it; before the ticker
+            self.rt.enter_loop()  # starts (a sleep after it let a set trigger the very first cycle instead of its deadline)
         ticker = self.ticker = DeadlineTicker(self.tick_s, clock=self.clock)
         ticker.start()
         t0 = ticker.t0
-        self._rt_begin(t0)  # (reads what is queued, up to 50 ms of it: none of that blocks)
-        if self.rt is not None:
-            self.rt.enter_loop()  # RLIMIT_RTTIME counts the loop, not the CPU of the set-up and catch-up before it
+        self._rt_begin(t0)  # (reads what is queued, at most 50 ms of it: none of that blocks)
         recv, clock = self.bus.recv, self.clock
         try:
             while self._rt_running():

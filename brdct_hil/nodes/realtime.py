@@ -116,10 +116,11 @@ class RealtimeSession:
         """The calling thread's loop starts now: a fresh RLIMIT_RTTIME count (one short blocking sleep).
 
         The count runs from the thread's last blocking call at the RT policy; between the set-up (which
-        blocks once, :func:`_fresh_rttime_count`) and the loop, the node builds its outputs, collects and
-        freezes the heap and reads what is queued on its socket -- none of it blocks, and on a slow start it
-        took the count past ``runaway_ms`` in the loop's first cycles: a false runaway, the shift aborted
-        (one CI run of the realtime soft-HIL, 2026-12-16). From here the loop blocks every period."""
+        blocks once, :func:`_fresh_rttime_count`) and the loop, the node builds its outputs and collects and
+        freezes the heap -- none of it blocks, and on a slow start it took the count past ``runaway_ms``
+        before the loop's first cycle: a false runaway, the shift aborted (one CI run of the realtime
+        soft-HIL, 2026-12-16). Called before the loop's ticker starts; after it the loop reads what is
+        queued (at most 50 ms) and then blocks every period."""
         if self.rt_active and self.runaway is None:
             _fresh_rttime_count()
 
