@@ -359,7 +359,12 @@ class ControllerService(BusNode):
           (``0.9 (period - fallback_s)``: before the next period's set is due, with a margin for jitter) after
           the last fallback started (a set the controller read late arrived before it) -- a late set, a late
           burst's, or the first after a bench stall;
-        * or it arrived less than ``_QUEUED_S`` after the set of the last triggered cycle: queued right behind it.
+        * or it arrived less than ``_QUEUED_S`` after the set of the last triggered cycle (queued right behind it),
+          or less than ``late_window_s`` after it and in the same period of the sets' on-time phase (:meth:`_slot`): a set
+          catching up behind a very late one (set k 1.2 ms late started period k + 1's cycle, set k + 1 0.3 ms late
+          came 0.1 ms after it and ran a second core step until 2026-12-16). The window alone lost a step when the
+          last triggered set was late but in its own period and the next came on time; the phase alone counted
+          false lost periods under jitter.
 
         Otherwise it starts a cycle. All on arrival times (the receive stamps), never on when a frame was read.
         One core step per bench period.
@@ -379,7 +384,8 @@ class ControllerService(BusNode):
         step = 1 if last is None else counter_delta(counter, last)  # periods since the last complete set (a lost one: 2)
         stood_in = (last is not None and 0 < step <= self._owed
                     and arrival_mono - self._fallback_mono < self.late_window_s)  # fmt: skip
-        queued = arrival_mono - self._set_arrival < _QUEUED_S  # (the last triggered cycle's set)
+        gap = arrival_mono - self._set_arrival  # (to the set of the last triggered cycle)
+        queued = gap < _QUEUED_S or (gap < self.late_window_s and self._slot(arrival_mono) == self._slot(self._set_arrival))
         if ticker is not None and (stood_in or queued):
             self._owed = self._owed - step if stood_in else 0
             self.late_sets += 1
@@ -390,6 +396,12 @@ class ControllerService(BusNode):
         if self._set_mono is None:
             self._trig_counter = counter
             self._set_complete(stamp, arrival_mono)
+
+    def _slot(self, arrival_mono: float) -> float:
+        """The period index an arrival has on the sets' on-time phase (sets up to ``1 - _PHASE_EARLY`` of a period late keep
+        their period's); NaN before a phase was seen (never equal: no two sets share a slot then)."""
+        ph = self._phase
+        return math.floor((arrival_mono - ph) / self.dt + _PHASE_EARLY) if math.isfinite(ph) else math.nan
 
     def _note_set_frame(self) -> bool:
         self._set_progress = self._last_bench_mono  # this frame's arrival: the set's names are bench frames
@@ -822,7 +834,7 @@ class ControllerService(BusNode):
             return 0
         counter, n_after = anchor
         by_counter = counter_delta(self._trig_counter, counter) - 1 - (ticker.n - n_after)
-        by_time = math.floor((self._set_arrival - self._phase) / self.dt + _PHASE_EARLY) - ticker.n
+        by_time = self._slot(self._set_arrival) - ticker.n
         return max(0, min(by_counter, by_time))
 
     def _rt_cycle(self, n: int, now_s: float) -> None:

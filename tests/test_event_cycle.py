@@ -397,10 +397,39 @@ _DISTURBED = {  # name: (_scripted_run arguments, most fallbacks expected, most 
     "pairs 0.3 / 0.8 ms late": (dict(late_ms={k: v for s in range(103, 260, 10) for k, v in ((s, 0.3), (s + 1, 0.8))}), 20, 1.5),
     "a set lost, the next 0.6 ms late, every 10": (dict(lost=frozenset(range(103, 260, 10)), late_ms={k: 0.6 for k in range(104, 260, 10)}), 40, 1.5),
     "cycle work 0.3 ms, every other set 0.55 ms late": (dict(work_ms=0.3, late_ms={k: 0.55 for k in range(100, 250, 2)}), 80, 1.5),
-    # the same arrivals as a bench resuming after a 2-period stall until the third set: one step more (k + 1 ends the
-    # run a period earlier: 2 off)
-    "two sets 1.6 ms late, the next 0.7": (dict(late_ms={103: 1.6, 104: 1.6, 105: 0.7}), 5, 2.5),
+    # the same arrivals as a bench resuming after a 2-period stall until the third set; one step more until 2026-12-16
+    # (2.5 off), when the 0.7 ms late set ran a second cycle in the period its predecessor's had (below)
+    "two sets 1.6 ms late, the next 0.7": (dict(late_ms={103: 1.6, 104: 1.6, 105: 0.7}), 5, 1.5),
 }
+
+
+@pytest.mark.parametrize("late", [{103: 1.2, 104: 0.3}, {103: 1.1, 104: 0.5}, {103: 1.55, 104: 1.55, 105: 0.7}])
+def test_a_catching_up_set_is_no_second_cycle_in_its_period(tmp_path: Path, ctrl_cfg, late: dict[int, float]) -> None:  # type: ignore[no-untyped-def]
+    """Set 103 comes 1.2 ms late: its period ran on the fallback, and it arrives after period 104 began, past the
+    late window after that fallback, so it starts period 104's cycle. Set 104, 0.3 ms late, arrives 0.1 ms after it,
+    in the same period of the sets' on-time phase: it is the latest values of the period that cycle ran for, not
+    another trigger. Before (2026-12-16) it ran a second core step 0.1 ms after the first (one step ahead of the
+    clock for good; the queued-behind window was 0.07 ms)."""
+    from brdct_hil.bus.contract import FaultBit
+
+    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, sets=300, late_ms=late)
+    base, base_s = _scripted_run(tmp_path / "undisturbed", ctrl_cfg, sets=300, late_ms={})
+    assert svc.k - elapsed_s / 0.001 == pytest.approx(base.k - base_s / 0.001, abs=0.35)  # as many steps as undisturbed
+    sends = [ts for ts, m in svc.bus.sent if m.arbitration_id == svc.codec.frame_id("CTRL_CMD") and 100.09 < ts < 100.28]
+    assert min(b - a for a, b in zip(sends, sends[1:])) >= 4e-4  # (0.1-0.4 ms before)
+    assert svc.timing()["late_sets"] >= 1 and svc.timing()["lost_periods"] == 0
+    assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
+
+
+def test_a_late_triggered_set_leaves_the_next_period_its_own_cycle(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """The converse, found by the random runs of benchmarks/event_cycle.py against a first form of the rule above (any
+    set within the late window of the last triggered one is its period's values): set 102 0.2 ms late re-anchors the
+    fallback deadline, set 103 0.62 ms late comes before it and triggers period 103's cycle, and set 104 on time comes
+    0.38 ms after it -- in the next period, so it starts that period's cycle (the first form lost that step)."""
+    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, sets=300, late_ms={k: v for s in range(102, 280, 6) for k, v in ((s, 0.2), (s + 1, 0.62))})
+    base, base_s = _scripted_run(tmp_path / "undisturbed", ctrl_cfg, sets=300, late_ms={})
+    assert svc.k - elapsed_s / 0.001 == pytest.approx(base.k - base_s / 0.001, abs=0.35)
+    assert svc.timing()["fallbacks"] <= 3 and svc.timing()["late_sets"] == 0
 
 
 @pytest.mark.parametrize("case", list(_DISTURBED))
