@@ -239,6 +239,7 @@ class ControllerService(BusNode):
         # realtime: the sensor-set frames accepted, by E2E counter, until their set is complete; and when it completed
         self._pending: dict[int, tuple[float, set[str]]] = {}  # counter -> (its first frame's arrival, names)
         self._owed = 0  # deadline fallbacks since the last complete set (each stood in for one set)
+        self._trig_behind = False  # the last triggered set was one fallbacks had stood in for (it came past the window)
         self._fallback_mono = 0.0  # when the last one started (monotonic)
         self._set_counter: int | None = None  # counter of the last complete set
         self._trig_counter = 0  # counter of the set that makes the next cycle due (with _set_mono)
@@ -360,11 +361,14 @@ class ControllerService(BusNode):
           the last fallback started (a set the controller read late arrived before it) -- a late set, a late
           burst's, or the first after a bench stall;
         * or it arrived less than ``_QUEUED_S`` after the set of the last triggered cycle (queued right behind it),
-          or less than ``late_window_s`` after it and in the same period of the sets' on-time phase (:meth:`_slot`): a set
+          or -- when that set was itself one fallbacks had stood in for by the counters (it came past the window) --
+          less than ``late_window_s`` after it and in the same period of the sets' on-time phase (:meth:`_slot`): a set
           catching up behind a very late one (set k 1.2 ms late started period k + 1's cycle, set k + 1 0.3 ms late
-          came 0.1 ms after it and ran a second core step until 2026-12-16). The window alone lost a step when the
-          last triggered set was late but in its own period and the next came on time; the phase alone counted
-          false lost periods under jitter.
+          came 0.1 ms after it and ran a second core step until 2026-12-16). Without that condition (a first form,
+          broken by a review) the end of a lasting later shift of the bench's phase lost a step for good: the phase
+          had crept after the shift, the first on-time set fell into its predecessor's period. The window alone
+          lost a step when the last triggered set was late but in its own period; the phase alone counted false
+          lost periods under jitter.
 
         Otherwise it starts a cycle. All on arrival times (the receive stamps), never on when a frame was read.
         One core step per bench period.
@@ -382,10 +386,11 @@ class ControllerService(BusNode):
         ticker = self.ticker if self.node.timing.trigger == "sensor_set" else None  # (deadline trigger: a fixed grid)
         fallback_s = self.node.timing.fallback_s
         step = 1 if last is None else counter_delta(counter, last)  # periods since the last complete set (a lost one: 2)
-        stood_in = (last is not None and 0 < step <= self._owed
-                    and arrival_mono - self._fallback_mono < self.late_window_s)  # fmt: skip
+        behind = last is not None and 0 < step <= self._owed  # by the counters, fallbacks stood in for it
+        stood_in = behind and arrival_mono - self._fallback_mono < self.late_window_s
         gap = arrival_mono - self._set_arrival  # (to the set of the last triggered cycle)
-        queued = gap < _QUEUED_S or (gap < self.late_window_s and self._slot(arrival_mono) == self._slot(self._set_arrival))
+        queued = gap < _QUEUED_S or (self._trig_behind and gap < self.late_window_s
+                                     and self._slot(arrival_mono) == self._slot(self._set_arrival))  # fmt: skip
         if ticker is not None and (stood_in or queued):
             self._owed = self._owed - step if stood_in else 0
             self.late_sets += 1
@@ -394,7 +399,7 @@ class ControllerService(BusNode):
             return
         self._owed = 0
         if self._set_mono is None:
-            self._trig_counter = counter
+            self._trig_counter, self._trig_behind = counter, behind
             self._set_complete(stamp, arrival_mono)
 
     def _slot(self, arrival_mono: float) -> float:
@@ -776,6 +781,7 @@ class ControllerService(BusNode):
         self._set_mono = self._set_counter = None
         self._set_arrival = -math.inf  # (no triggered set yet)
         self._owed = 0
+        self._trig_behind = False
         self._anchor = None
         self._phase = math.inf
 

@@ -421,6 +421,30 @@ def test_a_catching_up_set_is_no_second_cycle_in_its_period(tmp_path: Path, ctrl
     assert svc.fault & ~FaultBit.SUPERVISOR_STOP == 0
 
 
+_SHIFT_ENDS = {  # a lasting later shift of the bench's phase that ends (a review of the rule's first form: -0.2 to -1.2)
+    "0.7 ms for 50 sets": dict(late_ms={k: 0.7 for k in range(100, 150)}),
+    "0.7 ms for 15 sets": dict(late_ms={k: 0.7 for k in range(100, 115)}),
+    "0.92 ms for 50 sets": dict(late_ms={k: 0.92 for k in range(100, 150)}),
+    "0.7 ms four times": dict(late_ms={k: 0.7 for s in (100, 140, 180, 220) for k in range(s, s + 25)}),
+    "bench 1 % slow, then back": dict(late_ms={k: round(0.01 * (k - 100), 3) for k in range(100, 170)}),
+    "0.3 ms, then jitter": dict(late_ms={**{k: 0.3 for k in range(100, 150)}, 151: 0.1, 152: 0.58}),
+    "0.3 ms at fallback_s 0.1 ms": dict(late_ms={k: 0.3 for k in range(100, 150)}, fallback_s=0.0001),
+    "a ramp of lateness": dict(late_ms={102: 0.3, 103: 0.7, 104: 1.1, 105: 0.2}),
+}
+
+
+@pytest.mark.parametrize("case", list(_SHIFT_ENDS))
+def test_the_end_of_a_phase_shift_costs_no_step(tmp_path: Path, ctrl_cfg, case: str) -> None:  # type: ignore[no-untyped-def]
+    """When a lasting later shift of the sets' phase ends, the on-time phase has crept after it and the first on-time
+    set falls into its predecessor's period: it is a new period's set all the same (the catch-up rule above applies
+    only behind a set fallbacks had stood in for). The rule's first form lost a step for good here, or counted a
+    false lost period."""
+    svc, elapsed_s = _scripted_run(tmp_path, ctrl_cfg, sets=300, **_SHIFT_ENDS[case])  # type: ignore[arg-type]
+    base, base_s = _scripted_run(tmp_path / "undisturbed", ctrl_cfg, sets=300, late_ms={})
+    assert svc.k - elapsed_s / 0.001 == pytest.approx(base.k - base_s / 0.001, abs=0.35)
+    assert svc.timing()["lost_periods"] == 0
+
+
 def test_a_late_triggered_set_leaves_the_next_period_its_own_cycle(tmp_path: Path, ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
     """The converse, found by the random runs of benchmarks/event_cycle.py against a first form of the rule above (any
     set within the late window of the last triggered one is its period's values): set 102 0.2 ms late re-anchors the
