@@ -815,7 +815,8 @@ def _cangen_flood_shift(out: Path, vcan_channel: str, vcan_slowdown: float, in_p
     """One two-process shift under a cangen flood of random standard (``extended``: 29-bit) IDs; asserts
     what the flood test asserts and returns its figures (``aborted``: the safety layer tripped, reported)."""
     cangen = _need_tool("cangen")
-    config = _node_config(out, vcan_channel)
+    # the bench's run log: which frames on the contract's IDs the bench sent (the rest came from the flood)
+    config = _node_config(out, vcan_channel, ecu={"runlog": True})
     codec = BusCodec(default_dbc_path())
     # bounded: at most 1 frame/ms and at most this many frames, stopped when the shift ends
     max_frames = int(600 * 1000 * vcan_slowdown / 10)
@@ -868,8 +869,15 @@ def _cangen_flood_shift(out: Path, vcan_channel: str, vcan_slowdown: float, in_p
     rows = _read_trace(out / "ctrl_trace.csv")
     phases = _phases_before_abort(rows)
     summary["aborted"] = Phase.ABORTED in phases
+    forged = _forged_frames(out, codec)
+    summary["forged_frames_passing_crc"] = {n: len(v) for n, v in forged.items() if v}
     _write_json(out / "flood_summary.json", summary)
     assert len(unknown) >= 20 and during >= 100, summary
+    # no foreign frame reached the core: every armed cycle's PS speed is a value the bench sent
+    bench_ps = {round(codec.decode(codec.frame_id("BENCH_SPEED"), d).signals["PsSpeed"], 6)
+                for d in _bench_sent(out, codec)[codec.frame_id("BENCH_SPEED")]}  # fmt: skip
+    foreign = [r for r in rows if r["armed"] == 1.0 and round(r["m_w_ps_rad_s"], 6) not in bench_ps]
+    assert not foreign, (foreign[:3], summary)
     assert sum(ecu_stats["unknown_ids"].values()) >= 100, summary
     if ctrl["end_reason"].startswith("lockstep: sensor set of cycle"):
         # The random 11-bit IDs hit the contract's own 7 (one frame in ~290): a colliding frame that takes a set
@@ -890,7 +898,7 @@ def _cangen_flood_shift(out: Path, vcan_channel: str, vcan_slowdown: float, in_p
     assert ecu["end_reason"] == "scenario complete" and ecu["cycles"] == in_process["ecu"]["cycles"], ecu
     rc = {n: timings[n]["rc"] for n in ("run", "sim-ecu")}
     if Phase.ABORTED in phases:  # the safety layer tripped (as designed): the abort must be reported
-        _assert_flood_trip_reported(out, rows, ctrl, stats, codec, ecu, ecu_stats)
+        _assert_flood_trip_reported(out, rows, ctrl, stats, codec, ecu, ecu_stats, forged)
         assert rc["run"] == 1 and rc["sim-ecu"] == (0 if ecu["state"] == "normal" else 1), rc  # the exit codes say so too
         # After the trip the controller only commands safe values. Frames the flood made its socket
         # drop (receive queue full while the process stalled) leave lockstep sets incomplete; the
@@ -960,7 +968,7 @@ def test_id_collision_flood_is_a_bus_fault(vcan_channel, vcan_work_dir, vcan_slo
     ctrl = json.loads((out / "ctrl_result.json").read_text())
     stats = json.loads((out / "rx_stats.json").read_text())
     safety = stats["safety"]
-    sent = {bytes(m.data) for m in can.CanutilsLogReader(out / "ecu_runlog.log") if m.arbitration_id == target and not m.is_rx}
+    sent = _bench_sent(out, codec)[target]
     assert len(sent) > 300, len(sent)
     # the controller's log: the flood's frames on the collided ID, and which of them passed the CRC
     cmd_id = codec.frame_id("CTRL_CMD")
@@ -1023,8 +1031,30 @@ def test_id_collision_flood_is_a_bus_fault(vcan_channel, vcan_work_dir, vcan_slo
 _FLOOD_FAULTS = FaultBit.RX_DLC_OR_UNKNOWN | FaultBit.RX_CRC | FaultBit.RX_COUNTER
 
 
+def _bench_sent(out: Path, codec: BusCodec) -> dict[int, set[bytes]]:
+    """Payloads the bench sent, per contract ID (its run log ``ecu_runlog.log``)."""
+    sent: dict[int, set[bytes]] = {codec.frame_id(n): set() for n in codec.names}
+    for m in can.CanutilsLogReader(out / "ecu_runlog.log"):
+        if not m.is_rx and m.arbitration_id in sent:
+            sent[m.arbitration_id].add(bytes(m.data))
+    return sent
+
+
+def _forged_frames(out: Path, codec: BusCodec) -> dict[str, list[bytes]]:
+    """Per contract message: frames the controller received on its ID that the bench did not send
+    and that pass the DBC's DLC and CRC8 checks (about 1 flood frame in 256 on a collided ID)."""
+    sent = _bench_sent(out, codec)
+    forged: dict[str, list[bytes]] = {n: [] for n in codec.names}
+    for m in can.CanutilsLogReader(out / "runlog.log"):
+        fid = m.arbitration_id
+        if (m.is_rx and not m.is_extended_id and fid in sent and bytes(m.data) not in sent[fid]
+                and codec.decode(fid, bytes(m.data)).status is FrameStatus.OK):
+            forged[codec.name_of(fid)].append(bytes(m.data))
+    return forged
+
+
 def _assert_flood_trip_reported(out: Path, rows: list[dict[str, float]], ctrl: dict[str, Any], stats: dict[str, Any], codec: BusCodec,
-                                ecu: dict[str, Any], ecu_stats: dict[str, Any]) -> None:
+                                ecu: dict[str, Any], ecu_stats: dict[str, Any], forged: dict[str, list[bytes]]) -> None:
     """The safety layer aborted the shift under the flood: for a flood reason, and reported in the
     trace, the result, rx_stats.json, on the bus (CTRL_STATUS FaultBits, Armed 0) and to the bench
     (CtrlMode safe)."""
@@ -1038,11 +1068,20 @@ def _assert_flood_trip_reported(out: Path, rows: list[dict[str, float]], ctrl: d
     cmd_bad = sum(ecu_stats["messages"]["CTRL_CMD"][k] for k in ("bad_crc", "bad_counter", "bad_dlc"))
     bench_collision = (bits == FaultBit.BENCH_SAFE_STATE and cmd_bad > 0
                        and str(ecu.get("safe_reason")).startswith("no CTRL_CMD for cycle"))
-    assert bench_collision or (bits & _FLOOD_FAULTS and bits & ~int(_FLOOD_FAULTS | FaultBit.HOLD_LIMIT) == 0), \
-        f"tripped for a reason that is not the flood: {FaultBit(bits)!r} (bench: {ecu.get('safe_reason')}, bad CTRL_CMD {cmd_bad})"
+    # PLAUSIBILITY: a flood frame on a contract ID passed CRC8 and the counter check, and the range/gradient checks
+    # rejected its values (seen in CI's vcan stage: "BENCH_STATUS: Clutch2Temp = 627.75 outside [233.15, 573.15]",
+    # held past hold_max_cycles) -- a flood reason only when the message the trip names received such a frame
+    safety = stats.get("safety") or {}
+    first = next((t for t in safety.get("transitions", []) if t.get("to") == "fault"), None)
+    named = {part.split(":", 1)[0] for part in str(first["reason"]).split("; ")} if first else set()
+    forged_plausibility = any(forged.get(n) for n in named)
+    flood_reason = _FLOOD_FAULTS | (FaultBit.PLAUSIBILITY if forged_plausibility else FaultBit(0))
+    assert bench_collision or (bits & flood_reason and bits & ~int(flood_reason | FaultBit.HOLD_LIMIT) == 0), \
+        (f"tripped for a reason that is not the flood: {FaultBit(bits)!r} ({first and first['reason']}; bench: "
+         f"{ecu.get('safe_reason')}, bad CTRL_CMD {cmd_bad}; forged frames passing CRC8: "
+         f"{ {n: len(v) for n, v in forged.items() if v} })")
     assert ctrl["fault_bits"] & bits == bits and ctrl["phase"] == "ABORTED", ctrl
-    safety = stats.get("safety")
-    if safety is not None:  # the safety layer's own account
+    if safety:  # the safety layer's own account
         assert safety["trips"] >= 1 and safety["first_fault"] != "none", safety
     status_id = codec.frame_id("CTRL_STATUS")
     reported = [
@@ -1054,7 +1093,6 @@ def _assert_flood_trip_reported(out: Path, rows: list[dict[str, float]], ctrl: d
     truth = _read_trace(out / "ecu_truth.csv")
     # the bench was commanded safe, or (its CTRL_CMD hit by the flood) is in its own safe state
     assert truth[-1]["cmd_mode"] == CtrlMode.SAFE or (bench_collision and truth[-1]["bench_state"] == 1), truth[-1]
-    first = next((t for t in (safety or {}).get("transitions", []) if t.get("to") == "fault"), None)
     print(f"note: the safety layer tripped under the flood at k={int(tripped['k'])}, fault bits 0x{bits:04X} "
           f"({first['reason'] if first else FaultBit(bits)!r}); reported in trace, result, CTRL_STATUS and to the bench")
 
