@@ -209,3 +209,77 @@ def test_ehdob_and_no_numba_run_the_reference_path(monkeypatch) -> None:  # type
     assert not ShiftController(cfg).compiled
     with pytest.raises(RuntimeError, match="needs numba"):
         ShiftController(cfg, compiled=True)
+
+
+# -- the IP reference's start slope (a review: a two-point rate over 10 ms started it at -54 rad/s^2 against a true
+# +1.2 with realistic_x3 sensors; the reference crossed zero and clutch 2 locked 0.36 s before the planned IP end) --
+def _ring_of(values: list[float], cap: int) -> list[float]:
+    s = [0.0] * (cap + 2)
+    for v in values:
+        core.ring_push(s, 0, cap, v)
+    return s
+
+
+def test_ring_slope_fits_every_sample_of_the_window() -> None:
+    cap, dt = core.SLIP_RATE_WINDOW + 1, 1e-3
+    line = [16.0 + 2.7 * k * dt for k in range(3 * cap)]  # more than the ring holds: the last cap values count
+    assert core.ring_slope(_ring_of(line, cap), 0, cap, dt) == pytest.approx(2.7, rel=1e-9)
+    assert core.ring_slope(_ring_of([5.0], cap), 0, cap, dt) == 0.0
+    assert core.ring_slope(_ring_of([], cap), 0, cap, dt) == 0.0
+    assert core.ring_slope(_ring_of([1.0, 1.5], cap), 0, cap, dt) == pytest.approx(500.0)
+    # a slip measured with 0.07 rad/s of white noise (a realistic M/T encoder): the fit's spread against the former
+    # two-point difference over 10 ms (sqrt(2) 0.07 / 0.01 = 9.9 rad/s^2 expected)
+    rng = np.random.default_rng(7)
+    fits, two_point = [], []
+    for _ in range(400):
+        noisy = [v + rng.normal(0.0, 0.07) for v in line[:cap]]
+        fits.append(core.ring_slope(_ring_of(noisy, cap), 0, cap, dt) - 2.7)
+        two_point.append((noisy[-1] - noisy[-11]) / (10 * dt) - 2.7)
+    expected = 0.07 / dt * math.sqrt(12.0 / (cap * (cap * cap - 1)))  # 0.66 rad/s^2
+    assert np.std(fits) == pytest.approx(expected, rel=0.15) and abs(np.mean(fits)) < 0.2
+    assert np.std(two_point) > 8.0
+
+
+@pytest.mark.parametrize("p0", [16.2, 0.4, -3.0])
+@pytest.mark.parametrize("duration_s", [0.2, 0.8])
+def test_the_ip_reference_never_crosses_zero(p0: float, duration_s: float) -> None:
+    from brdct_hil.control.reference import quintic_at, quintic_coefficients
+
+    tau = np.linspace(0.0, duration_s, 2001)[:-1]
+    bound = -2.5 * p0 / duration_s  # where the quintic's bracket p0 (1 + 3 tau + 6 tau^2) + v0 T tau (1 + 3 tau) hits 0
+    for v0 in (-500.0, 1.5 * bound, 1.01 * bound, 0.5 * bound, 0.0, 3.0, -bound, 200.0):
+        held = core.ip_start_slope(p0, v0, duration_s)
+        c = quintic_coefficients(duration_s, p0, held, 0.0, 0.0)
+        ref = np.array([quintic_at(t, duration_s, 0.0, *c)[0] for t in tau])
+        assert np.all(ref * math.copysign(1.0, p0) > 0.0), (v0, held, ref.min(), ref.max())
+        if (v0 - core.IP_START_SLOPE_MAX / 2.5 * bound) * math.copysign(1.0, p0) >= 0.0:
+            assert held == v0  # within the bound: the measured slope as it is
+    # the bound is the mathematics' own: just past it, the unheld quintic does cross zero
+    c = quintic_coefficients(duration_s, p0, 1.05 * bound, 0.0, 0.0)
+    assert min(quintic_at(t, duration_s, 0.0, *c)[0] * math.copysign(1.0, p0) for t in tau) < 0.0
+    assert core.ip_start_slope(p0, -1e9, 0.0) == -1e9  # no duration: nothing to hold (only the end value exists)
+
+
+def test_a_noisy_shift_runs_its_planned_inertia_phase(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The review's case (realistic x3, T_ps 14 N m, shift at 275 rpm, +8 % inertia, mu +10 %, a 20 N m load
+    step): the reference starts at the slip's rate, stays positive, and clutch 2 locks near the planned IP end."""
+    from brdct_hil.scenario import run_scenario_offline
+
+    path = tmp_path / "combo.yaml"
+    path.write_text("name: combo\nsensor_set: realistic_x3\n"
+                    "operating_point: {t_ps_nm: 14.0, trigger_clutch1_rpm: 275.0, initial_clutch1_rpm: 225.0, duration_s: 3.4}\n"
+                    "mismatch: {inertia_scale: 1.08, mu_slip_gain_scale: 1.1}\n"
+                    "load: {brake_profile: [[0.0, 60.0], [1.2, 60.0], [1.201, 80.0], [10.0, 80.0]]}\n", encoding="utf-8")  # fmt: skip
+    trace, metrics = run_scenario_offline(path, "proposed")
+    d = {k: np.asarray(v, dtype=float) for k, v in trace.data.items()}
+    ip = np.flatnonzero(d["phase"] == 2)
+    t = d["t_s"]
+    assert t[ip[-1]] - t[ip[0]] == pytest.approx(0.8, abs=0.01)
+    i = ip[0]
+    v0 = (d["slip_ref_rad_s"][i + 1] - d["slip_ref_rad_s"][i]) / (t[i + 1] - t[i])
+    true_rate = (d["slip_rad_s"][i] - d["slip_rad_s"][i - 20]) / (t[i] - t[i - 20])
+    assert abs(v0 - true_rate) < 3.0, (v0, true_rate)
+    assert np.nanmin(d["slip_ref_rad_s"][ip]) >= 0.0
+    locked_in_ip = t[ip][d["locked2"][ip] > 0.5]
+    assert locked_in_ip.size == 0 or locked_in_ip[0] >= t[ip[0]] + 0.7, locked_in_ip[:1]
+    assert metrics["locked_up"] and not metrics["diverged"] and metrics["rms_drive_torque_error_nm"] <= 4.0, metrics

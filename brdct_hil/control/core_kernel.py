@@ -38,7 +38,15 @@ MU_MIN_NORMAL_N = 150.0  # eq. 14 is ill-conditioned near the touch point
 MU_MIN_SLIP_RAD_S = 1.0  # and says nothing about kinetic friction near lock-up
 LOCKED_SLIP_RAD_S = 0.1  # clutch 1 counts as locked below this mean slip over LOCK_WINDOW samples
 LOCK_WINDOW = 10
-SLIP_RATE_WINDOW = 10  # samples for the slip rate at the start of the inertia phase
+#: samples (1 ms each) of the least-squares rates at the phase entries: the slip rate that starts the IP reference,
+#: the PMSM acceleration for the TP's hand-over torque. 50: a realistic M/T encoder's slip (~0.07 rad/s RMS) gives
+#: a slope within ~0.7 rad/s^2 (1 sigma); the former two-point difference over 10 ms scattered by +-10 rad/s^2 on the
+#: default case and started the reference at -54 rad/s^2 against a true +1.2 with realistic_x3 sensors (a review)
+SLIP_RATE_WINDOW = 50
+#: the IP reference's start slope is held at or above ``-IP_START_SLOPE_MAX * p0 / T`` (for a slip ``p0 > 0``; mirrored
+#: below 0): the quintic ``(p0, v0, 0) -> (0, 0, 0)`` is ``(1 - tau)^3 [p0 (1 + 3 tau + 6 tau^2) + v0 T tau (1 + 3 tau)]``,
+#: which keeps the sign of ``p0`` on ``[0, 1)`` for every ``v0 > -2.5 p0 / T``; 2.0 leaves a margin (``p0 (1 + tau)``)
+IP_START_SLOPE_MAX = 2.0
 RPM = 2.0 * 3.141592653589793 / 60.0  # rad/s per rpm
 
 # phases (brdct_hil.model.signals.Phase)
@@ -126,13 +134,33 @@ def ring_push(s: Any, o: int, cap: int, v: float) -> None:
         s[o + cap] += 1.0
 
 
-def ring_rate(s: Any, o: int, cap: int, dt: float) -> float:
-    """``(newest - oldest) / ((len - 1) dt)``, 0 for fewer than two values (a deque's ``[-1]``, ``[0]``)."""
+def ring_slope(s: Any, o: int, cap: int, dt: float) -> float:
+    """Least-squares slope of the ring's values (oldest first, ``dt`` apart), 0 for fewer than two values.
+
+    ``sum((i - (n - 1) / 2) x_i) / (n (n^2 - 1) / 12) / dt``: the rate that fits all ``n`` samples, not only
+    the first and the last (a two-point difference carries both samples' noise undamped).
+    """
     n = int(s[o + cap])
     if n <= 1:
         return 0.0
     head = int(s[o + cap + 1])
-    return (s[o + (head - 1) % cap] - s[o + (head - n) % cap]) / ((n - 1) * dt)
+    mid = 0.5 * (n - 1)
+    acc = 0.0
+    for k in range(n):
+        acc += (k - mid) * s[o + (head - n + k) % cap]
+    return acc / (n * (n * n - 1) / 12.0) / dt
+
+
+def ip_start_slope(p0: float, v0: float, duration_s: float) -> float:
+    """``v0`` held where the IP slip reference from ``p0`` cannot cross zero (see ``IP_START_SLOPE_MAX``)."""
+    if not duration_s > 0.0:
+        return v0
+    bound = -IP_START_SLOPE_MAX * p0 / duration_s
+    if p0 > 0.0 and v0 < bound:
+        return bound
+    if p0 < 0.0 and v0 > bound:
+        return bound
+    return v0
 
 
 def ring_mean(s: Any, o: int, cap: int) -> float:
@@ -317,14 +345,14 @@ def enter(s: Any, p: Any, phase: float, obs_started: bool) -> int:
             s[FA] = abs(s[M_WPS] - s[M_WC1])
             return FAULT_NO_ESTIMATOR
         # torque the locked clutch 1 carries now: T_c1 = T_ps - J_ps w_ps' (eq. 1 with T_c2 = 0)
-        acc = ring_rate(s, H_WPS, SLIP_RATE_WINDOW + 1, p[DT])
+        acc = ring_slope(s, H_WPS, SLIP_RATE_WINDOW + 1, p[DT])
         t_c1 = s[M_TPS] - p[J_PS] * acc
         if not 0.0 < t_c1 < 3.0 * abs(p[SH_TPS]) + 1.0:
             t_c1 = p[SH_TPS]  # implausible: fall back to the source torque
         s[CR_T0], s[CR_TQ0] = t, t_c1
         s[RESET_CH] = 1.0  # clutch 2 starts to engage: d becomes observable (the estimator's channel 1)
     elif phase == INERTIA_PHASE:
-        rate = ring_rate(s, H_SLIP, SLIP_RATE_WINDOW + 1, p[DT])
+        rate = ip_start_slope(s[X0], ring_slope(s, H_SLIP, SLIP_RATE_WINDOW + 1, p[DT]), p[SH_IP_DUR])
         quintic_start(s, t, p[SH_IP_DUR], s[X0], rate)
         s[TD_T0], s[TD_0] = t, s[X2]
         for i in range(int(p[FB_N])):
@@ -613,7 +641,7 @@ def step_kalman(
 _JITABLE = (
     _br.lever_ratio_of, _br.spring_force_of, normal_force_of, _br.g_force_of, _br.g_spring_of, f1_of, f2_of,
     _br.clutch_torque_of, friction_coefficient_of, _br.angle_for_normal_force_of, force_for_torque_of,
-    clamp, py_max, py_min, ring_push, ring_rate, ring_mean, enter_phase, elapsed, seq_advance, quintic_blend,
+    clamp, py_max, py_min, ring_push, ring_slope, ip_start_slope, ring_mean, enter_phase, elapsed, seq_advance, quintic_blend,
     quintic_coefficients, quintic_at, torque_crossing, quintic_start, fb_step, set_measurement, clutch2_torque_model, pre, limited, set_command, enter,
     inertia_phase, phase_command, post, kalman_publish, kalman_reset, kalman_reset_channel, kalman_hold,
     kalman_coast, kalman_set_inputs, kalman_begin_update, kalman_end_update,
