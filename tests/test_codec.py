@@ -219,6 +219,16 @@ def test_missing_frame_names_file_frame_signals(tmp_path: Path) -> None:
         (" SG_ Counter : 52|4@1+ (1,0) [0|15] \"\" BENCH\n", " SG_ Counter : 52|3@1+ (1,0) [0|7] \"\" BENCH\n",
          "CTRL_CMD signal Counter must be a raw unsigned 4-bit field"),
         ('BA_ "GenMsgCycleTime" BO_ 272 1;', "", "BENCH_SPEED has no GenMsgCycleTime"),
+        # a review: every RX timeout is timeout_factor cycle times -- a DBC edit widened them silently
+        ('BA_ "GenMsgCycleTime" BO_ 384 10;', 'BA_ "GenMsgCycleTime" BO_ 384 10000;',
+         "frame BENCH_STATUS has GenMsgCycleTime 10000 ms, the contract expects 10 x CTRL_CMD's 1 ms = 10 ms"),
+        ('BA_ "GenMsgCycleTime" BO_ 272 1;', 'BA_ "GenMsgCycleTime" BO_ 272 100;',
+         "frame BENCH_SPEED has GenMsgCycleTime 100 ms, the contract expects 1 x CTRL_CMD's 1 ms = 1 ms"),
+        ('BA_ "GenMsgCycleTime" BO_ 128 100;', 'BA_ "GenMsgCycleTime" BO_ 128 60000;',
+         "frame SUPERVISOR_REQ has GenMsgCycleTime 60000 ms, the contract expects 100 x CTRL_CMD's 1 ms = 100 ms"),
+        # a data ID borrowed from BENCH_ACTUATOR let its payloads pass BENCH_SPEED's CRC (decoded as speeds)
+        ('BA_ "E2EDataID" BO_ 272 272;', 'BA_ "E2EDataID" BO_ 272 273;',
+         "frame BENCH_SPEED has E2EDataID 273, the contract expects its frame ID 272"),
     ],
 )
 def test_contract_violations(tmp_path: Path, old: str, new: str, expect: str) -> None:

@@ -59,7 +59,7 @@ __all__ = [
 
 DEFAULT_DBC_NAME = resources.DEFAULT_DBC_NAME
 #: Attribute holding the 16-bit E2E data ID; absent -> the frame ID's low 16 bits.
-DATA_ID_ATTRIBUTE = "E2EDataID"
+DATA_ID_ATTRIBUTE = contract.DATA_ID_ATTRIBUTE
 
 
 class FrameStatus(enum.Enum):

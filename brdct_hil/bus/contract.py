@@ -148,7 +148,13 @@ class FrameSpec:
     flags and counters); ``layouts`` maps signal name -> its bit position and scaling, which a
     DBC must match exactly (a wrong factor decodes plausible but wrong values). ``choices`` maps
     signal name -> {label: value} that must be present in the DBC value table. ``e2e`` frames
-    must carry :data:`COUNTER` (4 bit) and :data:`CRC` (8 bit, one whole byte).
+    must carry :data:`COUNTER` (4 bit) and :data:`CRC` (8 bit, one whole byte), with the E2E data ID
+    (DBC attribute ``E2EDataID``) equal to the frame ID: a data ID borrowed from another frame lets
+    that frame's payloads pass this one's CRC (a review: BENCH_ACTUATOR bytes on 0x110 decoded as
+    speeds). ``cycles`` is the frame's ``GenMsgCycleTime`` in CTRL_CMD cycles (the controller's
+    sample time): every RX timeout is ``timeout_factor`` such cycles, so a DBC edit of one cycle
+    time widened a timeout silently (BENCH_STATUS at 10 s: a bench in its safe state went unnoticed
+    for 1.25 s, a silent BENCH_STATUS tripped nothing).
     """
 
     sender: str
@@ -160,6 +166,7 @@ class FrameSpec:
     extended: bool = False
     dlc: int | None = None
     layouts: Mapping[str, SignalLayout] = field(default_factory=dict)
+    cycles: int | None = None
 
 
 def _spec(
@@ -169,8 +176,10 @@ def _spec(
     signals: dict[str, tuple[str, str]],
     e2e_at: tuple[int, int],
     choices: dict[str, Mapping[str, int]] | None = None,
+    cycles: int = 1,
 ) -> FrameSpec:
-    """``signals``: name -> (DBC layout, unit); ``e2e_at``: start bits of Counter and Crc."""
+    """``signals``: name -> (DBC layout, unit); ``e2e_at``: start bits of Counter and Crc; ``cycles``: the
+    frame's cycle time in CTRL_CMD cycles."""
     layouts = {name: SignalLayout.parse(layout) for name, (layout, _) in signals.items()}
     layouts[COUNTER] = SignalLayout(e2e_at[0], 4, True, False, 1.0, 0.0)
     layouts[CRC] = SignalLayout(e2e_at[1], 8, True, False, 1.0, 0.0)
@@ -181,8 +190,12 @@ def _spec(
         frame_id=frame_id,
         dlc=dlc,
         layouts=MappingProxyType(layouts),
+        cycles=cycles,
     )
 
+
+#: DBC attribute (BO_) with a frame's E2E data ID, the first two bytes of its CRC8 (the frame ID when absent).
+DATA_ID_ATTRIBUTE = "E2EDataID"
 
 #: frame name -> requirement, as in ``dbc/brdct_bench.dbc`` (IDs 11-bit). Read-only.
 REQUIRED: Mapping[str, FrameSpec] = MappingProxyType(
@@ -214,18 +227,18 @@ REQUIRED: Mapping[str, FrameSpec] = MappingProxyType(
             "CtrlHeartbeatLost": ("20|1@1+ (1,0)", ""),
             "Clutch1Temp": ("24|12@1+ (0.1,233.15)", "K"),
             "Clutch2Temp": ("36|12@1+ (0.1,233.15)", "K"),
-        }, (52, 56), {"BenchState": _choices(BenchState)}),
+        }, (52, 56), {"BenchState": _choices(BenchState)}, cycles=10),
         "CTRL_STATUS": _spec(CTRL, 0x190, 8, {
             "ShiftPhase": ("0|4@1+ (1,0)", ""),
             "Armed": ("4|1@1+ (1,0)", ""),
             "FaultBits": ("8|16@1+ (1,0)", ""),
             "CycleCounter": ("24|16@1+ (1,0)", ""),
-        }, (52, 56), {"ShiftPhase": _choices(ShiftPhase)}),
+        }, (52, 56), {"ShiftPhase": _choices(ShiftPhase)}, cycles=10),
         "SUPERVISOR_REQ": _spec(SUPERVISOR, 0x080, 3, {
             "ShiftRequest": ("0|4@1+ (1,0)", ""),
             "ModeRequest": ("4|2@1+ (1,0)", ""),
             "ResetRequest": ("6|1@1+ (1,0)", ""),
-        }, (12, 16), {"ShiftRequest": _choices(ShiftRequest), "ModeRequest": _choices(ModeRequest)}),
+        }, (12, 16), {"ShiftRequest": _choices(ShiftRequest), "ModeRequest": _choices(ModeRequest)}, cycles=100),
     }
 )  # fmt: skip
 
@@ -260,8 +273,34 @@ def _check_frame(message: Message, spec: FrameSpec) -> list[str]:
                 problems.append(f"frame {name} signal {sig_name} must map {label!r} to {value} in its VAL_ table")
     if spec.e2e:
         problems.extend(_check_e2e_layout(message, signals.get(COUNTER), signals.get(CRC)))
+        problems.extend(_check_data_id(message))
     if spec.cyclic and not message.cycle_time:
         problems.append(f"frame {name} has no GenMsgCycleTime")
+    return problems
+
+
+def _check_data_id(message: Message) -> list[str]:
+    """The E2E data ID (``E2EDataID``, the frame ID when absent) is the frame's own ID."""
+    attr = message.dbc.attributes.get(DATA_ID_ATTRIBUTE) if message.dbc is not None else None
+    if attr is None or attr.value == message.frame_id:
+        return []
+    return [f"frame {message.name} has {DATA_ID_ATTRIBUTE} {attr.value}, the contract expects its frame ID {message.frame_id}"]
+
+
+def _check_cycles(by_name: Mapping[str, Message], require: Mapping[str, FrameSpec]) -> list[str]:
+    """Each cyclic frame's GenMsgCycleTime is its ``cycles`` times CTRL_CMD's (the sample time)."""
+    base_msg = by_name.get("CTRL_CMD")
+    base = base_msg.cycle_time if base_msg is not None else None
+    if not base:
+        return []  # reported as a missing frame or a missing GenMsgCycleTime
+    problems = []
+    for name, spec in require.items():
+        message = by_name.get(name)
+        if message is None or spec.cycles is None or not spec.cyclic or not message.cycle_time:
+            continue
+        if message.cycle_time != spec.cycles * base:
+            problems.append(f"frame {name} has GenMsgCycleTime {message.cycle_time} ms, the contract expects "
+                            f"{spec.cycles} x CTRL_CMD's {base} ms = {spec.cycles * base} ms")  # fmt: skip
     return problems
 
 
@@ -330,5 +369,6 @@ def check_database(db: Database, path: str | Path, require: Mapping[str, FrameSp
             problems.append(f"frame {frame_name} is missing (signals {missing})")
             continue
         problems.extend(_check_frame(message, spec))
+    problems.extend(_check_cycles(by_name, require))
     if problems:
         raise DbcError(f"{path}: does not meet the bus contract: " + "; ".join(problems))
