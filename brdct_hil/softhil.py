@@ -82,7 +82,7 @@ from brdct_hil.bus.interfaces import (
 )
 from brdct_hil.bus.runlog import RUNLOG_SUFFIX
 from brdct_hil.bus.timing import StopFlag, exit_status, stop_on_signals
-from brdct_hil.errors import UserError
+from brdct_hil.errors import ConfigError, DbcError, UserError
 from brdct_hil.outdir import prepare_out_dir
 from brdct_hil.metrics import compute_metrics, format_metrics_table, write_trace_csv
 from brdct_hil.nodes.realtime import apply_realtime
@@ -442,6 +442,10 @@ def _snapshot_inputs(node: NodeConfig, out: Path) -> NodeConfig:
         src = Path(src).resolve()
         if src.parent == here:
             continue
+        if not src.is_file():  # (run and sim-ecu say so when they load it; the copy comes first here)
+            what = "DBC file" if key == "dbc" else f"{key} config"
+            raise (DbcError if key == "dbc" else ConfigError)(f"{src}: {what} not found" if not src.exists()
+                                                              else f"{src}: {what} is not a file")  # fmt: skip
         dst = here / name
         shutil.copyfile(src, dst)
         changes[key] = str(dst)
@@ -529,6 +533,9 @@ def run_softhil(
         ctrl, ecu, timing = _run_processes(node, out, stop, timeout_s, [s.text for s in faults.specs] if faults else ())
     trace = join_traces(out / "ctrl_trace.csv", out / "ecu_truth.csv", ctrl_cfg, node.timing.mode)
     metrics = compute_metrics(trace.data, ctrl_cfg, ctrl_cfg.law, params=metrics_params, sensor_tare=ctrl.get("sensor_tare"), **labels)
+    if not metrics["shift_started"] and ctrl.get("armed_cycles") == 0:  # say first why: it never armed
+        why = ((ctrl.get("rx_stats") or {}).get("safety") or {}).get("arm_refused", {}).get("reason")
+        metrics["no_shift_reason"] = f"the controller never armed{f' ({why})' if why else ''}; {metrics.get('no_shift_reason')}"
     if stop.exit_code is not None:  # stopped by a signal: the results are partial, a missing shift is no finding
         metrics["interrupted"] = True
         if not metrics["shift_started"]:
@@ -616,7 +623,8 @@ def _softhil_cmd(args: argparse.Namespace) -> int:
     print("wrote " + ", ".join(str(p) for p in res.files.values()))
     bounds = params.bounds.merged(sc.bounds if sc is not None else None) if args.check else None
     first = res.controller.get("rx_stats", {}).get("safety", {}).get("first_fault")
-    safe = first if first not in (None, "SUPERVISOR_STOP") else None  # the supervisor's stop ends every run
+    # the supervisor's stop ends every run; "none": no fault at all (a controller that never armed is no safe state)
+    safe = first if first not in (None, "none", "SUPERVISOR_STOP") else None
     verdict = 0 if res.metrics.get("interrupted") else run_verdict(res.metrics, bounds, "softhil", safe_state=safe)
     ctrl_failure, ecu_failure = res.controller.get("failure"), res.ecu.get("failure")
     failure = "; ".join(why for why in (ctrl_failure and f"controller: {ctrl_failure}", ecu_failure) if why)

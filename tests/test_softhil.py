@@ -353,3 +353,33 @@ def test_realtime_default_runs_two_processes_and_shifts(tmp_path: Path) -> None:
         assert (ctrl_rt["cpus"], bench_rt["cpus"]) == ([cpus[-1]], [cpus[-2]])
         assert f"affinity [{cpus[-1]}]" in res.controller["rx_stats"]["realtime"]["applied"]
         assert f"affinity [{cpus[-2]}]" in res.ecu["rx_stats"]["realtime"]["applied"]
+
+
+@pytest.mark.parametrize(("key", "value", "expect"), [("dbc", "missing.dbc", "DBC file not found"),
+                                                      ("controller", ".", "controller config is not a file"),
+                                                      ("safety", "nope.yaml", "safety config not found")])  # fmt: skip
+def test_a_missing_input_file_is_one_line_exit_2(tmp_path: Path, capsys, key: str, value: str, expect: str) -> None:  # type: ignore[no-untyped-def]
+    """A review: a node config naming a missing DBC or controller file gave softhil a FileNotFoundError traceback
+    (its run-folder copy of the inputs came before any load); run and sim-ecu said it in one line, exit 2."""
+    data = yaml.safe_load((Path(cli.__file__).resolve().parents[1] / "config" / "softhil.yaml").read_text(encoding="utf-8"))
+    cfg_dir = Path(cli.__file__).resolve().parents[1] / "config"
+    for k in ("controller", "plant", "safety", "dbc"):
+        if isinstance(data.get(k), str):
+            data[k] = str(cfg_dir / data[k]) if k != "dbc" else str((cfg_dir / data[k]).resolve())
+    data[key] = str(tmp_path / value)
+    path = tmp_path / "node.yaml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    code = cli.main(["softhil", "--config", str(path), "--no-plot", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and expect in err and "Traceback" not in err, (code, err)
+
+
+def test_a_controller_that_never_armed_is_exit_1_with_the_reason(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """A review: with BENCH_STATUS never arriving the controller never armed and softhil exited 0 (its first
+    fault "none" was taken for a safe-state reaction); the missing shift is an error naming the arming refusal."""
+    code = cli.main(["softhil", "--no-plot", "--out", str(tmp_path / "out"), "--inject", "drop:BENCH_STATUS@0.0s+inf"])
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert "cannot shift: the controller never armed (BENCH_STATUS: never received)" in err, err
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text(encoding="utf-8"))
+    assert not metrics["shift_started"] and metrics["no_shift_reason"].startswith("the controller never armed"), metrics
