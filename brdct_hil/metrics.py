@@ -40,6 +40,8 @@ Keys (:data:`METRIC_KEYS`; None, JSON ``null``, where a value cannot be computed
   ``lockup_time_s`` = ``t_lock`` (trace time), ``shift_time_s`` = ``t_lock - t_req``;
   ``locked_up``: ``t_lock`` exists.
 * ``diverged`` (``diverged_reason`` says which): a non-finite state/command/estimate value; or
+  clutch 2 locked after the request and broke away again under LOCKUP or SECOND_GEAR, still slipping
+  at the end of the trace (however long it is); or
   no lock-up within ``ip_timeout_factor`` (2) times the planned IP after the release (after the
   planned TP when clutch 1 never released) while the trace lasts that long; or
   ``max |slip error|`` over the IP above ``max_abs_slip_error_rad_s``, or ``max |T_d error|``
@@ -205,12 +207,13 @@ class CheckOverride:
         errors = CheckBounds(self.max, self.min, self.equal).check() + _check_keys("drop", self.drop, _NUMERIC_KEYS + _BOOL_KEYS)
         if any(k in _UNDROPPABLE for k in self.drop):
             errors.append(("drop", f"cannot drop {', '.join(k for k in _UNDROPPABLE if k in self.drop)}: a diverged "
-                                   "shift always fails --check (a scenario expecting one says so with equal)"))
+                                   "shift or one that never locked up always fails --check (a scenario expecting one "
+                                   "says so with equal)"))
         return errors
 
 
 #: Bounds a scenario may change (``equal``) but not remove.
-_UNDROPPABLE = ("diverged",)
+_UNDROPPABLE = ("diverged", "locked_up")
 
 
 @dataclass(frozen=True)
@@ -482,6 +485,27 @@ def _shift_quality(trace: Any, t: np.ndarray, ph: _Phases, p: MetricsParams) -> 
     return out
 
 
+def _break_away(trace: Any, t: np.ndarray, ph: _Phases) -> str | None:
+    """Clutch 2 locked after the request, then slipped again under the controller's lock-up or second gear and
+    was still slipping at the end of the trace (a review: a weak clamp force locked at 1.80 s, broke away at
+    1.9 s and slipped up to 4.4 rad/s in SECOND_GEAR, and a trace ending 5 ms before the lock-up deadline was
+    "not diverged"). An abort's safe state opening the clutch is not a break-away."""
+    if ph.t_req is None or ph.t_lock is not None:
+        return None
+    locked = _col(trace, "locked2") > 0.5
+    after = np.flatnonzero(locked & (t >= ph.t_req))
+    if not after.size or locked[-1]:
+        return None
+    j = int(after[0])
+    off = np.flatnonzero(~locked[j:])
+    k = j + int(off[0])
+    phase = np.rint(np.nan_to_num(_col(trace, "phase"), nan=-1.0))
+    if phase[k] not in (int(Phase.LOCKUP), int(Phase.SECOND_GEAR)):
+        return None
+    return (f"clutch 2 locked at t = {t[j]:.3f} s and broke away at t = {t[k]:.3f} s in {Phase(int(phase[k])).name}; "
+            f"still slipping at the end ({abs(_col(trace, 'slip_rad_s')[-1]):.3g} rad/s)")
+
+
 def _divergence(trace: Any, t: np.ndarray, ph: _Phases, track: dict[str, Any], ip: np.ndarray, cfg: Any,
                 p: MetricsParams) -> str | None:
     """Why the shift diverged, or None (see the module doc)."""
@@ -497,6 +521,9 @@ def _divergence(trace: Any, t: np.ndarray, ph: _Phases, track: dict[str, Any], i
             return f"non-finite {name} error at t = {t[bad[0]]:.4f} s"
     if ph.t_req is None:
         return None
+    broke = _break_away(trace, t, ph)
+    if broke is not None:
+        return broke
     shift = getattr(cfg, "shift", None)
     if shift is not None:
         start = ph.t_rel if ph.t_rel is not None else ph.t_req + shift.tp_duration_s

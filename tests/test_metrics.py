@@ -138,6 +138,28 @@ def test_lockup_that_breaks_away_again_has_not_locked_up(ctrl_cfg) -> None:  # t
     assert m["locked_up"] is False and m["diverged"] is True
 
 
+def test_a_break_away_in_second_gear_is_diverged_however_short_the_trace(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
+    """A review: a weak clamp locked, broke away in SECOND_GEAR and slipped to the end of a trace that ended 5 ms
+    before the lock-up deadline: not locked up and "not diverged" (exit 0 with the locked_up bound dropped)."""
+    tr = synthetic(t_end=2.6)  # the deadline: release 1.05 + 2 x 0.8 = 2.65 s, after the trace's end
+    broke = tr["t_s"] >= 1.95
+    tr["locked2"][broke] = 0.0
+    tr["slip_rad_s"][broke] = 4.0 * (tr["t_s"][broke] - 1.95)
+    m = metrics(tr, ctrl_cfg)
+    assert m["locked_up"] is False and m["diverged"] is True, m
+    assert m["diverged_reason"].startswith("clutch 2 locked at t = 1.850 s and broke away at t = 1.950 s in SECOND_GEAR"), m
+    # an abort's safe state opening the clutch after the lock-up is no break-away (nor a lock-up: the trace ends open)
+    tr["phase"][broke] = float(Phase.ABORTED)
+    m = metrics(tr, ctrl_cfg)
+    assert m["locked_up"] is False and m["diverged"] is False, m
+
+
+def test_a_scenario_cannot_drop_the_lock_up_bound() -> None:
+    errors = CheckOverride(drop=["locked_up", "post_lockup_td_p2p_nm"]).check()
+    assert any(key == "drop" and "cannot drop locked_up" in why for key, why in errors), errors
+    assert CheckOverride(equal={"locked_up": False}).check() == []  # a case expecting no lock-up says so
+
+
 def test_nan_state_is_diverged_with_where(ctrl_cfg) -> None:  # type: ignore[no-untyped-def]
     tr = synthetic()
     tr["w_ps_rad_s"][1400] = math.nan

@@ -56,7 +56,7 @@ mismatch: {inertia_scale: 1.15, mu_slip_gain_scale: 1.2}
         ("name: x\nmismatch: {inertia_scale: -1}\n", "sc.yaml: mismatch.inertia_scale: must be > 0, got -1.0"),
         ("name: x\nsensor_set: realistic_x9\n", "sc.yaml: sensor_set: unknown sensor set 'realistic_x9' (known: "),
         ("name: x\nbounds: {max: {rms_slip: 1.0}}\n", "sc.yaml: bounds.max.rms_slip: not a bounded metric"),
-        ("name: x\nbounds: {drop: [diverged, skill_tv]}\n", "sc.yaml: bounds.drop: cannot drop diverged: a diverged shift always fails --check"),
+        ("name: x\nbounds: {drop: [diverged, skill_tv]}\n", "sc.yaml: bounds.drop: cannot drop diverged: a diverged shift or one that never locked up always fails --check"),
         ("description: no name\n", "sc.yaml: name: missing key"),
         ("name: x\nload: {brake_profile: [[0.0, 60.0], [0.0, 80.0]]}\n",
          "sc.yaml (scenario 'x' applied to the plant truth): road.brake_profile: times must increase"),
