@@ -220,15 +220,15 @@ _UNDROPPABLE = ("diverged", "locked_up")
 class MetricsParams:
     """``config/metrics.yaml``: how a shift is measured and the ``--check`` bounds."""
 
-    converge_s: float = spec("nonneg")  # estimation window starts this long after the IP start
+    converge_s: float = spec("nonneg", within=(0.0, 10.0), why="a wait after the IP start")  # estimation window starts this long after the IP start
     tp_release_fraction: float = spec("unit")  # clutch 1 released below this share of its torque at the request
-    ip_timeout_factor: float = spec("positive")  # diverged: no lock-up within factor x planned IP
-    max_abs_slip_error_rad_s: float = spec("positive")  # diverged: |slip error| in the IP above this
-    max_abs_drive_torque_error_nm: float = spec("positive")  # diverged: |T_d error| in the IP above this
-    wheel_radius_m: float = spec("positive")  # vehicle speed = wheel radius x wheel speed
-    jerk_filter_s: float = spec("nonneg")  # moving mean of the vehicle acceleration before the jerk
-    post_lockup_window_s: float = spec("positive")  # T_d peak-to-peak window after lock-up
-    lockup_slope_window_s: float = spec("positive")  # slip slope window before lock-up
+    ip_timeout_factor: float = spec("positive", within=(1.0, 100.0), why="a factor on the planned IP")  # diverged: no lock-up within factor x planned IP
+    max_abs_slip_error_rad_s: float = spec("positive", within=(1e-6, 1e4), why="a slip speed")  # diverged: |slip error| in the IP above this
+    max_abs_drive_torque_error_nm: float = spec("positive", within=(1e-6, 1e5), why="a drive torque")  # diverged: |T_d error| in the IP above this
+    wheel_radius_m: float = spec("positive", within=(0.05, 2.0), why="a wheel's rolling radius")  # vehicle speed = wheel radius x wheel speed
+    jerk_filter_s: float = spec("nonneg", within=(0.0, 0.5), why="a moving mean of a few samples to a few hundred ms")  # moving mean of the vehicle acceleration before the jerk
+    post_lockup_window_s: float = spec("positive", within=(1e-3, 10.0), why="a window after lock-up")  # T_d peak-to-peak window after lock-up
+    lockup_slope_window_s: float = spec("positive", within=(1e-3, 1.0), why="a window before lock-up")  # slip slope window before lock-up
     bounds: CheckBounds = spec()  # what --check applies
 
 
@@ -463,6 +463,8 @@ def _shift_quality(trace: Any, t: np.ndarray, ph: _Phases, p: MetricsParams) -> 
     t_end = t[-1] if ph.t_lock is None else min(t[-1], ph.t_lock + p.post_lockup_window_s)
     accel = np.gradient(_col(trace, "w_v_rad_s"), t) * p.wheel_radius_m
     n = max(1, round(p.jerk_filter_s / dt))
+    if 2 * n >= t.size:  # the moving mean's edges cover the whole trace: no jerk figure
+        return out
     if n > 1:
         accel = np.convolve(accel, np.ones(n) / n, mode="same")
     jerk = np.gradient(accel, t)

@@ -74,10 +74,12 @@ def scenario_setup(args: argparse.Namespace, cfg: ControllerConfig, plant: Plant
 def _simulate(args: argparse.Namespace) -> int:
     from brdct_hil.metrics import compute_metrics, print_metrics_table, run_verdict, write_trace_csv
     from brdct_hil.simulate import run_offline
-    from sim_ecu.plant_params import load_plant
+    from sim_ecu.plant_params import load_plant, substeps
 
     plant = with_overrides(load_plant(args.plant_config), {"integration_step_s": args.step}, f"--step {args.step!r}")
     cfg, plant, labels, params, bounds = scenario_setup(args, load_controller(args.controller_config), plant)
+    if args.step is not None:
+        substeps(cfg.sample_time_s, args.step, "--step")  # (run_offline would name the config key)
     law = args.law or cfg.law
     out = prepare_out_dir(args.out)
     tty = sys.stderr.isatty()

@@ -330,6 +330,10 @@ class ControllerConfig:
             errors.append(("observer.poles_rad_s", "needs 2 positive pole magnitudes [T_v, d]"))
         if self.observer.order_q > 8:
             errors.append(("observer.order_q", "must be <= 8"))
+        lim = self.limits
+        if not lim.t_ps_min_nm <= self.shift.t_ps_nm <= lim.t_ps_max_nm:  # (a review: 9999 N m ran, the core faulted at t = 0)
+            errors.append(("shift.t_ps_nm", f"{self.shift.t_ps_nm:g} N m is outside the law's own limits "
+                                            f"[{lim.t_ps_min_nm:g}, {lim.t_ps_max_nm:g}] N m (limits.t_ps_*_nm)"))
         return errors
 
 

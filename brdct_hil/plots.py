@@ -83,7 +83,7 @@ def plot_shift(trace: Mapping[str, Sequence[float]], path: str | Path, title: st
     for a in ax[2]:
         a.set_xlabel("time [s]")
     if title:
-        fig.suptitle(title)
+        fig.suptitle(title, parse_math=False)  # a scenario name is text ("$a^^b$" crashed matplotlib's mathtext)
     fig.tight_layout()
     out = Path(path)
     fig.savefig(out, dpi=90)

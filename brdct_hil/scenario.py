@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from brdct_hil.errors import ConfigError
 from brdct_hil.metrics import CheckOverride
 from brdct_hil.params import ControllerConfig, from_mapping, load_yaml, spec
 from sim_ecu.plant_params import PlantConfig
@@ -61,6 +62,10 @@ def _select(name: str) -> Callable[[dict[str, Any]], None]:
 SENSOR_SETS: dict[str, Callable[[dict[str, Any]], None]] = {"default": _keep, **{n: _select(n) for n in BENCH_SENSOR_SETS}}
 
 
+NAME_MAX = 120  # characters of a scenario's name (a table row, a plot title, metrics.json's "scenario")
+DESCRIPTION_MAX = 2000
+
+
 @dataclass(frozen=True)
 class OperatingPoint:
     """Where the shift happens; None keeps the config's value."""
@@ -84,8 +89,8 @@ class LoadProfile:
 class PlantMismatch:
     """The bench against its own defaults (factors on the plant truth)."""
 
-    inertia_scale: float = spec("positive", default=1.0)  # J_ps, J_eq2, J_v of the truth
-    mu_slip_gain_scale: float = spec("nonneg", default=1.0)  # friction.mu_slip_gain of the truth
+    inertia_scale: float = spec("positive", default=1.0, within=(0.1, 10.0), why="a factor on the bench's inertias")  # J_ps, J_eq2, J_v of the truth
+    mu_slip_gain_scale: float = spec("nonneg", default=1.0, within=(0.0, 5.0), why="a factor on the friction curve's slope")  # friction.mu_slip_gain of the truth
 
 
 @dataclass(frozen=True)
@@ -104,6 +109,11 @@ class Scenario:
         errors = []
         if not self.name.strip():
             errors.append(("name", "must not be empty"))
+        # (a review: a 500 000-character name and terminal control codes went raw into the table and metrics.json)
+        if len(self.name) > NAME_MAX or not self.name.isprintable():
+            errors.append(("name", f"must be printable text of at most {NAME_MAX} characters"))
+        if len(self.description) > DESCRIPTION_MAX or not all(c.isprintable() or c in "\n\t" for c in self.description):
+            errors.append(("description", f"must be printable text of at most {DESCRIPTION_MAX} characters"))
         if self.sensor_set is not None and self.sensor_set not in SENSOR_SETS:
             errors.append(("sensor_set", f"unknown sensor set {self.sensor_set!r} (known: {', '.join(SENSOR_SETS)})"))
         return errors
@@ -136,10 +146,27 @@ def apply_scenario(sc: Scenario, ctrl_cfg: ControllerConfig, plant_cfg: PlantCon
     if sc.sensor_set is not None:
         SENSOR_SETS[sc.sensor_set](plant)
     LOG.info("scenario %s (%s) applied", sc.name, source)
-    return (
-        from_mapping(ControllerConfig, ctrl, f"{source} (scenario {sc.name!r} applied to the controller config)"),
-        from_mapping(PlantConfig, plant, f"{source} (scenario {sc.name!r} applied to the plant truth)"),
-    )
+    out = []
+    for cls, data, what in ((ControllerConfig, ctrl, "controller config"), (PlantConfig, plant, "plant truth")):
+        try:
+            out.append(from_mapping(cls, data, f"{source} (scenario {sc.name!r} applied to the {what})"))
+        except ConfigError as exc:  # a derived key failed: say which of the scenario's own keys led there
+            raise ConfigError(f"{exc} [the scenario sets {_set_keys(sc) or 'nothing'}]") from None
+    return out[0], out[1]
+
+
+def _set_keys(sc: Scenario) -> str:
+    """The scenario's keys that change a config, ``section.key=value``, for an error on a derived key."""
+    parts = []
+    for section in ("operating_point", "load", "mismatch"):
+        value, default = getattr(sc, section), type(getattr(sc, section))()
+        for f in dataclasses.fields(value):
+            v = getattr(value, f.name)
+            if v is not None and v != getattr(default, f.name):
+                parts.append(f"{section}.{f.name}={v!r}" if not isinstance(v, list) else f"{section}.{f.name}")
+    if sc.sensor_set is not None:
+        parts.append(f"sensor_set={sc.sensor_set}")
+    return ", ".join(parts)
 
 
 def sensor_set_name(plant_cfg: Any, scenario: Scenario | None = None) -> str:

@@ -17,7 +17,7 @@ from brdct_hil.control.shift import Phase
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.params import ControllerConfig, with_overrides
 from sim_ecu.plant import BrdctPlant, PlantCommand, SensorModel, SensorSample, Truth
-from sim_ecu.plant_params import PlantConfig
+from sim_ecu.plant_params import PlantConfig, substeps
 
 #: Columns of ``trace.csv`` (SI units; phase as its integer code).
 TRACE_COLUMNS = (
@@ -180,7 +180,7 @@ def run_offline(
     plant.preload(PlantCommand(shift.t_ps_nm, shift.clamp_force_n, shift.open_force_n))
     ctrl.request_shift()
     dt = ctrl_cfg.sample_time_s
-    n_sub = max(1, round(dt / plant_cfg.integration_step_s))
+    n_sub = substeps(dt, plant_cfg.integration_step_s, "integration_step_s" if integration_step_s is None else "step (--step)")
     plant.dt = dt / n_sub
     steps = int(round(plant_cfg.duration_s / dt))
     trace, rows = Trace(), []

@@ -71,7 +71,7 @@ from brdct_hil.bus.timing import StopFlag
 from brdct_hil.errors import UserError
 from sim_ecu.inject import Injector
 from sim_ecu.plant import BrdctPlant, PlantCommand, SensorModel, SensorSample, Truth
-from sim_ecu.plant_params import PlantConfig, load_plant
+from sim_ecu.plant_params import PlantConfig, load_plant, substeps
 
 __all__ = ["TRUTH_PREFIX", "BenchEcu", "EcuError", "EcuResult", "EcuSetup", "truth_columns"]
 
@@ -202,7 +202,7 @@ class BenchEcu(BusNode):
         self.plant = BrdctPlant(pc, compiled=None)
         self.sensors = SensorModel(pc)
         self.plant.preload(PlantCommand(ecu.preload_t_ps_nm, ecu.preload_force1_n, ecu.preload_force2_n))
-        self.n_sub = max(1, round(self.period / pc.integration_step_s))
+        self.n_sub = substeps(self.period, pc.integration_step_s)
         self.plant.dt = self.period / self.n_sub
         self.steps = int(round((ecu.duration_s if ecu.duration_s is not None else pc.duration_s) / self.period))
         self.safe_cmd = PlantCommand(0.0, ecu.safe_force_n, ecu.safe_force_n)

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from brdct_hil.errors import ConfigError
 from brdct_hil.params import (
     CONFIG_DIR,
     BallRampParams,
@@ -186,6 +187,16 @@ class PlantConfig:
         fr = self.friction
         mu_max = (fr.mu_base + abs(fr.mu_slip_gain)) * fr.static_ratio
         return [("ballramp." + k, m) for k, m in self.ballramp.check(mu_max)]
+
+
+def substeps(period_s: float, step_s: float, what: str = "integration_step_s") -> int:
+    """Plant steps of ``step_s`` per ``period_s`` (the controller's sample or the bench's cycle); ConfigError when
+    ``step_s`` does not divide it (a review: --step 0.0004 ran at 0.5 ms, the same trace as 0.0005 and 0.0006)."""
+    n = max(1, round(period_s / step_s))
+    if abs(n * step_s - period_s) > 1e-6 * period_s:
+        raise ConfigError(f"{what}: {step_s:g} s does not divide the {period_s:g} s period (nearest: "
+                          f"{period_s / n:g} s = {n} steps per period)")  # fmt: skip
+    return n
 
 
 def load_plant(path: str | Path | None = None) -> PlantConfig:

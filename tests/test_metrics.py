@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -316,6 +317,35 @@ def test_metrics_config_bound_on_an_unknown_key_is_one_error(tmp_path: Path) -> 
     bad.write_text(src.replace("rms_tv_error_nm: 8.0", "rms_tv_err_nm: 8.0"))
     with pytest.raises(ConfigError, match=r"metrics.yaml: bounds.max.rms_tv_err_nm: not a bounded metric"):
         load_metrics_config(bad)
+
+
+@pytest.mark.parametrize(("line", "value", "message"), [
+    ("jerk_filter_s: 0.01", "10.0", "jerk_filter_s: must lie within [0, 0.5]"),
+    ("wheel_radius_m: 0.30", "1.0e+300", "wheel_radius_m: must lie within [0.05, 2]"),
+    ("ip_timeout_factor: 2.0", "1.0e-300", "ip_timeout_factor: must lie within [1, 100]"),
+])  # fmt: skip
+def test_metrics_config_values_out_of_their_range_are_one_error(tmp_path: Path, line: str, value: str, message: str) -> None:
+    """A review: jerk_filter_s 10 s raised a numpy ValueError in the jerk figure, a 1e300 m wheel gave 3.2e300 m/s^3."""
+    src = (Path(__file__).resolve().parents[1] / "config" / "metrics.yaml").read_text()
+    assert line in src
+    bad = tmp_path / "metrics.yaml"
+    bad.write_text(src.replace(line, f"{line.split(':')[0]}: {value}"))
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        load_metrics_config(bad)
+
+
+def test_a_jerk_filter_as_long_as_the_trace_gives_no_jerk_figure(ctrl_cfg, params) -> None:  # type: ignore[no-untyped-def]
+    tr = {k: v[:400] for k, v in synthetic().items()}  # 0.4 s, the filter 0.5 s
+    m = compute_metrics(tr, ctrl_cfg, "proposed", params=dataclasses.replace(params, jerk_filter_s=0.5), max_sensitivity_db=None)
+    assert m["peak_jerk_m_s3"] is None and m["rms_jerk_m_s3"] is None
+
+
+def test_a_scenario_name_is_plotted_as_text(tmp_path: Path) -> None:
+    """A review: the name "$a^^b$" in the plot title crashed matplotlib's mathtext after a good shift (exit 1)."""
+    from brdct_hil.plots import plot_shift
+
+    png = plot_shift(synthetic(), tmp_path / "shift.png", title="scenario '$a^^b$' \\frac{")
+    assert png.exists() and png.stat().st_size > 1000
 
 
 # -- closed loop ---------------------------------------------------------------------------------

@@ -60,6 +60,16 @@ mismatch: {inertia_scale: 1.15, mu_slip_gain_scale: 1.2}
         ("description: no name\n", "sc.yaml: name: missing key"),
         ("name: x\nload: {brake_profile: [[0.0, 60.0], [0.0, 80.0]]}\n",
          "sc.yaml (scenario 'x' applied to the plant truth): road.brake_profile: times must increase"),
+        # a review's hostile cases: values that ran (or failed on a derived key) are refused naming the user's key
+        ("name: x\noperating_point: {t_ps_nm: 9999.0}\n",
+         "shift.t_ps_nm: 9999 N m is outside the law's own limits [-50, 100] N m (limits.t_ps_*_nm) [the scenario sets "
+         "operating_point.t_ps_nm=9999.0]"),
+        ("name: x\nmismatch: {inertia_scale: 1.0e+300}\n", "sc.yaml: mismatch.inertia_scale: must lie within [0.1, 10]"),
+        ("name: x\nmismatch: {mu_slip_gain_scale: 12.0}\n", "sc.yaml: mismatch.mu_slip_gain_scale: must lie within [0, 5]"),
+        ("name: x\nmismatch: {mu_slip_gain_scale: 5.0}\n", "self-locking ramp: R_b tan(alpha) = 0.06 m must exceed mu R_c"
+         " = 0.726 * 0.11 m = 0.07986 m [the scenario sets mismatch.mu_slip_gain_scale=5.0]"),
+        ('name: "x\\ny\\x1b[31mRED"\n', "sc.yaml: name: must be printable text of at most 120 characters"),
+        ("name: " + "n" * 121 + "\n", "sc.yaml: name: must be printable text of at most 120 characters"),
     ],
 )
 def test_a_bad_scenario_is_one_line_naming_file_and_key(tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str) -> None:
@@ -136,3 +146,13 @@ def test_sensor_set_label_from_the_scenario_else_the_plant_config_else_default(p
     assert sensor_set_name(SimpleNamespace(sensors=SimpleNamespace(name="ideal"))) == "ideal"
     assert sensor_set_name(SimpleNamespace(sensor_set="realistic"), Scenario(name="x", sensor_set="default")) == "default"
     assert sensor_set_name(SimpleNamespace(sensor_set="realistic"), Scenario(name="x")) == "realistic"
+
+
+def test_a_step_that_does_not_divide_the_sample_time_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A review: --step 0.0004, 0.0005 and 0.0006 gave byte-identical traces (all ran at 0.5 ms)."""
+    code = cli.main(["simulate", "--step", "0.0004", "--no-plot", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--step: 0.0004 s does not divide the 0.001 s period (nearest: 0.0005 s" in err[0], err
+    from sim_ecu.plant_params import substeps
+
+    assert substeps(1e-3, 1e-4) == 10 and substeps(1e-3, 2.5e-4) == 4 and substeps(1e-3, 1e-3) == 1
