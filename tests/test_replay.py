@@ -671,22 +671,23 @@ def test_candump_garbled_lines_unknown_ids_dlc_crc_are_counted_with_line_numbers
     head, data = lines[i_dlc].split("#")
     lines[i_dlc] = f"{head}#{data.split()[0][:-2]} R"
     lines[400] = "(1700000000.4) can0 7AB#0102 R"
-    lines.append("(1700000002.0) can0 110#00112")  # truncated last line (odd hex)
+    lines.append("(1700000002.0) can0 110#00112")  # truncated last line (odd hex, no newline): the log is cut short
     log = tmp_path / "bad.log"
     log.write_text("\n".join(lines))
     code, _out, err = replay(capsys, log, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
-    assert code == 0
+    assert code == EXIT_TRUNCATED
     s = summary(tmp_path / "o")
-    assert s["rejected"] == {"garbled": 5, "bad_crc": 1, "bad_dlc": 1, "unknown_id": 1}
-    assert s["frames"] == len(lines) and s["decoded"] == len(lines) - 8
+    assert s["truncated"] and f"line {len(lines)}: the log ends inside a line" in s["error"]
+    assert s["rejected"] == {"garbled": 4, "bad_crc": 1, "bad_dlc": 1, "unknown_id": 1}
+    assert s["frames"] == len(lines) - 1 and s["decoded"] == len(lines) - 8
     probs = {(p["reason"], p["line"]) for p in s["problems"]["first"]}
-    assert {("garbled", 10), ("garbled", 20), ("garbled", 30), ("garbled", 40), ("garbled", len(lines))} <= probs
+    assert {("garbled", 10), ("garbled", 20), ("garbled", 30), ("garbled", 40)} <= probs
     assert ("bad_crc", i_crc + 1) in probs and ("bad_dlc", i_dlc + 1) in probs and ("unknown_id", 401) in probs
     assert s["unknown_ids"] == {"0x7AB": 1}
     m = s["messages"]["BENCH_SPEED"]
     assert m["crc_failures"] == 1 and m["first_crc_failure_lines"] == [i_crc + 1]
     assert m["dlc_failures"] == 1 and m["first_dlc_failure_lines"] == [i_dlc + 1]
-    assert "garbled 5" in err
+    assert "garbled 4" in err
 
 
 @pytest.mark.parametrize("suffix", [".asc", ".csv", ".trc"])
@@ -1551,3 +1552,44 @@ def test_realtime_log_is_not_paired_and_says_why(tmp_path, capsys) -> None:
     if arm is not None and trip is not None and trip["t_s"] - arm > 0.05:  # armed long enough for a CTRL_STATUS Armed 1
         assert rr["service_first_trip"] is not None and rr["service_first_trip"]["fault_bits"] & trip["bits"] == trip["bits"]
         assert "the service tripped" in text
+
+
+def test_the_node_configs_dbc_is_the_replays_default(tmp_path, capsys, short_msgs) -> None:  # type: ignore[no-untyped-def]
+    """A review: ``replay DIR/runlog.blf --config DIR/softhil_config.yaml`` decoded with the shipped DBC, not the
+    run's copy the config names (a run on an edited DBC: every frame a bad CRC, no re-run). ``--dbc`` still wins."""
+    import yaml
+
+    from brdct_hil.bus.codec import default_dbc_path
+    from brdct_hil.params import CONFIG_DIR
+
+    log = write(tmp_path / "run.log", short_msgs)
+    own = tmp_path / "own.dbc"
+    own.write_bytes(default_dbc_path().read_bytes())
+    data = yaml.safe_load((CONFIG_DIR / "softhil.yaml").read_text(encoding="utf-8"))
+    for k in ("controller", "plant", "safety"):
+        data[k] = str(CONFIG_DIR / data[k])
+    data["dbc"] = str(own)
+    node = tmp_path / "node.yaml"
+    node.write_text(yaml.safe_dump(data), encoding="utf-8")
+    code, _, err = replay(capsys, log, "--config", node, "--out", tmp_path / "a", "--no-plots", "--no-rerun")
+    assert code == 0, err
+    assert summary(tmp_path / "a")["dbc"] == str(own)
+    code, _, err = replay(capsys, log, "--config", node, "--dbc", default_dbc_path(), "--out", tmp_path / "b", "--no-plots", "--no-rerun")
+    assert code == 0 and summary(tmp_path / "b")["dbc"] == str(default_dbc_path()), err
+    code, _, err = replay(capsys, log, "--out", tmp_path / "c", "--no-plots", "--no-rerun")  # no config: the shipped DBC
+    assert code == 0 and summary(tmp_path / "c")["dbc"] == str(default_dbc_path()), err
+
+
+def test_a_candump_log_cut_inside_its_last_line_is_truncated(tmp_path, capsys, short_msgs) -> None:  # type: ignore[no-untyped-def]
+    """A review: a .log cut mid-line was one 'garbled' line, exit 0, where BLF and ASC logs cut short exit 3."""
+    text = write(tmp_path / "full.log", short_msgs).read_bytes()
+    cut = tmp_path / "cut.log"
+    cut.write_bytes(text[: text.rfind(b"\n", 0, len(text) - 1) + 13])  # the last line's first 12 bytes
+    code, _, err = replay(capsys, cut, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 3 and s["truncated"] and "the log ends inside a line that does not parse" in s["error"], (code, err)
+    assert s["frames"] == len(short_msgs) - 1 and "garbled" not in s["problems"]["counts"]
+    whole = tmp_path / "no_newline.log"  # a complete last line without its newline is no truncation
+    whole.write_bytes(text.rstrip(b"\n"))
+    code, _, err = replay(capsys, whole, "--out", tmp_path / "w", "--no-plots", "--no-rerun")
+    assert code == 0 and summary(tmp_path / "w")["frames"] == len(short_msgs), err

@@ -200,13 +200,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
             "Decode a CAN log with the DBC (BLF, ASC, candump .log, TRC, CSV, MF4, SQLite; .gz too), "
             "compute per-message statistics, re-run the shift controller on the recorded sensor frames "
             "and compare with the recorded CTRL_CMD frames; optionally replay the frames onto a bus. "
-            "Exit 0: log read to the end; 1: log unreadable, corrupt (summary says where) or without any CAN frame; "
+            "Exit 0: log read to the end (damaged parts -- a corrupt BLF container, a garbled line or object -- are "
+            "skipped, counted and named in the summary's problems and on stderr); 1: log unreadable or without any "
+            "CAN frame; "
             "2: usage error; "
             "3: log truncated (cut short, or its writer was killed before closing it; all frames before were read)."
         ),
     )
     p.add_argument("log", metavar="LOG", help="the log file")
-    p.add_argument("--dbc", metavar="FILE", help="DBC file (default: the shipped dbc/brdct_bench.dbc)")
+    p.add_argument("--dbc", metavar="FILE", help="DBC file (default: the one the --config node config names, else the "
+                                                  "shipped dbc/brdct_bench.dbc)")
     p.add_argument("--config", metavar="FILE",
                    help="node config of the run (its controller file, law, safety file and rx rules are used, as the "
                         "service reads them; a soft-HIL run writes DIR/softhil_config.yaml), or a controller YAML; "

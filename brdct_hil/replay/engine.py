@@ -152,6 +152,22 @@ class RerunSetup:
                        "bad_counter_limit": e2e.bad_counter_limit}}
 
 
+def _config_dbc(path: Path | None) -> Path | None:
+    """The DBC a node config names (``dbc:``; None: none named, or ``path`` is a controller YAML or None). A run
+    folder's ``softhil_config.yaml`` names the run's own copy: replayed with the shipped DBC instead, a run on an
+    edited DBC showed every frame as a bad CRC (a review)."""
+    if path is None:
+        return None
+    from brdct_hil.bus.interfaces import load_node_config
+    from brdct_hil.params import read_yaml
+
+    data = read_yaml(path)
+    if not (isinstance(data, dict) and "controller" in data and "powertrain" not in data) or data.get("dbc") is None:
+        return None
+    named = load_node_config(path).path("dbc")
+    return Path(named) if named is not None else None
+
+
 def load_rerun_config(path: Path | None, law: str | None = None, safety: Path | None = None) -> RerunSetup:
     """Configs of the re-run: a node config (``config/softhil.yaml``, ``config/bench.yaml``,
     ``DIR/softhil_config.yaml`` of a run; default the shipped ``config/softhil.yaml``) gives the
@@ -284,11 +300,12 @@ def run_replay(opts: ReplayOptions) -> tuple[dict[str, Any], int]:
         raise UserError("chunk size must be >= 1")
     if not (opts.speed >= 0 and math.isfinite(opts.speed)):
         raise UserError(f"--speed {opts.speed}: must be a finite number >= 0 (0 = as fast as possible)")
-    codec = BusCodec(opts.dbc) if opts.dbc is not None else BusCodec(default_dbc_path())
+    dbc = opts.dbc if opts.dbc is not None else _config_dbc(opts.config)
+    codec = BusCodec(dbc) if dbc is not None else BusCodec(default_dbc_path())
     decoder = VectorDecoder(codec)
     problems = Problems()
     source = open_source(opts.log, opts.fmt, problems)
-    LOG.info("%s: read as %s%s, DBC %s", opts.log, source.name, ".gz" if source.gz else "", opts.dbc or default_dbc_path())
+    LOG.info("%s: read as %s%s, DBC %s", opts.log, source.name, ".gz" if source.gz else "", codec.path)
     names, keys = _resolve_filters(opts.filters, decoder)
     if opts.onto_bus and names and COMMAND_FRAME in names and not opts.allow_commands:
         raise UserError(f"--filter {COMMAND_FRAME} replays controller commands onto the bus; add --allow-commands if that is really wanted")

@@ -889,7 +889,7 @@ class CandumpSource(LogSource):
         read = getattr(f, "read1", f.read)  # one raw read per call: a truncated .gz keeps what came before
         buf = _RowBuffer()
         problems = self.problems
-        no = 0
+        no = good = 0  # lines, frames read
         rest = b""
         eof = False
         while not eof:
@@ -913,11 +913,22 @@ class CandumpSource(LogSource):
                 block, rest = rest, b""
                 if not block:
                     break
+            unterminated = eof and not block.endswith(b"\n")  # the file's last line, with no newline after it
             lines = block.decode("utf-8", "replace").split("\n")
             if lines and lines[-1] == "":
                 lines.pop()
             row = buf.row
-            for line in lines:
+            last = len(lines) - 1 if unterminated else -1
+
+            def bad(i: int, detail: str) -> None:
+                # a candump log's last line cut short (as BLF and ASC logs cut short: exit 3), not one garbled line;
+                # in a file without a single frame (not a candump log at all) it is one more garbled line
+                if i == last and good:
+                    self.truncated = f"line {no}: the log ends inside a line that does not parse ({detail}): cut short?"
+                else:
+                    problems.add("garbled", "line", no, detail)
+
+            for i, line in enumerate(lines):
                 no += 1
                 parts = line.split()
                 n = len(parts)
@@ -930,7 +941,7 @@ class CandumpSource(LogSource):
                 elif n == 0:
                     continue
                 else:
-                    problems.add("garbled", "line", no, f"expected '(time) interface ID#DATA [R|T]', got {line.strip()[:80]!r}")
+                    bad(i, f"expected '(time) interface ID#DATA [R|T]', got {line.strip()[:80]!r}")
                     continue
                 try:
                     if ts[0] != "(" or ts[-1] != ")":
@@ -967,9 +978,10 @@ class CandumpSource(LogSource):
                         if len(data) > 8:
                             raise ValueError("classic CAN payload longer than 8 bytes")
                 except (ValueError, IndexError) as exc:
-                    problems.add("garbled", "line", no, f"{exc}: {line.strip()[:80]!r}")
+                    bad(i, f"{exc}: {line.strip()[:80]!r}")
                     continue
                 row(no, t, (0 if flags & FLAG_ERR else can_id & 0x1FFFFFFF), flags, data)
+                good += 1
             self.records = no
             buf.flush()
             while len(buf) >= size:
