@@ -283,3 +283,29 @@ def test_a_noisy_shift_runs_its_planned_inertia_phase(tmp_path) -> None:  # type
     locked_in_ip = t[ip][d["locked2"][ip] > 0.5]
     assert locked_in_ip.size == 0 or locked_in_ip[0] >= t[ip[0]] + 0.7, locked_in_ip[:1]
     assert metrics["locked_up"] and not metrics["diverged"] and metrics["rms_drive_torque_error_nm"] <= 4.0, metrics
+
+
+def test_a_clutch_that_locks_before_the_planned_ip_end_ends_the_ip(monkeypatch, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The guard behind the fitted start slope: a reference that crosses zero (the former two-point slope's
+    worst case, forced here on the interpreted kernel) locks clutch 2 early; the IP then ends within the
+    guard's window instead of running closed loop on the locked clutch to its planned end."""
+    from brdct_hil.scenario import apply_scenario, load_scenario
+    from brdct_hil.simulate import run_offline
+
+    path = tmp_path / "combo.yaml"
+    path.write_text("name: combo\nsensor_set: realistic\n"
+                    "operating_point: {t_ps_nm: 14.0, trigger_clutch1_rpm: 275.0, initial_clutch1_rpm: 225.0, duration_s: 3.4}\n",
+                    encoding="utf-8")  # fmt: skip
+    ctrl_cfg, plant_cfg = apply_scenario(load_scenario(path), load_controller(), load_plant())
+    monkeypatch.setattr(core, "ip_start_slope", lambda p0, v0, duration_s: -3.0 * p0 / duration_s)
+
+    def locked_rows_in_ip() -> int:
+        d = {k: np.asarray(v, dtype=float) for k, v in run_offline(ctrl_cfg, plant_cfg, compiled=False).data.items()}
+        ip = d["phase"] == 2
+        assert np.nanmin(d["slip_ref_rad_s"][ip]) < 0.0  # the forced reference does cross zero
+        return int(np.sum(ip & (d["locked2"] > 0.5)))
+
+    guarded = locked_rows_in_ip()
+    monkeypatch.setattr(core, "locked_early", lambda s, p: False)
+    unguarded = locked_rows_in_ip()
+    assert guarded <= core.SLIP_RATE_WINDOW + 15 and unguarded > 100, (guarded, unguarded)

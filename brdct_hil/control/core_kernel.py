@@ -163,6 +163,18 @@ def ip_start_slope(p0: float, v0: float, duration_s: float) -> float:
     return v0
 
 
+def ring_absmax(s: Any, o: int, cap: int) -> float:
+    """Largest ``|value|`` of the ring (0 when empty)."""
+    n = int(s[o + cap])
+    head = int(s[o + cap + 1])
+    top = 0.0
+    for k in range(n):
+        v = abs(s[o + (head - n + k) % cap])
+        if v > top:
+            top = v
+    return top
+
+
 def ring_mean(s: Any, o: int, cap: int) -> float:
     """``sum(values) / len`` summed oldest first, as ``sum`` of a deque."""
     n = int(s[o + cap])
@@ -217,12 +229,26 @@ def seq_advance(s: Any, p: Any, t_s: float, clutch1_speed_rad_s: float, slip_rad
         tau = elapsed(s, t_s)
         if (tau >= p[SH_IP_DUR] - 1e-9 and abs(slip_rad_s) < p[SH_LOCK_SLIP]) or (
             tau >= p[SH_IP_DUR] + p[SH_LOCK_TIMEOUT]
-        ):
+        ) or locked_early(s, p):
             enter_phase(s, LOCKUP, t_s)
     elif ph == LOCKUP:
         if elapsed(s, t_s) >= p[SH_LOCK_RAMP] - 1e-9:
             enter_phase(s, SECOND_GEAR, t_s)
     return s[PHASE]
+
+
+def locked_early(s: Any, p: Any) -> bool:
+    """Clutch 2 holds while the IP reference still asks for slip: every measured slip of the last
+    ``SLIP_RATE_WINDOW + 1`` samples below ``lockup_slip_rad_s``, and the reference either beyond twice it
+    or on the other side of zero from where it started. Then the IP is over (its closed loop on a locked
+    clutch pulled T_d 14 N m below its reference for 0.36 s in a review's case, the reference crossed zero),
+    the lock-up ramp clamps it. Near the planned end the reference is below twice the threshold on its
+    own side and the planned transition applies."""
+    cap = SLIP_RATE_WINDOW + 1
+    ref, start = s[O_SREF], s[SR_C0]  # (the previous sample's reference; the quintic's c0 is its start p0)
+    if int(s[H_SLIP + cap]) < cap or not (abs(ref) > 2.0 * p[SH_LOCK_SLIP] or ref * start < 0.0):
+        return False
+    return ring_absmax(s, H_SLIP, cap) < p[SH_LOCK_SLIP]
 
 
 # -- references (brdct_hil.control.reference) ----------------------------------------------------
@@ -641,7 +667,7 @@ def step_kalman(
 _JITABLE = (
     _br.lever_ratio_of, _br.spring_force_of, normal_force_of, _br.g_force_of, _br.g_spring_of, f1_of, f2_of,
     _br.clutch_torque_of, friction_coefficient_of, _br.angle_for_normal_force_of, force_for_torque_of,
-    clamp, py_max, py_min, ring_push, ring_slope, ip_start_slope, ring_mean, enter_phase, elapsed, seq_advance, quintic_blend,
+    clamp, py_max, py_min, ring_push, ring_slope, ip_start_slope, ring_absmax, locked_early, ring_mean, enter_phase, elapsed, seq_advance, quintic_blend,
     quintic_coefficients, quintic_at, torque_crossing, quintic_start, fb_step, set_measurement, clutch2_torque_model, pre, limited, set_command, enter,
     inertia_phase, phase_command, post, kalman_publish, kalman_reset, kalman_reset_channel, kalman_hold,
     kalman_coast, kalman_set_inputs, kalman_begin_update, kalman_end_update,
