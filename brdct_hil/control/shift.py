@@ -43,7 +43,7 @@ class ShiftSequencer:
         if state is None:
             consts = [0.0] * core.P_HEAD
             shift_constants(p, consts)
-            state = [0.0] * core.H_SLIP
+            state = [0.0] * core.H_WPS  # the scalars and the slip ring (empty: core.locked_early never fires)
             core.reset_state(state, consts)
         self._s, self._c = state, consts
 
