@@ -510,6 +510,10 @@ def run_softhil(
         from sim_ecu.inject import Injector
 
         faults = Injector(list(inject), BusCodec(node.dbc or default_dbc_path()))  # bad SPEC: one line, before any bus
+        from sim_ecu.plant_params import load_plant
+
+        run_s = node.ecu.duration_s if node.ecu.duration_s is not None else load_plant(node.plant).duration_s
+        faults.check_run(run_s, node.ecu.supervisor)
         breaking = faults.breaks_lockstep()
         if breaking and (mode or node.timing.mode) == "lockstep":
             if mode == "lockstep":

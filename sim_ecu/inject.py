@@ -413,6 +413,16 @@ class Injector:
     def specs(self) -> tuple[FaultSpec, ...]:
         return tuple(a.spec for a in self._all)
 
+    def check_run(self, duration_s: float, plays_supervisor: bool) -> None:
+        """UserError for a spec this run cannot act on (a review: ``drop:BENCH_SPEED@100s+1s`` in a 2.6 s run and
+        ``heartbeat_loss:SUPERVISOR_REQ`` with the bench playing the supervisor: 0 frames affected, exit 0)."""
+        for spec in self.specs:
+            if spec.start_s >= duration_s:
+                raise _err(spec.text, f"it starts at {spec.start_s:g} s, after the run's {duration_s:g} s: it would change nothing")
+            if plays_supervisor and spec.kind == "heartbeat_loss" and spec.frame == "SUPERVISOR_REQ":
+                raise _err(spec.text, "the bench plays the supervisor (ecu.supervisor: true): it sends SUPERVISOR_REQ "
+                                      "itself and never receives it, so heartbeat_loss would change nothing")
+
     def breaks_lockstep(self) -> list[str]:
         """Specs that can leave a lockstep sensor set incomplete (the controller would stall)."""
         sensor = contract.SENSOR_SET

@@ -599,3 +599,16 @@ def test_sigkill_controller_in_the_inertia_phase_bench_goes_safe(tmp_path, udp_p
     after = rows[i_lost + 1:]  # a row records the command applied before that cycle's heartbeat check
     assert after and all(int(r["bench_state"]) == BenchState.SAFE_STATE for r in rows[i_lost:])
     assert all((float(r["cmd_t_ps_nm"]), float(r["cmd_force1_n"]), float(r["cmd_force2_n"])) == (0.0, 0.0, 0.0) for r in after)
+
+
+@pytest.mark.parametrize(("spec", "expect"), [
+    ("drop:BENCH_SPEED@100s+1s", "it starts at 100 s, after the run's 2.6 s: it would change nothing"),
+    ("heartbeat_loss:SUPERVISOR_REQ@1.3s+0.5s", "the bench plays the supervisor (ecu.supervisor: true)"),
+])  # fmt: skip
+def test_a_spec_the_run_cannot_act_on_is_refused(tmp_path, capsys, spec: str, expect: str) -> None:  # type: ignore[no-untyped-def]
+    """A review: both ran with '0 frames affected' and exit 0 (inject's rule: a spec changing nothing is an error)."""
+    from brdct_hil import cli
+
+    code = cli.main(["softhil", "--no-plot", "--out", str(tmp_path / "o"), "--inject", spec])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and expect in err[0], err

@@ -70,6 +70,12 @@ def test_round_trip_of_the_resolved_mapping(tmp_path: Path) -> None:
         (lambda d: d["bus"].update(options={"channel": "x"}), "bus.options.channel: set it as bus.channel"),
         (lambda d: d.update(law="pid"), "law: must be one of proposed, matched, conventional, none"),
         (lambda d: d["timeouts"].update(start_s=0), "timeouts.start_s: must be > 0"),
+        # a review's values that were accepted: a run of no cycle, a window that never fills, hidden log files
+        (lambda d: d["service"].update(max_duration_s=-1), "service.max_duration_s: must lie within [0.001, 1e+06]"),
+        (lambda d: d["service"].update(max_duration_s=0), "service.max_duration_s: must lie within [0.001, 1e+06]"),
+        (lambda d: d["rx"].update(bad_counter_limit=10**9), "rx.bad_counter_limit: must be within 1..1000"),
+        (lambda d: d["runlog"].update(name=".."), "runlog.name: must be a plain file stem"),
+        (lambda d: d["runlog"].update(name="a\\b"), "runlog.name: must be a plain file stem"),
     ],
 )
 def test_config_errors_name_file_and_key(tmp_path: Path, mutate, expect: str) -> None:

@@ -132,8 +132,10 @@ class RunLogConfig:
             errors.append(("writer_queue", "must be within 64..4000000 records"))
         if self.format not in RUNLOG_FORMATS:
             errors.append(("format", f"must be one of {', '.join(RUNLOG_FORMATS)}, got {shown(self.format)}"))
-        if not self.name or "/" in self.name:
-            errors.append(("name", "must be a plain file stem"))
+        # (a review: ".." was accepted and wrote the hidden files "...blf" and ".._decoded.csv")
+        if not self.name or "/" in self.name or "\\" in self.name or self.name.startswith(".") or not self.name.isprintable() \
+                or len(self.name) > 100:
+            errors.append(("name", "must be a plain file stem (no path separator, not starting with '.', at most 100 characters)"))
         return errors
 
 
@@ -164,8 +166,8 @@ class RxOptions:
             errors.append(("timeout_factor", "must be >= 1 (a timeout below one cycle time is always stale)"))
         if not 1 <= self.max_delta_counter <= 14:
             errors.append(("max_delta_counter", "must be within 1..14 (4-bit counter: a repeat must stay distinguishable)"))
-        if self.bad_counter_limit < 1:
-            errors.append(("bad_counter_limit", "must be >= 1"))
+        if not 1 <= self.bad_counter_limit <= 1000:  # (a review: 1e9 was accepted: a window that never fills)
+            errors.append(("bad_counter_limit", "must be within 1..1000 (bad frames of the leaky window that invalidate a message)"))
         return errors
 
 
@@ -174,7 +176,7 @@ class ServiceOptions:
     """The controller service (``brdct-hil run``)."""
 
     exit_on_stop: bool = True  # a supervisor stop request (after run) ends the service (exit 0)
-    max_duration_s: float | None = None  # end after this long (lockstep: simulated time); null = no limit
+    max_duration_s: float | None = spec(default=None, within=(1e-3, 1e6), why="a run of at least one cycle")  # end after this long (lockstep: simulated time); null = no limit
     trace: bool = True  # write ctrl_trace.csv (the controller's view per cycle)
 
 
