@@ -35,7 +35,8 @@ Keys (:data:`METRIC_KEYS`; None, JSON ``null``, where a value cannot be computed
   (the load cell's: ``T_c2 = f2 - f1 (F_a + d)`` sees only ``F_a + d``), so ``d`` itself is
   known only to the sensors' calibration; the std is the estimator's own error.
 * ``shift_started``: ``t_req`` exists; else ``no_shift_reason`` says why, e.g. "clutch-1 speed
-  peaked at 257 rpm < 300 rpm shift point".
+  peaked at 257 rpm < 300 rpm shift point". ``simulate`` adds ``core_fault`` (the controller core's
+  latched fault: when, phase, why) when the core faulted, and puts it first in ``no_shift_reason``.
 * ``tp_duration_s`` = ``t_rel - t_req``, ``ip_duration_s`` = ``t_lock - t_rel``,
   ``lockup_time_s`` = ``t_lock`` (trace time), ``shift_time_s`` = ``t_lock - t_req``;
   ``locked_up``: ``t_lock`` exists.

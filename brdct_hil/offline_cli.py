@@ -92,6 +92,11 @@ def _simulate(args: argparse.Namespace) -> int:
     if tty:
         print("\r", end="", file=sys.stderr)
     metrics = compute_metrics(trace.data, cfg, law, params=params, sensor_tare=trace.tare, **labels)
+    if trace.core_fault is not None:  # the core aborted the shift: the one reason that matters (a review: it was nowhere)
+        metrics["core_fault"] = trace.core_fault
+        if not metrics["shift_started"]:
+            metrics["no_shift_reason"] = f"the controller core faulted ({trace.core_fault}); {metrics['no_shift_reason']}"
+        print(f"brdct-hil simulate: warning: controller core fault: {trace.core_fault}", file=sys.stderr)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     write_trace_csv(trace.data, out / "trace.csv")
     if not args.no_plot:

@@ -63,6 +63,8 @@ class Trace:
     data: dict[str, list[float]] = field(default_factory=dict)
     #: the controller's first-gear sensor tare (:meth:`brdct_hil.control.tare.SensorTare.report`); None when off
     tare: dict[str, object] | None = None
+    #: the controller core's latched fault (``ShiftController.fault``: when, phase, why); None when healthy
+    core_fault: str | None = None
 
     def __post_init__(self) -> None:
         for c in self.columns:
@@ -190,6 +192,7 @@ def run_offline(
         trace.extend_rows(rows)
         if ctrl.tare is not None:
             trace.tare = ctrl.tare.report()
+        trace.core_fault = ctrl.fault
     return trace
 
 

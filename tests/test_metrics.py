@@ -396,3 +396,20 @@ def test_simulate_check_prints_the_bounds_and_exits_1_on_a_miss(tmp_path: Path, 
     assert code == 1 and "check MISS rms_slip_error_rad_s" in out and "1 missed" in out
     code = cli.main(["simulate", "--no-plot", "--out", str(tmp_path / "c"), "--metrics-config", str(tight)])  # no --check
     assert code == 0
+
+
+def test_simulate_names_a_controller_core_fault(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A review: a core fault at t = 0 (9999 N m, then within the law's limits) said only "clutch-1 speed peaked
+    at 19683 rpm"; the fault itself reached neither stdout, stderr nor metrics.json."""
+    import yaml
+
+    data = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "controller.yaml").read_text())
+    data["limits"]["t_ps_max_nm"] = 10000.0
+    data["shift"]["t_ps_nm"] = 9999.0
+    cfg = tmp_path / "controller.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    code = cli.main(["simulate", "--controller-config", str(cfg), "--no-plot", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert code == 1 and "controller core fault: t = 0" in err, err
+    assert m["core_fault"].startswith("t = 0") and m["no_shift_reason"].startswith("the controller core faulted (t = 0"), m
