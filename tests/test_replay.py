@@ -1593,3 +1593,9 @@ def test_a_candump_log_cut_inside_its_last_line_is_truncated(tmp_path, capsys, s
     whole.write_bytes(text.rstrip(b"\n"))
     code, _, err = replay(capsys, whole, "--out", tmp_path / "w", "--no-plots", "--no-rerun")
     assert code == 0 and summary(tmp_path / "w")["frames"] == len(short_msgs), err
+
+
+def test_a_filter_on_an_id_no_dbc_frame_has_says_so(tmp_path, capsys, short_msgs) -> None:  # type: ignore[no-untyped-def]
+    log = write(tmp_path / "run.log", short_msgs)
+    code, _, err = replay(capsys, log, "--filter", "0x999", "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    assert code == 0 and "--filter 0x999: no DBC frame has ID 0x999" in err, err

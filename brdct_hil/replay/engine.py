@@ -113,9 +113,11 @@ def _resolve_filters(names: list[str], decoder: VectorDecoder) -> tuple[set[str]
         if ident > 0x1FFFFFFF:
             raise UserError(f"--filter {raw!r}: a CAN ID has at most 29 bits (0x1FFFFFFF)")
         keys.extend((frame_key(ident, False), frame_key(ident, True)))  # an ID number: both ID formats
-        for lay in decoder.layouts.values():
-            if lay.frame_id == ident:
-                frames.add(lay.name)
+        named = [lay.name for lay in decoder.layouts.values() if lay.frame_id == ident]
+        frames.update(named)
+        if not named:  # (a review: 0x999 wrote no signal file and said nothing)
+            LOG.warning("--filter %s: no DBC frame has ID 0x%X; it selects raw frames (--onto-bus, statistics), no signals "
+                        "are decoded for it", raw, ident)
     return frames, np.array(sorted(set(keys)), dtype=np.uint64)
 
 
