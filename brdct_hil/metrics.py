@@ -492,19 +492,21 @@ def _break_away(trace: Any, t: np.ndarray, ph: _Phases) -> str | None:
     """Clutch 2 locked after the request, then slipped again under the controller's lock-up or second gear and
     was still slipping at the end of the trace (a review: a weak clamp force locked at 1.80 s, broke away at
     1.9 s and slipped up to 4.4 rad/s in SECOND_GEAR, and a trace ending 5 ms before the lock-up deadline was
-    "not diverged"). An abort's safe state opening the clutch is not a break-away."""
-    if ph.t_req is None or ph.t_lock is not None:
+    "not diverged"). Any such unlock counts, not only the first after the request (a second review: a 3 ms stick
+    in the IP hid the later break-away). An abort's safe state opening the clutch is not a break-away."""
+    if ph.t_req is None or ph.t_lock is not None or ph.i_req is None:
         return None
     locked = _col(trace, "locked2") > 0.5
-    after = np.flatnonzero(locked & (t >= ph.t_req))
-    if not after.size or locked[-1]:
+    if locked[-1]:
         return None
-    j = int(after[0])
-    off = np.flatnonzero(~locked[j:])
-    k = j + int(off[0])
     phase = np.rint(np.nan_to_num(_col(trace, "phase"), nan=-1.0))
-    if phase[k] not in (int(Phase.LOCKUP), int(Phase.SECOND_GEAR)):
+    unlocks = np.flatnonzero(locked[:-1] & ~locked[1:]) + 1  # rows where clutch 2 stops holding
+    unlocks = unlocks[(unlocks > ph.i_req) & np.isin(phase[unlocks], (int(Phase.LOCKUP), int(Phase.SECOND_GEAR)))]
+    if not unlocks.size:
         return None
+    k = int(unlocks[-1])
+    before = np.flatnonzero(~locked[:k])
+    j = int(before[-1]) + 1 if before.size else 0  # the start of the lock that broke there
     return (f"clutch 2 locked at t = {t[j]:.3f} s and broke away at t = {t[k]:.3f} s in {Phase(int(phase[k])).name}; "
             f"still slipping at the end ({abs(_col(trace, 'slip_rad_s')[-1]):.3g} rad/s)")
 

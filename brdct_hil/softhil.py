@@ -446,6 +446,8 @@ def _snapshot_inputs(node: NodeConfig, out: Path) -> NodeConfig:
             what = "DBC file" if key == "dbc" else f"{key} config"
             raise (DbcError if key == "dbc" else ConfigError)(f"{src}: {what} not found" if not src.exists()
                                                               else f"{src}: {what} is not a file")  # fmt: skip
+        if key == "dbc":
+            BusCodec(src)  # a DBC that breaks the contract: the error names the user's file, not the run folder's copy
         dst = here / name
         shutil.copyfile(src, dst)
         changes[key] = str(dst)

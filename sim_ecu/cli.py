@@ -26,6 +26,9 @@ def run_ecu(config: str | Path | None, out: str | Path | None, *, json_result: s
     stop = StopFlag()
     with stop_on_signals(stop, until_exit=True):  # a second signal only repeats the stop, until the process exits
         setup = BenchEcu.setup(node, codec=codec, injector=faults)  # configs checked, plant compiled before the bus opens
+        if faults is not None:  # a spec this run cannot act on: one line, before the bus opens
+            faults.check_run(node.ecu.duration_s if node.ecu.duration_s is not None else setup.plant_cfg.duration_s,
+                             node.ecu.supervisor)
         with apply_realtime(node.realtime, timing_mode=node.timing.mode) as rt:  # not permitted: one line (exit 2 when required), before any frame
             bus = open_bus(node.bus, setup.reads())
             try:

@@ -209,6 +209,14 @@ def test_missing_frame_names_file_frame_signals(tmp_path: Path) -> None:
     assert str(path) in text and "frame BENCH_TORQUE is missing" in text and "DriveTorque" in text
 
 
+def test_faster_status_and_supervisor_frames_meet_the_contract(tmp_path: Path) -> None:
+    """A faster frame only tightens its RX timeout (a second review: SUPERVISOR_REQ at 50 ms ran before)."""
+    path = _broken(tmp_path, 'BA_ "GenMsgCycleTime" BO_ 128 100;', 'BA_ "GenMsgCycleTime" BO_ 128 50;')
+    path.write_text(path.read_text().replace('BA_ "GenMsgCycleTime" BO_ 384 10;', 'BA_ "GenMsgCycleTime" BO_ 384 5;'))
+    codec = BusCodec(path)
+    assert codec.cycle_time_s("SUPERVISOR_REQ") == 0.05 and codec.cycle_time_s("BENCH_STATUS") == 0.005
+
+
 @pytest.mark.parametrize(
     ("old", "new", "expect"),
     [
@@ -221,11 +229,11 @@ def test_missing_frame_names_file_frame_signals(tmp_path: Path) -> None:
         ('BA_ "GenMsgCycleTime" BO_ 272 1;', "", "BENCH_SPEED has no GenMsgCycleTime"),
         # a review: every RX timeout is timeout_factor cycle times -- a DBC edit widened them silently
         ('BA_ "GenMsgCycleTime" BO_ 384 10;', 'BA_ "GenMsgCycleTime" BO_ 384 10000;',
-         "frame BENCH_STATUS has GenMsgCycleTime 10000 ms, the contract expects 10 x CTRL_CMD's 1 ms = 10 ms"),
+         "frame BENCH_STATUS has GenMsgCycleTime 10000 ms, the contract expects a whole multiple of CTRL_CMD's 1 ms up to 10 x = 10 ms"),
         ('BA_ "GenMsgCycleTime" BO_ 272 1;', 'BA_ "GenMsgCycleTime" BO_ 272 100;',
          "frame BENCH_SPEED has GenMsgCycleTime 100 ms, the contract expects 1 x CTRL_CMD's 1 ms = 1 ms"),
         ('BA_ "GenMsgCycleTime" BO_ 128 100;', 'BA_ "GenMsgCycleTime" BO_ 128 60000;',
-         "frame SUPERVISOR_REQ has GenMsgCycleTime 60000 ms, the contract expects 100 x CTRL_CMD's 1 ms = 100 ms"),
+         "frame SUPERVISOR_REQ has GenMsgCycleTime 60000 ms, the contract expects a whole multiple of CTRL_CMD's 1 ms up to 100 x = 100 ms"),
         # a data ID borrowed from BENCH_ACTUATOR let its payloads pass BENCH_SPEED's CRC (decoded as speeds)
         ('BA_ "E2EDataID" BO_ 272 272;', 'BA_ "E2EDataID" BO_ 272 273;',
          "frame BENCH_SPEED has E2EDataID 273, the contract expects its frame ID 272"),

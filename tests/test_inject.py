@@ -13,6 +13,7 @@ import heapq
 import math
 import random
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pytest
 
@@ -612,3 +613,12 @@ def test_a_spec_the_run_cannot_act_on_is_refused(tmp_path, capsys, spec: str, ex
     code = cli.main(["softhil", "--no-plot", "--out", str(tmp_path / "o"), "--inject", spec])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and expect in err[0], err
+
+
+def test_sim_ecu_refuses_a_spec_the_run_cannot_act_on_before_the_bus(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from brdct_hil import cli
+
+    code = cli.main(["sim-ecu", "--config", str(Path(cli.__file__).resolve().parents[1] / "config" / "softhil.yaml"),
+                     "--out", str(tmp_path / "o"), "--inject", "heartbeat_loss:SUPERVISOR_REQ@0.5s+0.5s"])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "the bench plays the supervisor" in err[0], err

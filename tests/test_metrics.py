@@ -149,6 +149,12 @@ def test_a_break_away_in_second_gear_is_diverged_however_short_the_trace(ctrl_cf
     m = metrics(tr, ctrl_cfg)
     assert m["locked_up"] is False and m["diverged"] is True, m
     assert m["diverged_reason"].startswith("clutch 2 locked at t = 1.850 s and broke away at t = 1.950 s in SECOND_GEAR"), m
+    # a short stick in the IP before it does not hide the break-away (a second review)
+    stick = tr.copy()
+    stick["locked2"] = tr["locked2"].copy()
+    stick["locked2"][(tr["t_s"] >= 1.700) & (tr["t_s"] < 1.703)] = 1.0
+    m = metrics(stick, ctrl_cfg)
+    assert m["diverged"] is True and "broke away at t = 1.950 s in SECOND_GEAR" in m["diverged_reason"], m
     # an abort's safe state opening the clutch after the lock-up is no break-away (nor a lock-up: the trace ends open)
     tr["phase"][broke] = float(Phase.ABORTED)
     m = metrics(tr, ctrl_cfg)

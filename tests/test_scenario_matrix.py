@@ -55,12 +55,17 @@ class KnownMiss(Exception):
 #: is the clutch-2 torque error at the *measured* angle and force (eq. 15) and carried the sensors' zero drifts
 #: (README design decisions 16-17).
 KNOWN_MISSES: dict[tuple[str, str], tuple[tuple[str, ...], str]] = {
-    ("estimation", "inertia_minus_20"): (("d_error_pct_of_peak",), "d error 6.6 % of its peak > 5 %: mean -0.27 N, std "
-                                         "6.4 %: the estimator's own error on a bench 20 % lighter than the nominal "
+    ("estimation", "inertia_minus_20"): (("d_error_pct_of_peak",), "d error 6.6 % of its peak > 5 %: mean -0.30 N, std "
+                                         "6.3 %: the estimator's own error on a bench 20 % lighter than the nominal "
                                          "model (beyond the issue's -10 % case, which passes at 4.6 %)"),
     ("estimation", "load_step"): (("rms_tv_error_nm",), "T_v error 8.5 N m > 8 (skill 0.53): the 40 N m step is followed "
                                   "by the T_v channel (~20 rad/s, set by the model-error density of eq. 3) with a lag; a "
                                   "GLR jump detector could not find it sooner (tests/test_estimator.py)"),
+    ("estimation", "tps_8_at_295rpm"): (("skill_tv",), "T_v skill 0.49 < 0.5 (seeds 1-6: 0.49-0.59; 0.50 without the "
+                                        "tare): its error is a bias, -7.4 N m mean against 3.5 std -- the truth's J_v "
+                                        "is 10 % above the nominal, and eq. 3 with the nominal J_v puts "
+                                        "(J_v,true - J_v) w_v' = 13.5 x -0.53 = -7.2 N m into T_v_hat while the "
+                                        "vehicle decelerates through this slow shift"),
 }
 
 

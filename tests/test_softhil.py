@@ -383,3 +383,19 @@ def test_a_controller_that_never_armed_is_exit_1_with_the_reason(tmp_path: Path,
     assert "cannot shift: the controller never armed (BENCH_STATUS: never received)" in err, err
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text(encoding="utf-8"))
     assert not metrics["shift_started"] and metrics["no_shift_reason"].startswith("the controller never armed"), metrics
+
+
+def test_a_dbc_error_names_the_users_file_not_the_run_folders_copy(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    cfg_dir = Path(cli.__file__).resolve().parents[1] / "config"
+    data = yaml.safe_load((cfg_dir / "softhil.yaml").read_text(encoding="utf-8"))
+    for k in ("controller", "plant", "safety"):
+        data[k] = str(cfg_dir / data[k])
+    dbc = tmp_path / "mine.dbc"
+    text = (cfg_dir.parent / "dbc" / "brdct_bench.dbc").read_text(encoding="utf-8")
+    dbc.write_text(text.replace('BA_ "GenMsgCycleTime" BO_ 384 10;', 'BA_ "GenMsgCycleTime" BO_ 384 10000;'), encoding="utf-8")
+    data["dbc"] = str(dbc)
+    path = tmp_path / "node.yaml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    code = cli.main(["softhil", "--config", str(path), "--no-plot", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and f"{dbc}: does not meet the bus contract" in err and "run_bench.dbc" not in err, err

@@ -151,9 +151,9 @@ class FrameSpec:
     must carry :data:`COUNTER` (4 bit) and :data:`CRC` (8 bit, one whole byte), with the E2E data ID
     (DBC attribute ``E2EDataID``) equal to the frame ID: a data ID borrowed from another frame lets
     that frame's payloads pass this one's CRC (a review: BENCH_ACTUATOR bytes on 0x110 decoded as
-    speeds). ``cycles`` is the frame's ``GenMsgCycleTime`` in CTRL_CMD cycles (the controller's
-    sample time): every RX timeout is ``timeout_factor`` such cycles, so a DBC edit of one cycle
-    time widened a timeout silently (BENCH_STATUS at 10 s: a bench in its safe state went unnoticed
+    speeds). ``cycles`` is the longest ``GenMsgCycleTime`` the frame may have, in CTRL_CMD cycles
+    (the controller's sample time; a whole multiple of it): every RX timeout is ``timeout_factor``
+    such cycles, so a DBC edit of one cycle time widened a timeout silently (BENCH_STATUS at 10 s: a bench in its safe state went unnoticed
     for 1.25 s, a silent BENCH_STATUS tripped nothing).
     """
 
@@ -288,7 +288,9 @@ def _check_data_id(message: Message) -> list[str]:
 
 
 def _check_cycles(by_name: Mapping[str, Message], require: Mapping[str, FrameSpec]) -> list[str]:
-    """Each cyclic frame's GenMsgCycleTime is its ``cycles`` times CTRL_CMD's (the sample time)."""
+    """Each cyclic frame's GenMsgCycleTime is a whole multiple of CTRL_CMD's (the sample time), at most its
+    ``cycles`` of them (a faster frame only tightens its RX timeout); the sensor set's exactly one (lockstep
+    pairs a set with each command)."""
     base_msg = by_name.get("CTRL_CMD")
     base = base_msg.cycle_time if base_msg is not None else None
     if not base:
@@ -298,9 +300,12 @@ def _check_cycles(by_name: Mapping[str, Message], require: Mapping[str, FrameSpe
         message = by_name.get(name)
         if message is None or spec.cycles is None or not spec.cyclic or not message.cycle_time:
             continue
-        if message.cycle_time != spec.cycles * base:
-            problems.append(f"frame {name} has GenMsgCycleTime {message.cycle_time} ms, the contract expects "
-                            f"{spec.cycles} x CTRL_CMD's {base} ms = {spec.cycles * base} ms")  # fmt: skip
+        most = 1 if name in SENSOR_SET else spec.cycles
+        n, rest = divmod(message.cycle_time, base)
+        if rest or not 1 <= n <= most:
+            want = (f"{most} x CTRL_CMD's {base} ms = {most * base} ms" if most == 1
+                    else f"a whole multiple of CTRL_CMD's {base} ms up to {most} x = {most * base} ms")
+            problems.append(f"frame {name} has GenMsgCycleTime {message.cycle_time} ms, the contract expects {want}")
     return problems
 
 

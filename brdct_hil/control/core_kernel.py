@@ -38,11 +38,13 @@ MU_MIN_NORMAL_N = 150.0  # eq. 14 is ill-conditioned near the touch point
 MU_MIN_SLIP_RAD_S = 1.0  # and says nothing about kinetic friction near lock-up
 LOCKED_SLIP_RAD_S = 0.1  # clutch 1 counts as locked below this mean slip over LOCK_WINDOW samples
 LOCK_WINDOW = 10
-#: samples (1 ms each) of the least-squares rates at the phase entries: the slip rate that starts the IP reference,
-#: the PMSM acceleration for the TP's hand-over torque. 50: a realistic M/T encoder's slip (~0.07 rad/s RMS) gives
+#: the ring of the slip (and of the PMSM speed) holds SLIP_RATE_WINDOW + 1 = 51 samples (51 ms at 1 ms; at a 2 ms
+#: sample time 102 ms, and core.locked_early needs that long); the least-squares slip rate over all of them starts
+#: the IP reference. 51: a realistic M/T encoder's slip (~0.07 rad/s RMS) gives
 #: a slope within ~0.7 rad/s^2 (1 sigma); the former two-point difference over 10 ms scattered by +-10 rad/s^2 on the
 #: default case and started the reference at -54 rad/s^2 against a true +1.2 with realistic_x3 sensors (a review)
 SLIP_RATE_WINDOW = 50
+TP_RATE_SAMPLES = 11  # the PMSM acceleration at the TP entry: a two-point rate over the newest 11 samples (10 ms)
 #: the IP reference's start slope is held at or above ``-IP_START_SLOPE_MAX * p0 / T`` (for a slip ``p0 > 0``; mirrored
 #: below 0): the quintic ``(p0, v0, 0) -> (0, 0, 0)`` is ``(1 - tau)^3 [p0 (1 + 3 tau + 6 tau^2) + v0 T tau (1 + 3 tau)]``,
 #: which keeps the sign of ``p0`` on ``[0, 1)`` for every ``v0 > -2.5 p0 / T``; 2.0 leaves a margin (``p0 (1 + tau)``)
@@ -132,6 +134,17 @@ def ring_push(s: Any, o: int, cap: int, v: float) -> None:
     s[o + cap + 1] = (head + 1) % cap
     if s[o + cap] < cap:
         s[o + cap] += 1.0
+
+
+def ring_rate(s: Any, o: int, cap: int, m: int, dt: float) -> float:
+    """``(newest - oldest) / ((n - 1) dt)`` over the newest ``n = min(m, len)`` values, 0 for fewer than two."""
+    n = int(s[o + cap])
+    if n > m:
+        n = m
+    if n <= 1:
+        return 0.0
+    head = int(s[o + cap + 1])
+    return (s[o + (head - 1) % cap] - s[o + (head - n) % cap]) / ((n - 1) * dt)
 
 
 def ring_slope(s: Any, o: int, cap: int, dt: float) -> float:
@@ -371,7 +384,10 @@ def enter(s: Any, p: Any, phase: float, obs_started: bool) -> int:
             s[FA] = abs(s[M_WPS] - s[M_WC1])
             return FAULT_NO_ESTIMATOR
         # torque the locked clutch 1 carries now: T_c1 = T_ps - J_ps w_ps' (eq. 1 with T_c2 = 0)
-        acc = ring_slope(s, H_WPS, SLIP_RATE_WINDOW + 1, p[DT])
+        # (a two-point rate over 10 ms, as before the IP start slope became a fit: the 50-sample fit here moved the
+        # hand-over torque and with it the EH-DOB's default case from 0.129 / 3.48 to 0.306 / 7.51; an 11-sample fit
+        # gave T_d 4.55 -- the TP's figures are this sensitive to it, and nothing found it wrong)
+        acc = ring_rate(s, H_WPS, SLIP_RATE_WINDOW + 1, TP_RATE_SAMPLES, p[DT])
         t_c1 = s[M_TPS] - p[J_PS] * acc
         if not 0.0 < t_c1 < 3.0 * abs(p[SH_TPS]) + 1.0:
             t_c1 = p[SH_TPS]  # implausible: fall back to the source torque
@@ -667,7 +683,7 @@ def step_kalman(
 _JITABLE = (
     _br.lever_ratio_of, _br.spring_force_of, normal_force_of, _br.g_force_of, _br.g_spring_of, f1_of, f2_of,
     _br.clutch_torque_of, friction_coefficient_of, _br.angle_for_normal_force_of, force_for_torque_of,
-    clamp, py_max, py_min, ring_push, ring_slope, ip_start_slope, ring_absmax, locked_early, ring_mean, enter_phase, elapsed, seq_advance, quintic_blend,
+    clamp, py_max, py_min, ring_push, ring_rate, ring_slope, ip_start_slope, ring_absmax, locked_early, ring_mean, enter_phase, elapsed, seq_advance, quintic_blend,
     quintic_coefficients, quintic_at, torque_crossing, quintic_start, fb_step, set_measurement, clutch2_torque_model, pre, limited, set_command, enter,
     inertia_phase, phase_command, post, kalman_publish, kalman_reset, kalman_reset_channel, kalman_hold,
     kalman_coast, kalman_set_inputs, kalman_begin_update, kalman_end_update,
