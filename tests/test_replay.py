@@ -1599,3 +1599,17 @@ def test_a_filter_on_an_id_no_dbc_frame_has_says_so(tmp_path, capsys, short_msgs
     log = write(tmp_path / "run.log", short_msgs)
     code, _, err = replay(capsys, log, "--filter", "0x999", "--out", tmp_path / "o", "--no-plots", "--no-rerun")
     assert code == 0 and "--filter 0x999: no DBC frame has ID 0x999" in err, err
+
+
+def test_an_asc_line_with_more_data_bytes_than_its_dlc_is_garbled(tmp_path, capsys, short_msgs) -> None:  # type: ignore[no-untyped-def]
+    """A review: ``... d 8 <9 bytes>`` was decoded with the ninth byte dropped and nothing counted."""
+    lines = write(tmp_path / "ok.asc", short_msgs[:300]).read_text().splitlines()
+    i = next(k for k, line in enumerate(lines) if " d 8 " in line)
+    lines[i] = lines[i].replace(" d 8 ", " d 8 AA ", 1)  # nine data bytes
+    bad = tmp_path / "bad.asc"
+    bad.write_text("\n".join(lines) + "\n")
+    code, _, err = replay(capsys, bad, "--out", tmp_path / "o", "--no-plots", "--no-rerun")
+    s = summary(tmp_path / "o")
+    assert code == 0 and s["problems"]["counts"] == {"garbled": 1}, s["problems"]
+    assert s["problems"]["first"][0]["line"] == i + 1 and "ASC line has 9 data bytes, its DLC says 8" in err
+    assert s["decoded"] == 299

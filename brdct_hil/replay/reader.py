@@ -1094,6 +1094,24 @@ class PythonCanSource(LogSource):
             self._lines.push("timestamp,arbitration_id,extended,remote,error,dlc,data\n")
         return new
 
+    def _asc_length_fault(self, loc: int) -> str | None:
+        """Why classic-CAN ASC line ``loc`` (``... Rx d DLC b0 b1 ...``) is not one frame: more data bytes than its
+        DLC (python-can keeps the first DLC of them and drops the rest unsaid; a review), else None."""
+        pending = self._lines.pending if self._lines is not None else None
+        if not pending or pending[-1][0] != loc:
+            return None
+        tokens = pending[-1][1].split()
+        for i, tok in enumerate(tokens[:-1]):
+            if tok in ("d", "D") and tokens[i + 1].isdigit():
+                dlc = int(tokens[i + 1])
+                n = 0
+                for t in tokens[i + 2:]:
+                    if len(t) != 2 or not all(c in "0123456789abcdefABCDEF" for c in t):
+                        break
+                    n += 1
+                return f"ASC line has {n} data bytes, its DLC says {dlc}" if n > dlc else None
+        return None
+
     def _csv_flag_fault(self, loc: int) -> str | None:
         """Why the flag columns (extended, remote, error) of CSV line ``loc`` are not each
         exactly ``0`` or ``1`` (python-can reads anything but ``1`` as 0), else None."""
@@ -1134,7 +1152,8 @@ class PythonCanSource(LogSource):
                             | (FLAG_BRS if msg.bitrate_switch else 0)
                             | (FLAG_ESI if msg.error_state_indicator else 0)
                         )
-                        fault = self._csv_flag_fault(loc) if self.suffix == ".csv" else None
+                        fault = (self._csv_flag_fault(loc) if self.suffix == ".csv"
+                                 else self._asc_length_fault(loc) if self.suffix == ".asc" and not msg.is_fd else None)
                         self.account(loc + 1, used=loc)  # the lines before this frame's gave none
                         data = bytes(msg.data or b"")
                         if len(data) > 64:
