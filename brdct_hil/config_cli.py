@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 
 from brdct_hil.errors import UserError
+from brdct_hil.outdir import out_dir_arg
 
 LOG = logging.getLogger(__name__)
 
@@ -23,7 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "configs name their controller/plant files relative to their own folder, so "
         "`brdct-hil softhil --config DIR/softhil.yaml` then runs on the copies.",
     )
-    init.add_argument("dir", type=Path, help="target folder (created)")
+    init.add_argument("dir", type=out_dir_arg, help="target folder (created)")
     init.add_argument("--force", action="store_true", help="overwrite files that exist")
     init.set_defaults(func=_init)
 

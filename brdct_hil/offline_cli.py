@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from brdct_hil.outdir import prepare_out_dir
+from brdct_hil.outdir import out_dir_arg, prepare_out_dir
 from brdct_hil.params import LAWS, ControllerConfig, load_controller, with_overrides
 
 if TYPE_CHECKING:
@@ -26,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "Exit 1 when the scenario cannot shift or, with --check, when a bound is missed.",
     )
     p.add_argument("--law", choices=LAWS, default=None, help="composite law (default: from the controller config)")
-    p.add_argument("--out", type=Path, default=Path("out/simulate"), help="output folder (default out/simulate)")
+    p.add_argument("--out", type=out_dir_arg, default=Path("out/simulate"), help="output folder (default out/simulate)")
     p.add_argument("--controller-config", type=Path, default=None, help="controller YAML (default config/controller.yaml)")
     p.add_argument("--plant-config", type=Path, default=None, help="plant truth YAML (default config/plant.yaml)")
     p.add_argument("--step", type=float, default=None, help="plant integration step [s] (default from the plant config)")
@@ -40,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description="Synthesise the Glover-McFarlane feedback law and report its figures.",
     )
     d.add_argument("--controller-config", type=Path, default=None, help="controller YAML")
-    d.add_argument("--out", type=Path, default=Path("out/design"), help="output folder for design.json and sensitivity.png")
+    d.add_argument("--out", type=out_dir_arg, default=Path("out/design"), help="output folder for design.json and sensitivity.png")
     d.add_argument("--json", action="store_true", help="print JSON instead of a table")
     d.set_defaults(func=_design)
 

@@ -18,7 +18,7 @@ from typing import Any
 from brdct_hil.bus.interfaces import load_node_config, open_bus
 from brdct_hil.bus.timing import StopFlag, exit_status, stop_on_signals
 from brdct_hil.nodes.realtime import apply_realtime
-from brdct_hil.outdir import prepare_out_dir
+from brdct_hil.outdir import out_dir_arg, prepare_out_dir
 
 __all__ = ["format_rx_stats", "format_timing", "register", "run_service"]
 
@@ -105,6 +105,6 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "Exit 1 after a controller core fault (the bench is taken to the safe state; reason in rx_stats.json).",
     )
     r.add_argument("--config", type=Path, required=True, metavar="FILE", help="node config, e.g. config/bench.yaml")
-    r.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: out_dir of the config)")
+    r.add_argument("--out", type=out_dir_arg, default=None, metavar="DIR", help="output folder (default: out_dir of the config)")
     r.add_argument("--json-result", type=Path, default=None, metavar="FILE", help=argparse.SUPPRESS)
     r.set_defaults(func=_run_cmd)

@@ -83,7 +83,7 @@ from brdct_hil.bus.interfaces import (
 from brdct_hil.bus.runlog import RUNLOG_SUFFIX
 from brdct_hil.bus.timing import StopFlag, exit_status, stop_on_signals
 from brdct_hil.errors import ConfigError, DbcError, UserError
-from brdct_hil.outdir import prepare_out_dir
+from brdct_hil.outdir import out_dir_arg, prepare_out_dir
 from brdct_hil.metrics import compute_metrics, format_metrics_table, write_trace_csv
 from brdct_hil.nodes.realtime import apply_realtime
 from brdct_hil.offline_cli import add_scenario_arguments
@@ -647,7 +647,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     p.add_argument("--interface", choices=INTERFACE_CHOICES, default="auto",
                    help="bus (default auto: virtual, one process, in lockstep; udp_multicast, two processes, in realtime)")
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR", help=f"output folder (default {DEFAULT_OUT})")
+    p.add_argument("--out", type=out_dir_arg, default=DEFAULT_OUT, metavar="DIR", help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument("--law", choices=LAWS, default=None, help="composite law (default: from the controller config)")
     p.add_argument("--mode", choices=MODES, default=None, help="timing mode (default: from the config, lockstep)")
     p.add_argument("--config", type=Path, default=None, metavar="FILE", help="node config (default config/softhil.yaml)")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from brdct_hil.bus.interfaces import load_node_config, open_bus
 from brdct_hil.bus.timing import StopFlag, exit_status, stop_on_signals
-from brdct_hil.outdir import prepare_out_dir
+from brdct_hil.outdir import out_dir_arg, prepare_out_dir
 from brdct_hil.nodes.realtime import apply_realtime
 
 
@@ -61,7 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "apply CTRL_CMD (zero-order hold), watch the controller heartbeat; optionally play the test supervisor.",
     )
     p.add_argument("--config", type=Path, required=True, metavar="FILE", help="node config, e.g. config/softhil.yaml")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: out_dir of the config)")
+    p.add_argument("--out", type=out_dir_arg, default=None, metavar="DIR", help="output folder (default: out_dir of the config)")
     p.add_argument("--json-result", type=Path, default=None, metavar="FILE", help=argparse.SUPPRESS)
     p.add_argument("--inject", action="append", default=[], metavar="SPEC",
                    help="fault on the bench's frames, repeatable: KIND:TARGET[:key=val,...]@START+DURATION (sim_ecu/inject.py)")

@@ -126,10 +126,16 @@ def test_bounds_and_status():
 
     b = parse_bound(p, "rms_slip_error_rad_s <= 0.15", METRIC_KEYS)
     d = parse_bound(p, "diverged == false", METRIC_KEYS)
-    assert classify({"rms_slip_error_rad_s": 0.1, "diverged": False}, (b, d))[0] == "ok"
-    assert classify({"rms_slip_error_rad_s": 0.2, "diverged": False}, (b, d))[0] == "missed"
-    assert classify({"rms_slip_error_rad_s": None, "diverged": False}, (b, d))[0] == "missed"  # cannot verify = fail
-    assert classify({"rms_slip_error_rad_s": 0.1, "diverged": True}, (b, d))[0] == "diverged"
+    run = {"shift_started": True, "diverged": False}
+    assert classify({**run, "rms_slip_error_rad_s": 0.1}, (b, d))[0] == "ok"
+    assert classify({**run, "rms_slip_error_rad_s": 0.2}, (b, d))[0] == "missed"
+    assert classify({**run, "rms_slip_error_rad_s": None}, (b, d))[0] == "missed"  # cannot verify = fail
+    assert classify({**run, "rms_slip_error_rad_s": 0.1, "diverged": True}, (b, d))[0] == "diverged"
+    # a run that never shifted is no pass, whatever the bounds (a review: with only diverged == false it was ok)
+    status, message, failed = classify({"shift_started": False, "diverged": False, "no_shift_reason": "clutch-1 speed "
+                                        "peaked at 299 rpm < 300 rpm shift point"}, (d,))  # fmt: skip
+    assert status == "missed" and message == "no shift: clutch-1 speed peaked at 299 rpm < 300 rpm shift point"
+    assert failed == ["shift_started"]
     with pytest.raises(ConfigError):
         parse_bound(p, "diverged <= true", METRIC_KEYS)
 
@@ -269,3 +275,11 @@ def test_bad_scenario_file_in_the_grid_is_exit_2(tmp_path, capsys):
     spec = _spec(tmp_path, f"grid: {{scenario: ['{bad}']}}\n")
     assert main(["campaign", str(spec), "--out", str(tmp_path / "o")]) == 2
     assert "inertia_scale" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["../../escaped", "/tmp/abs", "..", "a\\\\b", "x" * 101])
+def test_a_spec_name_must_be_a_plain_folder_name(tmp_path: Path, name: str) -> None:
+    """A review: the default output folder is out/campaign/NAME, and "../../x" or "/abs" wrote outside it."""
+    text = SMALL.replace("name: small", f"name: {json.dumps(name)}")
+    with pytest.raises(ConfigError, match=r"name: must be a plain folder name"):
+        load_spec(_spec(tmp_path, text))

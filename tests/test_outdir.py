@@ -80,3 +80,15 @@ def test_config_out_dir_is_named_when_no_out_is_given(tmp_path, capsys) -> None:
 def test_good_folder_is_created_and_left_clean(tmp_path) -> None:
     out = prepare_out_dir(tmp_path / "a" / "b")
     assert out.is_dir() and list(out.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv", [["simulate", "--out", "", "--no-plot"], ["config", "init", ""], ["softhil", "--out", " "],
+                                  ["campaign", "x.yaml", "--out", ""], ["replay", "x.log", "--out", ""]])
+def test_an_empty_output_folder_name_is_refused(argv: list[str], capsys) -> None:  # type: ignore[no-untyped-def]
+    """A review: Path("") is the current folder; --out "" and config init "" wrote their files there."""
+    from brdct_hil import cli
+
+    with pytest.raises(SystemExit) as exc:
+        cli.main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "an empty folder name (for the current folder write .)" in err, err

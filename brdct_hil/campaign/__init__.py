@@ -16,6 +16,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from brdct_hil.outdir import out_dir_arg
+
 LOG = logging.getLogger(__name__)
 
 
@@ -27,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "and write DIR/summary.json and DIR/report.md. Interrupted campaigns continue with --resume.",
     )
     p.add_argument("spec", type=Path, help="campaign spec YAML (e.g. config/campaigns/montecarlo.yaml)")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default out/campaign/<spec name>)")
+    p.add_argument("--out", type=out_dir_arg, default=None, help="output folder (default out/campaign/<spec name>)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler, tcp://HOST:PORT (extra [cluster])")
     p.add_argument("--resume", action="store_true", help="skip runs already in DIR (same run id)")

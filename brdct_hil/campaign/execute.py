@@ -2,7 +2,8 @@
 
 It never raises: an exception inside the run becomes a row with ``status = "error"`` and the
 message, so one bad sample cannot stop a campaign. Status, most severe first: ``error`` (the run
-raised), ``diverged`` (the metrics say so), ``missed`` (a bound failed), ``ok``.
+raised), ``diverged`` (the metrics say so), ``missed`` (a bound failed, or the run never shifted: failed bound
+``shift_started``, as ``simulate`` says "cannot shift"), ``ok``.
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ def classify(metrics: dict[str, Any], bounds: tuple[Any, ...]) -> tuple[str, str
     failed = [b.text for b in bounds if not b.passes(metrics)]
     if metrics.get("diverged"):
         return "diverged", "diverged", failed
+    if not metrics.get("shift_started"):  # (a review: with no bound on a None metric such a run counted as ok)
+        return "missed", f"no shift: {metrics.get('no_shift_reason')}", [*failed, "shift_started"]
     if failed:
         shown = []
         for b in bounds:

@@ -337,6 +337,9 @@ def load_spec(path: str | Path) -> CampaignSpec:
     name = raw.get("name", p.stem)
     if not isinstance(name, str) or not name:
         raise _err(p, "name", "must be a non-empty string")
+    # the default output folder is out/campaign/NAME (a review: "../../x" and "/abs" wrote outside it)
+    if "/" in name or "\\" in name or name in (".", "..") or not name.isprintable() or len(name) > 100:
+        raise _err(p, "name", "must be a plain folder name (no '/', not '.' or '..', printable, at most 100 characters)")
     return CampaignSpec(
         path=p, name=name, controller=ctrl, plant=plant, fixed=fixed, grid=grid, n_samples=n, seed=seed,
         distributions=dists, laws=list(laws), bounds=bounds,

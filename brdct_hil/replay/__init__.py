@@ -54,6 +54,7 @@ import logging
 import sys
 from pathlib import Path
 
+from brdct_hil.outdir import out_dir_arg
 from brdct_hil.params import LAWS
 from brdct_hil.replay.reader import FORMATS
 from brdct_hil.bus.measure import (
@@ -219,7 +220,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                         "config/safety.yaml)")
     p.add_argument("--law", choices=LAWS,
                    help="composite law of the re-run (default: from --config), e.g. for a softhil --law run")
-    p.add_argument("--out", metavar="DIR", help="write replay_summary.json, signals/, rerun.csv and plots here")
+    p.add_argument("--out", type=out_dir_arg, metavar="DIR", help="write replay_summary.json, signals/, rerun.csv and plots here")
     p.add_argument("--filter", metavar="NAME", action="append",
                    help="only this frame (name, or ID as 0x...) in the signal files and onto the bus (repeatable)")
     p.add_argument("--onto-bus", metavar="INTERFACE:CHANNEL",
