@@ -121,9 +121,9 @@ def test_issue13_cycles_follow_the_sensor_set_and_fall_back_on_the_deadline(tmp_
         pytest.skip(f"host too slow for a 1 kHz publisher thread: (triggered, sets sent late) per run {stalls}")
     # the bench published 150 sets: (nearly) each started one cycle; after it stopped the cycles ran on deadlines
     assert 75 <= t["triggered"] <= 150 and t["fallbacks"] >= 1, (t["triggered"], late, stalls)
-    # every cycle but the very first is one or the other; the first is either too, or neither, by when the loop began
-    # against the publisher (a clean-clone CI run on 8de5667: 150 triggered + 251 fallbacks = 401 ticks -- the first
-    # tick's deadline passed before the first set, as 96fb71b noted: the set-up's CPU still leaves the count)
+    # every cycle but the very first is one or the other; the first (k = -1) is never a fallback, and it is triggered
+    # when the publisher's first set came before the loop's first tick (a clean-clone CI run on 8de5667: 150 triggered
+    # + 251 fallbacks = 401 ticks, every one of the 150 sets a trigger; 96fb71b: the set-up's CPU still leaves the count)
     assert t["ticks"] - 1 <= t["triggered"] + t["fallbacks"] <= t["ticks"], (t["triggered"], t["fallbacks"], t["ticks"])
     assert t["rx_tx_us"]["p50"] is not None and t["rx_tx_us"]["p50"] < 1000.0  # set received -> CTRL_CMD sent, well inside a period
     assert t["rx_tx_kernel_us"]["p50"] is not None  # python-can's receive timestamp of the last frame of the set
