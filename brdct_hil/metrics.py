@@ -488,6 +488,11 @@ def _shift_quality(trace: Any, t: np.ndarray, ph: _Phases, p: MetricsParams) -> 
     return out
 
 
+def _phase_codes(trace: Any) -> np.ndarray:
+    """The controller's phase column as whole codes (a missing value: -1)."""
+    return np.rint(np.nan_to_num(_col(trace, "phase"), nan=-1.0))
+
+
 def _break_away(trace: Any, t: np.ndarray, ph: _Phases) -> str | None:
     """Clutch 2 locked after the request, then slipped again under the controller's lock-up or second gear and
     was still slipping at the end of the trace (a review: a weak clamp force locked at 1.80 s, broke away at
@@ -499,7 +504,7 @@ def _break_away(trace: Any, t: np.ndarray, ph: _Phases) -> str | None:
     locked = _col(trace, "locked2") > 0.5
     if locked[-1]:
         return None
-    phase = np.rint(np.nan_to_num(_col(trace, "phase"), nan=-1.0))
+    phase = _phase_codes(trace)
     unlocks = np.flatnonzero(locked[:-1] & ~locked[1:]) + 1  # rows where clutch 2 stops holding
     unlocks = unlocks[(unlocks > ph.i_req) & np.isin(phase[unlocks], (int(Phase.LOCKUP), int(Phase.SECOND_GEAR)))]
     if not unlocks.size:
@@ -534,7 +539,7 @@ def _divergence(trace: Any, t: np.ndarray, ph: _Phases, track: dict[str, Any], i
         start = ph.t_rel if ph.t_rel is not None else ph.t_req + shift.tp_duration_s
         deadline = start + p.ip_timeout_factor * shift.ip_duration_s
         if ph.t_lock is None and t[-1] >= deadline:
-            aborted = np.flatnonzero(np.rint(np.nan_to_num(_col(trace, "phase"), nan=-1.0)) == int(Phase.ABORTED))
+            aborted = np.flatnonzero(_phase_codes(trace) == int(Phase.ABORTED))
             why = f" (shift aborted at t = {t[aborted[0]]:.3f} s)" if aborted.size else ""
             return f"no clutch-2 lock-up within {p.ip_timeout_factor:g} x the planned {shift.ip_duration_s:g} s IP (by t = {deadline:.3f} s){why}"
         if ph.t_lock is not None and ph.t_lock > deadline:
@@ -567,7 +572,7 @@ def compute_metrics(
     """
     p = params if params is not None else _default_params()
     t = _col(trace, "t_s")
-    phase = np.rint(np.nan_to_num(_col(trace, "phase"), nan=-1.0)).astype(int)
+    phase = _phase_codes(trace).astype(int)
     ip = phase == int(Phase.INERTIA_PHASE)
     ph = _measure_phases(trace, t, phase, p) if t.size else _Phases()
     win = _ip_window(t, ip, ph)

@@ -24,13 +24,16 @@ def _reason(exc: OSError, path: Path) -> str:
     return exc.strerror or str(exc)
 
 
+_EMPTY_NAME = "an empty folder name (for the current folder write .)"
+
+
 def out_dir_arg(text: str) -> Path:
     """argparse ``type`` of an output folder: a path, not an empty string (``Path("")`` is the current folder:
     a review's ``--out ""`` and ``config init ""`` wrote their files there)."""
     import argparse
 
     if not text.strip():
-        raise argparse.ArgumentTypeError("an empty folder name (for the current folder write .)")
+        raise argparse.ArgumentTypeError(_EMPTY_NAME)
     return Path(text)
 
 
@@ -40,7 +43,7 @@ def prepare_out_dir(path: str | Path, option: str = "--out") -> Path:
     Raises :class:`UserError` ``"<option> <path>: cannot write the output folder: <reason>"``.
     """
     if not str(path).strip():  # Path("") is the current folder (a review: --out "" wrote the results there)
-        raise UserError(f"{option} {str(path)!r}: an empty folder name (for the current folder write .)")
+        raise UserError(f"{option} {str(path)!r}: {_EMPTY_NAME}")
     out = Path(path)
     try:
         out.mkdir(parents=True, exist_ok=True)

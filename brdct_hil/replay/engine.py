@@ -154,6 +154,11 @@ class RerunSetup:
                        "bad_counter_limit": e2e.bad_counter_limit}}
 
 
+def _is_node_config(data: Any) -> bool:
+    """A node config (``controller:`` names a file) rather than a controller YAML (``powertrain:`` inline)."""
+    return isinstance(data, dict) and "controller" in data and "powertrain" not in data
+
+
 def _config_dbc(path: Path | None) -> Path | None:
     """The DBC a node config names (``dbc:``; None: none named, or ``path`` is a controller YAML or None). A run
     folder's ``softhil_config.yaml`` names the run's own copy: replayed with the shipped DBC instead, a run on an
@@ -164,7 +169,7 @@ def _config_dbc(path: Path | None) -> Path | None:
     from brdct_hil.params import read_yaml
 
     data = read_yaml(path)
-    if not (isinstance(data, dict) and "controller" in data and "powertrain" not in data) or data.get("dbc") is None:
+    if not _is_node_config(data) or data.get("dbc") is None:
         return None
     named = load_node_config(path).path("dbc")
     return Path(named) if named is not None else None
@@ -186,7 +191,7 @@ def load_rerun_config(path: Path | None, law: str | None = None, safety: Path | 
         raise UserError(f"--law {law!r}: must be one of {', '.join(LAWS)}")
     node_path = CONFIG_DIR / "softhil.yaml" if path is None else path
     data = read_yaml(node_path)
-    if isinstance(data, dict) and "controller" in data and "powertrain" not in data:
+    if _is_node_config(data):
         node = load_node_config(node_path)
         cfg = load_controller(node.controller)
         chosen, e2e = law or node.law, node.rx
