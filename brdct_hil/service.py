@@ -50,7 +50,7 @@ import can
 
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import BusCodec, FrameStatus
-from brdct_hil.bus.contract import CtrlMode, FaultBit, ModeRequest, ShiftRequest
+from brdct_hil.bus.contract import BenchState, CtrlMode, FaultBit, ModeRequest, ShiftRequest
 from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta, counter_of
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.measure import MEASUREMENT_FRAMES, command_signals
@@ -128,6 +128,7 @@ class ServiceResult:
     core_raised: bool = False  # the core raised: the service took the bench to the safe state and ended
     writer_drops: int = 0  # run-log frames and trace rows the writer could not keep (queue full); reported, never silent
     sensor_tare: dict[str, Any] | None = None  # the core's first-gear sensor tare (controller.yaml tare); None when off
+    bench_init_cycles: int = 0  # armed cycles the core was held on the first-gear command: the bench still said INIT
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -227,6 +228,7 @@ class ControllerService(BusNode):
         self.phase = Phase.FIRST_GEAR
         self.k = -1
         self.armed_cycles = 0
+        self.bench_init_cycles = 0
         self.core_fault: str | None = None
         self.core_raised = False
         self._tare_seen: object = None  # the core's SensorTare whose frozen result was logged (a reset makes a new one)
@@ -451,9 +453,9 @@ class ControllerService(BusNode):
     # -- one cycle --------------------------------------------------------------------------
 
     def cycle(self, t_s: float, k: int, t_rx: float | None = None) -> Command:
-        """One controller cycle ``k`` at core time ``t_s`` (freshness judged at ``t_rx``, default ``t_s``)."""
+        """One controller cycle ``k`` at core time ``t_s`` (:meth:`rx_check`; freshness judged at ``t_rx``, default ``t_s``)."""
         self.k, t_chk = k, t_s if t_rx is None else t_rx
-        plan = self.rx_check(t_chk)  # 1 RX checks + fault state machine (safety layer)
+        plan = self.rx_check(t_chk, t_s)  # 1 RX checks + fault state machine (safety layer)
         m = self.measurement(plan)  # 2 state: only from usable frames (None when inputs are not usable)
         cmd = self.core(t_s, m, plan)  # 3 EH-DOB + law + shift logic, while armed
         cmd = self.gate(t_chk, cmd)  # 4 TX gate (limits, rates, tie-up) or the ordered safe ramp
@@ -478,13 +480,20 @@ class ControllerService(BusNode):
                 self._rx_tx_kernel.append(self._cmd_wall - self._set_stamp)
         self._set_mono = self._set_stamp = None
 
-    def rx_check(self, t_s: float) -> CyclePlan:
-        """The safety layer's verdict at ``t_s``: usable inputs, faults, arming, reset (see :mod:`brdct_hil.safety`)."""
+    def rx_check(self, t_s: float, sample_t_s: float | None = None) -> CyclePlan:
+        """The safety layer's verdict at ``t_s``: usable inputs, faults, arming, reset (see :mod:`brdct_hil.safety`);
+        the Measurement stamped ``sample_t_s``, default ``t_s``.
+
+        The core's clock is the cycle's sample time (realtime: ``k`` sample times, the deadline grid the sets are
+        phase-locked to), never the wall time the cycle ran at: the estimator is discretised at the sample time,
+        and a core on the wall clock had its phase timers, tare window and references on each cycle's wake jitter
+        (a realtime shift without a single fallback then ran 10-15 % off the lockstep one; now it is the same).
+        """
         # realtime: no first arming in the loop's first timing.arm_settle_s: its cold first cycles run late, and inputs
         # they judge fresh are stale a few ms later (two-process starts armed at 6-38 ms and tripped 2-7 ms after)
         settled = self.lockstep or self.armed or t_s >= self.node.timing.arm_settle_s
         plan = self.safety.begin_cycle(t_s, run=self.run_requested and not self.stop_requested and settled,
-                                       reset=self._reset_requested, phase=self.ctrl.phase)  # fmt: skip
+                                       reset=self._reset_requested, phase=self.ctrl.phase, sample_t_s=sample_t_s)  # fmt: skip
         self._reset_requested = False
         return plan
 
@@ -508,6 +517,14 @@ class ControllerService(BusNode):
             self._end("supervisor stop")
         if not plan.run_core or plan.measurement is None:
             return None
+        if self.safety.rx.bench_state == BenchState.INIT and self.ctrl.phase is Phase.FIRST_GEAR:
+            # armed, but the bench still holds its INIT point (it starts on the first armed CTRL_CMD): the core's first
+            # sample is the bench's first running one, as in lockstep (a core step on a held sample fed the tare and
+            # the estimator one sample the lockstep run has not: the realtime shift ran 10-15 % off the lockstep one)
+            if self.bench_init_cycles == 0:
+                LOG.info("armed at cycle %d; the bench reports INIT: the core holds the first-gear command until it runs", self.k)
+            self.bench_init_cycles += 1
+            return self.ctrl.hold_command()
         try:
             cmd = self.ctrl.step(plan.measurement)
         except Exception as exc:  # noqa: BLE001 - the core must never raise; if it does anyway, the bench goes safe
@@ -913,4 +930,5 @@ class ControllerService(BusNode):
             core_raised=self.core_raised,
             writer_drops=self.writer.drops,
             sensor_tare=self.ctrl.tare.report() if self.ctrl.tare is not None else None,
+            bench_init_cycles=self.bench_init_cycles,
         )

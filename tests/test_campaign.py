@@ -64,6 +64,11 @@ def _metrics_by_id(rows: list[dict]) -> dict[str, dict]:
         ("grid: {plant.powertrain.j_ps_kg_m2: [-1.0]}\n", "run 0"),
         ("grid: {speed: [1]}\n", "not a config key"),
         ("montecarlo: {n: 2, params: {plant.powertrain.nokey: {relative_pct: 5}}}\n", "no such key"),
+        # expanding validates each run (~3 ms, ~13 kB): 10^6 runs were minutes of silence and 13 GB before the first run
+        ("montecarlo: {n: 60000}\nlaws: [proposed, none]\n", "1 grid point(s) x 60,000 sample(s) x 2 law(s) = 120,000 runs, more than 100,000"),
+        pytest.param("grid: {controller.shift.t_ps_nm: [" + ", ".join(str(12 + i / 1000) for i in range(400)) + "], "
+                     "plant.powertrain.j_ps_kg_m2: [" + ", ".join(str(0.1 + i / 1e5) for i in range(300)) + "]}\n",
+                     "= 120,000 runs", id="grid-400x300-points"),
     ],
 )
 def test_bad_spec_is_one_line_exit_2_before_any_run(tmp_path, capsys, text, needle):
@@ -193,6 +198,21 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "brdct_hil", "campaign", *args]
 
 
+def _signal_after_rows(spec: Path, out: Path, env: dict, sig: int, rows: int) -> tuple[int, bytes]:
+    """A two-worker campaign subprocess sent ``sig`` once its journal has ``rows`` rows; (exit code, stderr)."""
+    proc = subprocess.Popen(_cli(str(spec), "--out", str(out), "--workers", "2", "--no-plots"), env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        j = out / JOURNAL
+        if j.exists() and len(j.read_text().splitlines()) >= rows:
+            break
+        time.sleep(0.05)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, err
+
+
 @pytest.mark.slow
 def test_sigint_then_resume_equals_an_uninterrupted_campaign(tmp_path):
     text = SMALL.replace("n: 2", "n: 4")
@@ -201,17 +221,8 @@ def test_sigint_then_resume_equals_an_uninterrupted_campaign(tmp_path):
     ref = tmp_path / "ref"
     subprocess.run(_cli(str(spec), "--out", str(ref), "--workers", "2", "--no-plots"), check=True, env=env, capture_output=True, timeout=600)
     cut = tmp_path / "cut"
-    proc = subprocess.Popen(_cli(str(spec), "--out", str(cut), "--workers", "2", "--no-plots"), env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline:
-        j = cut / JOURNAL
-        if j.exists() and len(j.read_text().splitlines()) >= 3:
-            break
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err.decode()
+    rc, err = _signal_after_rows(spec, cut, env, signal.SIGINT, 3)
+    assert rc == 130, err.decode()
     partial = read_parquet(cut / PARQUET)
     assert 3 <= len(partial) < 8
     r2 = subprocess.run(_cli(str(spec), "--out", str(cut), "--resume", "--no-plots"), env=env, capture_output=True, timeout=600)
@@ -220,6 +231,50 @@ def test_sigint_then_resume_equals_an_uninterrupted_campaign(tmp_path):
     r3 = subprocess.run(_cli(str(spec), "--out", str(cut), "--resume", "--no-plots"), env=env, capture_output=True, timeout=600)
     assert r3.returncode == 0 and b"0 to run" in r3.stderr
     assert json.loads((cut / "summary.json").read_text())["new_runs"] == 0
+
+
+def test_a_partial_campaign_says_so_in_summary_report_and_stderr(tmp_path, capsys):
+    spec = _spec(tmp_path)
+    out = tmp_path / "out"
+    assert main(["campaign", str(spec), "--out", str(out), "--limit", "1", "--workers", "1"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == 1 and summary["runs_planned"] == 4 and summary["complete"] is False
+    assert "**Partial: 1 of 4 runs done**" in (out / "report.md").read_text()
+    assert "partial: 1 of 4 runs done" in capsys.readouterr().err
+    assert main(["campaign", str(spec), "--out", str(out), "--resume", "--workers", "2", "--no-plots"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == summary["runs_planned"] == 4 and summary["complete"] is True
+    assert "partial" not in capsys.readouterr().err
+
+
+def test_resume_with_another_spec_is_refused_and_an_edited_spec_says_what_it_leaves_out(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["campaign", str(_spec(tmp_path)), "--out", str(out), "--limit", "1", "--workers", "1", "--no-plots"]) == 0
+    other = _spec(tmp_path, SMALL.replace("name: small", "name: other"), "other.yaml")
+    capsys.readouterr()
+    assert main(["campaign", str(other), "--out", str(out), "--resume", "--limit", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "holds campaign 'small'" in err and len(err.splitlines()) == 1
+    edited = _spec(tmp_path, SMALL.replace("[16, 18]", "[15, 19]"), "edited.yaml")  # same name, other grid: no old run
+    assert main(["campaign", str(edited), "--out", str(out), "--resume", "--limit", "0", "--no-plots"]) == 0
+    err = capsys.readouterr().err
+    assert "1 row(s) in" in err and "not runs of this spec" in err
+    assert json.loads((out / "summary.json").read_text())["runs"] == 0
+
+
+@pytest.mark.slow
+def test_sigterm_keeps_the_rows_and_writes_parquet_and_summary(tmp_path):
+    """SIGTERM (kill, a batch system's limit) ended the process at once: the journal alone, no runs.parquet or summary."""
+    spec = _spec(tmp_path, SMALL.replace("n: 2", "n: 4"))
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    cut = tmp_path / "cut"
+    rc, err = _signal_after_rows(spec, cut, env, signal.SIGTERM, 2)
+    assert rc == 143, err.decode()
+    assert b"terminated (SIGTERM)" in err and b"continue with --resume" in err
+    rows = read_parquet(cut / PARQUET)
+    summary = json.loads((cut / "summary.json").read_text())
+    assert 2 <= len(rows) < 8 and summary["runs"] == len(rows) and summary["runs_planned"] == 8
+    assert summary["complete"] is False
 
 
 @pytest.mark.slow

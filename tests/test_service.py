@@ -14,7 +14,7 @@ import can
 import pytest
 
 from brdct_hil.bus.codec import BusCodec
-from brdct_hil.bus.contract import CtrlMode, FaultBit
+from brdct_hil.bus.contract import BenchState, CtrlMode, FaultBit
 from brdct_hil.bus.e2e import counter_of, next_counter
 from brdct_hil.bus.interfaces import load_node_config, open_bus
 from brdct_hil.bus.timing import CycleCount, DeadlineTicker, LockstepSet, percentiles
@@ -132,6 +132,49 @@ def test_safe_until_run_requested(rig) -> None:  # type: ignore[no-untyped-def]
     bench.supervisor()
     cmd = _step(svc, bench, 3)[-1][1]
     assert int(cmd["CtrlMode"]) == CtrlMode.LOCKSTEP and cmd["PmsmTorqueCmd"] == 17.0
+
+
+def test_armed_on_a_bench_still_in_init_holds_the_first_gear_command_and_the_core_starts_with_the_bench(rig) -> None:  # type: ignore[no-untyped-def]
+    """The core's first sample is the bench's first running one: while BENCH_STATUS says INIT (the virtual bench holds
+    its operating point until it sees an armed CTRL_CMD) the armed service sends the first-gear command without a core
+    step (a step on the held point fed the tare and the estimator a sample the lockstep run has not)."""
+    svc, bench, _ = rig
+    bench.received()
+    bench.supervisor()
+    steps: list[float] = []
+    real_step = svc.ctrl.step
+    svc.ctrl.step = lambda m: (steps.append(m.t_s), real_step(m))[1]  # type: ignore[method-assign]
+    for k in range(5):
+        bench.status(BenchState.INIT)
+        bench.sensor_set(k)
+        svc.poll()
+        cmd = bench.received()[-1][1]
+        assert svc.armed and int(cmd["CtrlMode"]) == CtrlMode.LOCKSTEP
+        assert (cmd["PmsmTorqueCmd"], cmd["Act1ForceCmd"], cmd["Act2ForceCmd"]) == (17.0, 250.0, 0.0)
+    assert steps == [] and svc.bench_init_cycles == 5 and svc.ctrl.tare is not None and svc.ctrl.tare._t0 is None
+    for k in range(5, 8):
+        bench.status(BenchState.NORMAL)
+        bench.sensor_set(k)
+        svc.poll()
+        cmd = bench.received()[-1][1]
+        assert (cmd["PmsmTorqueCmd"], cmd["Act1ForceCmd"], cmd["Act2ForceCmd"]) == (17.0, 250.0, 0.0)
+    assert steps == pytest.approx([0.005, 0.006, 0.007]) and svc.bench_init_cycles == 5
+    assert svc.result().bench_init_cycles == 5
+
+
+def test_the_core_runs_on_the_cycle_sample_time_and_freshness_on_the_receive_time(rig) -> None:  # type: ignore[no-untyped-def]
+    """Realtime passes the cycle's wall time for freshness (``t_rx``); the core's clock stays the sample time (its
+    phase timers and tare window ran on each cycle's wake jitter before)."""
+    svc, bench, _ = rig
+    bench.received()
+    bench.supervisor()
+    for k in range(3):
+        _step(svc, bench, k, status=True)
+    seen: list[float] = []
+    real_step = svc.ctrl.step
+    svc.ctrl.step = lambda m: (seen.append(m.t_s), real_step(m))[1]  # type: ignore[method-assign]
+    svc.cycle(0.003, 3, t_rx=0.00337)
+    assert seen == [0.003]
 
 
 def test_stale_input_aborts_latches_and_reset_rearms(rig) -> None:  # type: ignore[no-untyped-def]

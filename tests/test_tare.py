@@ -89,6 +89,19 @@ def test_the_tare_unit_freezes_when_first_gear_ends_and_says_why_it_is_not_appli
     assert nan.result.applied and nan.result.samples == 75 and nan.offsets[0] == pytest.approx(3.0)  # a NaN is skipped
 
 
+def test_the_window_does_not_depend_on_where_the_core_clock_started() -> None:
+    """A realtime core's clock starts at its cycle count: 0.152 - 0.102 = 0.04999999999999999 < 0.05 dropped the first
+    sample of the window (431 samples against lockstep's 432; the realtime shift ran 10-15 % off the lockstep one)."""
+    p = TareParams(enabled=True, settle_s=0.05, min_samples=20)
+    counts = set()
+    for k0 in (0, 37, 100, 101, 102, 1234):
+        t = SensorTare(p, open_force_n=0.0)
+        for k in range(k0, k0 + 483):
+            t.sample(k * 1e-3, k - k0 <= 481, 2.0, 1e-4)
+        counts.add(t.result.samples)
+    assert counts == {432}
+
+
 def _feed_fn(tare: SensorTare, n_first: int, force_of_t, theta_of_t, dt: float = 1e-3) -> None:  # type: ignore[no-untyped-def]
     rng = np.random.default_rng(2)
     for k in range(n_first):

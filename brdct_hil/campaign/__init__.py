@@ -10,13 +10,20 @@ Spec, expansion and validation: :mod:`.spec`; one run: :mod:`.execute`; where ru
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from brdct_hil.outdir import out_dir_arg
+
+#: A spec with more runs shows a bar while its runs are expanded (and validated).
+_EXPAND_BAR_RUNS = 2000
 
 LOG = logging.getLogger(__name__)
 
@@ -51,15 +58,28 @@ def _campaign(args: argparse.Namespace) -> int:
     if args.scheduler is not None and args.workers is not None:
         raise UserError("--workers is for the local pool; a Dask cluster has its own workers")
     spec = load_spec(args.spec)
-    runs = expand(spec)
+    if spec.n_runs() > _EXPAND_BAR_RUNS:  # (validating every run's configs takes ~3 ms each)
+        bar = _progress(spec.n_runs(), "expanding")
+        try:
+            runs = expand(spec, progress=bar.update)
+        finally:
+            bar.close()
+    else:
+        runs = expand(spec)
     client = None
     if args.scheduler is not None:
         from brdct_hil.campaign.runners import connect_dask
 
         client = connect_dask(args.scheduler)
     out: Path = args.out or Path("out/campaign") / spec.name
-    store = ResultStore(out, resume=args.resume)
+    _check_folder_spec(out, spec, resume=args.resume)
+    store = ResultStore(out, resume=args.resume)  # (refuses a started folder without --resume)
+    _write_folder_spec(out, spec)
     done = store.done_ids()
+    foreign = len(done - {r.run_id for r in runs})
+    if foreign:  # (the spec was edited since, or another spec of the same name): kept, never counted
+        print(f"campaign {spec.name}: {foreign} row(s) in {out} are not runs of this spec (an edited spec?): kept in "
+              f"{out / 'runs.parquet'}, left out of the summary", file=sys.stderr)
     pending = [r for r in runs if r.run_id not in done]
     # one run per id (identical inputs are one run)
     seen: set[str] = set()
@@ -71,16 +91,77 @@ def _campaign(args: argparse.Namespace) -> int:
     print(f"campaign {spec.name}: {len(runs)} runs, {n_done} already done, {len(pending)} to run{limited}"
           + (f" on {args.scheduler}" if client else ""), file=sys.stderr)
     t0 = time.perf_counter()
-    new_runs, interrupted = _drive(pending, store, args, client)
-    wall_s = time.perf_counter() - t0
-    store.close()
-    if client is not None:
-        client.close()
-    code = _finish(spec, store, runs, out, new_runs=new_runs, wall_s=wall_s, plots=not args.no_plots)
-    if interrupted:
-        print(f"campaign {spec.name}: interrupted after {new_runs} new runs; continue with --resume", file=sys.stderr)
-        return 130
+    term = _Sigterm()
+    with term.as_interrupt():
+        new_runs, interrupted = _drive(pending, store, args, client)
+        term.writing = True  # from here a SIGTERM is only noted: the results are written
+        wall_s = time.perf_counter() - t0
+        store.close()
+        if client is not None:
+            client.close()
+        code = _finish(spec, store, runs, out, new_runs=new_runs, wall_s=wall_s, plots=not args.no_plots)
+    if interrupted or term.received:
+        how = "terminated (SIGTERM)" if term.received else "interrupted"
+        print(f"campaign {spec.name}: {how} after {new_runs} new runs; continue with --resume", file=sys.stderr)
+        return 143 if term.received else 130
     return code if args.check else 0
+
+
+_FOLDER_SPEC = "campaign.json"
+
+
+def _check_folder_spec(out: Path, spec: Any, *, resume: bool) -> None:
+    """``DIR/campaign.json`` names the spec a campaign folder belongs to; ``--resume`` with another spec's name is
+    refused (its rows went into the same runs.parquet: two campaigns mixed in one table)."""
+    import json
+
+    from brdct_hil.errors import UserError
+
+    path = out / _FOLDER_SPEC
+    if resume and path.is_file():
+        try:
+            known = json.loads(path.read_text(encoding="utf-8")).get("name")
+        except (OSError, ValueError, AttributeError):
+            known = None  # unreadable: rewritten below
+        if isinstance(known, str) and known != spec.name:
+            raise UserError(f"{out} holds campaign {known!r}; --resume with spec {spec.name!r} ({spec.path}) would mix "
+                            "two campaigns in one runs.parquet: choose another --out")
+
+
+def _write_folder_spec(out: Path, spec: Any) -> None:
+    import json
+
+    try:
+        (out / _FOLDER_SPEC).write_text(json.dumps({"name": spec.name, "spec": str(spec.path)}, indent=2) + "\n", encoding="utf-8")
+    except OSError as exc:
+        LOG.warning("%s: cannot write (%s): --resume cannot check the spec of this folder", out / _FOLDER_SPEC, exc.strerror or exc)
+
+
+class _Sigterm:
+    """SIGTERM (``kill``, a batch system's time limit) ends the campaign as Ctrl-C does: the runs in flight are
+    dropped, the finished rows kept, ``runs.parquet``, ``summary.json`` and the report written (it used to end the
+    process at once, the journal alone left). While the runs go on the first SIGTERM interrupts them; once the
+    results are being written (``writing``) any SIGTERM is only noted. Exit 143. Main thread only."""
+
+    def __init__(self) -> None:
+        self.received = 0
+        self.writing = False
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.received += 1
+        if self.received == 1 and not self.writing:
+            raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def as_interrupt(self) -> Iterator[None]:
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        previous = signal.signal(signal.SIGTERM, self._handler)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _drive(pending: list[Any], store: Any, args: argparse.Namespace, client: Any) -> tuple[int, bool]:
@@ -107,12 +188,12 @@ def _drive(pending: list[Any], store: Any, args: argparse.Namespace, client: Any
     return n, False
 
 
-def _progress(total: int) -> Any:
+def _progress(total: int, desc: str | None = None) -> Any:
     try:
         from tqdm import tqdm
     except ImportError:  # pragma: no cover - tqdm is a dependency
         return _PlainProgress(total)
-    return tqdm(total=total, unit="run", file=sys.stderr, smoothing=0.05, dynamic_ncols=True)
+    return tqdm(total=total, desc=desc, unit="run", file=sys.stderr, smoothing=0.05, dynamic_ncols=True)
 
 
 class _PlainProgress:
@@ -150,4 +231,7 @@ def _finish(spec: Any, store: Any, runs: list[Any], out: Path, *, new_runs: int,
         print(f"{law:13s} {s['runs']:6d} runs  pass {rate:>7s}  (ok {st['ok']}, missed {st['missed']}, diverged {st['diverged']}, error {st['error']})")
     print(f"wrote {out / 'runs.parquet'}, {out / 'summary.json'}" + (f", {out / 'report.md'}" if plots else ""))
     complete = len(rows) == len(ids)
+    if not complete:
+        print(f"campaign {spec.name}: partial: {len(rows)} of {len(ids)} runs done; the pass rates are of those "
+              f"(continue with --resume)", file=sys.stderr)
     return 0 if complete and all(r.get("status") == "ok" for r in rows) else 1

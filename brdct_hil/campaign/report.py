@@ -96,10 +96,13 @@ def summarize(spec: CampaignSpec, rows: Sequence[Mapping[str, Any]], runs: Seque
              "command": reproduce(by_id[r["run_id"]], out_dir) if r["run_id"] in by_id else None}
             for r in bad
         ]
+    planned = len({r.run_id for r in runs})
     return {
         "name": spec.name,
         "spec": str(spec.path),
         "runs": len(rows),
+        "runs_planned": planned,  # distinct runs of the spec (identical inputs are one run)
+        "complete": len(rows) >= planned,  # False: interrupted or --limit; the pass rates are of the runs done
         "new_runs": new_runs,
         "errors": sum(1 for r in rows if r.get("status") == "error"),
         "wall_s": wall_s,
@@ -214,6 +217,9 @@ def write_report(spec: CampaignSpec, rows: Sequence[Mapping[str, Any]], summary:
     pics.append(("Pass rate over the grid", plot_heatmap(rows, spec.laws, spec.grid, out_dir / "heatmap.png")))
     lines = [f"# Campaign `{summary['name']}`", "",
              f"{summary['runs']} runs ({summary['new_runs']} new, {summary['errors']} errors) in {summary['wall_s']:.1f} s; spec `{summary['spec']}`.", "",
+             *([] if summary.get("complete", True) else
+               [f"**Partial: {summary['runs']} of {summary['runs_planned']} runs done** (interrupted or `--limit`; continue with "
+                "`--resume`); the pass rates below are of the runs done.", ""]),
              "## Pass rates", "", "| law | runs | pass | " + " | ".join(f"`{b}`" for b in summary["bounds"]) + " | ok / missed / diverged / error |",
              "|---|---|---|" + "---|" * len(summary["bounds"]) + "---|"]
     for law, s in summary["by_law"].items():

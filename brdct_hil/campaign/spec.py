@@ -47,6 +47,8 @@ LOG = logging.getLogger(__name__)
 
 #: Top-level keys of a spec.
 SPEC_KEYS = ("name", "base", "set", "grid", "montecarlo", "laws", "bounds", "check_bounds")
+#: Most runs one spec may expand to (grid points x samples x laws).
+MAX_RUNS = 100_000
 #: Grid key whose values are scenario files (relative to the spec), applied before the other keys.
 SCENARIO_KEY = "scenario"
 #: Config roots an override may address.
@@ -340,11 +342,18 @@ def load_spec(path: str | Path) -> CampaignSpec:
     # the default output folder is out/campaign/NAME (a review: "../../x" and "/abs" wrote outside it)
     if "/" in name or "\\" in name or name in (".", "..") or not name.isprintable() or len(name) > 100:
         raise _err(p, "name", "must be a plain folder name (no '/', not '.' or '..', printable, at most 100 characters)")
-    return CampaignSpec(
+    spec = CampaignSpec(
         path=p, name=name, controller=ctrl, plant=plant, fixed=fixed, grid=grid, n_samples=n, seed=seed,
         distributions=dists, laws=list(laws), bounds=bounds,
         base_paths={"controller": ctrl_path, "plant": plant_path}, check_bounds=check_bounds,
     )
+    total = spec.n_runs()
+    if total > MAX_RUNS:  # expanding validates every run's configs (~3 ms, ~13 kB each): 10^6 runs held 13 GB, silently
+        n_points = math.prod(len(v) for v in grid.values()) if grid else 1
+        raise _err(p, "grid x montecarlo.n x laws",
+                   f"{n_points:,} grid point(s) x {max(1, n):,} sample(s) x {len(laws)} law(s) = {total:,} runs, more than "
+                   f"{MAX_RUNS:,}: split the campaign into several specs (each with its own --out)")
+    return spec
 
 
 def _load_scenario(spec_path: Path, value: str) -> Any:
@@ -423,8 +432,9 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def expand(spec: CampaignSpec, code: str | None = None) -> list[RunInput]:
-    """Every run of the campaign, its configs validated (one ConfigError naming run and key)."""
+def expand(spec: CampaignSpec, code: str | None = None, progress: Callable[[int], object] | None = None) -> list[RunInput]:
+    """Every run of the campaign, its configs validated (one ConfigError naming run and key); ``progress(k)`` is
+    called with the number of runs each sample added (the CLI's bar: a large spec takes ~3 ms per run here)."""
     from brdct_hil.params import ControllerConfig, from_mapping
     from brdct_hil.scenario import sensor_set_name
     from sim_ecu.plant_params import PlantConfig
@@ -469,6 +479,8 @@ def expand(spec: CampaignSpec, code: str | None = None) -> list[RunInput]:
                 runs.append(RunInput(rid, index, law, configs["controller"], configs["plant"], dict(point), sample, bounds, code,
                                      scenario=sc_name, sensor_set=sensor_set))
             index += 1
+            if progress is not None:
+                progress(len(spec.laws))
     ids = [r.run_id for r in runs]
     if len(set(ids)) != len(ids):
         LOG.warning("%s: %d runs have identical inputs (same id); each is run once", spec.path, len(ids) - len(set(ids)))

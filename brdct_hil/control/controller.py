@@ -317,6 +317,15 @@ class ShiftController:
         d = obs.d_hat
         return d[0], d[1]
 
+    def hold_command(self) -> Command:
+        """The first-gear command (``phase_command``: ``t_ps_nm``, clutch 1 clamped, clutch 2 open, within the law's
+        limits) without taking a sample: for an armed cycle the core must not run on (the bench still holds its INIT
+        point, :meth:`brdct_hil.service.ControllerService.core`). The core's state is untouched."""
+        shift, lim = self.cfg.shift, self.cfg.limits
+        return Command(core.clamp(shift.t_ps_nm, lim.t_ps_min_nm, lim.t_ps_max_nm),
+                       core.clamp(shift.clamp_force_n, lim.force_min_n, lim.force_max_n),
+                       core.clamp(shift.open_force_n, lim.force_min_n, lim.force_max_n), Phase.FIRST_GEAR)
+
     def _aborted_command(self) -> Command:
         """ABORTED: the safety layer owns the ramp-down; the core asks for torque off, clutches open."""
         shift, lim = self.cfg.shift, self.cfg.limits

@@ -110,7 +110,9 @@ class SensorTare:
         if not first_gear:
             self.result = self._freeze()
             return
-        if t_s - self._t0 >= self.params.settle_s and math.isfinite(force2_n) and math.isfinite(theta2_rad):
+        # (1e-9 s as the phase timers: a sample time's rounding never moves the window -- a realtime core's clock starts
+        # at its cycle count, 0.152 - 0.102 < 0.05, and one sample fewer put the realtime shift 10-15 % off the lockstep one)
+        if t_s - self._t0 >= self.params.settle_s - 1e-9 and math.isfinite(force2_n) and math.isfinite(theta2_rad):
             if self._tw is None:
                 self._tw = t_s
             t = self._t_last = t_s - self._tw

@@ -198,8 +198,11 @@ class SafetyLayer:
 
     # -- cycle --------------------------------------------------------------------------------
 
-    def begin_cycle(self, t_s: float, *, run: bool, reset: bool = False, phase: int = Phase.FIRST_GEAR) -> CyclePlan:
-        rx = self.rx.evaluate(t_s, self.expect_locked(t_s, phase, armed=self.sm.armed))
+    def begin_cycle(self, t_s: float, *, run: bool, reset: bool = False, phase: int = Phase.FIRST_GEAR,
+                    sample_t_s: float | None = None) -> CyclePlan:
+        """The RX verdict and the state machine at ``t_s`` (freshness, timers); the Measurement is stamped
+        ``sample_t_s`` (the core's clock), default ``t_s``."""
+        rx = self.rx.evaluate(t_s, self.expect_locked(t_s, phase, armed=self.sm.armed), sample_t_s)
         bus_fault, bus_warn = self.health.bits(t_s)
         fault = rx.fault_bits | bus_fault
         reason = "; ".join(f"{k}: {v}" for k, v in rx.reasons.items()) if rx.reasons else (describe_bits(fault) if fault else "")

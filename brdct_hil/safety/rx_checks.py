@@ -309,6 +309,7 @@ class RxChecks:
         self._events = 0  # bad-frame reasons since the last evaluate (warn_bits)
         self._bench_bits = 0
         self._bench_reason: str | None = None
+        self.bench_state: int | None = None  # BenchState of the last E2E-accepted BENCH_STATUS (None before one)
         self._unknown_level = 0.0
         self._unknown_t: float | None = None
         self._unknown_wall: float | None = None  # receive stamp [s] of the last foreign frame (lockstep)
@@ -462,7 +463,7 @@ class RxChecks:
         self._leaked_since_wall += amount
 
     def _bench_state(self, sig: Mapping[str, float]) -> None:
-        state = int(sig["BenchState"])
+        state = self.bench_state = int(sig["BenchState"])
         lost = int(sig["CtrlHeartbeatLost"])
         if state == BenchState.SAFE_STATE or lost:
             self._bench_bits = int(FaultBit.BENCH_SAFE_STATE)
@@ -543,8 +544,9 @@ class RxChecks:
 
     # -- per cycle ---------------------------------------------------------------------------
 
-    def evaluate(self, t_s: float, expect_locked: int | None = None) -> RxResult:
-        """The verdict at ``t_s``. ``expect_locked``: clutch (1, 2) the shift phase says is closed."""
+    def evaluate(self, t_s: float, expect_locked: int | None = None, sample_t_s: float | None = None) -> RxResult:
+        """The verdict at ``t_s``. ``expect_locked``: clutch (1, 2) the shift phase says is closed; ``sample_t_s``:
+        the Measurement's time (the core's clock: the cycle's sample time), default ``t_s``."""
         self._expect = expect_locked
         hold_max = self.params.rx.hold_max_cycles
         fault = warn = 0
@@ -601,7 +603,7 @@ class RxChecks:
             reasons["unknown_ids"] = f"unknown-ID frame level {self._unknown_level:.0f} >= {self.params.rx.unknown_id_limit:g}"
         warn |= self._events
         self._events = 0
-        m = self._measurement(t_s)
+        m = self._measurement(t_s if sample_t_s is None else sample_t_s)
         return RxResult(
             ok=not fault and m is not None,
             fault_bits=int(fault),
