@@ -162,6 +162,25 @@ def test_store_survives_a_cut_journal_line(tmp_path):
     assert again.done_ids() == {"a"} and again.journal_problems == 1
     with pytest.raises(Exception, match="--resume"):
         ResultStore(tmp_path, resume=False)
+    # the first row after the cut line starts a line of its own (it was appended to the fragment and lost with it)
+    again.add({"run_id": "c", "index": 2, "law": "proposed", "status": "ok"})
+    again.close()
+    third = ResultStore(tmp_path, resume=True)
+    assert third.done_ids() == {"a", "c"} and third.journal_problems == 1
+
+
+def test_malformed_journal_rows_are_skipped_and_mixed_types_still_write_parquet(tmp_path):
+    store = ResultStore(tmp_path, resume=False)
+    store.add({"run_id": "a", "index": 0, "law": "proposed", "status": "ok", "diverged": False})
+    for bad in ('"just a string"', "[1, 2]", '{"index": 1}', '{"run_id": "", "index": 1}',
+                '{"run_id": "b", "index": "3"}', '{"run_id": "b", "index": true}', '{"run_id": "b", "law": 5}'):
+        store._journal.write(bad + "\n")
+    store.add({"run_id": "d", "index": 3, "law": "proposed", "status": "ok", "diverged": 1})  # another type, same column
+    store.close()  # wrote the parquet (a bool and an int in one column raised ArrowInvalid here)
+    again = ResultStore(tmp_path, resume=True)
+    assert again.done_ids() == {"a", "d"} and again.journal_problems == 7
+    rows = {r["run_id"]: r for r in read_parquet(tmp_path / PARQUET)}
+    assert rows["a"]["diverged"] == "false" and rows["d"]["diverged"] == "1"  # kept as JSON text
 
 
 # --------------------------------------------------------------------------- whole campaigns
@@ -231,6 +250,21 @@ def test_sigint_then_resume_equals_an_uninterrupted_campaign(tmp_path):
     r3 = subprocess.run(_cli(str(spec), "--out", str(cut), "--resume", "--no-plots"), env=env, capture_output=True, timeout=600)
     assert r3.returncode == 0 and b"0 to run" in r3.stderr
     assert json.loads((cut / "summary.json").read_text())["new_runs"] == 0
+
+
+def test_a_config_init_copy_of_a_shipped_spec_runs_on_the_copied_configs(tmp_path):
+    """The shipped specs name their base configs relative to themselves (they said null = the package's configs, so
+    a `config init` copy ran on the shipped controller and plant while its scenarios were the copies)."""
+    from brdct_hil.config_cli import init_configs
+
+    init_configs(tmp_path / "cfg")
+    for name in ("montecarlo", "matrix"):
+        spec = load_spec(tmp_path / "cfg" / "campaigns" / f"{name}.yaml")
+        assert spec.base_paths == {"controller": tmp_path / "cfg" / "controller.yaml", "plant": tmp_path / "cfg" / "plant.yaml"}
+    edited = tmp_path / "cfg" / "controller.yaml"
+    edited.write_text(edited.read_text().replace("t_ps_nm: 17.0", "t_ps_nm: 16.5", 1))
+    spec = load_spec(tmp_path / "cfg" / "campaigns" / "montecarlo.yaml")
+    assert spec.controller["shift"]["t_ps_nm"] == 16.5
 
 
 def test_a_partial_campaign_says_so_in_summary_report_and_stderr(tmp_path, capsys):
@@ -332,9 +366,9 @@ def test_bad_scenario_file_in_the_grid_is_exit_2(tmp_path, capsys):
     assert "inertia_scale" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name", ["../../escaped", "/tmp/abs", "..", "a\\\\b", "x" * 101])
+@pytest.mark.parametrize("name", ["../../escaped", "/tmp/abs", "..", ".hidden", "a\\\\b", "x" * 101])
 def test_a_spec_name_must_be_a_plain_folder_name(tmp_path: Path, name: str) -> None:
     """A review: the default output folder is out/campaign/NAME, and "../../x" or "/abs" wrote outside it."""
     text = SMALL.replace("name: small", f"name: {json.dumps(name)}")
-    with pytest.raises(ConfigError, match=r"name: must be a plain folder name"):
+    with pytest.raises(ConfigError, match=r"name: must be a plain file name"):
         load_spec(_spec(tmp_path, text))

@@ -74,8 +74,8 @@ def test_round_trip_of_the_resolved_mapping(tmp_path: Path) -> None:
         (lambda d: d["service"].update(max_duration_s=-1), "service.max_duration_s: must lie within [0.001, 1e+06]"),
         (lambda d: d["service"].update(max_duration_s=0), "service.max_duration_s: must lie within [0.001, 1e+06]"),
         (lambda d: d["rx"].update(bad_counter_limit=10**9), "rx.bad_counter_limit: must be within 1..1000"),
-        (lambda d: d["runlog"].update(name=".."), "runlog.name: must be a plain file stem"),
-        (lambda d: d["runlog"].update(name="a\\b"), "runlog.name: must be a plain file stem"),
+        (lambda d: d["runlog"].update(name=".."), "runlog.name: must be a plain file name"),
+        (lambda d: d["runlog"].update(name="a\\b"), "runlog.name: must be a plain file name"),
     ],
 )
 def test_config_errors_name_file_and_key(tmp_path: Path, mutate, expect: str) -> None:

@@ -34,7 +34,7 @@ from typing import Any
 
 import can
 
-from brdct_hil.errors import BusConfigError, ConfigError, shown
+from brdct_hil.errors import PLAIN_NAME_RULE, BusConfigError, ConfigError, plain_name_ok, shown
 from brdct_hil.bus.realtime_config import RealtimeConfig
 from brdct_hil.params import CONFIG_DIR, LAWS, from_mapping, read_yaml, spec
 
@@ -133,9 +133,8 @@ class RunLogConfig:
         if self.format not in RUNLOG_FORMATS:
             errors.append(("format", f"must be one of {', '.join(RUNLOG_FORMATS)}, got {shown(self.format)}"))
         # (a review: ".." was accepted and wrote the hidden files "...blf" and ".._decoded.csv")
-        if not self.name or "/" in self.name or "\\" in self.name or self.name.startswith(".") or not self.name.isprintable() \
-                or len(self.name) > 100:
-            errors.append(("name", "must be a plain file stem (no path separator, not starting with '.', at most 100 characters)"))
+        if not plain_name_ok(self.name):
+            errors.append(("name", f"must be {PLAIN_NAME_RULE} (the run log's file stem)"))
         return errors
 
 

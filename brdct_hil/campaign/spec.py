@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from brdct_hil.errors import ConfigError
+from brdct_hil.errors import PLAIN_NAME_RULE, ConfigError, plain_name_ok
 
 LOG = logging.getLogger(__name__)
 
@@ -340,8 +340,8 @@ def load_spec(path: str | Path) -> CampaignSpec:
     if not isinstance(name, str) or not name:
         raise _err(p, "name", "must be a non-empty string")
     # the default output folder is out/campaign/NAME (a review: "../../x" and "/abs" wrote outside it)
-    if "/" in name or "\\" in name or name in (".", "..") or not name.isprintable() or len(name) > 100:
-        raise _err(p, "name", "must be a plain folder name (no '/', not '.' or '..', printable, at most 100 characters)")
+    if not plain_name_ok(name):
+        raise _err(p, "name", f"must be {PLAIN_NAME_RULE} (it names the output folder), got {_show(name)}")
     spec = CampaignSpec(
         path=p, name=name, controller=ctrl, plant=plant, fixed=fixed, grid=grid, n_samples=n, seed=seed,
         distributions=dists, laws=list(laws), bounds=bounds,

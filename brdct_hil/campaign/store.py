@@ -41,6 +41,7 @@ class ResultStore:
             raise UserError(f"{out_dir}: not a folder")
         if resume:
             self._load()
+            self._end_cut_line()
         else:
             for name in (JOURNAL, PARQUET):
                 if (out_dir / name).exists():
@@ -57,7 +58,8 @@ class ResultStore:
         if pq_path.exists():
             try:
                 for row in read_parquet(pq_path):
-                    self.rows[row["run_id"]] = row
+                    if valid_row(row):
+                        self.rows[row["run_id"]] = row
             except Exception as exc:  # noqa: BLE001 - a damaged parquet is rebuilt from the journal
                 LOG.warning("%s: unreadable (%s); rebuilding it from the journal", pq_path, exc)
         jpath = self.out_dir / JOURNAL
@@ -66,11 +68,32 @@ class ResultStore:
                 for lineno, line in enumerate(fh, 1):
                     try:
                         row = json.loads(line)
+                    except ValueError:
+                        row = None
+                    if valid_row(row):
                         self.rows[row["run_id"]] = row
-                    except (ValueError, KeyError, TypeError):
-                        # the last line of a killed campaign may be cut off: that run re-runs
+                    else:  # the last line of a killed campaign may be cut off, a hand-edited one wrong: that run re-runs
                         self.journal_problems += 1
-                        LOG.warning("%s:%d: incomplete row skipped (that run runs again)", jpath, lineno)
+                        LOG.warning("%s:%d: incomplete or malformed row skipped (that run runs again)", jpath, lineno)
+
+    def _end_cut_line(self) -> None:
+        """A journal whose last line was cut (a killed campaign) gets its newline before new rows are appended:
+        the first new row went onto the cut line and was lost with it at the next --resume."""
+        jpath = self.out_dir / JOURNAL
+        try:
+            with jpath.open("rb") as fh:
+                fh.seek(0, os.SEEK_END)
+                if fh.tell() == 0:
+                    return
+                fh.seek(-1, os.SEEK_END)
+                cut = fh.read(1) != b"\n"
+        except FileNotFoundError:
+            return
+        except OSError as exc:
+            raise UserError(f"{jpath}: cannot read: {exc.strerror or exc}") from None
+        if cut:
+            with jpath.open("a", encoding="utf-8") as fh:
+                fh.write("\n")
 
     def done_ids(self) -> set[str]:
         return set(self.rows)
@@ -99,6 +122,16 @@ class ResultStore:
         self._journal.close()
 
 
+def valid_row(row: object) -> bool:
+    """A stored row the campaign can use: a mapping with a non-empty ``run_id``, an integer ``index`` and a text
+    ``law`` where present (a hand-edited journal row with ``"index": "3"`` stopped the sort and the summary)."""
+    if not isinstance(row, dict):
+        return False
+    rid, index, law = row.get("run_id"), row.get("index", 0), row.get("law", "")
+    return (isinstance(rid, str) and bool(rid) and isinstance(index, int) and not isinstance(index, bool)
+            and isinstance(law, str))
+
+
 def sorted_rows(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     return sorted(rows, key=lambda r: (r.get("index", 0), str(r.get("law", "")), r["run_id"]))
 
@@ -112,8 +145,32 @@ def write_parquet(rows: list[dict[str, Any]], path: Path) -> None:
     for r in rows:
         for k in r:
             columns.setdefault(k, None)
-    table = pa.Table.from_pylist([{k: r.get(k) for k in columns} for r in rows]) if rows else pa.table({})
+    table = _table([{k: r.get(k) for k in columns} for r in rows], list(columns)) if rows else pa.table({})
     pq.write_table(table, path)
+
+
+def _table(data: list[dict[str, Any]], columns: list[str]) -> Any:
+    """The rows as a pyarrow table; a column whose values have more than one type (``true`` in one row, ``1`` in
+    another: a hand-edited journal, rows of two code versions) is written as JSON text -- kept, never a crash."""
+    import pyarrow as pa
+
+    bad_types = (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError, OverflowError)
+    try:
+        return pa.Table.from_pylist(data)
+    except bad_types:
+        pass
+    mixed = []
+    for k in columns:
+        try:
+            pa.array([d[k] for d in data])
+        except bad_types:
+            mixed.append(k)
+    LOG.warning("runs.parquet: column(s) %s hold values of more than one type; written as JSON text", ", ".join(mixed))
+    for d in data:
+        for k in mixed:
+            if d[k] is not None:
+                d[k] = json.dumps(d[k], default=str)
+    return pa.Table.from_pylist(data)
 
 
 def read_parquet(path: Path) -> list[dict[str, Any]]:

@@ -3,6 +3,9 @@
 # verdicts as `brdct-hil simulate --scenario FILE --law LAW --check`, run in parallel.
 # brdct-hil campaign config/campaigns/matrix.yaml --out out/matrix
 name: matrix
+base:                         # relative to this file: the configs next to it (a `config init` copy runs on its copies)
+  controller: ../controller.yaml
+  plant: ../plant.yaml
 grid:
   scenario:
     - ../scenarios/default.yaml

@@ -3,9 +3,9 @@
 # Every sample scales the plant truth (config/plant.yaml), never the controller's nominal model:
 # the controller must cope with a plant it does not know.
 name: montecarlo
-base:
-  controller: null            # null = the shipped config/controller.yaml
-  plant: null                 # null = the shipped config/plant.yaml
+base:                         # relative to this file: the configs next to it (a `config init` copy runs on its copies)
+  controller: ../controller.yaml  # null = the shipped config/controller.yaml
+  plant: ../plant.yaml            # null = the shipped config/plant.yaml
 laws: [proposed]
 montecarlo:
   n: 1000
