@@ -89,6 +89,8 @@ def test_cli_bad_dbc_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert len(err) == 1 and str(bad) in err[0] and "invalid DBC" in err[0]
     assert main(["dbc", "busload", "--dbc", str(tmp_path / "missing.dbc")]) == 2
     assert "DBC file not found" in capsys.readouterr().err
+    assert main(["dbc", "busload", "--dbc", str(tmp_path)]) == 2  # a folder is said to be one, not "not found"
+    assert "a folder, not a DBC file" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
         main(["dbc", "busload", "--cycle", "CTRL_CMD"])
     assert exc.value.code == 2

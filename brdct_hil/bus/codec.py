@@ -127,7 +127,7 @@ def load_database(path: str | Path) -> Database:
     """Load a DBC with cantools ``strict=True``; any problem -> one-line :class:`DbcError`."""
     path = Path(path)
     if not path.is_file():
-        raise DbcError(f"{path}: DBC file not found")
+        raise DbcError(f"{path}: {'a folder, not a DBC file' if path.is_dir() else 'DBC file not found'}")
     try:
         db = cantools.database.load_file(path, database_format="dbc", strict=True)
     except OSError as exc:
