@@ -50,7 +50,7 @@ import can
 
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import BusCodec, FrameStatus
-from brdct_hil.bus.contract import BenchState, CtrlMode, FaultBit, ModeRequest, ShiftRequest
+from brdct_hil.bus.contract import CtrlMode, FaultBit, ModeRequest, ShiftRequest
 from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta, counter_of
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.measure import MEASUREMENT_FRAMES, command_signals
@@ -64,7 +64,7 @@ from brdct_hil.control.shift import Phase
 from brdct_hil.control.tare import TareResult, describe_tare
 from brdct_hil.errors import ConfigError, UserError
 from brdct_hil.params import ControllerConfig, load_controller
-from brdct_hil.safety import CyclePlan, SafetyLayer, SafetyState, error_frame_of
+from brdct_hil.safety import CyclePlan, SafetyLayer, SafetyState, core_waits_for_bench, error_frame_of
 from brdct_hil.safety.config import SafetyParams, load_safety
 
 __all__ = ["CTRL_TRACE_COLUMNS", "REQUIRED_INPUTS", "ControllerService", "ServiceError", "ServiceResult", "ServiceSetup"]
@@ -517,10 +517,9 @@ class ControllerService(BusNode):
             self._end("supervisor stop")
         if not plan.run_core or plan.measurement is None:
             return None
-        if self.safety.rx.bench_state == BenchState.INIT and self.ctrl.phase is Phase.FIRST_GEAR:
-            # armed, but the bench still holds its INIT point (it starts on the first armed CTRL_CMD): the core's first
-            # sample is the bench's first running one, as in lockstep (a core step on a held sample fed the tare and
-            # the estimator one sample the lockstep run has not: the realtime shift ran 10-15 % off the lockstep one)
+        if core_waits_for_bench(self.safety.rx, self.ctrl.phase):
+            # armed, but the bench still holds its INIT point (it starts on the first armed CTRL_CMD): a core step on a
+            # held sample fed the tare and the estimator one sample the lockstep run has not (10-15 % off lockstep)
             if self.bench_init_cycles == 0:
                 LOG.info("armed at cycle %d; the bench reports INIT: the core holds the first-gear command until it runs", self.k)
             self.bench_init_cycles += 1

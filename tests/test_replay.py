@@ -1544,11 +1544,14 @@ def test_realtime_log_is_not_paired_and_says_why(tmp_path, capsys) -> None:
     code, text, _ = replay(capsys, out / "runlog.blf", "--config", out / "softhil_config.yaml", "--out", tmp_path / "o", "--no-plots")
     s = summary(tmp_path / "o")
     rr = s["rerun"]
-    assert code == 0 and rr["realtime_log"] is True
-    assert rr["compared"] == 0 and rr["diverged"] == 0 and 0 < rr["steps"] <= rr["sets"]  # stepped while armed (internals)
-    assert any("realtime log" in n for n in s["notes"])
     arm = next((t["t_s"] for t in stats["transitions"] if t["to"] == "armed"), None)
     trip = next((t for t in stats["transitions"] if t["to"] == "fault" and t["from"] == "armed"), None)
+    assert code == 0 and rr["realtime_log"] is True
+    assert rr["compared"] == 0 and rr["diverged"] == 0 and rr["steps"] <= rr["sets"]
+    assert (rr["steps"] > 0) == (arm is not None), (arm, rr["steps"])  # stepped while armed (internals), only then
+    assert any("realtime log" in n for n in s["notes"])
+    if arm is not None:  # armed on a held INIT sample (the bench starts on the first armed CTRL_CMD): as the service
+        assert json.loads((out / "ctrl_result.json").read_text())["bench_init_cycles"] >= 1
     if arm is not None and trip is not None and trip["t_s"] - arm > 0.05:  # armed long enough for a CTRL_STATUS Armed 1
         assert rr["service_first_trip"] is not None and rr["service_first_trip"]["fault_bits"] & trip["bits"] == trip["bits"]
         assert "the service tripped" in text

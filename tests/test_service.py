@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import inspect
+import json
 import math
 import uuid
 from dataclasses import replace
@@ -13,6 +14,7 @@ from pathlib import Path
 import can
 import pytest
 
+from brdct_hil import cli
 from brdct_hil.bus.codec import BusCodec
 from brdct_hil.bus.contract import BenchState, CtrlMode, FaultBit
 from brdct_hil.bus.e2e import counter_of, next_counter
@@ -138,7 +140,7 @@ def test_armed_on_a_bench_still_in_init_holds_the_first_gear_command_and_the_cor
     """The core's first sample is the bench's first running one: while BENCH_STATUS says INIT (the virtual bench holds
     its operating point until it sees an armed CTRL_CMD) the armed service sends the first-gear command without a core
     step (a step on the held point fed the tare and the estimator a sample the lockstep run has not)."""
-    svc, bench, _ = rig
+    svc, bench, out = rig
     bench.received()
     bench.supervisor()
     steps: list[float] = []
@@ -160,6 +162,10 @@ def test_armed_on_a_bench_still_in_init_holds_the_first_gear_command_and_the_cor
         assert (cmd["PmsmTorqueCmd"], cmd["Act1ForceCmd"], cmd["Act2ForceCmd"]) == (17.0, 250.0, 0.0)
     assert steps == pytest.approx([0.005, 0.006, 0.007]) and svc.bench_init_cycles == 5
     assert svc.result().bench_init_cycles == 5
+    svc.close()  # the replay's re-run keeps the same rule (core_waits_for_bench): its log, re-run
+    assert cli.main(["replay", str(out / "runlog.log"), "--out", str(out / "replay"), "--no-plots"]) == 0
+    rr = json.loads((out / "replay" / "replay_summary.json").read_text())["rerun"]
+    assert rr["bench_init_cycles"] == 5 and rr["steps"] == 8 and rr["compared"] == rr["equal"] == 8
 
 
 def test_the_core_runs_on_the_cycle_sample_time_and_freshness_on_the_receive_time(rig) -> None:  # type: ignore[no-untyped-def]

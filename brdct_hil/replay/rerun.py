@@ -88,7 +88,7 @@ from brdct_hil.params import ControllerConfig
 from brdct_hil.replay.decode import ERROR_FRAME, OK, STATUS_NAMES, DecodedChunk
 from brdct_hil.replay.reader import FLAG_EXT
 from brdct_hil.replay.series import Decimator
-from brdct_hil.safety import LockExpectation
+from brdct_hil.safety import LockExpectation, core_waits_for_bench
 from brdct_hil.safety.config import SafetyParams, check_against_codec, load_safety
 from brdct_hil.safety.faults import describe_bits
 from brdct_hil.safety.rx_checks import RxChecks, RxResult
@@ -199,6 +199,7 @@ class RerunEngine:
         self._armed_before = False
         self._disarmed = False
         self.sets = self.steps = self.compared = self.equal = self.diverged = 0
+        self.bench_init_cycles = 0  # first-gear commands without a core sample (the bench said INIT; core_waits_for_bench)
         self.safe_mode = self.missing_command = self.unmatched_commands = 0
         self.no_measurement = self.encode_errors = self.shift_requests = self.resets = 0
         self.rx_rejected = 0
@@ -410,12 +411,16 @@ class RerunEngine:
                 self.gate.reset_reference(e.t_chk - self.dt, m0.t_ps_nm, m0.force1_n, m0.force2_n)
             self._armed = self._armed_before = True
             try:
-                e.cmd = self.ctrl.step(e.m)
+                if core_waits_for_bench(self.rx, self.ctrl.phase):  # as the service: no core sample on a held INIT point
+                    self.bench_init_cycles += 1
+                    e.cmd = self.ctrl.hold_command()
+                else:
+                    e.cmd = self.ctrl.step(e.m)
             except Exception as exc:  # noqa: BLE001 - a garbage log must not crash the replay
                 self.controller_error = f"cycle {e.k}: {type(exc).__name__}: {exc}"
                 self._diverged(e, mode, recorded, {"controller_error": self.controller_error})
             else:
-                self.steps += 1
+                self.steps += 1  # (a held first-gear cycle too: one the service answered)
                 if self.ctrl.fault is not None and self.controller_fault is None:
                     self.controller_fault = f"cycle {e.k}: {self.ctrl.fault}"
                 self.phase_start.setdefault(Phase(e.cmd.phase).name.lower(), e.t_ctrl)
@@ -567,6 +572,7 @@ class RerunEngine:
             "sample_time_s": self.dt,
             "sets": self.sets,
             "steps": self.steps,
+            "bench_init_cycles": self.bench_init_cycles,  # of the steps: first-gear commands while the bench said INIT
             "compared": self.compared,
             "equal": self.equal,
             "diverged": self.diverged,

@@ -45,7 +45,7 @@ from typing import Any
 import can
 
 from brdct_hil.bus.codec import BusCodec, DecodedFrame
-from brdct_hil.bus.contract import FaultBit
+from brdct_hil.bus.contract import BenchState, FaultBit
 from brdct_hil.bus.interfaces import RxOptions
 from brdct_hil.model.ballramp import BallRamp
 from brdct_hil.model.signals import Command, Measurement, Phase
@@ -96,6 +96,7 @@ __all__ = [
     "Transition",
     "TxCommand",
     "TxGate",
+    "core_waits_for_bench",
     "decode_error_frame",
     "describe_bits",
     "error_frame_of",
@@ -128,6 +129,15 @@ class TxCommand:
     status_bits: int  # CTRL_STATUS.FaultBits: latched | active reasons | events since the last cycle
     abort: bool  # the TX gate latched a fault this cycle: abort the shift
     gate: GateResult
+
+
+def core_waits_for_bench(rx: RxChecks, phase: int) -> bool:
+    """True while the armed core must take no sample: the bench's last E2E-accepted BENCH_STATUS says INIT (it
+    holds its operating point until it sees an armed CTRL_CMD) and the shift has not begun (first gear). The core's
+    first sample is then the bench's first running one, as in lockstep; the service sends the core's first-gear
+    command meanwhile (:meth:`brdct_hil.control.controller.ShiftController.hold_command`). The one rule of the
+    service and the replay's re-run. A bench that never says INIT is not affected."""
+    return rx.bench_state == BenchState.INIT and phase == Phase.FIRST_GEAR
 
 
 class LockExpectation:
