@@ -50,7 +50,7 @@ import can
 
 from brdct_hil.bus import contract
 from brdct_hil.bus.codec import BusCodec, FrameStatus
-from brdct_hil.bus.contract import CtrlMode, FaultBit, ModeRequest, ShiftRequest
+from brdct_hil.bus.contract import BenchState, CtrlMode, FaultBit, ModeRequest, ShiftRequest
 from brdct_hil.bus.e2e import COUNTER_MODULO, counter_delta, counter_of
 from brdct_hil.bus.freshness import RxMonitor
 from brdct_hil.bus.measure import MEASUREMENT_FRAMES, command_signals
@@ -88,6 +88,9 @@ LOG = logging.getLogger(__name__)
 
 #: Realtime: sets with frames still missing that are kept (by counter); an older incomplete one is dropped.
 _PENDING_SETS = 4
+
+#: Armed cycles held on the first-gear command for a bench still in INIT after which it is said as a warning (1 s).
+_BENCH_INIT_WARN_CYCLES = 1000
 
 #: Realtime: a complete set that arrived less than this after the set of the last triggered cycle was queued right
 #: behind it (a burst), see ``ControllerService._set_done``. Chosen with ``late_window_s`` over the cases of
@@ -229,6 +232,7 @@ class ControllerService(BusNode):
         self.k = -1
         self.armed_cycles = 0
         self.bench_init_cycles = 0
+        self._init_after_run_said = False
         self.core_fault: str | None = None
         self.core_raised = False
         self._tare_seen: object = None  # the core's SensorTare whose frozen result was logged (a reset makes a new one)
@@ -517,13 +521,20 @@ class ControllerService(BusNode):
             self._end("supervisor stop")
         if not plan.run_core or plan.measurement is None:
             return None
-        if core_waits_for_bench(self.safety.rx, self.ctrl.phase):
+        if core_waits_for_bench(self.safety.rx, self.ctrl.phase, self.ctrl.samples):
             # armed, but the bench still holds its INIT point (it starts on the first armed CTRL_CMD): a core step on a
             # held sample fed the tare and the estimator one sample the lockstep run has not (10-15 % off lockstep)
             if self.bench_init_cycles == 0:
                 LOG.info("armed at cycle %d; the bench reports INIT: the core holds the first-gear command until it runs", self.k)
             self.bench_init_cycles += 1
+            if self.bench_init_cycles == _BENCH_INIT_WARN_CYCLES:  # (no bound: the bench decides when it runs)
+                LOG.warning("armed for %d cycles and the bench still reports INIT: the shift waits until the bench runs",
+                            self.bench_init_cycles)
             return self.ctrl.hold_command()
+        if self.ctrl.samples and self.safety.rx.bench_state == BenchState.INIT and not self._init_after_run_said:
+            self._init_after_run_said = True
+            LOG.warning("cycle %d: the bench reports INIT after the core started; the core goes on (the bench decides "
+                        "what it applies)", self.k)
         try:
             cmd = self.ctrl.step(plan.measurement)
         except Exception as exc:  # noqa: BLE001 - the core must never raise; if it does anyway, the bench goes safe

@@ -296,6 +296,51 @@ def test_resume_with_another_spec_is_refused_and_an_edited_spec_says_what_it_lea
     assert json.loads((out / "summary.json").read_text())["runs"] == 0
 
 
+def test_the_folder_spec_check_never_locks_a_folder_out_and_never_crashes(tmp_path, capsys):
+    """A review: an older version's folder (no campaign.json) resumed with a wrong spec got that spec's name written,
+    and then its own spec was refused; a deeply nested campaign.json was a RecursionError traceback."""
+    out = tmp_path / "out"
+    small = _spec(tmp_path)
+    assert main(["campaign", str(small), "--out", str(out), "--limit", "1", "--workers", "1", "--no-plots"]) == 0
+    (out / "campaign.json").unlink()  # as an older version left it
+    other = _spec(tmp_path, SMALL.replace("name: small", "name: other").replace("[16, 18]", "[15, 19]"), "other.yaml")
+    assert main(["campaign", str(other), "--out", str(out), "--resume", "--limit", "0", "--no-plots"]) == 0  # unchecked
+    assert not (out / "campaign.json").exists()  # its rows are not that spec's: no name written
+    assert main(["campaign", str(small), "--out", str(out), "--resume", "--limit", "0", "--no-plots"]) == 0
+    assert json.loads((out / "campaign.json").read_text())["name"] == "small"  # every row is this spec's
+    for text in ("[" * 100000 + "]" * 100000, "garbage", "null", '{"name": 5}'):
+        (out / "campaign.json").write_text(text)
+        capsys.readouterr()
+        assert main(["campaign", str(other), "--out", str(out), "--resume", "--limit", "0", "--no-plots"]) == 0
+        assert "Traceback" not in capsys.readouterr().err
+        assert (out / "campaign.json").read_text() == text  # never overwritten
+
+
+@pytest.mark.slow
+def test_sigterm_to_one_worker_is_a_dead_worker_not_the_end_of_the_campaign(tmp_path):
+    """A review: the workers inherited the parent's SIGTERM handler, so a SIGTERM to one worker stopped the whole
+    campaign (exit 130, 5 of 400 rows); a dead worker's runs are re-run and the campaign completes."""
+    spec = _spec(tmp_path, SMALL.replace("n: 2", "n: 4"))
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    out = tmp_path / "out"
+    proc = subprocess.Popen(_cli(str(spec), "--out", str(out), "--workers", "2", "--no-plots"), env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 300
+    workers: list[int] = []
+    while time.monotonic() < deadline and not workers:
+        j = out / JOURNAL
+        if j.exists() and j.read_text().count("\n") >= 1:
+            children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+            workers = [int(p) for p in children.read_text().split()] if children.exists() else []
+        time.sleep(0.05)
+    assert workers, "no worker process found"
+    os.kill(workers[0], signal.SIGTERM)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err.decode()
+    assert len(read_parquet(out / PARQUET)) == 8
+    assert json.loads((out / "summary.json").read_text())["complete"] is True
+
+
 @pytest.mark.slow
 def test_sigterm_keeps_the_rows_and_writes_parquet_and_summary(tmp_path):
     """SIGTERM (kill, a batch system's limit) ended the process at once: the journal alone, no runs.parquet or summary."""

@@ -314,7 +314,7 @@ def test_malformed_and_missing_files(tmp_path: Path) -> None:
     assert _one_line(exc).startswith(f"{bad}: invalid DBC")
     with pytest.raises(DbcError, match="not found"):
         BusCodec(tmp_path / "nope.dbc")
-    with pytest.raises(DbcError, match="not found"):
+    with pytest.raises(DbcError, match="a folder, not a DBC file"):
         BusCodec(tmp_path)  # a directory
     overlap = _broken(tmp_path, "SG_ Act2ForceCmd : 30|14@1+", "SG_ Act2ForceCmd : 29|14@1+")
     with pytest.raises(DbcError) as exc:

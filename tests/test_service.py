@@ -136,7 +136,7 @@ def test_safe_until_run_requested(rig) -> None:  # type: ignore[no-untyped-def]
     assert int(cmd["CtrlMode"]) == CtrlMode.LOCKSTEP and cmd["PmsmTorqueCmd"] == 17.0
 
 
-def test_armed_on_a_bench_still_in_init_holds_the_first_gear_command_and_the_core_starts_with_the_bench(rig) -> None:  # type: ignore[no-untyped-def]
+def test_armed_on_a_bench_still_in_init_holds_the_first_gear_command_and_the_core_starts_with_the_bench(rig, caplog) -> None:  # type: ignore[no-untyped-def]
     """The core's first sample is the bench's first running one: while BENCH_STATUS says INIT (the virtual bench holds
     its operating point until it sees an armed CTRL_CMD) the armed service sends the first-gear command without a core
     step (a step on the held point fed the tare and the estimator a sample the lockstep run has not)."""
@@ -161,11 +161,33 @@ def test_armed_on_a_bench_still_in_init_holds_the_first_gear_command_and_the_cor
         cmd = bench.received()[-1][1]
         assert (cmd["PmsmTorqueCmd"], cmd["Act1ForceCmd"], cmd["Act2ForceCmd"]) == (17.0, 250.0, 0.0)
     assert steps == pytest.approx([0.005, 0.006, 0.007]) and svc.bench_init_cycles == 5
+    for k in range(8, 10):  # INIT again once the core ran: it goes on (a freeze left holes in its clock), said once
+        bench.status(BenchState.INIT)
+        bench.sensor_set(k)
+        svc.poll()
+    assert steps == pytest.approx([0.005, 0.006, 0.007, 0.008, 0.009]) and svc.bench_init_cycles == 5
+    assert sum("reports INIT after the core started" in r.message for r in caplog.records) == 1
     assert svc.result().bench_init_cycles == 5
     svc.close()  # the replay's re-run keeps the same rule (core_waits_for_bench): its log, re-run
     assert cli.main(["replay", str(out / "runlog.log"), "--out", str(out / "replay"), "--no-plots"]) == 0
     rr = json.loads((out / "replay" / "replay_summary.json").read_text())["rerun"]
-    assert rr["bench_init_cycles"] == 5 and rr["steps"] == 8 and rr["compared"] == rr["equal"] == 8
+    assert rr["bench_init_cycles"] == 5 and rr["steps"] == 10 and rr["compared"] == rr["equal"] == 10
+
+
+def test_a_bench_that_stays_in_init_is_said_as_a_warning(rig, caplog, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """No bound (the bench decides when it runs), but never silent: a review held 3000 cycles with only an info line."""
+    import brdct_hil.service as service_mod
+
+    monkeypatch.setattr(service_mod, "_BENCH_INIT_WARN_CYCLES", 4)
+    svc, bench, _ = rig
+    bench.received()
+    bench.supervisor()
+    for k in range(6):
+        bench.status(BenchState.INIT)
+        bench.sensor_set(k)
+        svc.poll()
+    warned = [r for r in caplog.records if r.levelname == "WARNING" and "still reports INIT" in r.message]
+    assert len(warned) == 1 and "armed for 4 cycles" in warned[0].message and svc.bench_init_cycles == 6
 
 
 def test_the_core_runs_on_the_cycle_sample_time_and_freshness_on_the_receive_time(rig) -> None:  # type: ignore[no-untyped-def]
@@ -181,6 +203,10 @@ def test_the_core_runs_on_the_cycle_sample_time_and_freshness_on_the_receive_tim
     svc.ctrl.step = lambda m: (seen.append(m.t_s), real_step(m))[1]  # type: ignore[method-assign]
     svc.cycle(0.003, 3, t_rx=0.00337)
     assert seen == [0.003]
+    for k in range(4, 9):  # the same frames judged 1 s later: stale (RX timeout once the hold is used up)
+        svc.cycle(k * 1e-3, k, t_rx=1.0 + k * 1e-3)
+    assert svc.fault & FaultBit.RX_TIMEOUT and not svc.armed
+    assert all(t == pytest.approx(k * 1e-3) for k, t in zip(range(3, 9), seen))  # held cycles still on the sample clock
 
 
 def test_stale_input_aborts_latches_and_reset_rearms(rig) -> None:  # type: ignore[no-untyped-def]

@@ -53,6 +53,28 @@ def test_lockup_timeout_forces_lockup(ctrl_cfg):
     assert seq.advance(p.tp_duration_s + p.ip_duration_s + p.lockup_timeout_s, 0, 3.0) == Phase.LOCKUP
 
 
+def test_the_phase_timers_do_not_depend_on_where_the_clock_started(ctrl_cfg):
+    """Every phase timer allows 1e-9 s of rounding: the lock-up timeout did not (a review: driven with slip that
+    never closes from 400 IP start indices at 1 ms, 367 timed out after 1000 samples and 33 after 1001)."""
+    p = ctrl_cfg.shift
+    dt = 1e-3
+    counts = set()
+    for k0 in range(0, 4000, 10):
+        seq = ShiftSequencer(p)
+        seq.request()
+        seq.advance(k0 * dt, 1e3, 10.0)  # torque phase from k0
+        k = k0 + 1
+        while seq.phase == Phase.TORQUE_PHASE:
+            seq.advance(k * dt, 1e3, 10.0)
+            k += 1
+        k_ip = k - 1
+        while seq.phase == Phase.INERTIA_PHASE:
+            seq.advance(k * dt, 0, 3.0)  # slip never closes: the timeout ends the IP
+            k += 1
+        counts.add((k_ip - k0, k - 1 - k_ip))
+    assert len(counts) == 1, counts
+
+
 def test_abort(ctrl_cfg):
     seq = ShiftSequencer(ctrl_cfg.shift)
     seq.abort(1.0)

@@ -47,8 +47,6 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def _campaign(args: argparse.Namespace) -> int:
-    from brdct_hil.campaign.spec import expand, load_spec
-    from brdct_hil.campaign.store import ResultStore
     from brdct_hil.errors import UserError
 
     if args.workers is not None and not 1 <= args.workers <= 1024:
@@ -57,7 +55,29 @@ def _campaign(args: argparse.Namespace) -> int:
         raise UserError(f"--limit {args.limit}: must be >= 0")
     if args.scheduler is not None and args.workers is not None:
         raise UserError("--workers is for the local pool; a Dask cluster has its own workers")
+    term = _Sigterm()
+    with term.as_interrupt():  # from the start: a SIGTERM while a large spec expands is a 143 with its line too
+        try:
+            return _run_campaign(args, term)
+        except KeyboardInterrupt:
+            if not term.received:
+                raise
+    print("campaign: terminated (SIGTERM) before its runs started; nothing was run", file=sys.stderr)
+    return 143
+
+
+def _run_campaign(args: argparse.Namespace, term: _Sigterm) -> int:
+    from brdct_hil.campaign.spec import expand, load_spec
+    from brdct_hil.campaign.store import ResultStore
+
     spec = load_spec(args.spec)
+    out: Path = args.out or Path("out/campaign") / spec.name
+    known = _folder_spec(out) if args.resume else None
+    if known is not None and known != spec.name:  # (before expanding: a spec at the cap takes minutes)
+        from brdct_hil.errors import UserError
+
+        raise UserError(f"{out} holds campaign {known!r}; --resume with spec {spec.name!r} ({spec.path}) would mix "
+                        "two campaigns in one runs.parquet: choose another --out")
     if spec.n_runs() > _EXPAND_BAR_RUNS:  # (validating every run's configs takes ~3 ms each)
         bar = _progress(spec.n_runs(), "expanding")
         try:
@@ -71,15 +91,14 @@ def _campaign(args: argparse.Namespace) -> int:
         from brdct_hil.campaign.runners import connect_dask
 
         client = connect_dask(args.scheduler)
-    out: Path = args.out or Path("out/campaign") / spec.name
-    _check_folder_spec(out, spec, resume=args.resume)
     store = ResultStore(out, resume=args.resume)  # (refuses a started folder without --resume)
-    _write_folder_spec(out, spec)
     done = store.done_ids()
     foreign = len(done - {r.run_id for r in runs})
     if foreign:  # (the spec was edited since, or another spec of the same name): kept, never counted
         print(f"campaign {spec.name}: {foreign} row(s) in {out} are not runs of this spec (an edited spec?): kept in "
               f"{out / 'runs.parquet'}, left out of the summary", file=sys.stderr)
+    if not foreign:  # a new folder, or one whose every row is this spec's (an older version's folder)
+        _write_folder_spec(out, spec)
     pending = [r for r in runs if r.run_id not in done]
     # one run per id (identical inputs are one run)
     seen: set[str] = set()
@@ -91,15 +110,13 @@ def _campaign(args: argparse.Namespace) -> int:
     print(f"campaign {spec.name}: {len(runs)} runs, {n_done} already done, {len(pending)} to run{limited}"
           + (f" on {args.scheduler}" if client else ""), file=sys.stderr)
     t0 = time.perf_counter()
-    term = _Sigterm()
-    with term.as_interrupt():
-        new_runs, interrupted = _drive(pending, store, args, client)
-        term.writing = True  # from here a SIGTERM is only noted: the results are written
-        wall_s = time.perf_counter() - t0
-        store.close()
-        if client is not None:
-            client.close()
-        code = _finish(spec, store, runs, out, new_runs=new_runs, wall_s=wall_s, plots=not args.no_plots)
+    new_runs, interrupted = _drive(pending, store, args, client)
+    term.writing = True  # from here a SIGTERM is only noted: the results are written
+    wall_s = time.perf_counter() - t0
+    store.close()
+    if client is not None:
+        client.close()
+    code = _finish(spec, store, runs, out, new_runs=new_runs, wall_s=wall_s, plots=not args.no_plots)
     if interrupted or term.received:
         how = "terminated (SIGTERM)" if term.received else "interrupted"
         print(f"campaign {spec.name}: {how} after {new_runs} new runs; continue with --resume", file=sys.stderr)
@@ -110,31 +127,37 @@ def _campaign(args: argparse.Namespace) -> int:
 _FOLDER_SPEC = "campaign.json"
 
 
-def _check_folder_spec(out: Path, spec: Any, *, resume: bool) -> None:
-    """``DIR/campaign.json`` names the spec a campaign folder belongs to; ``--resume`` with another spec's name is
-    refused (its rows went into the same runs.parquet: two campaigns mixed in one table)."""
+def _folder_spec(out: Path) -> str | None:
+    """The spec name ``DIR/campaign.json`` gives a campaign folder (``--resume`` with another spec's is refused: its
+    rows went into the same runs.parquet, two campaigns in one table); None without one (a new folder, an older
+    version's) or when it is unreadable (said once; never overwritten then)."""
     import json
 
-    from brdct_hil.errors import UserError
-
     path = out / _FOLDER_SPEC
-    if resume and path.is_file():
-        try:
-            known = json.loads(path.read_text(encoding="utf-8")).get("name")
-        except (OSError, ValueError, AttributeError):
-            known = None  # unreadable: rewritten below
-        if isinstance(known, str) and known != spec.name:
-            raise UserError(f"{out} holds campaign {known!r}; --resume with spec {spec.name!r} ({spec.path}) would mix "
-                            "two campaigns in one runs.parquet: choose another --out")
+    if not path.exists() and not path.is_symlink():
+        return None
+    try:
+        name = json.loads(path.read_text(encoding="utf-8")).get("name")
+    except (OSError, ValueError, AttributeError, RecursionError, TypeError):
+        name = None
+    if not isinstance(name, str):
+        LOG.warning("%s: unreadable or without a name: the folder's spec is not checked", path)
+        return None
+    return name
 
 
 def _write_folder_spec(out: Path, spec: Any) -> None:
+    """Write ``DIR/campaign.json`` when there is none (never through a symlink, never over an unreadable one)."""
     import json
 
+    path = out / _FOLDER_SPEC
+    if path.exists() or path.is_symlink():
+        return
     try:
-        (out / _FOLDER_SPEC).write_text(json.dumps({"name": spec.name, "spec": str(spec.path)}, indent=2) + "\n", encoding="utf-8")
+        with path.open("x", encoding="utf-8") as fh:
+            fh.write(json.dumps({"name": spec.name, "spec": str(spec.path)}, indent=2) + "\n")
     except OSError as exc:
-        LOG.warning("%s: cannot write (%s): --resume cannot check the spec of this folder", out / _FOLDER_SPEC, exc.strerror or exc)
+        LOG.warning("%s: cannot write (%s): --resume cannot check the spec of this folder", path, exc.strerror or exc)
 
 
 class _Sigterm:

@@ -30,7 +30,10 @@ MAX_WORKER_DEATHS = 2
 
 
 def _ignore_sigint() -> None:
+    """A worker: Ctrl-C is the parent's to handle; SIGTERM kills it as a signal does (the parent's SIGTERM handler,
+    inherited by the fork, turned a SIGTERM to one worker into a KeyboardInterrupt that stopped the campaign)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def worker_died_row(run: RunInput, why: str) -> dict[str, Any]:

@@ -126,6 +126,7 @@ class ShiftController:
         self._s, self._p = s, p
         self.seq = ShiftSequencer(cfg.shift, s, p)
         self.fault: str | None = None  # reason of the core fault (latched), None while healthy
+        self.samples = 0  # samples taken (step calls)
 
     def _constants(self) -> list[float]:
         """The core's constants (:mod:`~brdct_hil.control.core_kernel`'s ``p``) from the configuration."""
@@ -198,6 +199,7 @@ class ShiftController:
 
     def step(self, m: Measurement) -> Command:
         """One controller sample; never raises (an impossible state is a core fault, see the module)."""
+        self.samples += 1
         if self.fault is None:
             tare = self.tare
             if tare is not None:

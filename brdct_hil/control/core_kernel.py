@@ -241,7 +241,7 @@ def seq_advance(s: Any, p: Any, t_s: float, clutch1_speed_rad_s: float, slip_rad
     elif ph == INERTIA_PHASE:
         tau = elapsed(s, t_s)
         if (tau >= p[SH_IP_DUR] - 1e-9 and abs(slip_rad_s) < p[SH_LOCK_SLIP]) or (
-            tau >= p[SH_IP_DUR] + p[SH_LOCK_TIMEOUT]
+            tau >= p[SH_IP_DUR] + p[SH_LOCK_TIMEOUT] - 1e-9
         ) or locked_early(s, p):
             enter_phase(s, LOCKUP, t_s)
     elif ph == LOCKUP:

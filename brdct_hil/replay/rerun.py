@@ -411,7 +411,7 @@ class RerunEngine:
                 self.gate.reset_reference(e.t_chk - self.dt, m0.t_ps_nm, m0.force1_n, m0.force2_n)
             self._armed = self._armed_before = True
             try:
-                if core_waits_for_bench(self.rx, self.ctrl.phase):  # as the service: no core sample on a held INIT point
+                if core_waits_for_bench(self.rx, self.ctrl.phase, self.ctrl.samples):  # as the service: no core sample on a held INIT point
                     self.bench_init_cycles += 1
                     e.cmd = self.ctrl.hold_command()
                 else:

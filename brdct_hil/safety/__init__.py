@@ -131,13 +131,15 @@ class TxCommand:
     gate: GateResult
 
 
-def core_waits_for_bench(rx: RxChecks, phase: int) -> bool:
-    """True while the armed core must take no sample: the bench's last E2E-accepted BENCH_STATUS says INIT (it
-    holds its operating point until it sees an armed CTRL_CMD) and the shift has not begun (first gear). The core's
-    first sample is then the bench's first running one, as in lockstep; the service sends the core's first-gear
-    command meanwhile (:meth:`brdct_hil.control.controller.ShiftController.hold_command`). The one rule of the
-    service and the replay's re-run. A bench that never says INIT is not affected."""
-    return rx.bench_state == BenchState.INIT and phase == Phase.FIRST_GEAR
+def core_waits_for_bench(rx: RxChecks, phase: int, samples: int) -> bool:
+    """True while the armed core must take no sample: it has taken none yet (``samples``), the shift has not begun
+    (first gear) and the bench's last E2E-accepted BENCH_STATUS says INIT (it holds its operating point until it sees
+    an armed CTRL_CMD). The core's first sample is then the bench's first running one, as in lockstep; the service
+    sends the core's first-gear command meanwhile (:meth:`brdct_hil.control.controller.ShiftController.hold_command`).
+    Only before the first sample: an INIT after the core ran does not stop it (a review: a freeze there left 0.5 s
+    holes in its clock and tare window). The one rule of the service and the replay's re-run. A bench that never
+    says INIT is not affected."""
+    return samples == 0 and phase == Phase.FIRST_GEAR and rx.bench_state == BenchState.INIT
 
 
 class LockExpectation:
