@@ -69,11 +69,12 @@ def exc_text(exc: BaseException, limit: int = EXC_TEXT_MAX_CHARS) -> str:
 
 
 #: The rule a user-given name must keep where it becomes a file or folder name (campaign ``name``, ``runlog.name``).
-PLAIN_NAME_RULE = "a plain file name: no path separator, not starting with '.', printable, at most 100 characters"
+PLAIN_NAME_RULE = ("a plain file name: no path separator, not starting with '.', printable, at most 100 characters "
+                   "and 100 bytes in UTF-8")
 
 
 def plain_name_ok(name: object) -> bool:
     """True when ``name`` keeps :data:`PLAIN_NAME_RULE` (the one check; "../../x", "/abs", ".." and hidden names wrote
     outside their folder or out of sight)."""
     return (isinstance(name, str) and bool(name) and "/" not in name and "\\" not in name and not name.startswith(".")
-            and name.isprintable() and len(name) <= 100)
+            and name.isprintable() and len(name) <= 100 and len(name.encode("utf-8", "replace")) <= 100)

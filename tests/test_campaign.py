@@ -165,6 +165,7 @@ def test_store_survives_a_cut_journal_line(tmp_path):
     # the first row after the cut line starts a line of its own (it was appended to the fragment and lost with it)
     again.add({"run_id": "c", "index": 2, "law": "proposed", "status": "ok"})
     again.close()
+    (tmp_path / PARQUET).unlink()  # the journal alone must hold it (a review: the parquet had hidden the loss)
     third = ResultStore(tmp_path, resume=True)
     assert third.done_ids() == {"a", "c"} and third.journal_problems == 1
 
@@ -181,6 +182,57 @@ def test_malformed_journal_rows_are_skipped_and_mixed_types_still_write_parquet(
     assert again.done_ids() == {"a", "d"} and again.journal_problems == 7
     rows = {r["run_id"]: r for r in read_parquet(tmp_path / PARQUET)}
     assert rows["a"]["diverged"] == "false" and rows["d"]["diverged"] == "1"  # kept as JSON text
+    again.close()
+    # a nested line is one more problem, not a RecursionError
+    (tmp_path / JOURNAL).open("a").write('{"run_id": "e", "x": ' + "[" * 100000 + "]" * 100000 + "}\n")
+    assert ResultStore(tmp_path, resume=True).journal_problems == 8
+
+
+def test_a_parquet_rewritten_with_a_float_index_keeps_its_rows(tmp_path):
+    """A review: pandas writes an index column with a null as float64; those rows were dropped without a word and the
+    parquet rewritten without them."""
+    import pyarrow.compute  # noqa: F401
+    import pyarrow.parquet as pq
+
+    store = ResultStore(tmp_path, resume=False)
+    for i in range(3):
+        store.add({"run_id": f"r{i}", "index": i, "law": "proposed", "status": "ok"})
+    store.close()
+    (tmp_path / JOURNAL).unlink()
+    t = pq.read_table(tmp_path / PARQUET)
+    pq.write_table(t.set_column(t.schema.get_field_index("index"), "index", t["index"].cast(pyarrow.float64())), tmp_path / PARQUET)
+    again = ResultStore(tmp_path, resume=True)
+    assert again.done_ids() == {"r0", "r1", "r2"} and all(type(r["index"]) is int for r in again.rows.values())
+
+
+def test_damaged_store_files_are_one_line_errors(tmp_path, capsys):
+    spec = _spec(tmp_path)
+    out = tmp_path / "out"
+    (out / JOURNAL).mkdir(parents=True)  # a folder where the journal should be
+    assert main(["campaign", str(spec), "--out", str(out), "--resume", "--limit", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot read the journal" in err[0]
+    out2 = tmp_path / "out2"
+    (out2 / PARQUET).mkdir(parents=True)  # a folder where runs.parquet should be: said at the end, the rows kept
+    assert main(["campaign", str(spec), "--out", str(out2), "--resume", "--limit", "1", "--workers", "1", "--no-plots"]) == 2
+    assert "every row is in" in capsys.readouterr().err
+    assert len((out2 / JOURNAL).read_text().splitlines()) == 1
+
+
+def test_a_hand_edited_metric_of_another_type_fails_its_bound_without_a_traceback(tmp_path, capsys):
+    spec = _spec(tmp_path)
+    out = tmp_path / "out"
+    assert main(["campaign", str(spec), "--out", str(out), "--limit", "2", "--workers", "1", "--no-plots"]) == 0
+    rows = [json.loads(line) for line in (out / JOURNAL).read_text().splitlines()]
+    rows[0]["rms_slip_error_rad_s"] = "abc"
+    rows[1]["rms_slip_error_rad_s"] = {"a": 1}
+    (out / JOURNAL).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (out / PARQUET).unlink()
+    capsys.readouterr()
+    assert main(["campaign", str(spec), "--out", str(out), "--resume", "--limit", "0", "--no-plots", "--check"]) == 1
+    assert "Traceback" not in capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["by_law"]["proposed"]["bounds"]["rms_slip_error_rad_s <= 0.33"]["failed"] == 2
 
 
 # --------------------------------------------------------------------------- whole campaigns
@@ -310,8 +362,8 @@ def test_the_folder_spec_check_never_locks_a_folder_out_and_never_crashes(tmp_pa
     assert json.loads((out / "campaign.json").read_text())["name"] == "small"  # every row is this spec's
     for text in ("[" * 100000 + "]" * 100000, "garbage", "null", '{"name": 5}'):
         (out / "campaign.json").write_text(text)
-        capsys.readouterr()
-        assert main(["campaign", str(other), "--out", str(out), "--resume", "--limit", "0", "--no-plots"]) == 0
+        capsys.readouterr()  # (the folder's own spec: every row is its, so only the damage stops the write)
+        assert main(["campaign", str(small), "--out", str(out), "--resume", "--limit", "0", "--no-plots"]) == 0
         assert "Traceback" not in capsys.readouterr().err
         assert (out / "campaign.json").read_text() == text  # never overwritten
 
@@ -411,7 +463,7 @@ def test_bad_scenario_file_in_the_grid_is_exit_2(tmp_path, capsys):
     assert "inertia_scale" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name", ["../../escaped", "/tmp/abs", "..", ".hidden", "a\\\\b", "x" * 101])
+@pytest.mark.parametrize("name", ["../../escaped", "/tmp/abs", "..", ".hidden", "a\\\\b", "x" * 101, "\U0001f600" * 26])
 def test_a_spec_name_must_be_a_plain_folder_name(tmp_path: Path, name: str) -> None:
     """A review: the default output folder is out/campaign/NAME, and "../../x" or "/abs" wrote outside it."""
     text = SMALL.replace("name: small", f"name: {json.dumps(name)}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import shlex
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -65,8 +66,9 @@ def reproduce(run: RunInput, out_dir: Path) -> str:
     d.mkdir(parents=True, exist_ok=True)
     (d / "controller.yaml").write_text(yaml.safe_dump(run.controller, sort_keys=False))
     (d / "plant.yaml").write_text(yaml.safe_dump(run.plant, sort_keys=False))
-    return (f"brdct-hil simulate --law {run.law} --controller-config {d / 'controller.yaml'} "
-            f"--plant-config {d / 'plant.yaml'} --out {d / 'out'}")
+    q = shlex.quote  # (a campaign name with a space broke the copied command)
+    return (f"brdct-hil simulate --law {q(run.law)} --controller-config {q(str(d / 'controller.yaml'))} "
+            f"--plant-config {q(str(d / 'plant.yaml'))} --out {q(str(d / 'out'))}")
 
 
 def summarize(spec: CampaignSpec, rows: Sequence[Mapping[str, Any]], runs: Sequence[RunInput], *, new_runs: int, wall_s: float, out_dir: Path) -> dict[str, Any]:

@@ -93,6 +93,8 @@ class Bound:
         v = metrics.get(self.metric)
         if v is None or (isinstance(v, float) and not math.isfinite(v)):
             return False
+        if not isinstance(v, (bool, int, float)):
+            return False  # a value of another type (a hand-edited row: "abc", a dict) fails, never a TypeError
         return bool(OPERATORS[self.op](v, self.value))
 
     def excess(self, metrics: Mapping[str, Any]) -> float:

@@ -56,25 +56,37 @@ class ResultStore:
     def _load(self) -> None:
         pq_path = self.out_dir / PARQUET
         if pq_path.exists():
+            bad = 0
             try:
                 for row in read_parquet(pq_path):
                     if valid_row(row):
                         self.rows[row["run_id"]] = row
+                    else:
+                        bad += 1
             except Exception as exc:  # noqa: BLE001 - a damaged parquet is rebuilt from the journal
                 LOG.warning("%s: unreadable (%s); rebuilding it from the journal", pq_path, exc)
+            if bad:  # (the journal's copy of those rows, if any, still counts)
+                self.journal_problems += bad
+                LOG.warning("%s: %d malformed row(s) skipped (their runs run again unless the journal has them)", pq_path, bad)
         jpath = self.out_dir / JOURNAL
-        if jpath.exists():
-            with jpath.open(encoding="utf-8", errors="replace") as fh:
-                for lineno, line in enumerate(fh, 1):
-                    try:
-                        row = json.loads(line)
-                    except ValueError:
-                        row = None
-                    if valid_row(row):
-                        self.rows[row["run_id"]] = row
-                    else:  # the last line of a killed campaign may be cut off, a hand-edited one wrong: that run re-runs
-                        self.journal_problems += 1
-                        LOG.warning("%s:%d: incomplete or malformed row skipped (that run runs again)", jpath, lineno)
+        if jpath.exists() or jpath.is_symlink():
+            try:
+                with jpath.open(encoding="utf-8", errors="replace") as fh:
+                    for lineno, line in enumerate(fh, 1):
+                        self._load_line(jpath, lineno, line)
+            except OSError as exc:
+                raise UserError(f"{jpath}: cannot read the journal: {exc.strerror or exc}") from None
+
+    def _load_line(self, jpath: Path, lineno: int, line: str) -> None:
+        try:
+            row = json.loads(line)
+        except (ValueError, RecursionError):
+            row = None
+        if valid_row(row):
+            self.rows[row["run_id"]] = row
+        else:  # the last line of a killed campaign may be cut off, a hand-edited one wrong: that run re-runs
+            self.journal_problems += 1
+            LOG.warning("%s:%d: incomplete or malformed row skipped (that run runs again)", jpath, lineno)
 
     def _end_cut_line(self) -> None:
         """A journal whose last line was cut (a killed campaign) gets its newline before new rows are appended:
@@ -106,7 +118,11 @@ class ResultStore:
         self._journal.flush()
         os.fsync(self._journal.fileno())
         if time.monotonic() - self._last_parquet >= self.parquet_every_s:
-            self.write_parquet()
+            try:
+                self.write_parquet()
+            except OSError as exc:  # the journal has the row; the end of the campaign says it in one line
+                self._last_parquet = time.monotonic()
+                LOG.warning("%s: cannot write (%s); the rows are in the journal", self.out_dir / PARQUET, exc.strerror or exc)
 
     def write_parquet(self) -> Path:
         """Rewrite ``runs.parquet`` atomically from every row."""
@@ -118,16 +134,23 @@ class ResultStore:
         return path
 
     def close(self) -> None:
-        self.write_parquet()
         self._journal.close()
+        try:
+            self.write_parquet()
+        except OSError as exc:  # (a folder where runs.parquet should be: a traceback at the end of the campaign)
+            raise UserError(f"{self.out_dir / PARQUET}: cannot write ({exc.strerror or exc}); every row is in "
+                            f"{self.out_dir / JOURNAL}: fix the path and run --resume") from None
 
 
 def valid_row(row: object) -> bool:
     """A stored row the campaign can use: a mapping with a non-empty ``run_id``, an integer ``index`` and a text
-    ``law`` where present (a hand-edited journal row with ``"index": "3"`` stopped the sort and the summary)."""
+    ``law`` where present (a hand-edited journal row with ``"index": "3"`` stopped the sort and the summary). An
+    integral float index (a parquet rewritten by pandas, float64 for a column with a null) is made an int."""
     if not isinstance(row, dict):
         return False
     rid, index, law = row.get("run_id"), row.get("index", 0), row.get("law", "")
+    if isinstance(index, float) and index.is_integer() and abs(index) < 2**53:
+        index = row["index"] = int(index)
     return (isinstance(rid, str) and bool(rid) and isinstance(index, int) and not isinstance(index, bool)
             and isinstance(law, str))
 
