@@ -253,8 +253,8 @@ def _finish(spec: Any, store: Any, runs: list[Any], out: Path, *, new_runs: int,
         st = s["status"]
         print(f"{law:13s} {s['runs']:6d} runs  pass {rate:>7s}  (ok {st['ok']}, missed {st['missed']}, diverged {st['diverged']}, error {st['error']})")
     print(f"wrote {out / 'runs.parquet'}, {out / 'summary.json'}" + (f", {out / 'report.md'}" if plots else ""))
-    complete = len(rows) == len(ids)
+    complete = summary["complete"]
     if not complete:
-        print(f"campaign {spec.name}: partial: {len(rows)} of {len(ids)} runs done; the pass rates are of those "
-              f"(continue with --resume)", file=sys.stderr)
+        print(f"campaign {spec.name}: partial: {summary['runs']} of {summary['runs_planned']} runs done; the pass rates "
+              f"are of those (continue with --resume)", file=sys.stderr)
     return 0 if complete and all(r.get("status") == "ok" for r in rows) else 1

@@ -172,9 +172,12 @@ class CampaignSpec:
     def sampled_keys(self) -> list[str]:
         return [d.label for d in self.distributions]
 
+    def n_points(self) -> int:
+        """Grid points (1 without a grid)."""
+        return math.prod(len(v) for v in self.grid.values()) if self.grid else 1
+
     def n_runs(self) -> int:
-        n_points = math.prod(len(v) for v in self.grid.values()) if self.grid else 1
-        return n_points * max(1, self.n_samples) * len(self.laws)
+        return self.n_points() * max(1, self.n_samples) * len(self.laws)
 
 
 # --------------------------------------------------------------------------- parsing
@@ -351,9 +354,8 @@ def load_spec(path: str | Path) -> CampaignSpec:
     )
     total = spec.n_runs()
     if total > MAX_RUNS:  # expanding validates every run's configs (~3 ms, ~13 kB each): 10^6 runs held 13 GB, silently
-        n_points = math.prod(len(v) for v in grid.values()) if grid else 1
         raise _err(p, "grid x montecarlo.n x laws",
-                   f"{n_points:,} grid point(s) x {max(1, n):,} sample(s) x {len(laws)} law(s) = {total:,} runs, more than "
+                   f"{spec.n_points():,} grid point(s) x {max(1, n):,} sample(s) x {len(laws)} law(s) = {total:,} runs, more than "
                    f"{MAX_RUNS:,}: split the campaign into several specs (each with its own --out)")
     return spec
 

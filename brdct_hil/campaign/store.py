@@ -39,15 +39,17 @@ class ResultStore:
             raise UserError(f"{out_dir}: cannot create the output folder: {exc.strerror or exc}") from None
         if not out_dir.is_dir():
             raise UserError(f"{out_dir}: not a folder")
+        self._cut = False  # the journal's last line has no newline (a killed campaign's): set by _load
         if resume:
             self._load()
-            self._end_cut_line()
         else:
             for name in (JOURNAL, PARQUET):
                 if (out_dir / name).exists():
                     raise UserError(f"{out_dir / name} exists: pass --resume to continue that campaign, or choose another --out")
         try:
             self._journal = (out_dir / JOURNAL).open("a", encoding="utf-8")
+            if self._cut:  # a cut last line gets its newline first: the first new row went onto it and was lost with it
+                self._journal.write("\n")
         except OSError as exc:
             raise UserError(f"{out_dir / JOURNAL}: cannot write: {exc.strerror or exc}") from None
         self._last_parquet = time.monotonic()
@@ -74,6 +76,7 @@ class ResultStore:
                 with jpath.open(encoding="utf-8", errors="replace") as fh:
                     for lineno, line in enumerate(fh, 1):
                         self._load_line(jpath, lineno, line)
+                        self._cut = not line.endswith("\n")
             except OSError as exc:
                 raise UserError(f"{jpath}: cannot read the journal: {exc.strerror or exc}") from None
 
@@ -87,25 +90,6 @@ class ResultStore:
         else:  # the last line of a killed campaign may be cut off, a hand-edited one wrong: that run re-runs
             self.journal_problems += 1
             LOG.warning("%s:%d: incomplete or malformed row skipped (that run runs again)", jpath, lineno)
-
-    def _end_cut_line(self) -> None:
-        """A journal whose last line was cut (a killed campaign) gets its newline before new rows are appended:
-        the first new row went onto the cut line and was lost with it at the next --resume."""
-        jpath = self.out_dir / JOURNAL
-        try:
-            with jpath.open("rb") as fh:
-                fh.seek(0, os.SEEK_END)
-                if fh.tell() == 0:
-                    return
-                fh.seek(-1, os.SEEK_END)
-                cut = fh.read(1) != b"\n"
-        except FileNotFoundError:
-            return
-        except OSError as exc:
-            raise UserError(f"{jpath}: cannot read: {exc.strerror or exc}") from None
-        if cut:
-            with jpath.open("a", encoding="utf-8") as fh:
-                fh.write("\n")
 
     def done_ids(self) -> set[str]:
         return set(self.rows)
